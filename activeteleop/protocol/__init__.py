@@ -1,0 +1,1 @@
+"""Conventions shared by every layer: frames, units and (later) message schemas."""

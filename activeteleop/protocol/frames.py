@@ -1,0 +1,52 @@
+"""Frame conventions: the one place where world, camera and master axes are defined.
+
+- World frame W: ENU (x east, y north, z up), metres. The UAV flies in the plane z = altitude.
+- Camera frame C: the downward camera of the paper (Sec. III) with constant orientation:
+  x_C = east, y_C = south, z_C = down (optical axis). A point below the UAV has z_C > 0.
+- Master frame: the first two device DOFs map to world east and north through Q (11).
+- Time: seconds as float inside nodes; nanoseconds (int) on the wire.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: Rotation taking camera-frame vectors into the world frame (columns are the camera axes in W).
+R_WORLD_FROM_CAMERA = np.array(
+    [[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]],
+)
+R_CAMERA_FROM_WORLD = R_WORLD_FROM_CAMERA.T
+
+#: Projection P of (12): keeps the components of a world vector that lie in the flight plane.
+PLANE_PROJECTION = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+
+
+def world_to_camera(vectors_w: np.ndarray) -> np.ndarray:
+    """Rotate world-frame vectors (..., 3) into the camera frame."""
+    return vectors_w @ R_WORLD_FROM_CAMERA
+
+
+def camera_to_world(vectors_c: np.ndarray) -> np.ndarray:
+    """Rotate camera-frame vectors (..., 3) into the world frame."""
+    return vectors_c @ R_CAMERA_FROM_WORLD
+
+
+def planar_to_world(v_plane: np.ndarray) -> np.ndarray:
+    """Lift a planar world velocity (..., 2) to 3D with zero vertical component."""
+    v_plane = np.asarray(v_plane, dtype=float)
+    return np.concatenate([v_plane, np.zeros(v_plane.shape[:-1] + (1,))], axis=-1)
+
+
+def planar_velocity_in_camera(v_plane: np.ndarray) -> np.ndarray:
+    """Camera-frame linear velocity of a camera moving with planar world velocity v_plane."""
+    return world_to_camera(planar_to_world(v_plane))
+
+
+def ns_from_seconds(t: float) -> int:
+    """Wire time stamp (int nanoseconds) from node time in seconds."""
+    return int(round(t * 1e9))
+
+
+def seconds_from_ns(stamp_ns: int) -> float:
+    """Node time in seconds from a wire stamp in nanoseconds."""
+    return stamp_ns * 1e-9

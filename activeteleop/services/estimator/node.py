@@ -1,0 +1,129 @@
+"""Estimator node: Alg. 1 on the UAV side. Feeds images into the feature list L (Alg. 2) and
+computes the assistive force F_a (12) from the features in view.
+
+Inputs arrive through `on_velocity` (velocity telemetry, world frame), `on_gps`, `on_command`
+(the slave velocity v_s = kappa Q r_m received from the master) and `on_frame` (bearings of one
+image). Velocity samples between two images are averaged, so the EKF input covariance is
+N_v / (number of samples). The camera position between GPS fixes is dead-reckoned with the
+measured velocity.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from activeteleop.protocol import frames
+from activeteleop.services.estimator import active, ekf
+from activeteleop.services.estimator.feature_map import FeatureMap, MapConfig, MapUpdate
+from activeteleop.services.master.coupling import assistive_force
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """gain: the paper's k of (12), dimensionless (+1 toward faster convergence, -1 away).
+    force_scale: N s/m, turns k J_bar_v (m/s) into a force, F_a = k force_scale A J_bar_v.
+    weight_reference_var: W_i = Var(chi_i) / this (dimensionless, about 1 for a new feature), so
+    k keeps one meaning whatever the number of features.
+    force_limit: |F_a| clamp (N), the master device's peak force."""
+
+    bearing_std: float = 3e-3
+    velocity_cov: float = 0.5
+    gps_cov: float = 7.5
+    gain: float = 1.0
+    force_scale: float = 3.0
+    weight_reference_var: float = 2.2e-4
+    force_limit: float = 3.3
+    map: MapConfig = field(default_factory=MapConfig)
+
+
+@dataclass(frozen=True)
+class EstimatorOutput:
+    f_a: np.ndarray
+    j_bar: np.ndarray
+    update: MapUpdate
+    visible_ids: np.ndarray
+
+
+class EstimatorNode:
+    def __init__(self, config: EstimatorConfig) -> None:
+        self.config = config
+        self.noise = ekf.EKFNoise.paper(config.bearing_std)
+        self.map = FeatureMap(config.map, self.noise)
+        self._v_sum = np.zeros(3)
+        self._v_count = 0
+        self._v_last = np.zeros(3)
+        self._gps = None
+        self._gps_time = 0.0
+        self._dead_reckoning = np.zeros(3)
+        self._dead_reckoning_var = 0.0
+        self._last_velocity_time = None
+        self._frame_time = None
+        self.v_s = np.zeros(2)
+
+    def on_velocity(self, t: float, v_world: np.ndarray) -> None:
+        v_world = np.asarray(v_world, dtype=float)
+        if v_world.shape != (3,) or not np.all(np.isfinite(v_world)):
+            return
+        if self._last_velocity_time is not None:
+            dt = t - self._last_velocity_time
+            self._dead_reckoning += v_world * dt
+            self._dead_reckoning_var += self.config.velocity_cov * dt**2
+        self._last_velocity_time = t
+        self._v_sum += v_world
+        self._v_count += 1
+        self._v_last = v_world
+
+    def on_gps(self, t: float, position: np.ndarray) -> None:
+        position = np.asarray(position, dtype=float)
+        if position.shape != (3,) or not np.all(np.isfinite(position)):
+            return
+        self._gps = position
+        self._gps_time = t
+        self._dead_reckoning = np.zeros(3)
+        self._dead_reckoning_var = 0.0
+
+    def on_command(self, t: float, v_s: np.ndarray) -> None:
+        v_s = np.asarray(v_s, dtype=float)
+        if v_s.shape == (2,) and np.all(np.isfinite(v_s)):
+            self.v_s = v_s
+
+    def camera_position(self) -> tuple[np.ndarray, np.ndarray]:
+        """GPS camera position propagated with the measured velocity, and its covariance."""
+        if self._gps is None:
+            return np.zeros(3), np.eye(3) * 1e6
+        var = self.config.gps_cov + self._dead_reckoning_var
+        return self._gps + self._dead_reckoning, np.eye(3) * var
+
+    def on_frame(self, t: float, feature_ids: np.ndarray, bearings: np.ndarray) -> EstimatorOutput:
+        """Alg. 1 for one image: update L, then F_a from the features in view."""
+        if self._v_count:
+            v_world = self._v_sum / self._v_count
+            v_cov = np.eye(3) * (self.config.velocity_cov / self._v_count)
+        else:
+            v_world = self._v_last
+            v_cov = np.eye(3) * self.config.velocity_cov
+        self._v_sum[:] = 0.0
+        self._v_count = 0
+        dt = 0.0 if self._frame_time is None else t - self._frame_time
+        self._frame_time = t
+
+        v_cam = frames.world_to_camera(v_world)
+        position, position_cov = self.camera_position()
+        report = self.map.update(
+            feature_ids, bearings, v_cam, np.zeros(3), dt, v_cov, position, position_cov
+        )
+        j_bar = self.gradient(np.asarray(feature_ids))
+        gain = self.config.gain * self.config.force_scale
+        f_a = assistive_force(j_bar, self.v_s, gain, self.config.force_limit)
+        return EstimatorOutput(f_a=f_a, j_bar=j_bar, update=report,
+                               visible_ids=np.asarray(feature_ids))
+
+    def gradient(self, visible_ids: np.ndarray) -> np.ndarray:
+        """J_bar_v of (12) from the estimated bearings of the features in view, weights (6)."""
+        if visible_ids.size == 0:
+            return np.zeros(2)
+        x, P = self.map.camera_estimate(visible_ids)
+        weights = P[:, 3, 3] / self.config.weight_reference_var
+        return active.planar_gradient(x[:, :3], self.v_s, weights)

@@ -1,0 +1,114 @@
+"""A simulated human operator on the master device.
+
+The arm is an impedance around the intended stylus position x_int (the command the person has
+in mind): F_h = K_h (x_int - x_m) - B_h xd_m on the two commanding DOFs, and a stiff grip that
+holds the other four DOFs at rest. The compliance 1/K_h sets how much the person yields to the
+assistive force: at equilibrium the stylus deviates from the intention by about
+F_a / (K_h + lambda D). Typical human-arm stiffness on a stylus grip is 50-500 N/m; the default
+60 N/m stands for a relaxed grip that lets the cue through. The intended command itself comes
+from an `Intention`, which does not see the force, so the same seed gives the same intention
+with and without feedback.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from activeteleop.services.master.device import DOF
+
+
+class Intention(Protocol):
+    def velocity(self, t: float, uav_xy: np.ndarray) -> np.ndarray:
+        """The planar UAV velocity (m/s) the person wants at time t."""
+
+
+@dataclass(frozen=True)
+class ArmParams:
+    stiffness: float = 60.0
+    damping: float = 2.0
+    grip_stiffness: float = 200.0
+    grip_damping: float = 2.0
+
+    @property
+    def compliance(self) -> float:
+        """1/K_h, m/N."""
+        return 1.0 / self.stiffness
+
+
+class HumanArm:
+    """Impedance model of the operator's arm holding the stylus toward the intention."""
+
+    def __init__(self, params: ArmParams, intention: Intention, velocity_scale: float) -> None:
+        self.params = params
+        self.intention = intention
+        self.velocity_scale = velocity_scale
+
+    def force(self, t: float, x_m: np.ndarray, xd_m: np.ndarray, uav_xy: np.ndarray) -> np.ndarray:
+        """F_h (6,) at time t for the device state (x_m, xd_m)."""
+        p = self.params
+        x_int = np.zeros(DOF)
+        x_int[:2] = self.intention.velocity(t, uav_xy) / self.velocity_scale
+        k = np.array([p.stiffness] * 2 + [p.grip_stiffness] * 4)
+        b = np.array([p.damping] * 2 + [p.grip_damping] * 4)
+        return k * (x_int - x_m) - b * xd_m
+
+
+class ReleasedMaster:
+    """Nobody holds the stylus: F_h = 0 (Fig. 3 and Proposition 2)."""
+
+    def force(self, t: float, x_m: np.ndarray, xd_m: np.ndarray, uav_xy: np.ndarray) -> np.ndarray:
+        return np.zeros(DOF)
+
+
+class WanderIntention:
+    """Smooth seeded exploration: each axis a sum of sinusoids with random frequency and phase.
+
+    The displacement of a zero-mean sum of sinusoids is bounded, so the person explores around
+    the start point (Fig. 4: the features stay in view).
+    """
+
+    def __init__(
+        self,
+        rng: np.random.Generator,
+        speed: float = 2.0,
+        components: int = 3,
+        min_period_s: float = 15.0,
+        max_period_s: float = 45.0,
+    ) -> None:
+        periods = rng.uniform(min_period_s, max_period_s, (2, components))
+        self.omega = 2.0 * np.pi / periods
+        self.phase = rng.uniform(0.0, 2.0 * np.pi, (2, components))
+        self.amplitude = speed / np.sqrt(components)
+
+    def velocity(self, t: float, uav_xy: np.ndarray) -> np.ndarray:
+        return self.amplitude * np.sin(self.omega * t + self.phase).sum(axis=1)
+
+
+class WaypointIntention:
+    """The person steers toward a sequence of waypoints at a cruise speed, watching the UAV.
+
+    Used for the exploration experiment: the tour crosses the area several times, so features
+    leave the view and come back. Slows down within `arrive_radius` of the last waypoint.
+    """
+
+    def __init__(
+        self, waypoints: np.ndarray, speed: float = 3.0, switch_radius: float = 4.0
+    ) -> None:
+        self.waypoints = np.asarray(waypoints, dtype=float)
+        self.speed = speed
+        self.switch_radius = switch_radius
+        self.index = 0
+
+    def velocity(self, t: float, uav_xy: np.ndarray) -> np.ndarray:
+        while self.index < len(self.waypoints) - 1:
+            if np.linalg.norm(self.waypoints[self.index] - uav_xy) > self.switch_radius:
+                break
+            self.index += 1
+        delta = self.waypoints[self.index] - uav_xy
+        dist = float(np.linalg.norm(delta))
+        if dist < 1e-9:
+            return np.zeros(2)
+        return delta / dist * min(self.speed, dist)

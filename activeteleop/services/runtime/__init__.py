@@ -1,0 +1,1 @@
+"""Runtimes that drive the pure nodes: the deterministic lockstep runtime (simulated clock)."""

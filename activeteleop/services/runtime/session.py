@@ -1,0 +1,186 @@
+"""One closed-loop teleoperation session (Alg. 1) in the lockstep runtime.
+
+Wires the nodes of Fig. 2: operator -> master (1 kHz) -> UAV (8) -> camera and sensors ->
+estimator (Alg. 1, 2) -> F_a -> master. The link is ideal (no delay), as in the paper. Instead of
+the master, an `autopilot` can fly the UAV with the law (4) as the fully autonomous reference.
+The session records, at every image, what the experiments and plots need.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from activeteleop.services.estimator import active
+from activeteleop.services.estimator.feature_map import Reinitialisation
+from activeteleop.services.estimator.node import EstimatorConfig, EstimatorNode
+from activeteleop.services.master.node import MasterConfig, MasterNode
+from activeteleop.services.runtime.lockstep import LockstepRuntime
+from activeteleop.services.uav_sim import camera as cam
+from activeteleop.services.uav_sim.kinematics import UAV, UAVConfig
+
+
+@dataclass(frozen=True)
+class Rates:
+    master_hz: float = 1000.0
+    camera_hz: float = 30.0
+    velocity_hz: float = 200.0
+    gps_hz: float = 10.0
+
+
+@dataclass(frozen=True)
+class AutopilotConfig:
+    """Law (4) on the plane: k1 holds the speed at the initial one, k2 follows J_bar_v."""
+
+    k1: float = 1.0
+    k2: float = 0.5
+
+
+@dataclass(frozen=True)
+class SessionConfig:
+    duration_s: float = 60.0
+    rates: Rates = field(default_factory=Rates)
+    master: MasterConfig = field(default_factory=MasterConfig)
+    uav: UAVConfig = field(default_factory=UAVConfig)
+    camera: cam.CameraConfig = field(default_factory=cam.CameraConfig)
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    feedback: bool = True
+    autopilot: AutopilotConfig | None = None
+    autopilot_initial_velocity: tuple[float, float] = (0.0, 0.0)
+
+
+@dataclass
+class ReentryRecord:
+    t: float
+    event: Reinitialisation
+    chi_rel_error: float
+
+
+@dataclass
+class SessionRecord:
+    """Per-image records: arrays with a leading axis of images."""
+
+    t: list = field(default_factory=list)
+    uav_xy: list = field(default_factory=list)
+    v_s: list = field(default_factory=list)
+    f_a: list = field(default_factory=list)
+    f_m: list = field(default_factory=list)
+    r_m: list = field(default_factory=list)
+    chi_true: list = field(default_factory=list)
+    chi_hat: list = field(default_factory=list)
+    in_view: list = field(default_factory=list)
+    energy_human: list = field(default_factory=list)
+    energy_coupling: list = field(default_factory=list)
+    storage: list = field(default_factory=list)
+    reentries: list[ReentryRecord] = field(default_factory=list)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {k: np.asarray(v) for k, v in self.__dict__.items() if k != "reentries"}
+
+
+class TeleopSession:
+    """Build with the world's features and an operator; `run` returns the record."""
+
+    def __init__(
+        self,
+        config: SessionConfig,
+        features_w: np.ndarray,
+        operator,
+        seed: int,
+        x_m0: np.ndarray | None = None,
+    ) -> None:
+        self.config = config
+        self.features_w = np.asarray(features_w, dtype=float)
+        self.operator = operator
+        rng = np.random.default_rng(seed)
+        self._sensor_rng, self._camera_rng = rng.spawn(2)
+        self.uav = UAV(config.uav, self._sensor_rng)
+        self.master = MasterNode(config.master, x_m0)
+        self.master.feedback_enabled = config.feedback
+        self.estimator = EstimatorNode(config.estimator)
+        self.record = SessionRecord()
+        self.runtime = LockstepRuntime(config.rates.master_hz)
+        self._f_a = np.zeros(2)
+        self._f_m = np.zeros(6)
+        self._autopilot_v = np.asarray(config.autopilot_initial_velocity, dtype=float)
+        self._autopilot_speed = float(np.linalg.norm(self._autopilot_v))
+        self._j_bar = np.zeros(2)
+
+    # ---- tasks -----------------------------------------------------------------------------
+    def _control_tick(self, t: float) -> None:
+        dt = self.runtime.tick_s
+        self.uav.step(t, dt)
+        if self.config.autopilot is None:
+            dev = self.master.device
+            f_h = self.operator.force(t, dev.x, dev.xd, self.uav.xy)
+            out = self.master.step(t, f_h)
+            self._f_m = out.f_m
+            v_cmd = out.v_s
+        else:
+            ap = self.config.autopilot
+            acc = active.autopilot_acceleration(
+                self._autopilot_v, self._j_bar, self._autopilot_speed, ap.k1, ap.k2
+            )
+            self._autopilot_v = self._autopilot_v + dt * acc
+            v_cmd = self._autopilot_v
+        self.uav.command(v_cmd, t)
+        self.estimator.on_command(t, self.uav.velocity)
+
+    def _velocity_tick(self, t: float) -> None:
+        self.estimator.on_velocity(t, self.uav.measure_velocity())
+
+    def _gps_tick(self, t: float) -> None:
+        self.estimator.on_gps(t, self.uav.measure_gps())
+
+    def _camera_tick(self, t: float) -> None:
+        position = self.uav.position
+        idx, bearings = cam.observe(self.config.camera, position, self.features_w,
+                                    self._camera_rng)
+        out = self.estimator.on_frame(t, idx, bearings)
+        self._j_bar = out.j_bar
+        self._f_a = out.f_a
+        self.master.receive_force(out.f_a, t)
+        self._record(t, idx, out)
+
+    # ---- recording -------------------------------------------------------------------------
+    def _chi_hat(self) -> np.ndarray:
+        fmap = self.estimator.map
+        chi_hat = np.full(self.features_w.shape[0], np.nan)
+        n = len(fmap)
+        chi_hat[fmap.ids[:n]] = fmap.x[:n, 3]
+        return chi_hat
+
+    def _record(self, t: float, idx: np.ndarray, out) -> None:
+        rec = self.record
+        chi_true = cam.true_inverse_depth(self.uav.position, self.features_w)
+        chi_hat = self._chi_hat()
+        in_view = np.zeros(self.features_w.shape[0], dtype=bool)
+        in_view[idx] = True
+        rec.t.append(t)
+        rec.uav_xy.append(self.uav.xy.copy())
+        rec.v_s.append(self.uav.velocity.copy())
+        rec.f_a.append(out.f_a.copy())
+        rec.f_m.append(self._f_m[:2].copy())
+        rec.r_m.append(self.master.device.r[:2].copy())
+        rec.chi_true.append(chi_true)
+        rec.chi_hat.append(chi_hat)
+        rec.in_view.append(in_view)
+        rec.energy_human.append(self.master.energy.human)
+        rec.energy_coupling.append(self.master.energy.coupling)
+        rec.storage.append(self.master.storage())
+        for ev in out.update.reinitialised:
+            fid = ev.feature_id
+            err = abs(chi_hat[fid] - chi_true[fid]) / chi_true[fid]
+            rec.reentries.append(ReentryRecord(t, ev, float(err)))
+
+    def run(self, on_progress: Callable[[float], None] | None = None) -> SessionRecord:
+        rates = self.config.rates
+        rt = self.runtime
+        rt.every(rates.master_hz, self._control_tick)
+        rt.every(rates.velocity_hz, self._velocity_tick)
+        rt.every(rates.gps_hz, self._gps_tick)
+        rt.every(rates.camera_hz, self._camera_tick)
+        rt.run(self.config.duration_s, on_progress)
+        return self.record

@@ -1,0 +1,61 @@
+"""The pre-compensated quadrotor of (8): x_s' = v_s in the horizontal plane at a fixed altitude,
+with the paper's sensors (Sec. VI): GPS with N_GPS = 7.5 I3 and velocity with N_v = 0.5 I3."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class UAVConfig:
+    """altitude (m), sensor covariances (m^2, (m/s)^2), command time-out (s) and speed clamp."""
+
+    altitude: float = 32.0
+    gps_cov: float = 7.5
+    velocity_cov: float = 0.5
+    command_timeout_s: float = 0.5
+    max_speed: float = 5.0
+
+
+class UAV:
+    """Kinematic UAV (8). Holds position; velocity is the last accepted command."""
+
+    def __init__(self, config: UAVConfig, rng: np.random.Generator, xy0=(0.0, 0.0)) -> None:
+        self.config = config
+        self.rng = rng
+        self.xy = np.asarray(xy0, dtype=float).copy()
+        self.velocity = np.zeros(2)
+        self._command_time = -np.inf
+
+    @property
+    def position(self) -> np.ndarray:
+        """World position (3,) of the UAV and of the camera centre."""
+        return np.array([self.xy[0], self.xy[1], self.config.altitude])
+
+    def command(self, v_s: np.ndarray, stamp_s: float) -> None:
+        """Accept a planar velocity command; non-finite commands are ignored."""
+        v_s = np.asarray(v_s, dtype=float)
+        if v_s.shape != (2,) or not np.all(np.isfinite(v_s)):
+            return
+        speed = float(np.linalg.norm(v_s))
+        if speed > self.config.max_speed:
+            v_s = v_s * (self.config.max_speed / speed)
+        self.velocity = v_s
+        self._command_time = stamp_s
+
+    def step(self, t: float, dt: float) -> None:
+        """Integrate (8) over dt; with no command newer than the time-out, hover."""
+        if t - self._command_time > self.config.command_timeout_s:
+            self.velocity = np.zeros(2)
+        self.xy = self.xy + self.velocity * dt
+
+    def measure_gps(self) -> np.ndarray:
+        """Camera position in the world with N(0, N_GPS) noise, (3,)."""
+        return self.position + self.rng.normal(0.0, np.sqrt(self.config.gps_cov), 3)
+
+    def measure_velocity(self) -> np.ndarray:
+        """World velocity (3,) with N(0, N_v) noise; the true vertical velocity is zero."""
+        true = np.array([self.velocity[0], self.velocity[1], 0.0])
+        return true + self.rng.normal(0.0, np.sqrt(self.config.velocity_cov), 3)
