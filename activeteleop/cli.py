@@ -1,5 +1,61 @@
-"""Command-line entry point (placeholder while the package is assembled)."""
+"""The `activeteleop` command: experiments and benchmarks (more subcommands land with services)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+EXPERIMENTS = ("fig3", "fig4", "explore")
 
 
-def main() -> None:
-    raise SystemExit("activeteleop: not yet assembled")
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
+def _experiment(args: argparse.Namespace) -> int:
+    from activeteleop.tools.experiments import runner
+
+    names = EXPERIMENTS if args.name == "all" else (args.name,)
+    for name in names:
+        out = Path(args.out) / name if args.name == "all" else Path(args.out)
+        summary = runner.run_experiment(name, seeds=args.seeds, out=out, progress=not args.quiet)
+        print(f"{name}: summary and plots in {out}/ (summary.json)")
+        print(runner.summary_table(name, summary))
+    return 0
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from activeteleop.tools.bench import estimator
+
+    return estimator.main(json_path=args.json, sizes=args.sizes)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="activeteleop", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    exp = sub.add_parser("experiment", help="run one of the paper's experiments")
+    exp.add_argument("name", choices=EXPERIMENTS + ("all",))
+    exp.add_argument("--seeds", type=_positive_int, default=10, help="number of seeds (default 10)")
+    exp.add_argument("--out", default="out", help="output folder")
+    exp.add_argument("--quiet", action="store_true", help="no progress bar")
+    exp.set_defaults(func=_experiment)
+
+    bench = sub.add_parser("bench", help="benchmarks that print a table and JSON")
+    bench.add_argument("target", choices=("estimator",))
+    bench.add_argument("--json", default=None, help="write the rows to this JSON file")
+    bench.add_argument(
+        "--sizes", type=lambda s: [int(v) for v in s.split(",")], default=None,
+        help="comma-separated feature counts (default 25,225,2000,10000)",
+    )
+    bench.set_defaults(func=_bench)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = build_parser().parse_args(argv)
+    sys.exit(args.func(args))

@@ -24,15 +24,16 @@ from activeteleop.services.master.coupling import assistive_force
 class EstimatorConfig:
     """gain: the paper's k of (12), dimensionless (+1 toward faster convergence, -1 away).
     force_scale: N s/m, turns k J_bar_v (m/s) into a force, F_a = k force_scale A J_bar_v.
-    weight_reference_var: W_i = Var(chi_i) / this (dimensionless, about 1 for a new feature), so
-    k keeps one meaning whatever the number of features.
+    weight_reference_var: W_i = Var(chi_i) / (this * n) over the n features in view: the
+    "average gradient" of (6) weighted by the inverse-depth variances, dimensionless (about 1/n
+    for new features), so k keeps one meaning whatever the number of features.
     force_limit: |F_a| clamp (N), the master device's peak force."""
 
     bearing_std: float = 3e-3
     velocity_cov: float = 0.5
     gps_cov: float = 7.5
     gain: float = 1.0
-    force_scale: float = 3.0
+    force_scale: float = 10.0
     weight_reference_var: float = 2.2e-4
     force_limit: float = 3.3
     map: MapConfig = field(default_factory=MapConfig)
@@ -125,5 +126,5 @@ class EstimatorNode:
         if visible_ids.size == 0:
             return np.zeros(2)
         x, P = self.map.camera_estimate(visible_ids)
-        weights = P[:, 3, 3] / self.config.weight_reference_var
+        weights = P[:, 3, 3] / (self.config.weight_reference_var * visible_ids.size)
         return active.planar_gradient(x[:, :3], self.v_s, weights)

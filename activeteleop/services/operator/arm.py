@@ -67,24 +67,28 @@ class WanderIntention:
     """Smooth seeded exploration: each axis a sum of sinusoids with random frequency and phase.
 
     The displacement of a zero-mean sum of sinusoids is bounded, so the person explores around
-    the start point (Fig. 4: the features stay in view).
+    the start point (Fig. 4: the features stay in view). The person starts from hover and
+    ramps the command up linearly over `ramp_s`.
     """
 
     def __init__(
         self,
         rng: np.random.Generator,
-        speed: float = 2.0,
+        speed: float = 1.0,
         components: int = 3,
         min_period_s: float = 15.0,
         max_period_s: float = 45.0,
+        ramp_s: float = 5.0,
     ) -> None:
+        self.ramp_s = ramp_s
         periods = rng.uniform(min_period_s, max_period_s, (2, components))
         self.omega = 2.0 * np.pi / periods
         self.phase = rng.uniform(0.0, 2.0 * np.pi, (2, components))
         self.amplitude = speed / np.sqrt(components)
 
     def velocity(self, t: float, uav_xy: np.ndarray) -> np.ndarray:
-        return self.amplitude * np.sin(self.omega * t + self.phase).sum(axis=1)
+        ramp = 1.0 if self.ramp_s <= 0 else min(1.0, t / self.ramp_s)
+        return ramp * self.amplitude * np.sin(self.omega * t + self.phase).sum(axis=1)
 
 
 class WaypointIntention:

@@ -26,7 +26,7 @@ from activeteleop.services.uav_sim.kinematics import UAV, UAVConfig
 class Rates:
     master_hz: float = 1000.0
     camera_hz: float = 30.0
-    velocity_hz: float = 200.0
+    velocity_hz: float = 1000.0
     gps_hz: float = 10.0
 
 

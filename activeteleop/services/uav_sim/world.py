@@ -20,9 +20,14 @@ def single_offset_feature(
     return np.array([[r * np.cos(angle), r * np.sin(angle), random_heights(rng, 1)[0]]])
 
 
-def feature_cluster(rng: np.random.Generator, n: int = 25, half_width: float = 20.0) -> np.ndarray:
-    """n features uniformly over a square of the given half-width around the origin (Fig. 4)."""
-    xy = rng.uniform(-half_width, half_width, (n, 2))
+def feature_cluster(
+    rng: np.random.Generator,
+    n: int = 25,
+    half_width: float = 20.0,
+    centre: tuple[float, float] = (0.0, 0.0),
+) -> np.ndarray:
+    """n features uniformly over a square of the given half-width around `centre` (Fig. 4)."""
+    xy = rng.uniform(-half_width, half_width, (n, 2)) + np.asarray(centre, dtype=float)
     return np.column_stack([xy, random_heights(rng, n)])
 
 

@@ -1,0 +1,3 @@
+from activeteleop.cli import main
+
+main()

@@ -1,0 +1,1 @@
+"""Operator-facing and developer tools: experiments, benchmarks, plots."""

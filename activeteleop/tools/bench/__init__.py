@@ -1,0 +1,1 @@
+"""Benchmarks: commands that print tables and JSON (never timed asserts)."""

@@ -1,0 +1,129 @@
+"""Fig. 3: one feature always in view, the master released (F_h = 0) at a non-zero position.
+
+The force feedback alone steers the UAV: k = +1 (toward faster convergence) against k = -1
+(away from it), with the autonomous law (4) as the reference of what a fully autonomous camera
+gets. Each seed draws the feature (20-40 m off the start, height in [0, 15.5] m) and the
+direction in which the master is released; the three conditions share both.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import numpy as np
+
+from activeteleop.services.estimator.node import EstimatorConfig
+from activeteleop.services.operator.arm import ReleasedMaster
+from activeteleop.services.runtime.session import AutopilotConfig, SessionConfig, TeleopSession
+from activeteleop.services.uav_sim import world
+from activeteleop.services.uav_sim.camera import CameraConfig
+from activeteleop.tools.experiments import metrics
+from activeteleop.tools.experiments.output import Progress, save_figure, write_csv, write_json
+
+CONDITIONS = ("k_plus", "k_minus", "autopilot")
+DURATION_S = 30.0
+#: The master is released 1 cm from rest: v_s(0) = kappa * 0.01 m = 0.5 m/s with kappa = 50.
+RELEASE_OFFSET_M = 0.01
+#: N s/m. Nobody holds the released stylus, so only the device's damping lambda M resists the
+#: cue; three times the held-stylus default turns the velocity within the first seconds.
+FORCE_SCALE = 30.0
+
+
+def session_config(condition: str, duration_s: float) -> SessionConfig:
+    base = SessionConfig(duration_s=duration_s, camera=CameraConfig(always_in_view=True))
+    if condition == "autopilot":
+        return replace(base, autopilot=AutopilotConfig())
+    gain = 1.0 if condition == "k_plus" else -1.0
+    return replace(base, estimator=EstimatorConfig(gain=gain, force_scale=FORCE_SCALE))
+
+
+def run_seed(seed: int, duration_s: float, progress: Progress) -> dict[str, np.ndarray]:
+    """Run the three conditions for one seed; returns time and relative chi error columns."""
+    rng = np.random.default_rng([3, seed])
+    feature = world.single_offset_feature(rng)
+    angle = rng.uniform(0.0, 2.0 * np.pi)
+    x_m0 = np.zeros(6)
+    x_m0[:2] = RELEASE_OFFSET_M * np.array([np.cos(angle), np.sin(angle)])
+    columns: dict[str, np.ndarray] = {}
+    for condition in CONDITIONS:
+        config = session_config(condition, duration_s)
+        if condition == "autopilot":
+            v0 = config.master.velocity_scale * x_m0[:2]
+            config = replace(config, autopilot_initial_velocity=(float(v0[0]), float(v0[1])))
+        with progress.run() as on_progress:
+            record = TeleopSession(config, feature, ReleasedMaster(), seed, x_m0).run(on_progress)
+        a = record.arrays()
+        columns["t"] = a["t"]
+        columns[f"chi_error_{condition}"] = metrics.relative_chi_error(
+            a["chi_hat"][:, 0], a["chi_true"][:, 0]
+        )
+        columns[f"force_{condition}"] = np.linalg.norm(a["f_a"], axis=1)
+        columns[f"x_{condition}"] = a["uav_xy"][:, 0]
+        columns[f"y_{condition}"] = a["uav_xy"][:, 1]
+    return columns
+
+
+def summarise(per_seed: list[dict[str, np.ndarray]]) -> dict:
+    summary: dict = {"seeds": len(per_seed), "threshold": 0.05}
+    conv = {c: [] for c in CONDITIONS}
+    ise = {c: [] for c in CONDITIONS}
+    for cols in per_seed:
+        for c in CONDITIONS:
+            e = cols[f"chi_error_{c}"]
+            conv[c].append(metrics.convergence_time(cols["t"], e))
+            ise[c].append(metrics.integral(cols["t"], e**2))
+    for c in CONDITIONS:
+        summary[c] = {
+            "median_convergence_s": float(np.median(conv[c])),
+            "median_ise": float(np.median(ise[c])),
+            "convergence_s": conv[c],
+            "ise": ise[c],
+        }
+    summary["wins"] = int(sum(p < m for p, m in zip(conv["k_plus"], conv["k_minus"], strict=True)))
+    return summary
+
+
+def plot(per_seed: list[dict[str, np.ndarray]], out: Path) -> None:
+    styles = {"k_plus": ("tab:blue", "k = +1"), "k_minus": ("tab:red", "k = -1"),
+              "autopilot": ("tab:gray", "autopilot (4)")}
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for c, (color, label) in styles.items():
+        errs = np.array([cols[f"chi_error_{c}"] for cols in per_seed])
+        t = per_seed[0]["t"]
+        ax.plot(t, np.median(errs, axis=0), color=color, label=f"{label} (median)")
+        ax.fill_between(t, np.percentile(errs, 25, axis=0), np.percentile(errs, 75, axis=0),
+                        color=color, alpha=0.2)
+    ax.axhline(0.05, color="k", lw=0.8, ls="--", label="5%")
+    ax.set_yscale("log")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("|chi_hat - chi| / chi")
+    ax.set_title(f"Fig. 3: chi error, released master, {len(per_seed)} seeds (IQR shaded)")
+    ax.legend()
+    save_figure(fig, out / "fig3_chi_error.png")
+
+    fig, ax = plt.subplots(figsize=(5, 5))
+    cols = per_seed[0]
+    for c, (color, label) in styles.items():
+        ax.plot(cols[f"x_{c}"], cols[f"y_{c}"], color=color, label=label)
+    ax.set_aspect("equal")
+    ax.set_xlabel("east [m]")
+    ax.set_ylabel("north [m]")
+    ax.set_title("UAV paths, seed 0")
+    ax.legend()
+    save_figure(fig, out / "fig3_paths_seed0.png")
+
+
+def run(seeds: int, out: Path, progress: bool = True, duration_s: float = DURATION_S) -> dict:
+    bar = Progress(seeds * len(CONDITIONS), "fig3", progress)
+    per_seed = []
+    for seed in range(seeds):
+        cols = run_seed(seed, duration_s, bar)
+        write_csv(out / f"fig3_seed{seed}.csv", cols)
+        per_seed.append(cols)
+    bar.close()
+    summary = summarise(per_seed)
+    write_json(out / "summary.json", summary)
+    plot(per_seed, out)
+    return summary

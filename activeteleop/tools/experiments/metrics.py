@@ -1,0 +1,40 @@
+"""Figures of merit of the experiments (pure functions on recorded time series)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def relative_chi_error(chi_hat: np.ndarray, chi_true: np.ndarray) -> np.ndarray:
+    """|chi_hat - chi| / chi, elementwise (NaN where the feature is not yet in the map)."""
+    return np.abs(chi_hat - chi_true) / chi_true
+
+
+def convergence_time(t: np.ndarray, error: np.ndarray, threshold: float = 0.05) -> float:
+    """Time after which error stays below threshold (the run's start if it always was).
+
+    A run whose last sample is not below the threshold never converged and counts as its full
+    duration t[-1].
+    """
+    above = ~(error < threshold)
+    if not above.any():
+        return float(t[0])
+    last = int(np.flatnonzero(above)[-1])
+    if last == len(t) - 1:
+        return float(t[-1])
+    return float(t[last + 1])
+
+
+def integral(t: np.ndarray, y: np.ndarray) -> float:
+    """Trapezoidal integral of y over t."""
+    return float(np.trapezoid(y, t))
+
+
+def chi_tot(chi_hat: np.ndarray, chi_true: np.ndarray) -> np.ndarray:
+    """chi_tot(t) = sum_i (chi_i - chi_hat_i)^2 over the features (Fig. 4); rows are images."""
+    return np.nansum((chi_true - chi_hat) ** 2, axis=1)
+
+
+def rmse(estimate: np.ndarray, truth: np.ndarray) -> float:
+    """Root mean square of the Euclidean errors between rows."""
+    return float(np.sqrt(np.mean(np.sum((estimate - truth) ** 2, axis=1))))

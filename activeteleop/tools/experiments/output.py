@@ -1,0 +1,65 @@
+"""Output helpers shared by the experiments: CSV, JSON, progress bar and figure saving."""
+
+from __future__ import annotations
+
+import csv
+import json
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from tqdm import tqdm  # noqa: E402
+
+
+def write_csv(path: Path, columns: dict[str, np.ndarray]) -> None:
+    """Write equal-length columns to a CSV file with a header row."""
+    names = list(columns)
+    rows = np.column_stack([np.asarray(columns[n], dtype=float) for n in names])
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(names)
+        writer.writerows(rows.tolist())
+
+
+def write_json(path: Path, data: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
+
+
+def save_figure(fig: plt.Figure, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+class Progress:
+    """A tqdm bar over the simulated runs of an experiment (silent when disabled)."""
+
+    def __init__(self, total_runs: int, label: str, enabled: bool) -> None:
+        self._bar = tqdm(
+            total=total_runs, desc=label, unit="run", disable=not enabled, mininterval=0.5,
+            bar_format="{l_bar}{bar}| {n:.2f}/{total} runs [{elapsed}<{remaining}]",
+        )
+        self._done = 0.0
+
+    @contextmanager
+    def run(self) -> Iterator:
+        """Context for one simulated run; yields an on_progress(fraction) callback."""
+        start = self._done
+
+        def on_progress(fraction: float) -> None:
+            self._bar.update(start + fraction - self._bar.n)
+
+        yield on_progress
+        self._done = start + 1.0
+        self._bar.update(self._done - self._bar.n)
+
+    def close(self) -> None:
+        self._bar.close()

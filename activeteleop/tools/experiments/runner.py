@@ -1,0 +1,40 @@
+"""Dispatch of `activeteleop experiment NAME` and the printed summary tables."""
+
+from __future__ import annotations
+
+import importlib
+from pathlib import Path
+
+
+def run_experiment(name: str, seeds: int, out: Path, progress: bool = True) -> dict:
+    if seeds < 1:
+        raise ValueError("--seeds must be at least 1")
+    module = importlib.import_module(f"activeteleop.tools.experiments.{name}")
+    out.mkdir(parents=True, exist_ok=True)
+    return module.run(seeds=seeds, out=out, progress=progress)
+
+
+def _row(cells: list) -> str:
+    return " | ".join(f"{c:>14}" if not isinstance(c, float) else f"{c:>14.4g}" for c in cells)
+
+
+def summary_table(name: str, summary: dict) -> str:
+    lines = []
+    if name == "fig3":
+        lines.append(_row(["condition", "median conv s", "median ISE"]))
+        for c in ("k_plus", "k_minus", "autopilot"):
+            s = summary[c]
+            lines.append(_row([c, s["median_convergence_s"], s["median_ise"]]))
+        wins, seeds = summary["wins"], summary["seeds"]
+        lines.append(f"k=+1 converged sooner than k=-1 in {wins}/{seeds} seeds")
+    elif name == "fig4":
+        lines.append(_row(["condition", "median ISE chi_tot"]))
+        for c in ("feedback_on", "feedback_off"):
+            lines.append(_row([c, summary[c]["median_ise_chi_tot"]]))
+        lines.append(f"feedback on had the lower ISE in {summary['wins']}/{summary['seeds']} seeds")
+    else:
+        keys = ("reinit_neighbours", "reinit_gps", "reentry_error_neighbours", "reentry_error_gps",
+                "map_rmse_m", "gps_only_rmse_m")
+        for k in keys:
+            lines.append(_row([k, float(summary[k])]))
+    return "\n".join(lines)

@@ -1,0 +1,85 @@
+"""The experiments end to end on short runs: files, summary keys and the paper's direction."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from activeteleop.tools.experiments import explore, fig3, fig4, metrics
+
+
+def test_convergence_time_semantics():
+    t = np.arange(5.0)
+    assert metrics.convergence_time(t, np.array([0.2, 0.1, 0.01, 0.02, 0.01])) == 2.0
+    assert metrics.convergence_time(t, np.array([0.2, 0.01, 0.09, 0.02, 0.01])) == 3.0
+    assert metrics.convergence_time(t, np.array([0.2, 0.01, 0.01, 0.02, 0.3])) == 4.0
+    assert metrics.convergence_time(t, np.full(5, 0.01)) == 0.0
+    assert metrics.convergence_time(t, np.array([0.2, np.nan, 0.01, 0.01, 0.01])) == 2.0
+
+
+def test_chi_tot_and_rmse():
+    chi = np.array([[0.03, 0.05], [0.03, 0.05]])
+    hat = np.array([[0.04, np.nan], [0.03, 0.06]])
+    np.testing.assert_allclose(metrics.chi_tot(hat, chi), [1e-4, 1e-4])
+    assert metrics.rmse(np.array([[3.0, 4.0, 0.0]]), np.zeros((1, 3))) == 5.0
+
+
+def test_fig3_k_plus_beats_k_minus_and_writes_its_outputs(tmp_path):
+    summary = fig3.run(seeds=1, out=tmp_path, progress=False, duration_s=15.0)
+    saved = json.loads((tmp_path / "summary.json").read_text())
+    assert saved == json.loads(json.dumps(summary))
+    for c in ("k_plus", "k_minus", "autopilot"):
+        assert 0.0 <= saved[c]["median_convergence_s"] <= 15.0
+        assert saved[c]["median_ise"] > 0.0
+    assert saved["seeds"] == 1 and saved["wins"] in (0, 1)
+    assert saved["k_plus"]["median_ise"] < saved["k_minus"]["median_ise"]
+    assert (tmp_path / "fig3_seed0.csv").stat().st_size > 0
+    assert (tmp_path / "fig3_chi_error.png").stat().st_size > 0
+
+
+def test_fig4_writes_both_conditions(tmp_path):
+    summary = fig4.run(seeds=1, out=tmp_path, progress=False, duration_s=6.0)
+    for c in ("feedback_on", "feedback_off"):
+        assert summary[c]["median_ise_chi_tot"] > 0.0
+    assert summary["wins"] in (0, 1)
+    header = (tmp_path / "fig4_seed0.csv").read_text().splitlines()[0].split(",")
+    assert {"t", "chi_tot_feedback_on", "chi_tot_feedback_off", "force_x_feedback_on"} <= set(
+        header
+    )
+    assert (tmp_path / "fig4_chi_tot.png").exists() and (tmp_path / "fig5_force_seed0.png").exists()
+
+
+def test_explore_reinitialises_from_neighbours_better_than_from_gps(tmp_path):
+    summary = explore.run(seeds=1, out=tmp_path, progress=False, duration_s=100.0)
+    for key in ("reinit_neighbours", "reinit_gps", "reentry_error_neighbours",
+                "reentry_error_gps", "map_rmse_m", "gps_only_rmse_m"):
+        assert key in summary
+    assert summary["reinit_neighbours"] > 0
+    assert summary["reinit_gps_only_baseline"] > 0
+    assert summary["reentry_error_neighbours"] < summary["reentry_error_gps_only_baseline"]
+    assert 0.0 < summary["map_rmse_m"] < 5.0
+    assert (tmp_path / "explore_map_seed0.png").exists()
+
+
+def test_cli_runs_an_experiment_and_rejects_bad_arguments(tmp_path):
+    cmd = [sys.executable, "-m", "activeteleop", "experiment", "fig3", "--seeds", "1",
+           "--out", str(tmp_path), "--quiet"]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert "k_plus" in done.stdout
+    assert json.loads((tmp_path / "summary.json").read_text())["seeds"] == 1
+    bad = subprocess.run(cmd[:-4] + ["--seeds", "0", "--out", str(tmp_path)],
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode != 0
+    assert "seeds" in bad.stderr
+
+
+@pytest.mark.parametrize("name", ["nope"])
+def test_cli_unknown_experiment_is_refused(name):
+    done = subprocess.run([sys.executable, "-m", "activeteleop", "experiment", name],
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2 and "invalid choice" in done.stderr

@@ -1,0 +1,180 @@
+"""The feature list L (Sec. V, Alg. 2): status, neighbours, re-initialisation (16) and GPS."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from activeteleop.protocol import frames
+from activeteleop.services.estimator import dynamics, ekf
+from activeteleop.services.estimator.feature_map import (
+    FeatureMap,
+    MapConfig,
+    initial_inverse_depth,
+    neighbour_translation,
+    state_estimate,
+)
+from activeteleop.services.uav_sim import camera as cam
+
+NOISE = ekf.EKFNoise.paper(3e-3)
+V_COV = np.eye(3) * 0.5 / 33
+GPS_COV = np.eye(3) * 7.5
+
+
+def camera_frame_points(position: np.ndarray, features_w: np.ndarray) -> np.ndarray:
+    return frames.world_to_camera(features_w - position)
+
+
+def feed(fmap: FeatureMap, ids, position, features_w, v_world=None, dt=1 / 30,
+         gps=None, gps_cov=GPS_COV):
+    ids = np.asarray(ids, dtype=np.int64)
+    v_world = np.zeros(3) if v_world is None else v_world
+    s = cam.true_bearings(position, features_w[ids])
+    return fmap.update(ids, s, frames.world_to_camera(v_world), np.zeros(3), dt, V_COV,
+                       position if gps is None else gps, gps_cov)
+
+
+def set_exact(fmap: FeatureMap, ids, position, features_w, std=1e-6):
+    """Overwrite the camera-frame estimates of `ids` with the truth and a tiny covariance."""
+    p = camera_frame_points(position, features_w[ids])
+    x, P = state_estimate(p, np.repeat(np.eye(3)[None] * std**2, len(ids), axis=0))
+    for k, fid in enumerate(ids):
+        i = fmap.index_of(fid)
+        fmap.x[i], fmap.P[i] = x[k], P[k]
+
+
+def test_neighbour_translation_recovers_the_camera_displacement_from_exact_points():
+    rng = np.random.default_rng(0)
+    points_w = np.column_stack([rng.uniform(-20, 20, (6, 2)), rng.uniform(0, 15, 6)])
+    old, new = np.array([0.0, 0.0, 32.0]), np.array([7.0, -3.0, 32.0])
+    p_then = camera_frame_points(old, points_w)
+    p_now = camera_frame_points(new, points_w)
+    cov = np.repeat(np.eye(3)[None] * 0.01, 6, axis=0)
+    T, cov_T = neighbour_translation(p_now, cov, p_then, cov)
+    np.testing.assert_allclose(T, frames.world_to_camera(old - new), atol=1e-12)
+    np.testing.assert_allclose(cov_T, np.eye(3) * 2 * 0.01 / 6, atol=1e-15)
+
+
+def test_initial_inverse_depth_brackets_the_height_range():
+    bearings = np.array([[0.0, 0.0, 1.0], [0.6, 0.0, 0.8]])
+    chi0, std = initial_inverse_depth(MapConfig(), bearings)
+    for b, c, s in zip(bearings, chi0, std, strict=True):
+        chi_ground = b[2] / 32.0
+        chi_top = b[2] / (32.0 - 15.5)
+        assert chi_ground < c < chi_top
+        assert c - 2 * s < chi_ground and chi_top < c + 2 * s
+
+
+def test_status_follows_the_image_and_neighbours_are_the_shared_image():
+    fmap = FeatureMap(MapConfig(), NOISE)
+    features = np.array([[0, 0, 5.0], [5, 0, 3.0], [0, 5, 1.0], [-5, 0, 7.0]])
+    pos = np.array([0.0, 0.0, 32.0])
+    report = feed(fmap, [0, 1, 2, 3], pos, features)
+    assert sorted(report.new) == [0, 1, 2, 3]
+    assert all(fmap.status(f) == "tracked" for f in range(4))
+    assert sorted(fmap.neighbours(0).tolist()) == [1, 2, 3]
+    report = feed(fmap, [1, 2, 3], pos, features)
+    assert report.lost == [0]
+    assert fmap.status(0) == "lost"
+    assert sorted(fmap.neighbours(1).tolist()) == [2, 3]
+    # the lost feature keeps the neighbours of the last image in which it was tracked
+    assert sorted(fmap.neighbours(0).tolist()) == [1, 2, 3]
+
+
+def test_reentry_with_enough_neighbours_uses_16_and_lands_on_the_truth():
+    rng = np.random.default_rng(1)
+    features = np.column_stack([rng.uniform(-10, 10, (5, 2)), rng.uniform(0, 15, 5)])
+    fmap = FeatureMap(MapConfig(min_neighbours=3), NOISE)
+    p0 = np.array([0.0, 0.0, 32.0])
+    feed(fmap, range(5), p0, features)
+    set_exact(fmap, range(5), p0, features)
+    feed(fmap, range(5), p0, features, dt=1e-9)  # snapshot now holds the exact estimates
+    p1 = p0 + np.array([6.0, 4.0, 0.0])
+    feed(fmap, [1, 2, 3, 4], p1, features, dt=1e-9)
+    set_exact(fmap, [1, 2, 3, 4], p1, features)
+    assert fmap.status(0) == "lost"
+    report = feed(fmap, range(5), p1, features, dt=1e-9)
+    (event,) = report.reinitialised
+    assert event.feature_id == 0 and event.method == "neighbours" and event.neighbours_used == 4
+    x, _ = fmap.camera_estimate([0])
+    truth = camera_frame_points(p1, features[[0]])
+    np.testing.assert_allclose(dynamics.cartesian_from_state(x), truth, atol=1e-3)
+    assert fmap.reinit_counts == {"neighbours": 1, "gps": 0}
+
+
+def test_reentry_without_enough_neighbours_falls_back_to_gps():
+    features = np.array([[0, 0, 5.0], [5, 0, 3.0], [0, 5, 1.0]])
+    fmap = FeatureMap(MapConfig(min_neighbours=3), NOISE)
+    p0 = np.array([0.0, 0.0, 32.0])
+    feed(fmap, [0, 1, 2], p0, features)
+    feed(fmap, [1, 2], p0, features)
+    report = feed(fmap, [0, 1, 2], p0, features)
+    (event,) = report.reinitialised
+    assert event.method == "gps" and event.neighbours_used == 2
+    x, P = fmap.camera_estimate([0])
+    # the GPS re-initialisation carries the GPS covariance: the depth is uncertain by metres
+    J = dynamics.cartesian_jacobian(x)
+    cov = J @ P @ J.transpose(0, 2, 1)
+    assert np.trace(cov[0]) > 1.0
+
+
+def test_gps_only_baseline_never_uses_neighbours():
+    features = np.array([[0, 0, 5.0], [5, 0, 3.0], [0, 5, 1.0], [-5, 0, 7.0], [0, -5, 2.0]])
+    fmap = FeatureMap(MapConfig(min_neighbours=1, use_neighbours=False), NOISE)
+    p0 = np.array([0.0, 0.0, 32.0])
+    feed(fmap, range(5), p0, features)
+    feed(fmap, [1, 2, 3, 4], p0, features)
+    report = feed(fmap, range(5), p0, features)
+    assert [e.method for e in report.reinitialised] == ["gps"]
+
+
+def test_world_estimate_averages_white_gps_noise():
+    rng = np.random.default_rng(2)
+    features = np.array([[3.0, -2.0, 6.0]])
+    fmap = FeatureMap(MapConfig(), NOISE)
+    pos = np.array([0.0, 0.0, 32.0])
+    feed(fmap, [0], pos, features)
+    errors = []
+    for k in range(400):
+        set_exact(fmap, [0], pos, features, std=1e-3)
+        gps = pos + rng.normal(0.0, np.sqrt(7.5), 3)
+        feed(fmap, [0], pos, features, gps=gps, dt=1e-9)
+        if k in (9, 399):
+            _, p, cov = fmap.world_estimate()
+            errors.append(float(np.linalg.norm(p[0] - features[0])))
+    assert errors[1] < 0.6  # 400 fixes: sigma sqrt(3 * 7.5 / 400) = 0.24 m
+    assert errors[1] < errors[0]
+    _, _, cov = fmap.world_estimate()
+    assert np.all(np.linalg.eigvalsh(cov[0]) > 0)
+
+
+def test_storage_grows_and_old_snapshots_are_released():
+    fmap = FeatureMap(MapConfig(), NOISE, capacity=2)
+    rng = np.random.default_rng(3)
+    features = np.column_stack([rng.uniform(-10, 10, (40, 2)), rng.uniform(0, 15, 40)])
+    pos = np.array([0.0, 0.0, 32.0])
+    for start in range(0, 40, 8):
+        feed(fmap, range(start, start + 8), pos, features)
+    assert len(fmap) == 40
+    assert len(fmap.snapshots) <= 5
+    for _ in range(20):
+        feed(fmap, range(32, 40), pos, features)
+    assert len(fmap.snapshots) <= 5  # one per distinct last-tracked image
+    ids, p, _ = fmap.world_estimate()
+    assert ids.tolist() == list(range(40))
+    assert np.all(np.isfinite(p))
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+def test_estimator_node_ignores_non_finite_telemetry(bad):
+    from activeteleop.services.estimator.node import EstimatorConfig, EstimatorNode
+
+    node = EstimatorNode(EstimatorConfig())
+    node.on_velocity(0.0, np.array([bad, 0.0, 0.0]))
+    node.on_gps(0.0, np.array([0.0, bad, 32.0]))
+    node.on_command(0.0, np.array([bad, 1.0]))
+    features = np.array([[0, 0, 5.0], [5, 0, 3.0]])
+    s = cam.true_bearings(np.array([0, 0, 32.0]), features)
+    out = node.on_frame(0.1, np.array([0, 1]), s)
+    assert np.all(np.isfinite(out.f_a))
+    assert np.all(np.isfinite(node.map.x[:2]))
