@@ -21,7 +21,7 @@ from activeteleop.services.operator.arm import ArmParams, HumanArm, WaypointInte
 from activeteleop.services.runtime.session import SessionConfig, SessionRecord, TeleopSession
 from activeteleop.services.uav_sim import world
 from activeteleop.tools.experiments import metrics
-from activeteleop.tools.experiments.output import Progress, save_figure, write_csv, write_json
+from activeteleop.tools.experiments.output import Progress, run_seeds, save_figure, write_csv
 
 CONDITIONS = ("neighbours", "gps_only")
 SPEED = 3.0
@@ -101,7 +101,7 @@ def summarise(per_seed: list[dict]) -> dict:
     }
 
 
-def plot(per_seed: list[dict], summary: dict, out: Path) -> None:
+def plot(per_seed: list[dict], out: Path) -> None:
     s0 = per_seed[0]
     features = s0["features"]
     fig, axes = plt.subplots(1, 2, figsize=(12, 6))
@@ -147,17 +147,16 @@ def write_seed_csv(out: Path, seed: int, result: dict) -> None:
 
 def run(seeds: int, out: Path, progress: bool = True, duration_s: float | None = None) -> dict:
     duration_s = tour_duration() if duration_s is None else duration_s
-    bar = Progress(seeds * len(CONDITIONS), "explore", progress)
-    per_seed = []
-    for seed in range(seeds):
-        result = run_seed(seed, duration_s, bar)
-        write_seed_csv(out, seed, result)
-        per_seed.append(result)
-    bar.close()
-    summary = summarise(per_seed)
-    summary["duration_s"] = duration_s
-    write_json(out / "summary.json", summary)
-    plot(per_seed, summary, out)
-    return summary
 
+    def finish(per_seed: list[dict]) -> dict:
+        summary = summarise(per_seed)
+        summary["duration_s"] = duration_s
+        plot(per_seed, out)
+        return summary
 
+    return run_seeds(
+        "explore", seeds, len(CONDITIONS), out, progress,
+        run_seed=lambda seed, bar: run_seed(seed, duration_s, bar),
+        write_seed=write_seed_csv,
+        finish=finish,
+    )

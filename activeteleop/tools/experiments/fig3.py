@@ -20,7 +20,13 @@ from activeteleop.services.runtime.session import AutopilotConfig, SessionConfig
 from activeteleop.services.uav_sim import world
 from activeteleop.services.uav_sim.camera import CameraConfig
 from activeteleop.tools.experiments import metrics
-from activeteleop.tools.experiments.output import Progress, save_figure, write_csv, write_json
+from activeteleop.tools.experiments.output import (
+    Progress,
+    plot_median_band,
+    run_seeds,
+    save_figure,
+    write_csv,
+)
 
 CONDITIONS = ("k_plus", "k_minus", "autopilot")
 DURATION_S = 30.0
@@ -91,10 +97,7 @@ def plot(per_seed: list[dict[str, np.ndarray]], out: Path) -> None:
     fig, ax = plt.subplots(figsize=(7, 4))
     for c, (color, label) in styles.items():
         errs = np.array([cols[f"chi_error_{c}"] for cols in per_seed])
-        t = per_seed[0]["t"]
-        ax.plot(t, np.median(errs, axis=0), color=color, label=f"{label} (median)")
-        ax.fill_between(t, np.percentile(errs, 25, axis=0), np.percentile(errs, 75, axis=0),
-                        color=color, alpha=0.2)
+        plot_median_band(ax, per_seed[0]["t"], errs, color, label)
     ax.axhline(0.05, color="k", lw=0.8, ls="--", label="5%")
     ax.set_yscale("log")
     ax.set_xlabel("time [s]")
@@ -116,14 +119,13 @@ def plot(per_seed: list[dict[str, np.ndarray]], out: Path) -> None:
 
 
 def run(seeds: int, out: Path, progress: bool = True, duration_s: float = DURATION_S) -> dict:
-    bar = Progress(seeds * len(CONDITIONS), "fig3", progress)
-    per_seed = []
-    for seed in range(seeds):
-        cols = run_seed(seed, duration_s, bar)
-        write_csv(out / f"fig3_seed{seed}.csv", cols)
-        per_seed.append(cols)
-    bar.close()
-    summary = summarise(per_seed)
-    write_json(out / "summary.json", summary)
-    plot(per_seed, out)
-    return summary
+    def finish(per_seed: list[dict[str, np.ndarray]]) -> dict:
+        plot(per_seed, out)
+        return summarise(per_seed)
+
+    return run_seeds(
+        "fig3", seeds, len(CONDITIONS), out, progress,
+        run_seed=lambda seed, bar: run_seed(seed, duration_s, bar),
+        write_seed=lambda folder, seed, cols: write_csv(folder / f"fig3_seed{seed}.csv", cols),
+        finish=finish,
+    )

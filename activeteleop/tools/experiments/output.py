@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -63,3 +63,34 @@ class Progress:
 
     def close(self) -> None:
         self._bar.close()
+
+
+def plot_median_band(ax: plt.Axes, t: np.ndarray, runs: np.ndarray, color: str, label: str) -> None:
+    """Median over seeds (rows of runs) with the interquartile range shaded."""
+    ax.plot(t, np.median(runs, axis=0), color=color, label=f"{label} (median)")
+    ax.fill_between(t, np.percentile(runs, 25, axis=0), np.percentile(runs, 75, axis=0),
+                    color=color, alpha=0.2)
+
+
+def run_seeds(
+    name: str,
+    seeds: int,
+    runs_per_seed: int,
+    out: Path,
+    progress: bool,
+    run_seed: Callable[[int, Progress], dict],
+    write_seed: Callable[[Path, int, dict], None],
+    finish: Callable[[list[dict]], dict],
+) -> dict:
+    """Run every seed with a progress bar, write each seed's files, then the summary.json that
+    `finish` returns (it also draws the plots)."""
+    bar = Progress(seeds * runs_per_seed, name, progress)
+    per_seed = []
+    for seed in range(seeds):
+        result = run_seed(seed, bar)
+        write_seed(out, seed, result)
+        per_seed.append(result)
+    bar.close()
+    summary = finish(per_seed)
+    write_json(out / "summary.json", summary)
+    return summary
