@@ -15,8 +15,6 @@ from activeteleop.services.master.device import DOF
 Q = np.zeros((2, DOF))
 Q[0, 0] = Q[1, 1] = 1.0
 
-#: Below this speed (m/s) the projector of (12) is undefined; the force is then not projected.
-MIN_PROJECTION_SPEED = 1e-9
 
 
 def slave_velocity(r_m: np.ndarray, velocity_scale: float) -> np.ndarray:
@@ -25,15 +23,24 @@ def slave_velocity(r_m: np.ndarray, velocity_scale: float) -> np.ndarray:
 
 
 def null_space_projector(v_s: np.ndarray) -> np.ndarray:
-    """A/k = I2 - v_s v_s^T / (v_s^T v_s) of (12); identity when v_s is (numerically) zero."""
+    """A/k = I2 - v_s v_s^T / (v_s^T v_s) of (12).
+
+    At v_s = 0 (or a v_s.v_s that underflows) the projector is undefined; the identity is used,
+    and F_a^T v_s = 0 holds there anyway.
+    """
     speed_sq = float(v_s @ v_s)
-    if speed_sq < MIN_PROJECTION_SPEED**2:
+    if not speed_sq >= np.finfo(float).tiny:
         return np.eye(2)
     return np.eye(2) - np.outer(v_s, v_s) / speed_sq
 
 
 def clamp_norm(f: np.ndarray, limit: float) -> np.ndarray:
-    """Scale f down to norm <= limit (direction kept); non-finite input becomes zero."""
+    """Scale f down to norm <= limit (direction kept); non-finite input becomes zero.
+
+    Raises ValueError unless limit is finite and >= 0.
+    """
+    if not (np.isfinite(limit) and limit >= 0):
+        raise ValueError(f"a norm limit must be finite and >= 0, got {limit}")
     if not np.all(np.isfinite(f)):
         return np.zeros_like(f)
     norm = float(np.linalg.norm(f))
@@ -45,8 +52,10 @@ def clamp_norm(f: np.ndarray, limit: float) -> np.ndarray:
 def assistive_force(j_bar: np.ndarray, v_s: np.ndarray, gain: float, limit: float) -> np.ndarray:
     """F_a = k (I2 - v_s v_s^T / v_s^T v_s) J_bar_v^T, eq. (12), clamped to |F_a| <= limit.
 
-    Clamping scales the vector, so F_a^T v_s = 0 still holds.
+    Clamping scales the vector, so F_a^T v_s = 0 still holds. Non-finite input gives zero.
     """
+    if not np.all(np.isfinite(v_s)):
+        return np.zeros(2)
     projected = null_space_projector(v_s) @ np.asarray(j_bar, dtype=float)
     return clamp_norm(gain * projected, limit)
 

@@ -50,10 +50,18 @@ class DeviceParams:
     workspace: float = 0.08
 
     def __post_init__(self) -> None:
-        if self.rho <= 0 or self.lam <= 0:
-            raise ValueError("precompensation needs rho > 0 and lambda > 0")
-        if np.any(np.asarray(self.mass) <= 0) or np.any(np.asarray(self.damping) <= 0):
-            raise ValueError("M and D must be positive definite (positive diagonals)")
+        for name in ("rho", "lam", "max_force", "workspace"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"DeviceParams.{name} must be finite and > 0, got {value}")
+        for name in ("mass", "damping"):
+            diag = np.asarray(getattr(self, name), dtype=float)
+            if diag.shape != (DOF,):
+                raise ValueError(f"DeviceParams.{name} must hold {DOF} diagonal entries, "
+                                 f"got shape {diag.shape}")
+            if not np.all(np.isfinite(diag) & (diag > 0)):
+                raise ValueError(f"DeviceParams.{name} must be finite and > 0 (positive "
+                                 f"definite diagonal), got {diag}")
 
 
 def closed_loop_matrices(params: DeviceParams) -> tuple[np.ndarray, np.ndarray]:
