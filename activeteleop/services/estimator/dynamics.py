@@ -18,73 +18,121 @@ def skew(w: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
 
 
+def _rows(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The states (N, 4) as contiguous component rows: bearings s (3, N) and chi (N,).
+
+    The batched functions below work component-major, a (3, N) or (4, 4, N) array holding one
+    contiguous vector per component, so that each term of (1)-(2) and of its Jacobians is one
+    vector operation; they return feature-major arrays, (N, 4) or (N, 4, 4), as documented.
+    """
+    rows = x.T.copy()
+    return rows[:3], rows[3]
+
+
+def _dynamics_rows(
+    s: np.ndarray, chi: np.ndarray, v: np.ndarray, omega: np.ndarray
+) -> np.ndarray:
+    """Eq. (1)-(2) component-major: (s', chi') as a (4, N) array, from s (3, N) and chi (N,)."""
+    s_dot_v = v @ s
+    f = np.empty((STATE_DIM, chi.shape[0]))
+    # s' = s x omega - chi (v - s (s.v)), with s x omega = -[omega]x s
+    f[:3] = skew(omega) @ s
+    np.negative(f[:3], out=f[:3])
+    f[:3] -= chi * (v[:, None] - s * s_dot_v)
+    # chi' = chi^2 s.v
+    f[3] = chi**2 * s_dot_v
+    return f
+
+
 def continuous_dynamics(x: np.ndarray, v: np.ndarray, omega: np.ndarray) -> np.ndarray:
     """Time derivative of the states (N, 4), eq. (1)-(2).
 
     s' = s x omega + Omega^T chi with Omega = -v^T (I - s s^T), and chi' = chi^2 s^T v.
     """
-    s = x[:, :3]
-    chi = x[:, 3]
-    s_dot_v = s @ v
-    s_dot = np.cross(s, omega) - chi[:, None] * (v[None, :] - s * s_dot_v[:, None])
-    chi_dot = chi**2 * s_dot_v
-    return np.concatenate([s_dot, chi_dot[:, None]], axis=1)
+    s, chi = _rows(x)
+    return np.ascontiguousarray(_dynamics_rows(s, chi, v, omega).T)
 
 
 def transition(x: np.ndarray, v: np.ndarray, omega: np.ndarray, dt: float) -> np.ndarray:
     """Discrete transition x_{k+1} = x_k + dt f(x_k, v, omega) (explicit Euler of (1))."""
-    return x + dt * continuous_dynamics(x, v, omega)
+    s, chi = _rows(x)
+    f = _dynamics_rows(s, chi, v, omega)
+    f *= dt
+    return x + f.T
+
+
+def _state_jacobian_rows(
+    s: np.ndarray, chi: np.ndarray, v: np.ndarray, omega: np.ndarray, dt: float
+) -> np.ndarray:
+    """F = I + dt A of the discrete transition, component-major (4, 4, N); see state_jacobian."""
+    s_dot_v = v @ s
+    F = np.empty((STATE_DIM, STATE_DIM, chi.shape[0]))
+    # A_ss = d(s')/ds = chi ((s.v) I + s v^T) - [omega]x
+    A_ss = F[:3, :3]
+    np.multiply(s[:, None, :], v[None, :, None], out=A_ss)
+    for i in range(3):
+        A_ss[i, i] += s_dot_v
+    A_ss *= chi
+    A_ss -= skew(omega)[:, :, None]
+    # A_schi = d(s')/dchi = -(I - s s^T) v
+    np.multiply(s, s_dot_v, out=F[:3, 3])
+    F[:3, 3] -= v[:, None]
+    # A_chis = d(chi')/ds = chi^2 v^T and A_chichi = d(chi')/dchi = 2 chi s.v
+    np.multiply(v[:, None], chi**2, out=F[3, :3])
+    np.multiply(2.0 * chi, s_dot_v, out=F[3, 3])
+    F *= dt
+    for i in range(STATE_DIM):
+        F[i, i] += 1.0
+    return F
 
 
 def state_jacobian(x: np.ndarray, v: np.ndarray, omega: np.ndarray, dt: float) -> np.ndarray:
-    """dF/dx of the discrete transition, shape (N, 4, 4).
+    """dF/dx of the discrete transition, shape (N, 4, 4): F = I + dt A with
 
     d(s')/ds = -[omega]x + chi ((s.v) I + s v^T),  d(s')/dchi = -(I - s s^T) v,
     d(chi')/ds = chi^2 v^T,                        d(chi')/dchi = 2 chi s.v.
     """
-    n = x.shape[0]
-    s = x[:, :3]
-    chi = x[:, 3]
-    s_dot_v = s @ v
-    A = np.zeros((n, STATE_DIM, STATE_DIM))
-    A[:, :3, :3] = chi[:, None, None] * (
-        s_dot_v[:, None, None] * np.eye(3) + s[:, :, None] * v[None, None, :]
-    )
-    A[:, :3, :3] -= skew(omega)
-    A[:, :3, 3] = -(v[None, :] - s * s_dot_v[:, None])
-    A[:, 3, :3] = (chi**2)[:, None] * v[None, :]
-    A[:, 3, 3] = 2.0 * chi * s_dot_v
-    F = dt * A
-    F[:, 0, 0] += 1.0
-    F[:, 1, 1] += 1.0
-    F[:, 2, 2] += 1.0
-    F[:, 3, 3] += 1.0
-    return F
+    s, chi = _rows(x)
+    return np.ascontiguousarray(_state_jacobian_rows(s, chi, v, omega, dt).transpose(2, 0, 1))
+
+
+def _input_jacobian_rows(s: np.ndarray, chi: np.ndarray, dt: float) -> np.ndarray:
+    """dF/dv = dt (-chi (I - s s^T); chi^2 s^T), component-major (4, 3, N)."""
+    G = np.empty((STATE_DIM, 3, chi.shape[0]))
+    # -chi (I - s s^T) = chi (s s^T - I)
+    G_s = G[:3]
+    np.multiply(s[:, None, :], s[None, :, :], out=G_s)
+    for i in range(3):
+        G_s[i, i] -= 1.0
+    G_s *= chi
+    np.multiply(chi**2, s, out=G[3])
+    G *= dt
+    return G
 
 
 def input_jacobian(x: np.ndarray, dt: float) -> np.ndarray:
     """dF/dv of the discrete transition, shape (N, 4, 3): dt (-chi (I - s s^T); chi^2 s^T)."""
-    n = x.shape[0]
-    s = x[:, :3]
-    chi = x[:, 3]
-    G = np.empty((n, STATE_DIM, 3))
-    G[:, :3, :] = -chi[:, None, None] * (np.eye(3) - s[:, :, None] * s[:, None, :])
-    G[:, 3, :] = (chi**2)[:, None] * s
-    return dt * G
+    s, chi = _rows(x)
+    return np.ascontiguousarray(_input_jacobian_rows(s, chi, dt).transpose(2, 0, 1))
+
+
+def _rate_jacobian_rows(s: np.ndarray, dt: float) -> np.ndarray:
+    """dF/domega = dt ([s]x; 0), component-major (4, 3, N)."""
+    G = np.zeros((STATE_DIM, 3, s.shape[1]))
+    G[0, 1] = -s[2]
+    G[0, 2] = s[1]
+    G[1, 0] = s[2]
+    G[1, 2] = -s[0]
+    G[2, 0] = -s[1]
+    G[2, 1] = s[0]
+    G *= dt
+    return G
 
 
 def rate_jacobian(x: np.ndarray, dt: float) -> np.ndarray:
     """dF/domega of the discrete transition, shape (N, 4, 3): dt ([s]x; 0)."""
-    n = x.shape[0]
-    s = x[:, :3]
-    G = np.zeros((n, STATE_DIM, 3))
-    G[:, 0, 1] = -s[:, 2]
-    G[:, 0, 2] = s[:, 1]
-    G[:, 1, 0] = s[:, 2]
-    G[:, 1, 2] = -s[:, 0]
-    G[:, 2, 0] = -s[:, 1]
-    G[:, 2, 1] = s[:, 0]
-    return dt * G
+    s, _ = _rows(x)
+    return np.ascontiguousarray(_rate_jacobian_rows(s, dt).transpose(2, 0, 1))
 
 
 def measurement(x: np.ndarray) -> np.ndarray:
