@@ -9,8 +9,10 @@ How it is made fast (the math is unchanged): the per-feature Jacobians and Q are
 component-major (one contiguous vector per matrix entry, see dynamics._rows); the 4x4 products
 are stacked matmuls of C-contiguous operands, since a transposed view sends numpy's matmul down
 a loop about three times slower; H = [I3 0] is applied by slicing (P H^T = P[:, :, :3],
-H P = P[:, :3, :]); and large temporaries are written over or freed once they are dead, which
-keeps the number of freshly touched memory pages per step down.
+H P = P[:, :3, :]); dead temporaries are freed or written over. The three (N, 4, 4) temporaries
+of predict are one allocation: with glibc's malloc, that block then stays in the heap between
+steps instead of the heap being trimmed and re-faulted page by page every step (about 600 page
+faults, 0.7 ms, per step at N = 10,000 otherwise).
 """
 
 from __future__ import annotations
@@ -131,7 +133,8 @@ def predict(
     that ||s|| = 1.
     """
     s, chi = dynamics._rows(x)
-    F, F_T, FP = np.empty((3,) + P.shape)  # the three (N, 4, 4) temporaries, allocated together
+    # F, F^T and F P, allocated together (see the module docstring)
+    F, F_T, FP = np.empty((3,) + P.shape)
     F_rows = dynamics._state_jacobian_rows(s, chi, v, omega, dt)
     F[...] = F_rows.transpose(2, 0, 1)
     F_T[...] = F_rows.transpose(2, 1, 0)
@@ -199,7 +202,7 @@ def update(
     K = P[:, :, :3] @ S_inv  # K = P H^T S^-1
     del S_inv
     K_T = np.ascontiguousarray(K.transpose(0, 2, 1))
-    x_new = x + np.einsum("nj,nji->ni", z - x[:, :3], K_T)
+    x_new = x + np.einsum("nj,nji->ni", z - x[:, :3], K_T)  # x + K (z - h(x))
     # (I - KH) P = P - K (H P)
     IKH_P = K @ P[:, :3, :]
     np.subtract(P, IKH_P, out=IKH_P)
@@ -207,7 +210,8 @@ def update(
     #                                 = (I - KH) P - C K^T,  C = (I - KH) P H^T - K R,
     # with R = sigma^2 I; C is written over K, which is not needed any more
     C = np.multiply(K, -(noise.bearing_std**2), out=K)
-    C += IKH_P[:, :, :3]
+    for j in range(3):  # column j of (I - KH) P H^T is column j of (I - KH) P
+        C[:, :, j] += IKH_P[:, :, j]
     P_new = np.subtract(IKH_P, C @ K_T, out=IKH_P)
     return normalise_bearings(x_new), P_new
 

@@ -254,9 +254,8 @@ def main(json_path: str | None = None, sizes: list[int] | None = None) -> int:
         rows, diffs = run(sizes)
     print("one estimator step (ekf.predict + ekf.update of all N features), median ms")
     print(format_table(rows))
-    k = min(max(sizes), FILTERPY_FEATURES)
-    print(f"filterpy timed on min(N, {FILTERPY_FEATURES}) features (K={k} at the largest N), "
-          "scaled linearly to N")
+    print(f"filterpy_ms: filterpy timed on K = min(N, {FILTERPY_FEATURES}) features, "
+          "scaled linearly to N (x N/K)")
     print(f"max |batched - filterpy| over the timed features: {max(diffs):.2e}")
     print("; ".join(notes))
     for line in _targets(rows):
