@@ -178,3 +178,17 @@ def test_estimator_node_ignores_non_finite_telemetry(bad):
     out = node.on_frame(0.1, np.array([0, 1]), s)
     assert np.all(np.isfinite(out.f_a))
     assert np.all(np.isfinite(node.map.x[:2]))
+
+
+def test_common_rows_matches_a_plain_lookup():
+    from activeteleop.services.estimator.feature_map import _common_rows
+
+    rng = np.random.default_rng(4)
+    for _ in range(50):
+        now = rng.choice(60, size=rng.integers(0, 20), replace=False)
+        snap = rng.choice(60, size=rng.integers(0, 20), replace=False)
+        order = np.argsort(now)
+        rows_now, rows_then = _common_rows(now[order], order, snap)
+        where = {int(f): k for k, f in enumerate(now)}
+        expected = [(where[int(f)], j) for j, f in enumerate(snap) if int(f) in where]
+        assert list(zip(rows_now.tolist(), rows_then.tolist(), strict=True)) == expected

@@ -98,6 +98,18 @@ def neighbour_translation(
     return (p_now - p_then).mean(axis=0), (cov_now + cov_then).sum(axis=0) / n**2
 
 
+def _common_rows(
+    sorted_ids: np.ndarray, order: np.ndarray, snapshot_ids: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Rows of the features present both now and in a snapshot: (rows now, rows in the
+    snapshot), in snapshot order. sorted_ids = ids_now[order] with order = argsort(ids_now)."""
+    if sorted_ids.size == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    pos = np.minimum(np.searchsorted(sorted_ids, snapshot_ids), sorted_ids.size - 1)
+    match = sorted_ids[pos] == snapshot_ids
+    return order[pos[match]], np.flatnonzero(match)
+
+
 class FeatureMap:
     """The list L with batched storage; `update` is Alg. 2 (with the EKF step of line 13)."""
 
@@ -241,20 +253,16 @@ class FeatureMap:
         report: MapUpdate,
     ) -> None:
         p_now, cov_now = cartesian_estimate(self.x[ic], self.P[ic])
-        row_of = {int(f): k for k, f in enumerate(continuing_ids)}
+        order = np.argsort(continuing_ids)
+        sorted_ids = continuing_ids[order]
         p_old, cov_old = cartesian_estimate(self.x[ir], self.P[ir])
         p_new = np.empty_like(p_old)
         cov_new = np.empty_like(cov_old)
         for k, i in enumerate(ir):
             snap = self.snapshots[int(self.snapshot_of[i])]
-            rows_now, rows_then = [], []
-            for j, fid in enumerate(snap.ids):
-                r = row_of.get(int(fid))
-                if r is not None:
-                    rows_now.append(r)
-                    rows_then.append(j)
+            rows_now, rows_then = _common_rows(sorted_ids, order, snap.ids)
             fid = int(self.ids[i])
-            n = len(rows_now)
+            n = rows_now.size
             if self.config.use_neighbours and n >= self.config.min_neighbours:
                 T, cov_T = neighbour_translation(
                     p_now[rows_now], cov_now[rows_now], snap.p[rows_then], snap.cov[rows_then]

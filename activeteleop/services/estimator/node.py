@@ -55,7 +55,7 @@ class EstimatorNode:
         self._v_sum = np.zeros(3)
         self._v_count = 0
         self._v_last = np.zeros(3)
-        self._gps = None
+        self._gps: np.ndarray | None = None
         self._gps_time = 0.0
         self._dead_reckoning = np.zeros(3)
         self._dead_reckoning_var = 0.0

@@ -20,6 +20,11 @@ import numpy as np
 from activeteleop.services.master.device import DOF
 
 
+class Operator(Protocol):
+    def force(self, t: float, x_m: np.ndarray, xd_m: np.ndarray, uav_xy: np.ndarray) -> np.ndarray:
+        """The operator's force F_h (6,) on the stylus at time t."""
+
+
 class Intention(Protocol):
     def velocity(self, t: float, uav_xy: np.ndarray) -> np.ndarray:
         """The planar UAV velocity (m/s) the person wants at time t."""

@@ -15,8 +15,9 @@ import numpy as np
 
 from activeteleop.services.estimator import active
 from activeteleop.services.estimator.feature_map import Reinitialisation
-from activeteleop.services.estimator.node import EstimatorConfig, EstimatorNode
+from activeteleop.services.estimator.node import EstimatorConfig, EstimatorNode, EstimatorOutput
 from activeteleop.services.master.node import MasterConfig, MasterNode
+from activeteleop.services.operator.arm import Operator
 from activeteleop.services.runtime.lockstep import LockstepRuntime
 from activeteleop.services.uav_sim import camera as cam
 from activeteleop.services.uav_sim.kinematics import UAV, UAVConfig
@@ -87,7 +88,7 @@ class TeleopSession:
         self,
         config: SessionConfig,
         features_w: np.ndarray,
-        operator,
+        operator: Operator,
         seed: int,
         x_m0: np.ndarray | None = None,
     ) -> None:
@@ -152,7 +153,7 @@ class TeleopSession:
         chi_hat[fmap.ids[:n]] = fmap.x[:n, 3]
         return chi_hat
 
-    def _record(self, t: float, idx: np.ndarray, out) -> None:
+    def _record(self, t: float, idx: np.ndarray, out: EstimatorOutput) -> None:
         rec = self.record
         chi_true = cam.true_inverse_depth(self.uav.position, self.features_w)
         chi_hat = self._chi_hat()
