@@ -16,13 +16,23 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _unit_interval(text: str) -> float:
+    value = float(text)
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"must lie in [0, 1], got {value}")
+    return value
+
+
 def _experiment(args: argparse.Namespace) -> int:
     from activeteleop.tools.experiments import runner
 
     names = EXPERIMENTS if args.name == "all" else (args.name,)
+    if args.acceptance is not None and args.name == "fig3":
+        raise SystemExit("--acceptance: fig3 has no operator on the stylus (F_h = 0)")
     for name in names:
         out = Path(args.out) / name if args.name == "all" else Path(args.out)
-        summary = runner.run_experiment(name, seeds=args.seeds, out=out, progress=not args.quiet)
+        summary = runner.run_experiment(name, seeds=args.seeds, out=out, progress=not args.quiet,
+                                        acceptance=args.acceptance)
         print(f"{name}: summary and plots in {out}/ (summary.json)")
         print(runner.summary_table(name, summary))
     return 0
@@ -43,6 +53,11 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--seeds", type=_positive_int, default=10, help="number of seeds (default 10)")
     exp.add_argument("--out", default="out", help="output folder")
     exp.add_argument("--quiet", action="store_true", help="no progress bar")
+    exp.add_argument(
+        "--acceptance", type=_unit_interval, default=None,
+        help="how far the simulated operator lets the cue turn their heading, 0..1 "
+             "(fig4, explore; default 0.5)",
+    )
     exp.set_defaults(func=_experiment)
 
     bench = sub.add_parser("bench", help="benchmarks that print a table and JSON")

@@ -83,3 +83,13 @@ def test_cli_unknown_experiment_is_refused(name):
     done = subprocess.run([sys.executable, "-m", "activeteleop", "experiment", name],
                           capture_output=True, text=True, timeout=60)
     assert done.returncode == 2 and "invalid choice" in done.stderr
+
+
+def test_cli_acceptance_is_refused_for_fig3_and_checked_for_range(tmp_path):
+    base = [sys.executable, "-m", "activeteleop", "experiment"]
+    done = subprocess.run(base + ["fig3", "--acceptance", "0.3", "--out", str(tmp_path)],
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode != 0 and "fig3 has no operator" in done.stderr
+    done = subprocess.run(base + ["fig4", "--acceptance", "2", "--out", str(tmp_path)],
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2 and "[0, 1]" in done.stderr

@@ -2,12 +2,15 @@
 
 The arm is an impedance around the intended stylus position x_int (the command the person has
 in mind): F_h = K_h (x_int - x_m) - B_h xd_m on the two commanding DOFs, and a stiff grip that
-holds the other four DOFs at rest. The compliance 1/K_h sets how much the person yields to the
+holds the other four DOFs at rest. The compliance 1/K_h sets how much the arm yields to the
 assistive force: at equilibrium the stylus deviates from the intention by about
 F_a / (K_h + lambda D). Typical human-arm stiffness on a stylus grip is 50-500 N/m; the default
-60 N/m stands for a relaxed grip that lets the cue through. The intended command itself comes
-from an `Intention`, which does not see the force, so the same seed gives the same intention
-with and without feedback.
+60 N/m stands for a relaxed grip that lets the cue through.
+
+The person reacts to the cue through the acceptance alpha of `ArmParams`: they keep the speed
+of their plan and let the cue turn their heading toward where the stylus points, by alpha.
+The plan itself (an `Intention`) never sees the force, so the same seed gives the same planned
+path with and without feedback.
 """
 
 from __future__ import annotations
@@ -32,10 +35,24 @@ class Intention(Protocol):
 
 @dataclass(frozen=True)
 class ArmParams:
+    """stiffness, damping: K_h (N/m), B_h (N s/m) on the commanding DOFs; grip_*: the other four.
+
+    acceptance: alpha in [0, 1], how far the person lets the cue turn their heading. The person
+    keeps the planned speed and aims at the direction normalise((1 - alpha) d_plan + alpha
+    d_stylus), d_stylus the direction the stylus currently points. alpha = 0 is a pure impedance
+    toward the plan, which resists every turn; alpha = 1 follows the stylus wherever the cue
+    turns it.
+    """
+
     stiffness: float = 60.0
     damping: float = 2.0
     grip_stiffness: float = 200.0
     grip_damping: float = 2.0
+    acceptance: float = 0.5
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.acceptance <= 1.0:
+            raise ValueError(f"ArmParams.acceptance must lie in [0, 1], got {self.acceptance}")
 
     @property
     def compliance(self) -> float:
@@ -55,10 +72,25 @@ class HumanArm:
         """F_h (6,) at time t for the device state (x_m, xd_m)."""
         p = self.params
         x_int = np.zeros(DOF)
-        x_int[:2] = self.intention.velocity(t, uav_xy) / self.velocity_scale
+        x_int[:2] = self.intended_velocity(t, x_m, uav_xy) / self.velocity_scale
         k = np.array([p.stiffness] * 2 + [p.grip_stiffness] * 4)
         b = np.array([p.damping] * 2 + [p.grip_damping] * 4)
         return k * (x_int - x_m) - b * xd_m
+
+
+    def intended_velocity(self, t: float, x_m: np.ndarray, uav_xy: np.ndarray) -> np.ndarray:
+        """The planned velocity, its heading turned toward the stylus by the acceptance."""
+        v_plan = self.intention.velocity(t, uav_xy)
+        alpha = self.params.acceptance
+        speed = float(np.linalg.norm(v_plan))
+        stylus = float(np.linalg.norm(x_m[:2]))
+        if alpha == 0.0 or speed < 1e-9 or stylus < 1e-12:
+            return v_plan
+        heading = (1.0 - alpha) * v_plan / speed + alpha * x_m[:2] / stylus
+        norm = float(np.linalg.norm(heading))
+        if norm < 1e-12:
+            return v_plan
+        return speed * heading / norm
 
 
 class ReleasedMaster:

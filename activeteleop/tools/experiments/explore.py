@@ -48,7 +48,7 @@ def final_map(session: TeleopSession) -> tuple[np.ndarray, np.ndarray]:
     return ids, p
 
 
-def run_seed(seed: int, duration_s: float, progress: Progress) -> dict:
+def run_seed(seed: int, duration_s: float, progress: Progress, arm: ArmParams) -> dict:
     rng = np.random.default_rng([5, seed])
     features = world.jittered_grid(rng)
     jitter = rng.uniform(-5.0, 5.0, TOUR.shape)
@@ -56,7 +56,7 @@ def run_seed(seed: int, duration_s: float, progress: Progress) -> dict:
     for condition in CONDITIONS:
         config = session_config(condition, duration_s)
         intention = WaypointIntention(TOUR + jitter, speed=SPEED)
-        operator = HumanArm(ArmParams(), intention, config.master.velocity_scale)
+        operator = HumanArm(arm, intention, config.master.velocity_scale)
         session = TeleopSession(config, features, operator, seed)
         with progress.run() as on_progress:
             record = session.run(on_progress)
@@ -145,18 +145,26 @@ def write_seed_csv(out: Path, seed: int, result: dict) -> None:
         })
 
 
-def run(seeds: int, out: Path, progress: bool = True, duration_s: float | None = None) -> dict:
+def run(
+    seeds: int,
+    out: Path,
+    progress: bool = True,
+    duration_s: float | None = None,
+    arm: ArmParams | None = None,
+) -> dict:
     duration_s = tour_duration() if duration_s is None else duration_s
+    arm = ArmParams() if arm is None else arm
 
     def finish(per_seed: list[dict]) -> dict:
         summary = summarise(per_seed)
         summary["duration_s"] = duration_s
+        summary["operator_acceptance"] = arm.acceptance
         plot(per_seed, out)
         return summary
 
     return run_seeds(
         "explore", seeds, len(CONDITIONS), out, progress,
-        run_seed=lambda seed, bar: run_seed(seed, duration_s, bar),
+        run_seed=lambda seed, bar: run_seed(seed, duration_s, bar, arm),
         write_seed=write_seed_csv,
         finish=finish,
     )

@@ -68,6 +68,8 @@ def run_seed(seed: int, duration_s: float, progress: Progress) -> dict[str, np.n
         columns[f"force_{condition}"] = np.linalg.norm(a["f_a"], axis=1)
         columns[f"x_{condition}"] = a["uav_xy"][:, 0]
         columns[f"y_{condition}"] = a["uav_xy"][:, 1]
+    for axis, value in zip("xyz", feature[0], strict=True):
+        columns[f"feature_{axis}"] = np.full(columns["t"].shape, value)
     return columns
 
 
@@ -110,10 +112,13 @@ def plot(per_seed: list[dict[str, np.ndarray]], out: Path) -> None:
     cols = per_seed[0]
     for c, (color, label) in styles.items():
         ax.plot(cols[f"x_{c}"], cols[f"y_{c}"], color=color, label=label)
+    ax.plot(cols["feature_x"][0], cols["feature_y"][0], "k*", ms=12,
+            label=f"feature (height {cols['feature_z'][0]:.1f} m)")
+    ax.plot(0.0, 0.0, "ko", ms=4)
     ax.set_aspect("equal")
     ax.set_xlabel("east [m]")
     ax.set_ylabel("north [m]")
-    ax.set_title("UAV paths, seed 0")
+    ax.set_title("UAV paths from the origin, seed 0")
     ax.legend()
     save_figure(fig, out / "fig3_paths_seed0.png")
 

@@ -36,7 +36,9 @@ CLUSTER_OFFSET_M = 25.0
 CLUSTER_HALF_WIDTH_M = 10.0
 
 
-def run_seed(seed: int, duration_s: float, progress: Progress) -> dict[str, np.ndarray]:
+def run_seed(
+    seed: int, duration_s: float, progress: Progress, arm: ArmParams
+) -> dict[str, np.ndarray]:
     rng = np.random.default_rng([4, seed])
     angle = rng.uniform(0.0, 2.0 * np.pi)
     centre = (CLUSTER_OFFSET_M * np.cos(angle), CLUSTER_OFFSET_M * np.sin(angle))
@@ -47,7 +49,7 @@ def run_seed(seed: int, duration_s: float, progress: Progress) -> dict[str, np.n
     for condition in CONDITIONS:
         config = replace(base, feedback=condition == "feedback_on")
         intention = WanderIntention(np.random.default_rng(intention_seed))
-        operator = HumanArm(ArmParams(), intention, config.master.velocity_scale)
+        operator = HumanArm(arm, intention, config.master.velocity_scale)
         with progress.run() as on_progress:
             record = TeleopSession(config, features, operator, seed).run(on_progress)
         a = record.arrays()
@@ -98,14 +100,22 @@ def plot(per_seed: list[dict[str, np.ndarray]], out: Path) -> None:
     save_figure(fig, out / "fig5_force_seed0.png")
 
 
-def run(seeds: int, out: Path, progress: bool = True, duration_s: float = DURATION_S) -> dict:
+def run(
+    seeds: int,
+    out: Path,
+    progress: bool = True,
+    duration_s: float = DURATION_S,
+    arm: ArmParams | None = None,
+) -> dict:
+    arm = ArmParams() if arm is None else arm
+
     def finish(per_seed: list[dict[str, np.ndarray]]) -> dict:
         plot(per_seed, out)
-        return summarise(per_seed)
+        return {**summarise(per_seed), "operator_acceptance": arm.acceptance}
 
     return run_seeds(
         "fig4", seeds, len(CONDITIONS), out, progress,
-        run_seed=lambda seed, bar: run_seed(seed, duration_s, bar),
+        run_seed=lambda seed, bar: run_seed(seed, duration_s, bar, arm),
         write_seed=lambda folder, seed, cols: write_csv(folder / f"fig4_seed{seed}.csv", cols),
         finish=finish,
     )

@@ -5,13 +5,24 @@ from __future__ import annotations
 import importlib
 from pathlib import Path
 
+from activeteleop.services.operator.arm import ArmParams
 
-def run_experiment(name: str, seeds: int, out: Path, progress: bool = True) -> dict:
+#: Experiments in which the simulated operator holds the stylus (fig3 releases it).
+HELD_STYLUS = ("fig4", "explore")
+
+
+def run_experiment(
+    name: str, seeds: int, out: Path, progress: bool = True, acceptance: float | None = None
+) -> dict:
+    """Run one experiment; `acceptance` overrides the simulated operator's ArmParams.acceptance."""
     if seeds < 1:
         raise ValueError("--seeds must be at least 1")
     module = importlib.import_module(f"activeteleop.tools.experiments.{name}")
     out.mkdir(parents=True, exist_ok=True)
-    return module.run(seeds=seeds, out=out, progress=progress)
+    kwargs = {}
+    if acceptance is not None and name in HELD_STYLUS:
+        kwargs["arm"] = ArmParams(acceptance=acceptance)
+    return module.run(seeds=seeds, out=out, progress=progress, **kwargs)
 
 
 def _row(cells: list) -> str:
