@@ -22,8 +22,8 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from activeteleop.services.master import coupling
-from activeteleop.services.master.device import DOF
+from activeteleop.services.common import coupling
+from activeteleop.services.common.coupling import DOF
 from activeteleop.services.master.node import MasterConfig, MasterNode
 
 EPS = np.finfo(float).eps

@@ -14,11 +14,16 @@ from activeteleop.tools.experiments import explore, fig3, fig4, metrics
 
 def test_convergence_time_semantics():
     t = np.arange(5.0)
-    assert metrics.convergence_time(t, np.array([0.2, 0.1, 0.01, 0.02, 0.01])) == 2.0
-    assert metrics.convergence_time(t, np.array([0.2, 0.01, 0.09, 0.02, 0.01])) == 3.0
-    assert metrics.convergence_time(t, np.array([0.2, 0.01, 0.01, 0.02, 0.3])) == 4.0
-    assert metrics.convergence_time(t, np.full(5, 0.01)) == 0.0
-    assert metrics.convergence_time(t, np.array([0.2, np.nan, 0.01, 0.01, 0.01])) == 2.0
+
+    def conv(errors):
+        return metrics.convergence_time(t, np.array(errors), duration=5.0)
+
+    assert conv([0.2, 0.1, 0.01, 0.02, 0.01]) == 2.0
+    assert conv([0.2, 0.01, 0.09, 0.02, 0.01]) == 3.0
+    assert conv([0.2, 0.01, 0.01, 0.02, 0.3]) == 5.0  # never converged: the full duration
+    assert conv([0.2, 0.3, 0.3, 0.3, 0.01]) == 4.0  # converged at the last image
+    assert conv([0.01] * 5) == 0.0
+    assert conv([0.2, np.nan, 0.01, 0.01, 0.01]) == 2.0
 
 
 def test_chi_tot_and_rmse():

@@ -50,8 +50,9 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from activeteleop.services.master import coupling
-from activeteleop.services.master.device import DOF, DeviceParams
+from activeteleop.services.common import coupling
+from activeteleop.services.common.coupling import DOF
+from activeteleop.services.master.device import DeviceParams
 from activeteleop.services.master.node import MasterConfig, MasterNode
 from activeteleop.services.operator.arm import ReleasedMaster
 from activeteleop.services.runtime.session import SessionConfig, TeleopSession
@@ -299,8 +300,8 @@ def test_proposition2_feedback_adds_no_dynamics(released_session):
     assert np.abs(rec["f_a"]).max() > 0.1
     assert np.abs(rec["f_m"]).max() > 0.1
     q_r0 = np.linalg.norm(P2_X0[:2])  # r_0 = x_0 (rho lambda = 1, device at rest)
-    # the record is taken after the master tick at t, i.e. r_m at t + dt
-    expected = q_r0 * np.exp(-(t + DT) / TAU)
+    # the record is taken with the image at t, before the master tick at t: r_m at t
+    expected = q_r0 * np.exp(-t / TAU)
     np.testing.assert_allclose(np.linalg.norm(rec["r_m"], axis=1), expected, rtol=1e-3)  # 4e-4
     # path length kappa tau |Q r_0| (1 - e^{-T/tau}) as without feedback, but a bent path
     steps = np.linalg.norm(np.diff(rec["uav_xy"], axis=0), axis=1)
@@ -327,7 +328,7 @@ def test_proposition2_energy_bounded(released_session):
     ticks_per_frame = np.diff(np.concatenate([t, [t[-1] + FRAME_TICKS * DT]])) / DT
     per_frame = ticks_per_frame * DT**2 / 2 * f_a * (PARAMS.rho * f_a + D_T * q_r_max) / M_T
     zoh_bound = np.concatenate([[0.0], np.cumsum(per_frame)[:-1]])  # up to each record
-    assert np.all(h <= h0 * np.exp(-2 * (t + DT) / TAU) + zoh_bound + 1e-12)
+    assert np.all(h <= h0 * np.exp(-2 * t / TAU) + zoh_bound + 1e-12)
     assert np.all(np.diff(h) <= np.diff(zoh_bound) + 1e-12)  # non-increasing up to the leak
     assert np.all(np.abs(rec["energy_coupling"]) <= zoh_bound[-1] + 1e-12)
     assert h[-1] < 1e-6 * h0

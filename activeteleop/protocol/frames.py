@@ -4,7 +4,7 @@
 - Camera frame C: the downward camera of the paper (Sec. III) with constant orientation:
   x_C = east, y_C = south, z_C = down (optical axis). A point below the UAV has z_C > 0.
 - Master frame: the first two device DOFs map to world east and north through Q (11).
-- Time: seconds as float inside nodes; nanoseconds (int) on the wire.
+- Time: seconds as float inside nodes.
 """
 
 from __future__ import annotations
@@ -40,13 +40,3 @@ def planar_to_world(v_plane: np.ndarray) -> np.ndarray:
 def planar_velocity_in_camera(v_plane: np.ndarray) -> np.ndarray:
     """Camera-frame linear velocity of a camera moving with planar world velocity v_plane."""
     return world_to_camera(planar_to_world(v_plane))
-
-
-def ns_from_seconds(t: float) -> int:
-    """Wire time stamp (int nanoseconds) from node time in seconds."""
-    return int(round(t * 1e9))
-
-
-def seconds_from_ns(stamp_ns: int) -> float:
-    """Node time in seconds from a wire stamp in nanoseconds."""
-    return stamp_ns * 1e-9

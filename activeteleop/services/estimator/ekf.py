@@ -178,12 +178,6 @@ def _inverse_sym3_rows(S: np.ndarray, out: np.ndarray | None = None) -> np.ndarr
     return inv
 
 
-def _inverse_sym3(S: np.ndarray) -> np.ndarray:
-    """Inverse of a stack of symmetric 3x3 matrices by the adjugate formula."""
-    S_rows = S.transpose(1, 2, 0).copy()
-    return np.ascontiguousarray(_inverse_sym3_rows(S_rows, out=S_rows).transpose(2, 0, 1))
-
-
 def update(
     x: np.ndarray, P: np.ndarray, z: np.ndarray, noise: EKFNoise
 ) -> tuple[np.ndarray, np.ndarray]:

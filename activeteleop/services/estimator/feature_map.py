@@ -16,15 +16,16 @@ which is white in the paper's sensor model.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from typing import Literal
 
 import numpy as np
 
-from activeteleop.protocol import frames
+from activeteleop.protocol import frames, paper
 from activeteleop.services.estimator import dynamics, ekf
 
-TRACKED = "tracked"
-LOST = "lost"
+Status = Literal["tracked", "lost"]
+Method = Literal["neighbours", "gps"]
 
 
 @dataclass(frozen=True)
@@ -35,9 +36,9 @@ class MapConfig:
 
     min_neighbours: int = 3
     use_neighbours: bool = True
-    altitude: float = 32.0
-    mean_feature_height: float = 7.75
-    max_feature_height: float = 15.5
+    altitude: float = paper.FLIGHT_ALTITUDE_M
+    mean_feature_height: float = paper.MAX_FEATURE_HEIGHT_M / 2
+    max_feature_height: float = paper.MAX_FEATURE_HEIGHT_M
 
 
 @dataclass(frozen=True)
@@ -51,8 +52,10 @@ class FrameSnapshot:
 
 @dataclass(frozen=True)
 class Reinitialisation:
+    """A lost feature back in view: how it was re-initialised, from how many neighbours."""
+
     feature_id: int
-    method: str
+    method: Method
     neighbours_used: int
 
 
@@ -72,6 +75,12 @@ def initial_inverse_depth(config: MapConfig, bearings: np.ndarray) -> tuple[np.n
     chi_near = down / max(config.altitude - config.max_feature_height, 1e-3)
     chi_far = down / config.altitude
     return chi0, 0.5 * (chi_near - chi_far)
+
+
+def reference_chi_variance(config: MapConfig) -> float:
+    """Initial inverse-depth variance of a feature straight below the camera."""
+    _, std = initial_inverse_depth(config, np.array([[0.0, 0.0, 1.0]]))
+    return float(std[0] ** 2)
 
 
 def cartesian_estimate(x: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -116,7 +125,8 @@ class FeatureMap:
     def __init__(self, config: MapConfig, noise: ekf.EKFNoise, capacity: int = 64) -> None:
         self.config = config
         self.noise = noise
-        self._index: dict[int, int] = {}
+        self._count = 0
+        self._row_of_id = np.full(capacity, -1, dtype=np.int64)
         self.ids = np.zeros(capacity, dtype=np.int64)
         self.x = np.zeros((capacity, 4))
         self.P = np.zeros((capacity, 4, 4))
@@ -126,16 +136,31 @@ class FeatureMap:
         self.snapshot_of = np.full(capacity, -1, dtype=np.int64)
         self.snapshots: dict[int, FrameSnapshot] = {}
         self._frame = 0
-        self.reinit_counts = {"neighbours": 0, "gps": 0}
+        self.reinit_counts: dict[Method, int] = {"neighbours": 0, "gps": 0}
 
     def __len__(self) -> int:
-        return len(self._index)
+        return self._count
+
+    def rows(self, feature_ids: np.ndarray) -> np.ndarray:
+        """Storage rows of the given ids (-1 for ids not in the map). Ids are integers >= 0
+        (marker ids); they index a lookup table, so no Python loop runs over features."""
+        feature_ids = np.asarray(feature_ids, dtype=np.int64)
+        if feature_ids.size and feature_ids.min() < 0:
+            raise ValueError("feature ids must be integers >= 0")
+        rows = np.full(feature_ids.shape, -1, dtype=np.int64)
+        inside = feature_ids < self._row_of_id.size
+        rows[inside] = self._row_of_id[feature_ids[inside]]
+        return rows
 
     def __contains__(self, feature_id: int) -> bool:
-        return int(feature_id) in self._index
+        return bool(self.rows(np.array([feature_id]))[0] >= 0)
 
     def index_of(self, feature_id: int) -> int:
-        return self._index[int(feature_id)]
+        """Storage row of one feature; KeyError if it is not in the map."""
+        row = int(self.rows(np.array([feature_id]))[0])
+        if row < 0:
+            raise KeyError(feature_id)
+        return row
 
     def _grow(self, needed: int) -> None:
         cap = self.ids.shape[0]
@@ -143,7 +168,7 @@ class FeatureMap:
             return
         new_cap = max(needed, 2 * cap)
 
-        def extend(a: np.ndarray, fill=0) -> np.ndarray:
+        def extend(a: np.ndarray, fill: float | bool = 0) -> np.ndarray:
             out = np.full((new_cap,) + a.shape[1:], fill, dtype=a.dtype)
             out[:cap] = a
             return out
@@ -157,17 +182,22 @@ class FeatureMap:
         self.snapshot_of = extend(self.snapshot_of, -1)
 
     def _add(self, feature_ids: np.ndarray) -> np.ndarray:
-        start = len(self._index)
+        start = self._count
         self._grow(start + feature_ids.size)
+        top = int(feature_ids.max()) + 1
+        if top > self._row_of_id.size:
+            table = np.full(max(top, 2 * self._row_of_id.size), -1, dtype=np.int64)
+            table[: self._row_of_id.size] = self._row_of_id
+            self._row_of_id = table
         idx = np.arange(start, start + feature_ids.size)
-        for i, fid in zip(idx, feature_ids, strict=True):
-            self._index[int(fid)] = int(i)
+        self._row_of_id[feature_ids] = idx
         self.ids[idx] = feature_ids
+        self._count += feature_ids.size
         return idx
 
     # ---- queries -------------------------------------------------------------------------
-    def status(self, feature_id: int) -> str:
-        return TRACKED if self.tracked[self.index_of(feature_id)] else LOST
+    def status(self, feature_id: int) -> Status:
+        return "tracked" if self.tracked[self.index_of(feature_id)] else "lost"
 
     def neighbours(self, feature_id: int) -> np.ndarray:
         """Ids of the features that shared the last image in which this feature was tracked."""
@@ -175,14 +205,21 @@ class FeatureMap:
         return snap.ids[snap.ids != feature_id]
 
     def camera_estimate(self, feature_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        idx = np.array([self._index[int(f)] for f in feature_ids], dtype=np.int64)
+        """Copies of the camera-frame states (M, 4) and covariances (M, 4, 4) of known ids."""
+        idx = self.rows(feature_ids)
+        if np.any(idx < 0):
+            raise KeyError(np.asarray(feature_ids)[idx < 0].tolist())
         return self.x[idx].copy(), self.P[idx].copy()
+
+    def _world_points(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        cov = np.linalg.inv(self.world_info[idx])
+        return np.einsum("nij,nj->ni", cov, self.world_eta[idx]), cov
 
     def world_estimate(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(ids, positions (N, 3), covariances (N, 3, 3)) of the fused world-frame map."""
-        n = len(self._index)
-        cov = np.linalg.inv(self.world_info[:n])
-        return self.ids[:n].copy(), np.einsum("nij,nj->ni", cov, self.world_eta[:n]), cov
+        idx = np.arange(self._count)
+        p, cov = self._world_points(idx)
+        return self.ids[idx].copy(), p, cov
 
     # ---- Alg. 2 --------------------------------------------------------------------------
     def update(
@@ -200,8 +237,8 @@ class FeatureMap:
         camera velocity since the previous image, and the GPS camera position with covariance."""
         feature_ids = np.asarray(feature_ids, dtype=np.int64)
         report = MapUpdate()
-        n_known = len(self._index)
-        idx = np.array([self._index.get(int(f), -1) for f in feature_ids], dtype=np.int64)
+        n_known = self._count
+        idx = self.rows(feature_ids)
         known = idx >= 0
         continuing = known.copy()
         continuing[known] = self.tracked[idx[known]]
@@ -214,12 +251,7 @@ class FeatureMap:
         report.lost = self.ids[:n_known][newly_lost].tolist()
         self.tracked[:n_known] &= in_image
 
-        noise = ekf.EKFNoise(
-            velocity_cov=velocity_cov,
-            rate_cov=self.noise.rate_cov,
-            bearing_std=self.noise.bearing_std,
-            process_std=self.noise.process_std,
-        )
+        noise = replace(self.noise, velocity_cov=velocity_cov)
         ic = idx[continuing]
         if ic.size:
             x, P = ekf.predict(self.x[ic], self.P[ic], v_cam, omega_cam, dt, noise)
@@ -280,14 +312,15 @@ class FeatureMap:
     def _from_world(
         self, i: int, camera_position: np.ndarray, camera_position_cov: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Map the stored world-frame estimate into the current camera frame with the GPS."""
-        cov_w = np.linalg.inv(self.world_info[i])
-        p_w = cov_w @ self.world_eta[i]
+        """updateGPS of Alg. 2 (line 22): the stored world-frame estimate mapped into the
+        current camera frame with the GPS position, covariance R Sigma_W R^T + Sigma_GPS."""
+        p_w, cov_w = self._world_points(np.array([i]))
         R = frames.R_CAMERA_FROM_WORLD
-        p_c = R @ (p_w - camera_position)
-        if p_c[2] <= 1.0:
-            p_c[2] = 1.0
-        return p_c, R @ cov_w @ R.T + camera_position_cov
+        p_c = R @ (p_w[0] - camera_position)
+        # a GPS error larger than the depth would put the point behind the camera; keep it 1 m in
+        # front so that the bearing stays defined (at 32 m with N_GPS = 7.5 I3 it is > 5 sigma)
+        p_c[2] = max(p_c[2], 1.0)
+        return p_c, R @ cov_w[0] @ R.T + camera_position_cov
 
     def _wns_update(
         self,
@@ -308,7 +341,7 @@ class FeatureMap:
             self.snapshots[self._frame] = FrameSnapshot(feature_ids.copy(), p_c, cov_c)
             self.snapshot_of[idx] = self._frame
             self.tracked[idx] = True
-        live = set(np.unique(self.snapshot_of[: len(self._index)]).tolist())
+        live = set(np.unique(self.snapshot_of[: self._count]).tolist())
         for key in [k for k in self.snapshots if k not in live]:
             del self.snapshots[key]
         self._frame += 1

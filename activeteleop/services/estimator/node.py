@@ -14,10 +14,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from activeteleop.protocol import frames
+from activeteleop.protocol import frames, paper
+from activeteleop.services.common.coupling import assistive_force
 from activeteleop.services.estimator import active, ekf
-from activeteleop.services.estimator.feature_map import FeatureMap, MapConfig, MapUpdate
-from activeteleop.services.master.coupling import assistive_force
+from activeteleop.services.estimator.feature_map import (
+    FeatureMap,
+    MapConfig,
+    MapUpdate,
+    reference_chi_variance,
+)
 
 
 @dataclass(frozen=True)
@@ -26,15 +31,16 @@ class EstimatorConfig:
     force_scale: N s/m, turns k J_bar_v (m/s) into a force, F_a = k force_scale A J_bar_v.
     weight_reference_var: W_i = Var(chi_i) / (this * n) over the n features in view: the
     "average gradient" of (6) weighted by the inverse-depth variances, dimensionless (about 1/n
-    for new features), so k keeps one meaning whatever the number of features.
+    for new features), so k keeps one meaning whatever the number of features. None (default)
+    takes the initial variance of a feature straight below the camera (map.reference).
     force_limit: |F_a| clamp (N), the master device's peak force."""
 
     bearing_std: float = 3e-3
-    velocity_cov: float = 0.5
-    gps_cov: float = 7.5
+    velocity_cov: float = paper.VELOCITY_COV
+    gps_cov: float = paper.GPS_COV
     gain: float = 1.0
     force_scale: float = 10.0
-    weight_reference_var: float = 2.2e-4
+    weight_reference_var: float | None = None
     force_limit: float = 3.3
     map: MapConfig = field(default_factory=MapConfig)
 
@@ -48,22 +54,33 @@ class EstimatorOutput:
 
 
 class EstimatorNode:
+    """Alg. 1 on the UAV side: the feature list L, its EKFs and the assistive force."""
+
     def __init__(self, config: EstimatorConfig) -> None:
         self.config = config
-        self.noise = ekf.EKFNoise.paper(config.bearing_std)
+        self.noise = ekf.EKFNoise(
+            velocity_cov=config.velocity_cov * np.eye(3),
+            rate_cov=np.zeros((3, 3)),
+            bearing_std=config.bearing_std,
+        )
         self.map = FeatureMap(config.map, self.noise)
+        self.weight_reference_var = (
+            reference_chi_variance(config.map)
+            if config.weight_reference_var is None
+            else config.weight_reference_var
+        )
         self._v_sum = np.zeros(3)
         self._v_count = 0
         self._v_last = np.zeros(3)
         self._gps: np.ndarray | None = None
-        self._gps_time = 0.0
         self._dead_reckoning = np.zeros(3)
         self._dead_reckoning_var = 0.0
-        self._last_velocity_time = None
-        self._frame_time = None
+        self._last_velocity_time: float | None = None
+        self._frame_time: float | None = None
         self.v_s = np.zeros(2)
 
     def on_velocity(self, t: float, v_world: np.ndarray) -> None:
+        """A velocity telemetry sample (world frame); non-finite samples are dropped."""
         v_world = np.asarray(v_world, dtype=float)
         if v_world.shape != (3,) or not np.all(np.isfinite(v_world)):
             return
@@ -77,15 +94,16 @@ class EstimatorNode:
         self._v_last = v_world
 
     def on_gps(self, t: float, position: np.ndarray) -> None:
+        """A GPS fix of the camera position (world frame); restarts the dead reckoning."""
         position = np.asarray(position, dtype=float)
         if position.shape != (3,) or not np.all(np.isfinite(position)):
             return
         self._gps = position
-        self._gps_time = t
         self._dead_reckoning = np.zeros(3)
         self._dead_reckoning_var = 0.0
 
     def on_command(self, t: float, v_s: np.ndarray) -> None:
+        """The slave velocity v_s = kappa Q r_m commanded by the master (for (5) and (12))."""
         v_s = np.asarray(v_s, dtype=float)
         if v_s.shape == (2,) and np.all(np.isfinite(v_s)):
             self.v_s = v_s
@@ -126,5 +144,5 @@ class EstimatorNode:
         if visible_ids.size == 0:
             return np.zeros(2)
         x, P = self.map.camera_estimate(visible_ids)
-        weights = P[:, 3, 3] / (self.config.weight_reference_var * visible_ids.size)
+        weights = P[:, 3, 3] / (self.weight_reference_var * visible_ids.size)
         return active.planar_gradient(x[:, :3], self.v_s, weights)

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.linalg import expm
 
-DOF = 6
+from activeteleop.services.common.coupling import DOF
 
 
 def _diag6(translational: float, rotational: float) -> np.ndarray:

@@ -10,8 +10,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from activeteleop.services.master import coupling
-from activeteleop.services.master.device import DOF, DeviceParams, MasterDevice, storage
+from activeteleop.services.common import coupling
+from activeteleop.services.common.coupling import DOF
+from activeteleop.services.master.device import DeviceParams, MasterDevice, storage
 
 
 @dataclass(frozen=True)

@@ -20,7 +20,7 @@ from typing import Protocol
 
 import numpy as np
 
-from activeteleop.services.master.device import DOF
+from activeteleop.services.common.coupling import DOF
 
 
 class Operator(Protocol):
@@ -53,11 +53,6 @@ class ArmParams:
     def __post_init__(self) -> None:
         if not 0.0 <= self.acceptance <= 1.0:
             raise ValueError(f"ArmParams.acceptance must lie in [0, 1], got {self.acceptance}")
-
-    @property
-    def compliance(self) -> float:
-        """1/K_h, m/N."""
-        return 1.0 / self.stiffness
 
 
 class HumanArm:
@@ -132,7 +127,7 @@ class WaypointIntention:
     """The person steers toward a sequence of waypoints at a cruise speed, watching the UAV.
 
     Used for the exploration experiment: the tour crosses the area several times, so features
-    leave the view and come back. Slows down within `arrive_radius` of the last waypoint.
+    leave the view and come back. Slows down within `speed` metres of the last waypoint.
     """
 
     def __init__(

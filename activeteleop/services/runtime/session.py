@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from activeteleop.services.estimator import active
+from activeteleop.services.autopilot.node import AutopilotConfig, AutopilotNode
 from activeteleop.services.estimator.feature_map import Reinitialisation
 from activeteleop.services.estimator.node import EstimatorConfig, EstimatorNode, EstimatorOutput
 from activeteleop.services.master.node import MasterConfig, MasterNode
@@ -32,14 +32,6 @@ class Rates:
 
 
 @dataclass(frozen=True)
-class AutopilotConfig:
-    """Law (4) on the plane: k1 holds the speed at the initial one, k2 follows J_bar_v."""
-
-    k1: float = 1.0
-    k2: float = 0.5
-
-
-@dataclass(frozen=True)
 class SessionConfig:
     duration_s: float = 60.0
     rates: Rates = field(default_factory=Rates)
@@ -52,29 +44,32 @@ class SessionConfig:
     autopilot_initial_velocity: tuple[float, float] = (0.0, 0.0)
 
 
-@dataclass
+@dataclass(frozen=True)
 class ReentryRecord:
+    """A re-initialisation and the feature's inverse depth right after it (estimate, truth)."""
+
     t: float
     event: Reinitialisation
-    chi_rel_error: float
+    chi_hat: float
+    chi_true: float
 
 
 @dataclass
 class SessionRecord:
     """Per-image records: arrays with a leading axis of images."""
 
-    t: list = field(default_factory=list)
-    uav_xy: list = field(default_factory=list)
-    v_s: list = field(default_factory=list)
-    f_a: list = field(default_factory=list)
-    f_m: list = field(default_factory=list)
-    r_m: list = field(default_factory=list)
-    chi_true: list = field(default_factory=list)
-    chi_hat: list = field(default_factory=list)
-    in_view: list = field(default_factory=list)
-    energy_human: list = field(default_factory=list)
-    energy_coupling: list = field(default_factory=list)
-    storage: list = field(default_factory=list)
+    t: list[float] = field(default_factory=list)
+    uav_xy: list[np.ndarray] = field(default_factory=list)
+    v_s: list[np.ndarray] = field(default_factory=list)
+    f_a: list[np.ndarray] = field(default_factory=list)
+    f_m: list[np.ndarray] = field(default_factory=list)
+    r_m: list[np.ndarray] = field(default_factory=list)
+    chi_true: list[np.ndarray] = field(default_factory=list)
+    chi_hat: list[np.ndarray] = field(default_factory=list)
+    in_view: list[np.ndarray] = field(default_factory=list)
+    energy_human: list[float] = field(default_factory=list)
+    energy_coupling: list[float] = field(default_factory=list)
+    storage: list[float] = field(default_factory=list)
     reentries: list[ReentryRecord] = field(default_factory=list)
 
     def arrays(self) -> dict[str, np.ndarray]:
@@ -82,7 +77,12 @@ class SessionRecord:
 
 
 class TeleopSession:
-    """Build with the world's features and an operator; `run` returns the record."""
+    """Build with the world's features and an operator; `run` returns the record.
+
+    Within a tick the sensors sample the state at time t first (velocity, GPS, camera and the
+    estimator with it), then the control task runs the master (or the autopilot) at t and the
+    UAV integrates the new command over [t, t + tick].
+    """
 
     def __init__(
         self,
@@ -101,34 +101,20 @@ class TeleopSession:
         self.master = MasterNode(config.master, x_m0)
         self.master.feedback_enabled = config.feedback
         self.estimator = EstimatorNode(config.estimator)
+        self.autopilot = None
+        if config.autopilot is not None:
+            self.autopilot = AutopilotNode(config.autopilot,
+                                           np.asarray(config.autopilot_initial_velocity))
         self.record = SessionRecord()
-        self.runtime = LockstepRuntime(config.rates.master_hz)
-        self._f_a = np.zeros(2)
         self._f_m = np.zeros(6)
-        self._autopilot_v = np.asarray(config.autopilot_initial_velocity, dtype=float)
-        self._autopilot_speed = float(np.linalg.norm(self._autopilot_v))
-        self._j_bar = np.zeros(2)
+        rates = config.rates
+        self.runtime = LockstepRuntime(rates.master_hz)
+        self.runtime.every(rates.velocity_hz, self._velocity_tick)
+        self.runtime.every(rates.gps_hz, self._gps_tick)
+        self.runtime.every(rates.camera_hz, self._camera_tick)
+        self.runtime.every(rates.master_hz, self._control_tick)
 
     # ---- tasks -----------------------------------------------------------------------------
-    def _control_tick(self, t: float) -> None:
-        dt = self.runtime.tick_s
-        self.uav.step(t, dt)
-        if self.config.autopilot is None:
-            dev = self.master.device
-            f_h = self.operator.force(t, dev.x, dev.xd, self.uav.xy)
-            out = self.master.step(t, f_h)
-            self._f_m = out.f_m
-            v_cmd = out.v_s
-        else:
-            ap = self.config.autopilot
-            acc = active.autopilot_acceleration(
-                self._autopilot_v, self._j_bar, self._autopilot_speed, ap.k1, ap.k2
-            )
-            self._autopilot_v = self._autopilot_v + dt * acc
-            v_cmd = self._autopilot_v
-        self.uav.command(v_cmd, t)
-        self.estimator.on_command(t, self.uav.velocity)
-
     def _velocity_tick(self, t: float) -> None:
         self.estimator.on_velocity(t, self.uav.measure_velocity())
 
@@ -136,14 +122,27 @@ class TeleopSession:
         self.estimator.on_gps(t, self.uav.measure_gps())
 
     def _camera_tick(self, t: float) -> None:
-        position = self.uav.position
-        idx, bearings = cam.observe(self.config.camera, position, self.features_w,
+        idx, bearings = cam.observe(self.config.camera, self.uav.position, self.features_w,
                                     self._camera_rng)
         out = self.estimator.on_frame(t, idx, bearings)
-        self._j_bar = out.j_bar
-        self._f_a = out.f_a
         self.master.receive_force(out.f_a, t)
+        if self.autopilot is not None:
+            self.autopilot.receive_gradient(out.j_bar)
         self._record(t, idx, out)
+
+    def _control_tick(self, t: float) -> None:
+        dt = self.runtime.tick_s
+        if self.autopilot is None:
+            dev = self.master.device
+            f_h = self.operator.force(t, dev.x, dev.xd, self.uav.xy)
+            out = self.master.step(t, f_h)
+            self._f_m = out.f_m
+            v_cmd = out.v_s
+        else:
+            v_cmd = self.autopilot.step(dt)
+        self.uav.command(v_cmd, t)
+        self.estimator.on_command(t, self.uav.velocity)
+        self.uav.step(t, dt)
 
     # ---- recording -------------------------------------------------------------------------
     def _chi_hat(self) -> np.ndarray:
@@ -173,15 +172,11 @@ class TeleopSession:
         rec.storage.append(self.master.storage())
         for ev in out.update.reinitialised:
             fid = ev.feature_id
-            err = abs(chi_hat[fid] - chi_true[fid]) / chi_true[fid]
-            rec.reentries.append(ReentryRecord(t, ev, float(err)))
+            rec.reentries.append(ReentryRecord(t, ev, float(chi_hat[fid]), float(chi_true[fid])))
 
     def run(self, on_progress: Callable[[float], None] | None = None) -> SessionRecord:
-        rates = self.config.rates
-        rt = self.runtime
-        rt.every(rates.master_hz, self._control_tick)
-        rt.every(rates.velocity_hz, self._velocity_tick)
-        rt.every(rates.gps_hz, self._gps_tick)
-        rt.every(rates.camera_hz, self._camera_tick)
-        rt.run(self.config.duration_s, on_progress)
+        """Run for the configured duration (once; the record keeps what was recorded)."""
+        if self.runtime.now > 0.0:
+            raise RuntimeError("a TeleopSession runs once; build a new one")
+        self.runtime.run(self.config.duration_s, on_progress)
         return self.record

@@ -27,10 +27,6 @@ class CameraConfig:
     def focal_px(self) -> float:
         return 0.5 * self.width / np.tan(np.radians(0.5 * self.hfov_deg))
 
-    def intrinsics(self) -> np.ndarray:
-        """The 3x3 calibration matrix K."""
-        f = self.focal_px
-        return np.array([[f, 0.0, 0.5 * self.width], [0.0, f, 0.5 * self.height], [0.0, 0.0, 1.0]])
 
 
 def true_bearings(camera_position: np.ndarray, features_w: np.ndarray) -> np.ndarray:

@@ -7,14 +7,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from activeteleop.protocol import paper
+from activeteleop.services.common.coupling import clamp_norm
+
 
 @dataclass(frozen=True)
 class UAVConfig:
     """altitude (m), sensor covariances (m^2, (m/s)^2), command time-out (s) and speed clamp."""
 
-    altitude: float = 32.0
-    gps_cov: float = 7.5
-    velocity_cov: float = 0.5
+    altitude: float = paper.FLIGHT_ALTITUDE_M
+    gps_cov: float = paper.GPS_COV
+    velocity_cov: float = paper.VELOCITY_COV
     command_timeout_s: float = 0.5
     max_speed: float = 5.0
 
@@ -22,7 +25,12 @@ class UAVConfig:
 class UAV:
     """Kinematic UAV (8). Holds position; velocity is the last accepted command."""
 
-    def __init__(self, config: UAVConfig, rng: np.random.Generator, xy0=(0.0, 0.0)) -> None:
+    def __init__(
+        self,
+        config: UAVConfig,
+        rng: np.random.Generator,
+        xy0: tuple[float, float] = (0.0, 0.0),
+    ) -> None:
         self.config = config
         self.rng = rng
         self.xy = np.asarray(xy0, dtype=float).copy()
@@ -39,10 +47,7 @@ class UAV:
         v_s = np.asarray(v_s, dtype=float)
         if v_s.shape != (2,) or not np.all(np.isfinite(v_s)):
             return
-        speed = float(np.linalg.norm(v_s))
-        if speed > self.config.max_speed:
-            v_s = v_s * (self.config.max_speed / speed)
-        self.velocity = v_s
+        self.velocity = clamp_norm(v_s, self.config.max_speed)
         self._command_time = stamp_s
 
     def step(self, t: float, dt: float) -> None:

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 
-MAX_FEATURE_HEIGHT = 15.5
+from activeteleop.protocol.paper import MAX_FEATURE_HEIGHT_M
 
 
 def random_heights(rng: np.random.Generator, n: int) -> np.ndarray:
-    return rng.uniform(0.0, MAX_FEATURE_HEIGHT, n)
+    return rng.uniform(0.0, MAX_FEATURE_HEIGHT_M, n)
 
 
 def single_offset_feature(

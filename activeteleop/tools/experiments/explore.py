@@ -62,12 +62,14 @@ def run_seed(seed: int, duration_s: float, progress: Progress, arm: ArmParams) -
             record = session.run(on_progress)
         ids, p = final_map(session)
         result[condition] = {"record": record, "ids": ids, "map": p,
+                             "map_rmse_m": metrics.rmse(p, features[ids]),
                              "counts": dict(session.estimator.map.reinit_counts)}
     return result
 
 
 def reentry_errors(record: SessionRecord, method: str) -> list[float]:
-    return [r.chi_rel_error for r in record.reentries if r.event.method == method]
+    return [float(metrics.relative_chi_error(r.chi_hat, r.chi_true))
+            for r in record.reentries if r.event.method == method]
 
 
 def summarise(per_seed: list[dict]) -> dict:
@@ -77,11 +79,8 @@ def summarise(per_seed: list[dict]) -> dict:
     err_g = [e for m in main for e in reentry_errors(m["record"], "gps")]
     err_base = [e for b in base for e in reentry_errors(b["record"], "gps")]
 
-    def rmse(run: dict, features: np.ndarray) -> float:
-        return metrics.rmse(run["map"], features[run["ids"]])
-
-    map_rmse = [rmse(m, s["features"]) for m, s in zip(main, per_seed, strict=True)]
-    base_rmse = [rmse(b, s["features"]) for b, s in zip(base, per_seed, strict=True)]
+    map_rmse = [m["map_rmse_m"] for m in main]
+    base_rmse = [b["map_rmse_m"] for b in base]
     median = lambda v: float(np.median(v)) if len(v) else float("nan")  # noqa: E731
     return {
         "seeds": len(per_seed),
@@ -113,8 +112,7 @@ def plot(per_seed: list[dict], out: Path) -> None:
                    edgecolors="k", label="true features")
         ax.scatter(run["map"][:, 0], run["map"][:, 1], s=8, color="tab:blue", label="map")
         ax.set_aspect("equal")
-        ax.set_title(f"{condition}: map RMSE {metrics.rmse(run['map'], features[run['ids']]):.2f}"
-                     " m (seed 0)")
+        ax.set_title(f"{condition}: map RMSE {run['map_rmse_m']:.2f} m (seed 0)")
         ax.set_xlabel("east [m]")
         ax.set_ylabel("north [m]")
         ax.legend(loc="upper right", fontsize=8)

@@ -14,9 +14,10 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
+from activeteleop.services.autopilot.node import AutopilotConfig
 from activeteleop.services.estimator.node import EstimatorConfig
 from activeteleop.services.operator.arm import ReleasedMaster
-from activeteleop.services.runtime.session import AutopilotConfig, SessionConfig, TeleopSession
+from activeteleop.services.runtime.session import SessionConfig, TeleopSession
 from activeteleop.services.uav_sim import world
 from activeteleop.services.uav_sim.camera import CameraConfig
 from activeteleop.tools.experiments import metrics
@@ -73,14 +74,14 @@ def run_seed(seed: int, duration_s: float, progress: Progress) -> dict[str, np.n
     return columns
 
 
-def summarise(per_seed: list[dict[str, np.ndarray]]) -> dict:
-    summary: dict = {"seeds": len(per_seed), "threshold": 0.05}
+def summarise(per_seed: list[dict[str, np.ndarray]], duration_s: float) -> dict:
+    summary: dict = {"seeds": len(per_seed), "threshold": 0.05, "duration_s": duration_s}
     conv = {c: [] for c in CONDITIONS}
     ise = {c: [] for c in CONDITIONS}
     for cols in per_seed:
         for c in CONDITIONS:
             e = cols[f"chi_error_{c}"]
-            conv[c].append(metrics.convergence_time(cols["t"], e))
+            conv[c].append(metrics.convergence_time(cols["t"], e, duration_s))
             ise[c].append(metrics.integral(cols["t"], e**2))
     for c in CONDITIONS:
         summary[c] = {
@@ -126,7 +127,7 @@ def plot(per_seed: list[dict[str, np.ndarray]], out: Path) -> None:
 def run(seeds: int, out: Path, progress: bool = True, duration_s: float = DURATION_S) -> dict:
     def finish(per_seed: list[dict[str, np.ndarray]]) -> dict:
         plot(per_seed, out)
-        return summarise(per_seed)
+        return summarise(per_seed, duration_s)
 
     return run_seeds(
         "fig3", seeds, len(CONDITIONS), out, progress,

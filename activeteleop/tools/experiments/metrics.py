@@ -10,18 +10,20 @@ def relative_chi_error(chi_hat: np.ndarray, chi_true: np.ndarray) -> np.ndarray:
     return np.abs(chi_hat - chi_true) / chi_true
 
 
-def convergence_time(t: np.ndarray, error: np.ndarray, threshold: float = 0.05) -> float:
+def convergence_time(
+    t: np.ndarray, error: np.ndarray, duration: float, threshold: float = 0.05
+) -> float:
     """Time after which error stays below threshold (the run's start if it always was).
 
     A run whose last sample is not below the threshold never converged and counts as its full
-    duration t[-1].
+    duration.
     """
     above = ~(error < threshold)
     if not above.any():
         return float(t[0])
     last = int(np.flatnonzero(above)[-1])
     if last == len(t) - 1:
-        return float(t[-1])
+        return float(duration)
     return float(t[last + 1])
 
 

@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from activeteleop.services.master.device import DOF
+#: Degrees of freedom of the master device's end effector (3 translations, 3 rotations), (7).
+DOF = 6
 
 Q = np.zeros((2, DOF))
 Q[0, 0] = Q[1, 1] = 1.0

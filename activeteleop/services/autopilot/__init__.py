@@ -1,0 +1,1 @@
+"""The fully autonomous baseline: the camera flies the velocity law (4) itself."""

@@ -1,0 +1,1 @@
+"""Math shared by several services: the master-slave coupling (11)-(13) and vector limits."""
