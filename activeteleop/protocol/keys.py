@@ -1,0 +1,59 @@
+"""The table of Zenoh key expressions: the one place where keys are spelled.
+
+Every key carries the protocol version and the vehicle id, so several UAVs can share one bus:
+``activeteleop/v1/<vehicle>/<service>/<topic>``. Liveliness tokens use the topic ``alive``.
+"""
+
+from __future__ import annotations
+
+import re
+
+PREFIX = "activeteleop"
+VERSION = "v1"
+
+#: Topics published on the bus, by publishing service.
+TOPICS: dict[str, tuple[str, ...]] = {
+    "master": ("command", "state"),
+    "uav-sim": ("state", "gps", "velocity", "camera/image", "camera/calibration"),
+    "vision": ("bearings",),
+    "estimator": ("force", "map"),
+}
+
+SERVICES = tuple(TOPICS) + ("recorder", "mavlink-bridge", "camera", "viz")
+
+_NAME = re.compile(r"^[a-z0-9][a-z0-9_-]*$")
+
+
+def _check(part: str, what: str) -> str:
+    if not _NAME.match(part):
+        raise ValueError(f"{what} {part!r} must match {_NAME.pattern} (no '/', '*', '$', '#')")
+    return part
+
+
+def key(vehicle: str, service: str, topic: str) -> str:
+    """The key expression of one topic, e.g. key('uav1', 'estimator', 'force')."""
+    _check(vehicle, "vehicle id")
+    _check(service, "service")
+    for part in topic.split("/"):
+        _check(part, "topic part")
+    return f"{PREFIX}/{VERSION}/{vehicle}/{service}/{topic}"
+
+
+def liveliness_key(vehicle: str, service: str) -> str:
+    """The key of a service's liveliness token."""
+    return key(vehicle, service, "alive")
+
+
+def all_liveliness(vehicle: str = "*") -> str:
+    """Key expression matching the liveliness tokens of every service (of one vehicle)."""
+    if vehicle != "*":
+        _check(vehicle, "vehicle id")
+    return f"{PREFIX}/{VERSION}/{vehicle}/*/alive"
+
+
+def parse(key_expr: str) -> tuple[str, str, str]:
+    """(vehicle, service, topic) of a concrete key; ValueError for a foreign key."""
+    parts = key_expr.split("/")
+    if len(parts) < 5 or parts[0] != PREFIX or parts[1] != VERSION:
+        raise ValueError(f"not an {PREFIX}/{VERSION} key: {key_expr!r}")
+    return parts[2], parts[3], "/".join(parts[4:])

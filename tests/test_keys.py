@@ -1,0 +1,27 @@
+"""The key-expression table."""
+
+from __future__ import annotations
+
+import pytest
+
+from activeteleop.protocol import keys
+
+
+def test_keys_carry_version_vehicle_service_and_topic():
+    k = keys.key("uav1", "estimator", "force")
+    assert k == "activeteleop/v1/uav1/estimator/force"
+    assert keys.parse(k) == ("uav1", "estimator", "force")
+    assert keys.parse(keys.key("uav2", "uav-sim", "camera/image"))[2] == "camera/image"
+    assert keys.liveliness_key("uav1", "master") == "activeteleop/v1/uav1/master/alive"
+    assert keys.all_liveliness() == "activeteleop/v1/*/*/alive"
+
+
+@pytest.mark.parametrize("bad", ["", "a/b", "*", "**", "x$y", "UAV"])
+def test_bad_names_are_refused(bad):
+    with pytest.raises(ValueError):
+        keys.key(bad, "master", "command")
+
+
+def test_foreign_keys_are_refused():
+    with pytest.raises(ValueError, match="not an activeteleop/v1 key"):
+        keys.parse("activeteleop/v0/uav1/master/command")
