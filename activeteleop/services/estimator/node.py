@@ -39,7 +39,7 @@ class EstimatorConfig:
     velocity_cov: float = paper.VELOCITY_COV
     gps_cov: float = paper.GPS_COV
     gain: float = 1.0
-    force_scale: float = 10.0
+    force_scale: float = 75.0
     weight_reference_var: float | None = None
     force_limit: float = 3.3
     map: MapConfig = field(default_factory=MapConfig)

@@ -27,6 +27,18 @@ class CameraConfig:
     def focal_px(self) -> float:
         return 0.5 * self.width / np.tan(np.radians(0.5 * self.hfov_deg))
 
+    def intrinsics(self) -> tuple[np.ndarray, np.ndarray]:
+        """OpenCV calibration (K (3, 3), distortion (5,) zeros) of this ideal pinhole.
+
+        Pixel centres sit at integer coordinates (OpenCV), so the principal point is the image
+        centre ((width - 1) / 2, (height - 1) / 2) and u - cx, v - cy are the centred
+        coordinates f x / z, f y / z that `visible` compares with half the image size.
+        """
+        f = self.focal_px
+        K = np.array(
+            [[f, 0.0, 0.5 * (self.width - 1)], [0.0, f, 0.5 * (self.height - 1)], [0.0, 0.0, 1.0]]
+        )
+        return K, np.zeros(5)
 
 
 def true_bearings(camera_position: np.ndarray, features_w: np.ndarray) -> np.ndarray:

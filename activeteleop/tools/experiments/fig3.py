@@ -33,9 +33,6 @@ CONDITIONS = ("k_plus", "k_minus", "autopilot")
 DURATION_S = 30.0
 #: The master is released 1 cm from rest: v_s(0) = kappa * 0.01 m = 0.5 m/s with kappa = 50.
 RELEASE_OFFSET_M = 0.01
-#: N s/m. Nobody holds the released stylus, so only the device's damping lambda M resists the
-#: cue; three times the held-stylus default turns the velocity within the first seconds.
-FORCE_SCALE = 30.0
 
 
 def session_config(condition: str, duration_s: float) -> SessionConfig:
@@ -43,7 +40,7 @@ def session_config(condition: str, duration_s: float) -> SessionConfig:
     if condition == "autopilot":
         return replace(base, autopilot=AutopilotConfig())
     gain = 1.0 if condition == "k_plus" else -1.0
-    return replace(base, estimator=EstimatorConfig(gain=gain, force_scale=FORCE_SCALE))
+    return replace(base, estimator=EstimatorConfig(gain=gain))
 
 
 def run_seed(seed: int, duration_s: float, progress: Progress) -> dict[str, np.ndarray]:

@@ -1,0 +1,23 @@
+"""The launcher: `activeteleop up STACK.toml` starts, watches and stops a stack of services.
+
+- :mod:`activeteleop.launcher.stack`: the stack file format, parsing and validation;
+- :mod:`activeteleop.launcher.supervisor`: process supervision and :func:`up`;
+- :mod:`activeteleop.launcher.zenoh_config`: the loopback Zenoh peer configuration that the
+  services share with the launcher.
+
+Imports are lazy so that a service importing ``zenoh_config`` does not load the supervisor.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def up(stack_path: Path, duration_s: float | None = None, out_dir: Path | None = None) -> int:
+    """Run a stack file; see :func:`activeteleop.launcher.supervisor.up`."""
+    from activeteleop.launcher.supervisor import up as _up
+
+    return _up(stack_path, duration_s, out_dir)
+
+
+__all__ = ["up"]

@@ -1,0 +1,640 @@
+"""Process supervision: start a stack's services in dependency order, watch them, stop them.
+
+- Each service is one child process in its own session and process group (``setsid``), with
+  stdin from /dev/null and stdout+stderr on one pipe; a thread per child copies its lines to the
+  launcher's output prefixed ``[service]`` (and, with an output folder, to ``logs/<service>.log``).
+- A service starts once every service it depends on is **ready**: its liveliness token
+  ``keys.liveliness_key(vehicle, name)`` has been seen on Zenoh since that instance started (or,
+  with ``ready = "started"``, its process runs). A dependency not ready within its
+  ``ready_timeout_s`` while someone waits for it stops the stack.
+- An exit with code 0 is final. A failure (non-zero code or a signal the launcher did not send)
+  of an ``on-failure`` service schedules a restart after an exponential backoff; after
+  ``max_restarts`` consecutive restarts the launcher gives up and stops the stack, as it does at
+  the first failure of a ``never`` service. When the last service has exited with code 0, the
+  stack is done.
+- Shutdown (duration elapsed, SIGINT/SIGTERM to the launcher, a fatal failure) sends SIGINT to
+  every child's process group, then SIGTERM to the groups still alive after ``sigint_s``, then
+  SIGKILL after ``sigterm_s``, waiting at most ``sigkill_s`` more; children are always reaped.
+  A second SIGINT/SIGTERM to the launcher skips to the next stage.
+
+`events` is the timeline of what happened (for tests and for ``events.jsonl`` in the output
+folder): kinds ``start``, ``spawn-error``, ``token``, ``token-lost``, ``ready``, ``ready-timeout``,
+``exit``, ``restart-scheduled``, ``gave-up``, ``leftovers-killed``, ``stop``, ``signal``,
+``stopped``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import zenoh
+
+from activeteleop.launcher import zenoh_config
+from activeteleop.launcher.stack import ServiceSpec, Stack, StackError, load_stack
+from activeteleop.protocol import keys
+
+LAUNCHER = "launcher"
+EXIT_OK = 0
+EXIT_FAILED = 1
+
+
+@dataclass(frozen=True)
+class Event:
+    t: float  # seconds since the supervisor started
+    service: str  # "launcher" for the launcher's own events
+    kind: str
+    detail: dict[str, Any] = field(default_factory=dict)
+
+
+# ---- processes --------------------------------------------------------------------------------
+def _proc_table() -> list[tuple[int, str, int, int]] | None:
+    """(pid, state, ppid, pgrp) of every process, from /proc; None without /proc."""
+    try:
+        names = os.listdir("/proc")
+    except OSError:
+        return None
+    rows = []
+    for name in names:
+        if not name.isdigit():
+            continue
+        try:
+            with open(f"/proc/{name}/stat", "rb") as f:
+                stat = f.read().decode("ascii", "replace")
+        except OSError:
+            continue
+        fields = stat[stat.rfind(")") + 2:].split()
+        if len(fields) >= 3:
+            rows.append((int(name), fields[0], int(fields[1]), int(fields[2])))
+    return rows
+
+
+def group_alive(pgid: int) -> bool:
+    """Whether the process group has a member that is not a zombie."""
+    table = _proc_table()
+    if table is None:
+        try:
+            os.killpg(pgid, 0)
+        except ProcessLookupError:
+            return False
+        except PermissionError:
+            return True
+        return True
+    return any(pgrp == pgid and state not in "ZX" for _, state, _, pgrp in table)
+
+
+def pid_alive(pid: int) -> bool:
+    """Whether `pid` is a process that is not a zombie."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            stat = f.read().decode("ascii", "replace")
+    except FileNotFoundError:
+        return False
+    except OSError:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        return True
+    return stat[stat.rfind(")") + 2:].split()[0] not in "ZX"
+
+
+def become_subreaper() -> bool:
+    """Linux: orphaned descendants are re-parented to this process (which then reaps them)."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.prctl(36, 1, 0, 0, 0) == 0  # PR_SET_CHILD_SUBREAPER
+    except (OSError, AttributeError):
+        return False
+
+
+def _signal_name(number: int) -> str:
+    try:
+        return signal.Signals(number).name
+    except ValueError:
+        return f"signal {number}"
+
+
+class _Service:
+    """The supervisor's state of one service."""
+
+    def __init__(self, spec: ServiceSpec) -> None:
+        self.spec = spec
+        self.state = "waiting"  # waiting | running | backoff | exited | failed
+        self.proc: subprocess.Popen[bytes] | None = None
+        self.started_at = 0.0
+        self.ready = False
+        self.ever_ready = False
+        self.timeout_reported = False
+        self.exit_recorded = True
+        self.returncode: int | None = None
+        self.consecutive = 0
+        self.restarts = 0
+        self.next_start = 0.0
+        self.pids: list[int] = []
+        self.readers: list[threading.Thread] = []
+
+    def running(self) -> bool:
+        return self.proc is not None and not self.exit_recorded
+
+
+class Supervisor:
+    """Runs one stack until its duration elapses, a stop is requested or a service fails.
+
+    `echo` receives every output line (default: printed to stdout). `out_dir`, if given, receives
+    ``launcher.log`` (everything echoed), ``events.jsonl`` and ``logs/<service>.log``.
+    """
+
+    def __init__(self, stack: Stack, out_dir: Path | None = None,
+                 echo: Callable[[str], None] | None = None, subreaper: bool = False,
+                 poll_s: float = 0.02) -> None:
+        self.stack = stack
+        self.out_dir = None if out_dir is None else Path(out_dir).resolve()
+        if self.out_dir is None and stack.uses_out():
+            raise StackError([f"{stack.path}: a service uses {{out}}, which needs an output "
+                              "folder (--out DIR)"])
+        self._echo = echo or self._print
+        self._subreaper = become_subreaper() if subreaper else False
+        self.poll_s = poll_s
+        self._services = {name: _Service(stack.services[name]) for name in stack.order}
+        self._width = max(len(n) for n in [*self._services, LAUNCHER]) + 2
+        self._lock = threading.Lock()
+        self._events: list[Event] = []
+        self._tokens: dict[str, tuple[bool, float]] = {}  # service -> (alive, last PUT time)
+        self._stop = threading.Event()
+        self._hurry = threading.Event()
+        self._signals: list[int] = []  # appended by signal handlers (no locks there)
+        self._stop_reason: str | None = None
+        self._exit_code = EXIT_OK
+        self._t0 = time.monotonic()
+        self._session: zenoh.Session | None = None
+        self._liveliness_sub: Any = None
+        self.endpoints: tuple[str, ...] = ()  # where the launcher listens (ports resolved)
+        self._launcher_log: IO[str] | None = None
+        self._events_log: IO[str] | None = None
+        for spec in stack.services.values():  # expand once now: {out} problems show up early
+            self._argv(spec)
+
+    # ---- what tests and callers look at -----------------------------------------------------
+    @property
+    def events(self) -> list[Event]:
+        with self._lock:
+            return list(self._events)
+
+    def events_of(self, service: str | None = None, kind: str | None = None) -> list[Event]:
+        return [e for e in self.events
+                if (service is None or e.service == service) and (kind is None or e.kind == kind)]
+
+    @property
+    def restart_counts(self) -> dict[str, int]:
+        return {name: s.restarts for name, s in self._services.items()}
+
+    @property
+    def pids(self) -> dict[str, list[int]]:
+        """Every pid each service has had, in order."""
+        return {name: list(s.pids) for name, s in self._services.items()}
+
+    @property
+    def stop_reason(self) -> str | None:
+        return self._stop_reason
+
+    def request_stop(self, reason: str = "stop requested", code: int = EXIT_OK) -> None:
+        """Begin the shutdown (thread-safe; the first reason and code win)."""
+        with self._lock:
+            if self._stop_reason is not None:
+                return
+            self._stop_reason = reason
+            self._exit_code = code
+        self._event(LAUNCHER, "stop", reason=reason, code=code)
+        self._say(f"stopping: {reason}")
+        self._stop.set()
+
+    def hurry(self) -> None:
+        """During the shutdown: skip to the next escalation stage."""
+        self._hurry.set()
+
+    def signal_received(self, signum: int) -> None:
+        """For a signal handler: the first signal stops the stack, the next ones hurry it.
+
+        Only appends to a list, so it is safe whatever the interrupted thread was holding.
+        """
+        self._signals.append(signum)
+
+    def _check_signals(self) -> None:
+        if self._signals and self._stop_reason is None:
+            signum = self._signals[0]
+            self.request_stop(f"received {_signal_name(signum)}", 128 + signum)
+
+    # ---- output -----------------------------------------------------------------------------
+    @staticmethod
+    def _print(line: str) -> None:
+        sys.stdout.write(line + "\n")
+        sys.stdout.flush()
+
+    def _line(self, who: str, text: str) -> None:
+        line = f"[{who}]".ljust(self._width) + " " + text
+        with self._lock:
+            self._echo(line)
+            if self._launcher_log is not None:
+                self._launcher_log.write(line + "\n")
+                self._launcher_log.flush()
+
+    def _say(self, text: str) -> None:
+        self._line(LAUNCHER, text)
+
+    def _now(self) -> float:
+        return time.monotonic() - self._t0
+
+    def _event(self, service: str, kind: str, **detail: Any) -> None:
+        event = Event(round(self._now(), 4), service, kind, detail)
+        with self._lock:
+            self._events.append(event)
+            if self._events_log is not None:
+                self._events_log.write(json.dumps(event.__dict__) + "\n")
+                self._events_log.flush()
+
+    def _pump(self, name: str, stream: IO[bytes], log: IO[str] | None) -> None:
+        try:
+            for raw in iter(lambda: stream.readline(65536), b""):
+                text = raw.decode("utf-8", "replace").rstrip("\r\n")
+                self._line(name, text)
+                if log is not None:
+                    log.write(text + "\n")
+                    log.flush()
+        except (OSError, ValueError):
+            pass
+        finally:
+            stream.close()
+            if log is not None:
+                log.close()
+
+    # ---- zenoh ------------------------------------------------------------------------------
+    def _open_zenoh(self) -> None:
+        z = self.stack.zenoh
+        self.endpoints = tuple(zenoh_config.resolve_endpoint(e) for e in z.listen)
+        config = zenoh_config.peer_config(listen=self.endpoints, connect=z.connect,
+                                          base_file=z.config)
+        self._session = zenoh.open(config)
+        self._liveliness_sub = self._session.liveliness().declare_subscriber(
+            keys.all_liveliness(self.stack.vehicle), self._on_token, history=True)
+
+    def _on_token(self, sample: zenoh.Sample) -> None:
+        try:
+            _, service, _ = keys.parse(str(sample.key_expr))
+        except ValueError:
+            return
+        alive = sample.kind == zenoh.SampleKind.PUT
+        now = time.monotonic()
+        with self._lock:
+            previous = self._tokens.get(service, (False, 0.0))
+            self._tokens[service] = (alive, now if alive else previous[1])
+        self._event(service, "token" if alive else "token-lost", key=str(sample.key_expr))
+
+    def _close_zenoh(self) -> None:
+        if self._session is not None:
+            with contextlib.suppress(Exception):
+                self._session.close()
+            self._session = None
+
+    def connect_endpoints(self) -> list[str]:
+        """What a service connects to: the launcher's endpoints (wildcard hosts made loopback)."""
+        shown = []
+        for endpoint in self.endpoints:
+            proto, host, port = zenoh_config.endpoint_host_port(endpoint)
+            if host in ("0.0.0.0", ""):
+                host = zenoh_config.LOOPBACK
+            elif host == "::":
+                host = "::1"
+            shown.append(f"{proto}/{'[' + host + ']' if ':' in host else host}:{port}")
+        return list(dict.fromkeys([*shown, *self.stack.zenoh.connect]))
+
+    # ---- starting ---------------------------------------------------------------------------
+    def _argv(self, spec: ServiceSpec) -> list[str]:
+        return [self.stack.expand(spec, part, self.out_dir) for part in spec.command]
+
+    def _env(self, spec: ServiceSpec) -> dict[str, str]:
+        env = dict(os.environ)
+        env.setdefault("PYTHONUNBUFFERED", "1")
+        z = self.stack.zenoh
+        env[zenoh_config.ENV_VEHICLE] = self.stack.vehicle
+        env[zenoh_config.ENV_SERVICE] = spec.name
+        env[zenoh_config.ENV_STACK] = self.stack.name
+        env[zenoh_config.ENV_CONNECT] = ",".join(self.connect_endpoints())
+        env[zenoh_config.ENV_LISTEN] = ",".join(z.service_listen)
+        if z.config is not None:
+            env[zenoh_config.ENV_CONFIG] = str(z.config)
+        else:
+            env.pop(zenoh_config.ENV_CONFIG, None)
+        if self.out_dir is not None:
+            env[zenoh_config.ENV_OUT] = str(self.out_dir)
+        else:
+            env.pop(zenoh_config.ENV_OUT, None)
+        for table in (self.stack.env, spec.env):
+            for name, value in table.items():
+                env[name] = self.stack.expand(spec, value, self.out_dir)
+        return env
+
+    def _cwd(self, spec: ServiceSpec) -> Path | None:
+        if spec.cwd is None:
+            return None
+        cwd = Path(self.stack.expand(spec, spec.cwd, self.out_dir))
+        return cwd if cwd.is_absolute() else self.stack.stack_dir / cwd
+
+    def _start(self, s: _Service) -> None:
+        spec = s.spec
+        argv = self._argv(spec)
+        log = None
+        if self.out_dir is not None:
+            log = open(self.out_dir / "logs" / f"{spec.name}.log", "a", encoding="utf-8")  # noqa: SIM115
+        try:
+            proc = subprocess.Popen(
+                argv, env=self._env(spec), cwd=self._cwd(spec), stdin=subprocess.DEVNULL,
+                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True,
+            )
+        except OSError as exc:
+            if log is not None:
+                log.close()
+            s.started_at = time.monotonic()
+            self._event(spec.name, "spawn-error", argv=argv, error=str(exc))
+            self._say(f"cannot start {spec.name}: {exc}")
+            s.proc = None
+            self._after_exit(s, 127)
+            return
+        if log is not None:
+            log.write(f"--- pid {proc.pid}: {' '.join(argv)}\n")
+            log.flush()
+        s.proc = proc
+        s.pids.append(proc.pid)
+        s.state = "running"
+        s.started_at = time.monotonic()
+        s.ready = s.ever_ready = False
+        s.timeout_reported = False
+        s.exit_recorded = False
+        s.returncode = None
+        assert proc.stdout is not None
+        reader = threading.Thread(target=self._pump, args=(spec.name, proc.stdout, log),
+                                  name=f"launcher-log-{spec.name}", daemon=True)
+        reader.start()
+        s.readers = [t for t in s.readers if t.is_alive()] + [reader]
+        self._event(spec.name, "start", pid=proc.pid, attempt=s.restarts, argv=argv)
+        again = f" (restart {s.restarts})" if s.restarts else ""
+        self._say(f"started {spec.name}{again}: pid {proc.pid}")
+        if spec.ready == "started":
+            self._mark_ready(s, "process started")
+
+    def _mark_ready(self, s: _Service, how: str) -> None:
+        s.ready = s.ever_ready = True
+        waited = time.monotonic() - s.started_at
+        self._event(s.spec.name, "ready", how=how, after_s=round(waited, 4))
+        self._say(f"{s.spec.name} is ready ({how} after {waited:.2f} s)")
+
+    # ---- the loop ---------------------------------------------------------------------------
+    def _satisfied(self, dep: _Service) -> bool:
+        if dep.state == "running":
+            return dep.ready
+        return dep.state == "exited" and dep.returncode == 0 and dep.ever_ready
+
+    def _tick(self) -> None:
+        now = time.monotonic()
+        with self._lock:
+            tokens = dict(self._tokens)
+        for s in self._services.values():
+            if s.running() and s.proc is not None and s.proc.poll() is not None:
+                self._record_exit(s)
+                if self._stop.is_set():
+                    return
+            if s.state == "running" and not s.ready:
+                alive, put_at = tokens.get(s.spec.name, (False, 0.0))
+                if alive and put_at >= s.started_at:
+                    self._mark_ready(s, f"token {s.spec.liveliness_key(self.stack.vehicle)} seen")
+                elif now - s.started_at > s.spec.ready_timeout_s and not s.timeout_reported:
+                    s.timeout_reported = True
+                    self._event(s.spec.name, "ready-timeout", timeout_s=s.spec.ready_timeout_s)
+                    self._say(f"{s.spec.name} not ready after {s.spec.ready_timeout_s:g} s: "
+                              f"token {s.spec.liveliness_key(self.stack.vehicle)} not seen")
+            if s.state == "backoff" and now >= s.next_start:
+                s.state = "waiting"
+        for s in self._services.values():
+            if s.state != "waiting":
+                continue
+            deps = [self._services[d] for d in s.spec.depends_on]
+            for dep in deps:
+                if self._satisfied(dep):
+                    continue
+                if dep.state in ("exited", "failed"):
+                    self.request_stop(f"{s.spec.name} cannot start: its dependency {dep.spec.name}"
+                                      " exited before it was ready", EXIT_FAILED)
+                    return
+                if dep.state == "running" and dep.timeout_reported:
+                    self.request_stop(f"{dep.spec.name} was not ready within "
+                                      f"{dep.spec.ready_timeout_s:g} s and {s.spec.name} depends "
+                                      "on it", EXIT_FAILED)
+                    return
+            if all(self._satisfied(dep) for dep in deps):
+                self._start(s)
+                if self._stop.is_set():
+                    return
+        if all(s.state == "exited" for s in self._services.values()):
+            self.request_stop("every service has exited with code 0", EXIT_OK)
+
+    def _record_exit(self, s: _Service) -> None:
+        """Record the exit of s.proc (already reaped), then decide what comes next."""
+        assert s.proc is not None
+        code = s.proc.returncode
+        s.exit_recorded = True
+        ran = time.monotonic() - s.started_at
+        how = f"signal {_signal_name(-code)}" if code < 0 else f"code {code}"
+        self._event(s.spec.name, "exit", pid=s.proc.pid, code=code, ran_s=round(ran, 4))
+        leftovers = group_alive(s.proc.pid)
+        if leftovers:
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.killpg(s.proc.pid, signal.SIGKILL)
+            self._event(s.spec.name, "leftovers-killed", pgid=s.proc.pid)
+        self._say(f"{s.spec.name} (pid {s.proc.pid}) exited with {how} after {ran:.2f} s"
+                  + ("; killed the rest of its process group" if leftovers else ""))
+        self._after_exit(s, code)
+
+    def _after_exit(self, s: _Service, code: int) -> None:
+        s.returncode = code
+        name = s.spec.name
+        if self._stop.is_set():
+            s.state = "exited" if code == 0 else "failed"
+            return
+        if code == 0:
+            s.state = "exited"
+            return
+        if s.spec.restart != "on-failure":
+            s.state = "failed"
+            self.request_stop(f"{name} failed (exit {code}) and its restart policy is never",
+                              EXIT_FAILED)
+            return
+        if time.monotonic() - s.started_at >= s.spec.backoff.reset_after_s:
+            s.consecutive = 0
+        if s.consecutive >= s.spec.max_restarts:
+            s.state = "failed"
+            self._event(name, "gave-up", restarts=s.consecutive)
+            self.request_stop(f"{name} failed (exit {code}) after {s.consecutive} restarts "
+                              f"(max_restarts = {s.spec.max_restarts})", EXIT_FAILED)
+            return
+        s.consecutive += 1
+        s.restarts += 1
+        delay = s.spec.backoff.delay(s.consecutive)
+        s.state = "backoff"
+        s.next_start = time.monotonic() + delay
+        self._event(name, "restart-scheduled", attempt=s.consecutive, delay_s=delay)
+        self._say(f"restarting {name} in {delay:.2f} s "
+                  f"(restart {s.consecutive}/{s.spec.max_restarts})")
+
+    # ---- stopping ---------------------------------------------------------------------------
+    def _alive(self, s: _Service) -> bool:
+        if s.proc is None:
+            return False
+        return s.proc.poll() is None or group_alive(s.proc.pid)
+
+    def _reap(self) -> None:
+        for s in self._services.values():
+            if s.running() and s.proc is not None and s.proc.poll() is not None:
+                self._record_exit(s)
+        if self._subreaper:
+            self._reap_orphans()
+
+    def _reap_orphans(self) -> None:
+        """Zombies re-parented to us (we are a subreaper) that subprocess does not know."""
+        mine = {s.proc.pid for s in self._services.values() if s.proc is not None}
+        me = os.getpid()
+        for pid, state, ppid, _ in _proc_table() or []:
+            if ppid == me and state == "Z" and pid not in mine:
+                with contextlib.suppress(ChildProcessError):
+                    os.waitpid(pid, os.WNOHANG)
+
+    def _shutdown(self) -> None:
+        sd = self.stack.shutdown
+        for s in self._services.values():
+            if s.state in ("waiting", "backoff"):
+                s.state = "exited" if s.returncode in (None, 0) else "failed"
+        stages = ((signal.SIGINT, sd.sigint_s), (signal.SIGTERM, sd.sigterm_s),
+                  (signal.SIGKILL, sd.sigkill_s))
+        for sig, wait_s in stages:
+            self._reap()
+            live = [s for s in self._services.values() if self._alive(s)]
+            if not live:
+                break
+            self._hurry.clear()
+            signals_seen = len(self._signals)
+            for s in live:
+                assert s.proc is not None
+                self._event(s.spec.name, "signal", signal=sig.name, pid=s.proc.pid)
+                self._say(f"{sig.name} to {s.spec.name} (process group {s.proc.pid})")
+                with contextlib.suppress(ProcessLookupError, PermissionError):
+                    os.killpg(s.proc.pid, sig)
+            deadline = time.monotonic() + wait_s
+            while (time.monotonic() < deadline and not self._hurry.is_set()
+                   and len(self._signals) == signals_seen):
+                self._reap()
+                if not any(self._alive(s) for s in live):
+                    break
+                time.sleep(0.02)
+        for s in self._services.values():
+            if s.proc is not None and s.proc.poll() is None:
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    s.proc.wait(timeout=1.0)
+        self._reap()
+        stuck = [s.spec.name for s in self._services.values() if self._alive(s)]
+        if stuck:
+            self._say(f"could not stop: {', '.join(stuck)}")
+        for s in self._services.values():
+            for reader in s.readers:
+                reader.join(timeout=2.0)
+        self._event(LAUNCHER, "stopped", code=self._exit_code, stuck=stuck)
+        self._say(f"all services stopped ({self._stop_reason}); exit code {self._exit_code}")
+
+    # ---- running ----------------------------------------------------------------------------
+    def run(self, duration_s: float | None = None) -> int:
+        """Run the stack; the exit code: 0 (duration, all done, stop requested with code 0),
+        1 (a failure), or the code given to `request_stop` (128 + signal for signals)."""
+        self._t0 = time.monotonic()
+        if self.out_dir is not None:
+            (self.out_dir / "logs").mkdir(parents=True, exist_ok=True)
+            self._launcher_log = open(self.out_dir / "launcher.log", "a", encoding="utf-8")  # noqa: SIM115
+            self._events_log = open(self.out_dir / "events.jsonl", "a", encoding="utf-8")  # noqa: SIM115
+        try:
+            try:
+                self._open_zenoh()
+            except Exception as exc:  # zenoh raises its own ZError
+                self._say(f"cannot open the Zenoh session: {exc}")
+                self._stop_reason, self._exit_code = "no Zenoh session", EXIT_FAILED
+                return EXIT_FAILED
+            order = ", ".join(self.stack.order)
+            self._say(f"stack {self.stack.name} (vehicle {self.stack.vehicle}): zenoh on "
+                      f"{', '.join(self.endpoints)}; services in order: {order}")
+            if duration_s is not None:
+                self._say(f"running for {duration_s:g} s")
+            try:
+                while not self._stop.is_set():
+                    self._check_signals()
+                    if self._stop.is_set():
+                        break
+                    if duration_s is not None and self._now() >= duration_s:
+                        self.request_stop(f"duration of {duration_s:g} s elapsed", EXIT_OK)
+                        break
+                    self._tick()
+                    self._stop.wait(self.poll_s)
+            finally:
+                if self._stop_reason is None:  # an exception (KeyboardInterrupt) got here
+                    self.request_stop("interrupted", EXIT_FAILED)
+                self._shutdown()
+            return self._exit_code
+        finally:
+            self._close_zenoh()
+            for f in (self._launcher_log, self._events_log):
+                if f is not None:
+                    f.close()
+            self._launcher_log = self._events_log = None
+
+
+@contextlib.contextmanager
+def _stop_on_signals(sup: Supervisor) -> Iterator[None]:
+    """SIGINT/SIGTERM: the first begins the shutdown, the next ones hurry it."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, _frame: object) -> None:
+        sup.signal_received(signum)
+
+    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+
+def up(stack_path: Path, duration_s: float | None = None, out_dir: Path | None = None) -> int:
+    """`activeteleop up`: run a stack file; the exit code (see Supervisor.run).
+
+    StackError (whose message names the field and line) for a bad stack file; ValueError for a
+    duration that is not positive. `duration_s` None: the stack's own ``duration_s``, or until
+    SIGINT/SIGTERM.
+    """
+    stack = load_stack(stack_path)
+    if duration_s is None:
+        duration_s = stack.duration_s
+    if duration_s is not None and not duration_s > 0:
+        raise ValueError(f"the duration must be positive, got {duration_s}")
+    sup = Supervisor(stack, out_dir=out_dir, subreaper=True)
+    with _stop_on_signals(sup):
+        return sup.run(duration_s)

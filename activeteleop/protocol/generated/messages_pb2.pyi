@@ -1,0 +1,194 @@
+# ruff: noqa
+from foxglove_schemas_protobuf import CameraCalibration_pb2 as _CameraCalibration_pb2
+from foxglove_schemas_protobuf import RawImage_pb2 as _RawImage_pb2
+from google.protobuf.internal import containers as _containers
+from google.protobuf.internal import enum_type_wrapper as _enum_type_wrapper
+from google.protobuf import descriptor as _descriptor
+from google.protobuf import message as _message
+from collections.abc import Iterable as _Iterable, Mapping as _Mapping
+from typing import ClassVar as _ClassVar, Optional as _Optional, Union as _Union
+
+DESCRIPTOR: _descriptor.FileDescriptor
+
+class FlightMode(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+    __slots__ = ()
+    FLIGHT_MODE_UNSPECIFIED: _ClassVar[FlightMode]
+    FLIGHT_MODE_HOVER: _ClassVar[FlightMode]
+    FLIGHT_MODE_VELOCITY: _ClassVar[FlightMode]
+
+class FeatureStatus(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+    __slots__ = ()
+    FEATURE_STATUS_UNSPECIFIED: _ClassVar[FeatureStatus]
+    FEATURE_STATUS_TRACKED: _ClassVar[FeatureStatus]
+    FEATURE_STATUS_LOST: _ClassVar[FeatureStatus]
+FLIGHT_MODE_UNSPECIFIED: FlightMode
+FLIGHT_MODE_HOVER: FlightMode
+FLIGHT_MODE_VELOCITY: FlightMode
+FEATURE_STATUS_UNSPECIFIED: FeatureStatus
+FEATURE_STATUS_TRACKED: FeatureStatus
+FEATURE_STATUS_LOST: FeatureStatus
+
+class Header(_message.Message):
+    __slots__ = ("stamp_ns", "seq", "source")
+    STAMP_NS_FIELD_NUMBER: _ClassVar[int]
+    SEQ_FIELD_NUMBER: _ClassVar[int]
+    SOURCE_FIELD_NUMBER: _ClassVar[int]
+    stamp_ns: int
+    seq: int
+    source: str
+    def __init__(self, stamp_ns: _Optional[int] = ..., seq: _Optional[int] = ..., source: _Optional[str] = ...) -> None: ...
+
+class Vector2(_message.Message):
+    __slots__ = ("x", "y")
+    X_FIELD_NUMBER: _ClassVar[int]
+    Y_FIELD_NUMBER: _ClassVar[int]
+    x: float
+    y: float
+    def __init__(self, x: _Optional[float] = ..., y: _Optional[float] = ...) -> None: ...
+
+class Vector3(_message.Message):
+    __slots__ = ("x", "y", "z")
+    X_FIELD_NUMBER: _ClassVar[int]
+    Y_FIELD_NUMBER: _ClassVar[int]
+    Z_FIELD_NUMBER: _ClassVar[int]
+    x: float
+    y: float
+    z: float
+    def __init__(self, x: _Optional[float] = ..., y: _Optional[float] = ..., z: _Optional[float] = ...) -> None: ...
+
+class VelocityCommand(_message.Message):
+    __slots__ = ("header", "v_s_mps")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    V_S_MPS_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    v_s_mps: Vector2
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., v_s_mps: _Optional[_Union[Vector2, _Mapping]] = ...) -> None: ...
+
+class MasterState(_message.Message):
+    __slots__ = ("header", "x_m", "x_m_dot", "r_m", "f_m", "feedback_enabled", "force_fresh")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    X_M_FIELD_NUMBER: _ClassVar[int]
+    X_M_DOT_FIELD_NUMBER: _ClassVar[int]
+    R_M_FIELD_NUMBER: _ClassVar[int]
+    F_M_FIELD_NUMBER: _ClassVar[int]
+    FEEDBACK_ENABLED_FIELD_NUMBER: _ClassVar[int]
+    FORCE_FRESH_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    x_m: _containers.RepeatedScalarFieldContainer[float]
+    x_m_dot: _containers.RepeatedScalarFieldContainer[float]
+    r_m: _containers.RepeatedScalarFieldContainer[float]
+    f_m: _containers.RepeatedScalarFieldContainer[float]
+    feedback_enabled: bool
+    force_fresh: bool
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., x_m: _Optional[_Iterable[float]] = ..., x_m_dot: _Optional[_Iterable[float]] = ..., r_m: _Optional[_Iterable[float]] = ..., f_m: _Optional[_Iterable[float]] = ..., feedback_enabled: _Optional[bool] = ..., force_fresh: _Optional[bool] = ...) -> None: ...
+
+class AssistiveForce(_message.Message):
+    __slots__ = ("header", "f_a_n", "j_bar_mps", "features_in_view")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    F_A_N_FIELD_NUMBER: _ClassVar[int]
+    J_BAR_MPS_FIELD_NUMBER: _ClassVar[int]
+    FEATURES_IN_VIEW_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    f_a_n: Vector2
+    j_bar_mps: Vector2
+    features_in_view: int
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., f_a_n: _Optional[_Union[Vector2, _Mapping]] = ..., j_bar_mps: _Optional[_Union[Vector2, _Mapping]] = ..., features_in_view: _Optional[int] = ...) -> None: ...
+
+class UavState(_message.Message):
+    __slots__ = ("header", "position_m", "velocity_mps", "altitude_m", "mode")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    POSITION_M_FIELD_NUMBER: _ClassVar[int]
+    VELOCITY_MPS_FIELD_NUMBER: _ClassVar[int]
+    ALTITUDE_M_FIELD_NUMBER: _ClassVar[int]
+    MODE_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    position_m: Vector3
+    velocity_mps: Vector3
+    altitude_m: float
+    mode: FlightMode
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., position_m: _Optional[_Union[Vector3, _Mapping]] = ..., velocity_mps: _Optional[_Union[Vector3, _Mapping]] = ..., altitude_m: _Optional[float] = ..., mode: _Optional[_Union[FlightMode, str]] = ...) -> None: ...
+
+class GpsFix(_message.Message):
+    __slots__ = ("header", "position_m", "position_covariance_m2")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    POSITION_M_FIELD_NUMBER: _ClassVar[int]
+    POSITION_COVARIANCE_M2_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    position_m: Vector3
+    position_covariance_m2: _containers.RepeatedScalarFieldContainer[float]
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., position_m: _Optional[_Union[Vector3, _Mapping]] = ..., position_covariance_m2: _Optional[_Iterable[float]] = ...) -> None: ...
+
+class VelocityMeasurement(_message.Message):
+    __slots__ = ("header", "velocity_mps", "velocity_covariance_m2ps2")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    VELOCITY_MPS_FIELD_NUMBER: _ClassVar[int]
+    VELOCITY_COVARIANCE_M2PS2_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    velocity_mps: Vector3
+    velocity_covariance_m2ps2: _containers.RepeatedScalarFieldContainer[float]
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., velocity_mps: _Optional[_Union[Vector3, _Mapping]] = ..., velocity_covariance_m2ps2: _Optional[_Iterable[float]] = ...) -> None: ...
+
+class Bearings(_message.Message):
+    __slots__ = ("header", "feature_ids", "bearings", "image_seq")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    FEATURE_IDS_FIELD_NUMBER: _ClassVar[int]
+    BEARINGS_FIELD_NUMBER: _ClassVar[int]
+    IMAGE_SEQ_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    feature_ids: _containers.RepeatedScalarFieldContainer[int]
+    bearings: _containers.RepeatedScalarFieldContainer[float]
+    image_seq: int
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., feature_ids: _Optional[_Iterable[int]] = ..., bearings: _Optional[_Iterable[float]] = ..., image_seq: _Optional[int] = ...) -> None: ...
+
+class CameraCalibration(_message.Message):
+    __slots__ = ("header", "calibration")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    CALIBRATION_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    calibration: _CameraCalibration_pb2.CameraCalibration
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., calibration: _Optional[_Union[_CameraCalibration_pb2.CameraCalibration, _Mapping]] = ...) -> None: ...
+
+class CameraImage(_message.Message):
+    __slots__ = ("header", "image")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    IMAGE_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    image: _RawImage_pb2.RawImage
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., image: _Optional[_Union[_RawImage_pb2.RawImage, _Mapping]] = ...) -> None: ...
+
+class FeatureMap(_message.Message):
+    __slots__ = ("header", "feature_ids", "positions_m", "covariances_m2", "status", "inverse_depth_per_m", "inverse_depth_var_per_m2", "reinitialisations_neighbours", "reinitialisations_gps")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    FEATURE_IDS_FIELD_NUMBER: _ClassVar[int]
+    POSITIONS_M_FIELD_NUMBER: _ClassVar[int]
+    COVARIANCES_M2_FIELD_NUMBER: _ClassVar[int]
+    STATUS_FIELD_NUMBER: _ClassVar[int]
+    INVERSE_DEPTH_PER_M_FIELD_NUMBER: _ClassVar[int]
+    INVERSE_DEPTH_VAR_PER_M2_FIELD_NUMBER: _ClassVar[int]
+    REINITIALISATIONS_NEIGHBOURS_FIELD_NUMBER: _ClassVar[int]
+    REINITIALISATIONS_GPS_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    feature_ids: _containers.RepeatedScalarFieldContainer[int]
+    positions_m: _containers.RepeatedScalarFieldContainer[float]
+    covariances_m2: _containers.RepeatedScalarFieldContainer[float]
+    status: _containers.RepeatedScalarFieldContainer[FeatureStatus]
+    inverse_depth_per_m: _containers.RepeatedScalarFieldContainer[float]
+    inverse_depth_var_per_m2: _containers.RepeatedScalarFieldContainer[float]
+    reinitialisations_neighbours: int
+    reinitialisations_gps: int
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., feature_ids: _Optional[_Iterable[int]] = ..., positions_m: _Optional[_Iterable[float]] = ..., covariances_m2: _Optional[_Iterable[float]] = ..., status: _Optional[_Iterable[_Union[FeatureStatus, str]]] = ..., inverse_depth_per_m: _Optional[_Iterable[float]] = ..., inverse_depth_var_per_m2: _Optional[_Iterable[float]] = ..., reinitialisations_neighbours: _Optional[int] = ..., reinitialisations_gps: _Optional[int] = ...) -> None: ...
+
+class ServiceStatus(_message.Message):
+    __slots__ = ("header", "drops_by_key")
+    class DropsByKeyEntry(_message.Message):
+        __slots__ = ("key", "value")
+        KEY_FIELD_NUMBER: _ClassVar[int]
+        VALUE_FIELD_NUMBER: _ClassVar[int]
+        key: str
+        value: int
+        def __init__(self, key: _Optional[str] = ..., value: _Optional[int] = ...) -> None: ...
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    DROPS_BY_KEY_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    drops_by_key: _containers.ScalarMap[str, int]
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., drops_by_key: _Optional[_Mapping[str, int]] = ...) -> None: ...

@@ -1,0 +1,255 @@
+"""Build bus messages from numpy values and read numpy values back (schemas: codec.py).
+
+Builders take the Header first (``HeaderStamper.header(stamp_ns)``) and the node's arrays in the
+nodes' own conventions (world ENU, camera frame x east / y south / z down, SI); readers return
+float64 / int64 arrays. Time: nodes use float seconds, the bus int ns (`nanoseconds`, `seconds`).
+Builders do not validate: `codec.encode` does.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
+from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
+from google.protobuf.timestamp_pb2 import Timestamp
+
+from activeteleop.protocol.generated import messages_pb2 as pb
+
+#: frame_id of the camera's images and calibration (the camera frame of frames.py).
+CAMERA_FRAME_ID = "camera"
+
+
+def nanoseconds(t_s: float) -> int:
+    """Seconds (float) to the bus's int ns, rounded to the nearest ns."""
+    return round(t_s * 1e9)
+
+
+def seconds(stamp_ns: int) -> float:
+    """The bus's int ns to float seconds."""
+    return stamp_ns * 1e-9
+
+
+def timestamp(stamp_ns: int) -> Timestamp:
+    """A google.protobuf.Timestamp (used inside the Foxglove messages) of stamp_ns."""
+    s, ns = divmod(int(stamp_ns), 1_000_000_000)
+    return Timestamp(seconds=s, nanos=ns)
+
+
+def _flat(values, length: int | None = None) -> list[float]:
+    arr = np.asarray(values, dtype=np.float64).ravel()
+    if length is not None and arr.size != length:
+        raise ValueError(f"expected {length} values, got {arr.size}")
+    return arr.tolist()
+
+
+def vector2(v) -> pb.Vector2:
+    x, y = _flat(v, 2)
+    return pb.Vector2(x=x, y=y)
+
+
+def vector3(v) -> pb.Vector3:
+    x, y, z = _flat(v, 3)
+    return pb.Vector3(x=x, y=y, z=z)
+
+
+def vector(msg: pb.Vector2 | pb.Vector3) -> np.ndarray:
+    """(2,) or (3,) array of a Vector2 / Vector3."""
+    if isinstance(msg, pb.Vector2):
+        return np.array([msg.x, msg.y])
+    return np.array([msg.x, msg.y, msg.z])
+
+
+def matrix3(values) -> np.ndarray:
+    """(3, 3) array of 9 row-major values."""
+    return np.asarray(values, dtype=np.float64).reshape(3, 3)
+
+
+# ---- builders ------------------------------------------------------------------------------
+
+def velocity_command(header: pb.Header, v_s) -> pb.VelocityCommand:
+    """v_s: planar world velocity (east, north), m/s."""
+    return pb.VelocityCommand(header=header, v_s_mps=vector2(v_s))
+
+
+def master_state(header: pb.Header, x_m, x_m_dot, r_m, f_m, *, feedback_enabled: bool,
+                 force_fresh: bool) -> pb.MasterState:
+    """6-vectors of the device (m, rad; m/s, rad/s; N, N m)."""
+    return pb.MasterState(
+        header=header, x_m=_flat(x_m, 6), x_m_dot=_flat(x_m_dot, 6), r_m=_flat(r_m, 6),
+        f_m=_flat(f_m, 6), feedback_enabled=feedback_enabled, force_fresh=force_fresh,
+    )
+
+
+def assistive_force(header: pb.Header, f_a, j_bar, features_in_view: int) -> pb.AssistiveForce:
+    """F_a (N) and J_bar_v (m/s), planar world (east, north); header stamped with the image's
+    stamp."""
+    return pb.AssistiveForce(header=header, f_a_n=vector2(f_a), j_bar_mps=vector2(j_bar),
+                             features_in_view=int(features_in_view))
+
+
+def uav_state(header: pb.Header, position, velocity, altitude: float, *,
+              hovering: bool) -> pb.UavState:
+    """position (m) and velocity (m/s) world ENU (3,) or planar (2,) (then z = altitude, 0)."""
+    position = np.asarray(position, dtype=np.float64)
+    velocity = np.asarray(velocity, dtype=np.float64)
+    if position.shape == (2,):
+        position = np.append(position, altitude)
+    if velocity.shape == (2,):
+        velocity = np.append(velocity, 0.0)
+    mode = pb.FLIGHT_MODE_HOVER if hovering else pb.FLIGHT_MODE_VELOCITY
+    return pb.UavState(header=header, position_m=vector3(position),
+                       velocity_mps=vector3(velocity), altitude_m=float(altitude), mode=mode)
+
+
+def gps_fix(header: pb.Header, position, covariance) -> pb.GpsFix:
+    """position world ENU (m); covariance (3, 3) m^2, or a scalar variance (times I3)."""
+    return pb.GpsFix(header=header, position_m=vector3(position),
+                     position_covariance_m2=_covariance9(covariance))
+
+
+def velocity_measurement(header: pb.Header, velocity, covariance) -> pb.VelocityMeasurement:
+    """velocity world ENU (m/s); covariance (3, 3) (m/s)^2, or a scalar variance (times I3)."""
+    return pb.VelocityMeasurement(header=header, velocity_mps=vector3(velocity),
+                                  velocity_covariance_m2ps2=_covariance9(covariance))
+
+
+def _covariance9(covariance) -> list[float]:
+    c = np.asarray(covariance, dtype=np.float64)
+    if c.ndim == 0:
+        c = c * np.eye(3)
+    return _flat(c, 9)
+
+
+def bearings(header: pb.Header, feature_ids, unit_bearings, image_seq: int = 0) -> pb.Bearings:
+    """feature_ids (M,) ints in [0, 65535]; unit_bearings (M, 3) camera frame; header stamped
+    with the image's stamp."""
+    ids = np.asarray(feature_ids, dtype=np.int64).ravel()
+    s = np.asarray(unit_bearings, dtype=np.float64).reshape(-1, 3)
+    if s.shape[0] != ids.size:
+        raise ValueError(f"{ids.size} ids but {s.shape[0]} bearings")
+    return pb.Bearings(header=header, feature_ids=ids.tolist(), bearings=s.ravel().tolist(),
+                       image_seq=int(image_seq))
+
+
+def camera_calibration(
+    header: pb.Header, width: int, height: int, fx: float, fy: float, cx: float, cy: float,
+    distortion=(), distortion_model: str | None = None,
+) -> pb.CameraCalibration:
+    """Pinhole intrinsics (px). distortion: OpenCV coefficients k1 k2 p1 p2 k3 ("plumb_bob",
+    the default model when given) or 8 of "rational_polynomial"; empty: no distortion."""
+    D = _flat(distortion)
+    if distortion_model is None:
+        distortion_model = {0: "", 5: "plumb_bob", 8: "rational_polynomial"}.get(len(D))
+        if distortion_model is None:
+            raise ValueError(f"give distortion_model for {len(D)} distortion coefficients")
+    K = [fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0]
+    P = [fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0]
+    calibration = CameraCalibration(
+        timestamp=timestamp(header.stamp_ns), frame_id=CAMERA_FRAME_ID, width=int(width),
+        height=int(height), distortion_model=distortion_model, D=D, K=_flat(K),
+        R=_flat(np.eye(3)), P=_flat(P),
+    )
+    return pb.CameraCalibration(header=header, calibration=calibration)
+
+
+def intrinsics(msg: pb.CameraCalibration) -> tuple[np.ndarray, np.ndarray]:
+    """(K (3, 3), D (k,)) of a calibration, as OpenCV takes them."""
+    return matrix3(msg.calibration.K), np.asarray(msg.calibration.D, dtype=np.float64)
+
+
+#: numpy layout of the RawImage encodings: (dtype, channels).
+IMAGE_LAYOUTS = {
+    "mono8": (np.uint8, 1), "8UC1": (np.uint8, 1), "mono16": ("<u2", 1), "16UC1": ("<u2", 1),
+    "rgb8": (np.uint8, 3), "bgr8": (np.uint8, 3), "8UC3": (np.uint8, 3),
+    "rgba8": (np.uint8, 4), "bgra8": (np.uint8, 4), "32FC1": ("<f4", 1),
+}
+
+
+def camera_image(header: pb.Header, pixels: np.ndarray, encoding: str) -> pb.CameraImage:
+    """pixels: (H, W) or (H, W, C) array matching encoding (e.g. "rgb8" (H, W, 3) uint8,
+    "mono8" (H, W) uint8); header stamped with the exposure time."""
+    dtype, channels = IMAGE_LAYOUTS[encoding]
+    arr = np.ascontiguousarray(pixels, dtype=dtype)
+    if arr.ndim == 2 and channels == 1:
+        arr = arr[:, :, None]
+    if arr.ndim != 3 or arr.shape[2] != channels:
+        raise ValueError(f"{encoding} needs (H, W, {channels}) pixels, got {pixels.shape}")
+    height, width = arr.shape[:2]
+    image = RawImage(
+        timestamp=timestamp(header.stamp_ns), frame_id=CAMERA_FRAME_ID, width=width,
+        height=height, encoding=encoding, step=width * channels * arr.itemsize,
+        data=arr.tobytes(),
+    )
+    return pb.CameraImage(header=header, image=image)
+
+
+def image_array(msg: pb.CameraImage) -> np.ndarray:
+    """(H, W) or (H, W, C) read-only view of the pixels of a (validated) image."""
+    im = msg.image
+    dtype, channels = IMAGE_LAYOUTS[im.encoding]
+    itemsize = np.dtype(dtype).itemsize
+    rows = np.frombuffer(im.data, dtype=np.uint8).reshape(im.height, im.step)
+    arr = rows[:, : im.width * channels * itemsize].view(dtype)
+    arr = arr.reshape(im.height, im.width, channels)
+    return arr[:, :, 0] if channels == 1 else arr
+
+
+def feature_map(
+    header: pb.Header, feature_ids, positions, covariances, tracked, inverse_depth,
+    inverse_depth_var, reinitialisations_neighbours: int, reinitialisations_gps: int,
+) -> pb.FeatureMap:
+    """feature_ids (N,); positions (N, 3) world ENU m; covariances (N, 3, 3) m^2; tracked (N,)
+    bool; inverse_depth (N,) 1/m and its variance (N,) 1/m^2; totals of re-initialisations."""
+    ids = np.asarray(feature_ids, dtype=np.int64).ravel()
+    n = ids.size
+    status = np.where(np.asarray(tracked, dtype=bool).ravel(), pb.FEATURE_STATUS_TRACKED,
+                      pb.FEATURE_STATUS_LOST)
+    return pb.FeatureMap(
+        header=header, feature_ids=ids.tolist(), positions_m=_flat(positions, 3 * n),
+        covariances_m2=_flat(covariances, 9 * n), status=status.tolist(),
+        inverse_depth_per_m=_flat(inverse_depth, n),
+        inverse_depth_var_per_m2=_flat(inverse_depth_var, n),
+        reinitialisations_neighbours=int(reinitialisations_neighbours),
+        reinitialisations_gps=int(reinitialisations_gps),
+    )
+
+
+@dataclass(frozen=True)
+class FeatureMapArrays:
+    ids: np.ndarray
+    positions: np.ndarray
+    covariances: np.ndarray
+    tracked: np.ndarray
+    inverse_depth: np.ndarray
+    inverse_depth_var: np.ndarray
+    reinitialisations_neighbours: int
+    reinitialisations_gps: int
+
+
+def feature_map_arrays(msg: pb.FeatureMap) -> FeatureMapArrays:
+    """The arrays of a (validated) FeatureMap: ids (N,), positions (N, 3), covariances
+    (N, 3, 3), tracked (N,) bool, inverse depth and variance (N,)."""
+    return FeatureMapArrays(
+        ids=np.asarray(msg.feature_ids, dtype=np.int64),
+        positions=np.asarray(msg.positions_m, dtype=np.float64).reshape(-1, 3),
+        covariances=np.asarray(msg.covariances_m2, dtype=np.float64).reshape(-1, 3, 3),
+        tracked=np.asarray(msg.status, dtype=np.int64) == pb.FEATURE_STATUS_TRACKED,
+        inverse_depth=np.asarray(msg.inverse_depth_per_m, dtype=np.float64),
+        inverse_depth_var=np.asarray(msg.inverse_depth_var_per_m2, dtype=np.float64),
+        reinitialisations_neighbours=msg.reinitialisations_neighbours,
+        reinitialisations_gps=msg.reinitialisations_gps,
+    )
+
+
+def bearings_arrays(msg: pb.Bearings) -> tuple[np.ndarray, np.ndarray]:
+    """(feature ids (M,) int64, unit bearings (M, 3)) of a (validated) Bearings message."""
+    return (np.asarray(msg.feature_ids, dtype=np.int64),
+            np.asarray(msg.bearings, dtype=np.float64).reshape(-1, 3))
+
+
+def service_status(header: pb.Header, drops_by_key: dict[str, int]) -> pb.ServiceStatus:
+    """drops_by_key: e.g. DropCounters.by_key()."""
+    return pb.ServiceStatus(header=header, drops_by_key={k: int(v) for k, v in
+                                                          drops_by_key.items()})
