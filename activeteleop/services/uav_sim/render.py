@@ -26,9 +26,10 @@ From 32 m with a 90 degree HFOV:
 the rendered 225-feature grid at each size, every marker fully in view and unhidden was found
 (1064 of 1064 at 320 x 240, 1088 of 1089 at 640 x 480: one clean 52 px marker lost in OpenCV's
 candidate grouping), with the settings of `vision.detector`. 3 m also keeps the top faces of
-the jittered grid
-(10 m spacing, +-3 m jitter, so at least 4 m apart along an axis) from overlapping; a taller
-pillar can still hide part of a lower neighbour's marker (`occluded`).
+the jittered grid (10 m spacing, +-3 m jitter, so at least 4 m apart along an axis) from
+overlapping; a taller pillar can still hide part of a lower neighbour's marker (`occluded`).
+`world.feature_cluster` draws positions uniformly, so two of its features can fall closer than
+4 m and their top faces then overlap (the higher one wins in the image).
 
 Projection
 The camera sits at the UAV position with the constant orientation of `frames` (x_C east,
