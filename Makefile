@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 SEEDS ?= 3
 OUT ?= out
 
-.PHONY: run test lint venv clean
+.PHONY: run test lint venv clean proto
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -22,6 +22,9 @@ run: $(STAMP)
 test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
+
+proto: $(STAMP)
+	$(BIN)/python -m activeteleop.protocol.regenerate
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -494,8 +494,8 @@ class DropCounters:
         self._unlogged: dict[str, int] = {}
         self._lock = threading.Lock()
 
-    def _slot(self, key: str) -> str:
-        key = key[:MAX_KEY_LEN]
+    def _slot(self, key) -> str:
+        key = str(key)[:MAX_KEY_LEN]
         if key in self._counts or len(self._counts) < MAX_TRACKED_KEYS:
             return key
         return OTHER_KEYS
@@ -523,7 +523,7 @@ class DropCounters:
         with self._lock:
             if key is None:
                 return sum(self._counts.values())
-            return self._counts.get(key[:MAX_KEY_LEN], 0)
+            return self._counts.get(str(key)[:MAX_KEY_LEN], 0)
 
     def by_key(self) -> dict[str, int]:
         with self._lock:
@@ -563,7 +563,9 @@ class Decoder(Generic[M]):
             raise ValueError(f"not a bus message type: {full_name}")
         self.message_type = message_type
         self.encoding = encoding(message_type)
-        self.drops = counters or DropCounters(interval_s=interval_s, clock=clock, logger=logger)
+        if counters is None:
+            counters = DropCounters(interval_s=interval_s, clock=clock, logger=logger)
+        self.drops = counters
         self.allow_unknown_fields = allow_unknown_fields
         self.max_bytes = max_bytes
         self._check = _VALIDATORS[full_name]

@@ -21,6 +21,9 @@ TOPICS: dict[str, tuple[str, ...]] = {
 
 SERVICES = tuple(TOPICS) + ("recorder", "mavlink-bridge", "camera", "viz")
 
+#: Topic on which every service publishes its ServiceStatus (drop counters and health).
+STATUS_TOPIC = "status"
+
 _NAME = re.compile(r"^[a-z0-9][a-z0-9_-]*$")
 
 

@@ -1,0 +1,509 @@
+"""Codec: round trips, garbage and truncated payloads, validation, drop counters, rate-limited
+logging, headers."""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+
+import numpy as np
+import pytest
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from activeteleop.protocol import codec, messages
+from activeteleop.protocol.codec import Decoder, DropCounters, HeaderStamper, encode, validate
+from activeteleop.protocol.generated import messages_pb2 as pb
+
+FAST = settings(max_examples=60, deadline=None,
+                suppress_health_check=[HealthCheck.too_slow])
+
+# ---- strategies of valid messages ----------------------------------------------------------
+
+finite = st.floats(allow_nan=False, allow_infinity=False)
+moderate = st.floats(-1e6, 1e6, allow_nan=False)
+headers = st.builds(
+    pb.Header,
+    stamp_ns=st.integers(0, 2**63 - 1),
+    seq=st.integers(0, 2**64 - 1),
+    source=st.text(min_size=1, max_size=codec.MAX_SOURCE_LEN),
+)
+
+
+def vec(n, elements=finite):
+    return st.lists(elements, min_size=n, max_size=n)
+
+
+@st.composite
+def covariance(draw):
+    a = np.array(draw(vec(9, st.floats(-1e3, 1e3)))).reshape(3, 3)
+    return a @ a.T
+
+
+@st.composite
+def unit_vectors(draw, n):
+    raw = np.array(draw(vec(3 * n, st.floats(-1, 1)))).reshape(n, 3)
+    raw[np.linalg.norm(raw, axis=1) < 1e-3] = [0.0, 0.0, 1.0]
+    return raw / np.linalg.norm(raw, axis=1, keepdims=True)
+
+
+feature_ids = st.lists(st.integers(0, codec.MAX_FEATURE_ID), unique=True, max_size=25)
+
+
+@st.composite
+def bearings_msgs(draw):
+    ids = draw(feature_ids)
+    return messages.bearings(draw(headers), ids, draw(unit_vectors(len(ids))),
+                             draw(st.integers(0, 2**64 - 1)))
+
+
+@st.composite
+def feature_maps(draw):
+    ids = draw(feature_ids)
+    n = len(ids)
+    covs = np.array([draw(covariance()) for _ in range(n)]).reshape(n, 3, 3)
+    return messages.feature_map(
+        draw(headers), ids, np.array(draw(vec(3 * n))), covs,
+        draw(st.lists(st.booleans(), min_size=n, max_size=n)),
+        draw(vec(n)), draw(vec(n, st.floats(0, 1e6))),
+        draw(st.integers(0, 2**64 - 1)), draw(st.integers(0, 2**64 - 1)),
+    )
+
+
+@st.composite
+def images(draw):
+    encoding = draw(st.sampled_from(sorted(messages.IMAGE_LAYOUTS)))
+    dtype, channels = messages.IMAGE_LAYOUTS[encoding]
+    h, w = draw(st.integers(1, 6)), draw(st.integers(1, 6))
+    size = h * w * channels * np.dtype(dtype).itemsize
+    data = draw(st.binary(min_size=size, max_size=size))
+    pixels = np.frombuffer(data, dtype=dtype).reshape(h, w, channels)
+    return messages.camera_image(draw(headers), pixels, encoding)
+
+
+@st.composite
+def calibrations(draw):
+    D = draw(st.sampled_from([0, 5, 8]).flatmap(lambda k: vec(k, moderate)))
+    positive = st.floats(1e-3, 1e5)
+    return messages.camera_calibration(
+        draw(headers), draw(st.integers(1, 4096)), draw(st.integers(1, 4096)),
+        draw(positive), draw(positive), draw(moderate), draw(moderate), D,
+    )
+
+
+@st.composite
+def master_states(draw):
+    return messages.master_state(draw(headers), *(draw(vec(6)) for _ in range(4)),
+                                 feedback_enabled=draw(st.booleans()),
+                                 force_fresh=draw(st.booleans()))
+
+
+MESSAGES = {
+    "VelocityCommand": st.builds(messages.velocity_command, headers, vec(2)),
+    "MasterState": master_states(),
+    "AssistiveForce": st.builds(messages.assistive_force, headers, vec(2), vec(2),
+                                st.integers(0, 2**32 - 1)),
+    "UavState": st.builds(messages.uav_state, headers, vec(3), vec(3), finite,
+                          hovering=st.booleans()),
+    "GpsFix": st.builds(messages.gps_fix, headers, vec(3), covariance()),
+    "VelocityMeasurement": st.builds(messages.velocity_measurement, headers, vec(3),
+                                     covariance()),
+    "Bearings": bearings_msgs(),
+    "CameraCalibration": calibrations(),
+    "CameraImage": images(),
+    "FeatureMap": feature_maps(),
+    "ServiceStatus": st.builds(messages.service_status, headers,
+                               st.dictionaries(st.text(min_size=1, max_size=40),
+                                               st.integers(0, 2**64 - 1), max_size=5)),
+}
+TYPES = {t.DESCRIPTOR.name: t for t in codec.MESSAGE_TYPES}
+
+
+def test_strategies_cover_every_message_type():
+    assert set(MESSAGES) == set(TYPES)
+
+
+# ---- round trips ---------------------------------------------------------------------------
+
+PER_TYPE = settings(max_examples=40, deadline=None,
+                    suppress_health_check=[HealthCheck.too_slow])
+TYPE_NAMES = sorted(MESSAGES)
+
+
+@pytest.mark.parametrize("name", TYPE_NAMES)
+@PER_TYPE
+@given(data=st.data())
+def test_round_trip_of_every_message_type(name, data):
+    msg = data.draw(MESSAGES[name])
+    assert validate(msg) is None
+    decoder = Decoder(type(msg))
+    out = decoder(encode(msg), key="k")
+    assert out == msg
+    assert decoder.drops.count() == 0 and decoder.accepted == 1
+
+
+@pytest.mark.parametrize("name", TYPE_NAMES)
+@PER_TYPE
+@given(data=st.data())
+def test_a_payload_of_another_type_is_dropped(name, data):
+    """Decoded as another type, a payload is dropped unless it holds nothing but a header
+    (an empty Bearings, say), which only types without required fields accept."""
+    msg = data.draw(MESSAGES[name])
+    data = encode(msg)
+    bare = type(msg)()
+    bare.CopyFrom(msg)
+    bare.ClearField("header")
+    header_only = bare.ByteSize() == 0
+    for other in codec.MESSAGE_TYPES:
+        if other is type(msg):
+            continue
+        out = Decoder(other)(data, key="k")
+        if out is not None:
+            assert header_only
+            assert other in (pb.Bearings, pb.FeatureMap, pb.ServiceStatus)
+
+
+def test_zenoh_zbytes_payloads_and_key_exprs():
+    zenoh = pytest.importorskip("zenoh")
+    msg = messages.velocity_command(HeaderStamper("master").header(5), [1.0, -2.0])
+    decoder = Decoder(pb.VelocityCommand)
+    assert decoder(zenoh.ZBytes(encode(msg))) == msg
+    key = zenoh.KeyExpr("activeteleop/v1/uav1/master/command")
+    assert decoder(zenoh.ZBytes(b"\xff"), key=key) is None
+    assert decoder.drops.count(str(key)) == 1
+
+
+# ---- garbage -------------------------------------------------------------------------------
+
+def _decode_never_raises(message_type, data):
+    decoder = Decoder(message_type)
+    out = decoder(data, key="activeteleop/v1/uav1/x/y")
+    if out is None:
+        assert decoder.drops.count("activeteleop/v1/uav1/x/y") == 1
+    else:
+        assert validate(out) is None
+        assert decoder.drops.count() == 0
+    return out
+
+
+@settings(max_examples=300, deadline=None)
+@given(message_type=st.sampled_from(codec.MESSAGE_TYPES), data=st.binary(max_size=300))
+def test_random_bytes_are_dropped_or_valid(message_type, data):
+    _decode_never_raises(message_type, data)
+
+
+@settings(max_examples=300, deadline=None)
+@given(data=st.binary(max_size=64))
+def test_random_bytes_never_become_a_nonfinite_command(data):
+    out = _decode_never_raises(pb.VelocityCommand, data)
+    if out is not None:
+        assert math.isfinite(out.v_s_mps.x) and math.isfinite(out.v_s_mps.y)
+        assert out.HasField("v_s_mps") and out.header.source
+
+
+@pytest.mark.parametrize("name", TYPE_NAMES)
+@PER_TYPE
+@given(data=st.data(), cut=st.floats(0, 1, exclude_max=True))
+def test_truncated_payloads_are_dropped_or_valid(name, data, cut):
+    msg = data.draw(MESSAGES[name])
+    data = encode(msg)
+    _decode_never_raises(type(msg), data[: int(cut * len(data))])
+
+
+@pytest.mark.parametrize("name", TYPE_NAMES)
+@PER_TYPE
+@given(data=st.data(), position=st.floats(0, 1, exclude_max=True), flip=st.integers(1, 255))
+def test_corrupted_payloads_are_dropped_or_valid(name, data, position, flip):
+    msg = data.draw(MESSAGES[name])
+    data = bytearray(encode(msg))
+    if data:
+        data[int(position * len(data))] ^= flip
+    _decode_never_raises(type(msg), bytes(data))
+
+
+@settings(max_examples=300, deadline=None)
+@given(message_type=st.sampled_from(codec.MESSAGE_TYPES), header=headers,
+       tail=st.binary(max_size=200))
+def test_a_valid_header_then_random_bytes_are_dropped_or_valid(message_type, header, tail):
+    """Structure-aware garbage: a well-formed header followed by random bytes."""
+    prefix = pb.VelocityCommand(header=header).SerializeToString()
+    _decode_never_raises(message_type, prefix + tail)
+
+
+def test_odd_payload_objects_never_raise():
+    decoder = Decoder(pb.VelocityCommand)
+    for payload in (None, 42, "text", object(), [1, 2], memoryview(b"\x0a\x00")):
+        assert decoder(payload, key="k") is None
+    assert decoder.drops.count("k") == 6
+
+
+# ---- validation ----------------------------------------------------------------------------
+
+def _valid(name):
+    h = HeaderStamper("test").header(1_000)
+    return {
+        "VelocityCommand": lambda: messages.velocity_command(h, [1.0, 2.0]),
+        "AssistiveForce": lambda: messages.assistive_force(h, [0.1, 0.2], [1.0, 1.0], 3),
+        "MasterState": lambda: messages.master_state(h, *[np.zeros(6)] * 4,
+                                                     feedback_enabled=True, force_fresh=True),
+        "UavState": lambda: messages.uav_state(h, [1, 2, 32], [0, 0, 0], 32.0, hovering=True),
+        "GpsFix": lambda: messages.gps_fix(h, [1, 2, 3], 7.5),
+        "VelocityMeasurement": lambda: messages.velocity_measurement(h, [1, 2, 0], 0.5),
+        "Bearings": lambda: messages.bearings(h, [3, 7], [[0, 0, 1], [0.6, 0, 0.8]]),
+        "FeatureMap": lambda: messages.feature_map(h, [3, 7], np.ones((2, 3)),
+                                                   np.tile(np.eye(3), (2, 1, 1)),
+                                                   [True, False], [0.05, 0.04], [1e-4, 2e-4],
+                                                   4, 1),
+        "CameraCalibration": lambda: messages.camera_calibration(h, 640, 480, 320, 320, 320,
+                                                                 240),
+        "CameraImage": lambda: messages.camera_image(h, np.zeros((4, 6), np.uint8), "mono8"),
+    }[name]()
+
+
+def _set_nan(path, value):
+    def apply(m):
+        obj = m
+        *parents, last = path.split(".")
+        for p in parents:
+            obj = getattr(obj, p)
+        if "[" in last:
+            name, index = last[:-1].split("[")
+            getattr(obj, name)[int(index)] = value
+        else:
+            setattr(obj, last, value)
+    return apply
+
+
+NONFINITE_CASES = [
+    ("VelocityCommand", "v_s_mps.x"), ("VelocityCommand", "v_s_mps.y"),
+    ("AssistiveForce", "f_a_n.x"), ("AssistiveForce", "j_bar_mps.y"),
+    ("MasterState", "r_m[3]"), ("MasterState", "x_m[0]"), ("MasterState", "f_m[5]"),
+    ("UavState", "position_m.z"), ("UavState", "velocity_mps.x"), ("UavState", "altitude_m"),
+    ("GpsFix", "position_m.y"), ("GpsFix", "position_covariance_m2[4]"),
+    ("VelocityMeasurement", "velocity_mps.z"),
+    ("VelocityMeasurement", "velocity_covariance_m2ps2[0]"),
+    ("Bearings", "bearings[2]"), ("FeatureMap", "positions_m[1]"),
+    ("FeatureMap", "covariances_m2[8]"), ("FeatureMap", "inverse_depth_per_m[0]"),
+    ("FeatureMap", "inverse_depth_var_per_m2[1]"),
+    ("CameraCalibration", "calibration.K[2]"),
+]
+
+
+@settings(max_examples=100, deadline=None)
+@given(case=st.sampled_from(NONFINITE_CASES),
+       value=st.sampled_from([math.nan, math.inf, -math.inf]))
+def test_non_finite_values_are_dropped(case, value):
+    name, path = case
+    msg = _valid(name)
+    _set_nan(path, value)(msg)
+    assert validate(msg) is not None
+    with pytest.raises(codec.InvalidMessageError):
+        encode(msg)
+    decoder = Decoder(type(msg))
+    assert decoder(encode(msg, check=False), key="k") is None
+    assert decoder.drops.count("k") == 1 and decoder.drops.by_kind() == {"invalid": 1}
+
+
+def _mutated(name, mutate):
+    msg = _valid(name)
+    mutate(msg)
+    return msg
+
+
+INVALID_CASES = {
+    "missing header": ("VelocityCommand", lambda m: m.ClearField("header")),
+    "empty source": ("VelocityCommand", lambda m: setattr(m.header, "source", "")),
+    "negative stamp": ("AssistiveForce", lambda m: setattr(m.header, "stamp_ns", -1)),
+    "missing command": ("VelocityCommand", lambda m: m.ClearField("v_s_mps")),
+    "missing force": ("AssistiveForce", lambda m: m.ClearField("f_a_n")),
+    "bearings not 3 per id": ("Bearings", lambda m: m.bearings.append(0.0)),
+    "bearing not unit": ("Bearings", lambda m: m.bearings.__setitem__(0, 0.5)),
+    "duplicate ids": ("Bearings", lambda m: m.feature_ids.__setitem__(1, 3)),
+    "id too large": ("Bearings", lambda m: m.feature_ids.__setitem__(0, 70000)),
+    "5-vector": ("MasterState", lambda m: m.r_m.pop()),
+    "8 covariance values": ("GpsFix", lambda m: m.position_covariance_m2.pop()),
+    "asymmetric covariance": ("GpsFix", lambda m: m.position_covariance_m2.__setitem__(1, 1)),
+    "negative variance": ("VelocityMeasurement",
+                          lambda m: m.velocity_covariance_m2ps2.__setitem__(0, -1)),
+    "unspecified mode": ("UavState", lambda m: setattr(m, "mode", 0)),
+    "unknown mode": ("UavState", lambda m: setattr(m, "mode", 7)),
+    "map status length": ("FeatureMap", lambda m: m.status.pop()),
+    "map unknown status": ("FeatureMap", lambda m: m.status.__setitem__(0, 9)),
+    "map negative variance": ("FeatureMap",
+                              lambda m: m.inverse_depth_var_per_m2.__setitem__(0, -1)),
+    "image data length": ("CameraImage", lambda m: setattr(m.image, "data", b"\0" * 23)),
+    "image encoding": ("CameraImage", lambda m: setattr(m.image, "encoding", "jpeg")),
+    "image step": ("CameraImage", lambda m: setattr(m.image, "step", 5)),
+    "image stamp": ("CameraImage", lambda m: setattr(m.image.timestamp, "nanos", 5)),
+    "missing image": ("CameraImage", lambda m: m.ClearField("image")),
+    "zero width": ("CameraCalibration", lambda m: setattr(m.calibration, "width", 0)),
+    "bad K": ("CameraCalibration", lambda m: m.calibration.K.__setitem__(8, 2.0)),
+    "bad D": ("CameraCalibration", lambda m: m.calibration.D.append(0.1)),
+}
+
+
+@pytest.mark.parametrize("case", sorted(INVALID_CASES))
+def test_invalid_messages_are_dropped(case):
+    name, mutate = INVALID_CASES[case]
+    assert validate(_valid(name)) is None
+    msg = _mutated(name, mutate)
+    assert validate(msg) is not None
+    decoder = Decoder(type(msg))
+    assert decoder(encode(msg, check=False), key="k") is None
+    assert decoder.drops.count("k") == 1
+
+
+def test_unknown_fields_are_dropped_unless_allowed():
+    cmd = _valid("VelocityCommand")
+    data = encode(cmd) + b"\xa8\x1f\x01"  # field 501, varint 1
+    assert Decoder(pb.VelocityCommand)(data, key="k") is None
+    tolerant = Decoder(pb.VelocityCommand, allow_unknown_fields=True)(data, key="k")
+    assert tolerant.v_s_mps == cmd.v_s_mps and tolerant.header == cmd.header
+    # a Vector3 (z != 0) where a Vector2 is expected: unknown field inside the sub-message
+    v3 = pb.Vector3(x=1.0, y=2.0, z=3.0).SerializeToString()
+    raw = pb.VelocityCommand(header=cmd.header).SerializeToString() + bytes([0x52, len(v3)]) + v3
+    assert Decoder(pb.VelocityCommand)(raw, key="k") is None
+    assert Decoder(pb.VelocityCommand, allow_unknown_fields=True)(raw, key="k") is not None
+
+
+def test_encoding_mismatch_is_a_type_drop():
+    cmd = _valid("VelocityCommand")
+    decoder = Decoder(pb.VelocityCommand)
+    assert decoder(encode(cmd), key="k", encoding=codec.encoding(pb.VelocityCommand)) == cmd
+    assert decoder(encode(cmd), key="k", encoding=codec.encoding(pb.UavState)) is None
+    assert decoder(encode(cmd), key="k", encoding="zenoh/bytes") is None
+    assert decoder.drops.by_kind() == {"type": 2}
+
+
+def test_oversized_payloads_are_dropped_unparsed():
+    decoder = Decoder(pb.CameraImage, max_bytes=100)
+    assert decoder(encode(_valid("CameraImage")) + b"\0" * 100, key="k") is None
+    assert decoder.drops.by_kind() == {"size": 1}
+
+
+def test_a_broken_clock_does_not_raise():
+    def clock():
+        raise RuntimeError("clock")
+
+    decoder = Decoder(pb.VelocityCommand, clock=clock)
+    assert decoder(b"\xff\xff", key="k") is None
+
+
+# ---- drop counters and rate-limited logging ------------------------------------------------
+
+class FakeClock:
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def test_log_lines_are_rate_limited_per_key(caplog):
+    clock = FakeClock()
+    counters = DropCounters(interval_s=1.0, clock=clock)
+    decoder = Decoder(pb.VelocityCommand, counters=counters)
+    other = Decoder(pb.AssistiveForce, counters=counters)
+    with caplog.at_level(logging.WARNING, logger="activeteleop.protocol.codec"):
+        for i in range(100):  # 10 s of garbage at 10 Hz on two keys
+            clock.t = i / 10
+            assert decoder(b"\x0a\x02\x08", key="cmd") is None
+            assert other(b"not protobuf", key="force") is None
+    lines = [r for r in caplog.records if r.name == "activeteleop.protocol.codec"]
+    cmd_lines = [r.getMessage() for r in lines if " on cmd " in r.getMessage()]
+    force_lines = [r.getMessage() for r in lines if " on force " in r.getMessage()]
+    assert len(cmd_lines) == len(force_lines) == 10  # t = 0, 1, ..., 9
+    assert len(lines) == 20
+    assert cmd_lines[0].startswith("dropped 1 payload(s)")
+    assert all(line.startswith("dropped 10 payload(s)") for line in cmd_lines[1:])
+    assert counters.count("cmd") == counters.count("force") == 100
+    assert counters.count() == 200
+    assert counters.by_key() == {"cmd": 100, "force": 100}
+
+
+class ListHandler(logging.Handler):
+    def __init__(self) -> None:
+        super().__init__()
+        self.records: list[logging.LogRecord] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.records.append(record)
+
+
+@FAST
+@given(steps=st.lists(st.floats(0, 3), min_size=1, max_size=60),
+       interval=st.floats(0.1, 5), n_keys=st.integers(1, 3))
+def test_at_most_one_log_line_per_key_per_interval(steps, interval, n_keys):
+    clock = FakeClock()
+    handler = ListHandler()
+    logger = logging.Logger("test-drops")
+    logger.addHandler(handler)
+    decoder = Decoder(pb.VelocityCommand, interval_s=interval, clock=clock, logger=logger)
+    for i, dt in enumerate(steps):
+        clock.t += dt
+        decoder(b"\xff", key=f"k{i % n_keys}")
+    for k in range(n_keys):
+        key = f"k{k}"
+        times = [r.created for r in handler.records if f" on {key} " in r.getMessage()]
+        drops = decoder.drops.count(key)
+        if drops:
+            assert 1 <= len(times) <= 1 + clock.t / interval
+        reported = sum(int(r.getMessage().split()[1]) for r in handler.records
+                       if f" on {key} " in r.getMessage())
+        assert reported <= drops
+
+
+def test_counters_bound_the_number_of_keys():
+    counters = DropCounters(interval_s=1e9, logger=logging.Logger("quiet"))
+    for i in range(codec.MAX_TRACKED_KEYS + 50):
+        counters.drop(f"key{i}", "decode")
+    assert len(counters.by_key()) == codec.MAX_TRACKED_KEYS + 1
+    assert counters.count(codec.OTHER_KEYS) == 50
+
+
+# ---- headers -------------------------------------------------------------------------------
+
+def test_header_stamper_counts_per_publisher():
+    a, b = HeaderStamper("master"), HeaderStamper("estimator", first_seq=10)
+    ha = [a.header(t) for t in (5, 6, 7)]
+    assert [h.seq for h in ha] == [0, 1, 2] and {h.source for h in ha} == {"master"}
+    assert [h.stamp_ns for h in ha] == [5, 6, 7]
+    msg = b.stamp(pb.AssistiveForce(), 42)
+    assert (msg.header.seq, msg.header.source, msg.header.stamp_ns) == (10, "estimator", 42)
+    assert b.next_seq == 11
+    with pytest.raises(ValueError):
+        HeaderStamper("")
+    with pytest.raises(ValueError):
+        a.header(-1)
+
+
+def test_header_stamper_is_thread_safe():
+    stamper = HeaderStamper("x")
+    seqs: list[int] = []
+
+    def work():
+        seqs.extend(stamper.header(0).seq for _ in range(500))
+
+    threads = [threading.Thread(target=work) for _ in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert sorted(seqs) == list(range(2000))
+
+
+# ---- schema for recorders ------------------------------------------------------------------
+
+def test_file_descriptor_set_rebuilds_the_message_in_a_fresh_pool():
+    fds = descriptor_pb2.FileDescriptorSet.FromString(codec.file_descriptor_set(pb.CameraImage))
+    names = [f.name for f in fds.file]
+    assert names[-1] == "activeteleop/v1/messages.proto"
+    assert "foxglove/RawImage.proto" in names and "google/protobuf/timestamp.proto" in names
+    pool = descriptor_pool.DescriptorPool()
+    for f in fds.file:
+        pool.Add(f)
+    cls = message_factory.GetMessageClass(pool.FindMessageTypeByName("activeteleop.v1.CameraImage"))
+    msg = _valid("CameraImage")
+    assert cls.FromString(encode(msg)).image.width == 6
