@@ -44,6 +44,17 @@ def _bench(args: argparse.Namespace) -> int:
     return estimator.main(json_path=args.json, sizes=args.sizes)
 
 
+def _up(args: argparse.Namespace) -> int:
+    from activeteleop.launcher import up
+    from activeteleop.launcher.stack import StackError
+
+    try:
+        return up(Path(args.stack), args.duration, Path(args.out) if args.out else None)
+    except (StackError, ValueError) as exc:
+        print(f"activeteleop up: {exc}", file=sys.stderr)
+        return 2
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="activeteleop", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -59,6 +70,12 @@ def build_parser() -> argparse.ArgumentParser:
              "(fig4, explore; default 0.5)",
     )
     exp.set_defaults(func=_experiment)
+
+    stack = sub.add_parser("up", help="start, watch and stop a stack of services")
+    stack.add_argument("stack", help="stack file (TOML), e.g. deploy/sim.toml")
+    stack.add_argument("--duration", type=float, default=None, help="stop after S seconds")
+    stack.add_argument("--out", default=None, help="folder for logs and the run's output")
+    stack.set_defaults(func=_up)
 
     bench = sub.add_parser("bench", help="benchmarks that print a table and JSON")
     bench.add_argument("target", choices=("estimator",))

@@ -2,8 +2,8 @@
 
 - :mod:`activeteleop.launcher.stack`: the stack file format, parsing and validation;
 - :mod:`activeteleop.launcher.supervisor`: process supervision and :func:`up`;
-- :mod:`activeteleop.launcher.zenoh_config`: the loopback Zenoh peer configuration that the
-  services share with the launcher.
+- :mod:`activeteleop.services.runtime.zenoh_config` (below the launcher, so services use it too):
+  the loopback Zenoh peer configuration.
 
 Imports are lazy so that a service importing ``zenoh_config`` does not load the supervisor.
 """

@@ -14,7 +14,7 @@ A stack file is TOML (read with :mod:`tomllib`). Every field is optional unless 
     [env]                       # environment of every service (strings or numbers)
     PYTHONUNBUFFERED = "1"
 
-    [zenoh]                     # see activeteleop.launcher.zenoh_config
+    [zenoh]                     # see activeteleop.services.runtime.zenoh_config
     listen = ["tcp/127.0.0.1:0"]           # the launcher's endpoints; port 0 = a free port
     connect = []                           # extra endpoints for the launcher and every service
     service_listen = ["tcp/127.0.0.1:0"]   # each service's own endpoints
@@ -67,8 +67,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from activeteleop.launcher import zenoh_config
 from activeteleop.protocol import keys
+from activeteleop.services.runtime import zenoh_config
 
 RESTART_POLICIES = ("never", "on-failure")
 READY_KINDS = ("liveliness", "started")
@@ -152,7 +152,7 @@ class Stack:
     def uses_out(self) -> bool:
         """Whether some service refers to {out}."""
         for spec in self.services.values():
-            texts = [*spec.command, *spec.env.values(), spec.cwd or ""]
+            texts = [*spec.command, *self.env.values(), *spec.env.values(), spec.cwd or ""]
             if any("{out}" in t for t in texts):
                 return True
         return False

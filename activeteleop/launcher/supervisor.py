@@ -11,7 +11,8 @@
   of an ``on-failure`` service schedules a restart after an exponential backoff; after
   ``max_restarts`` consecutive restarts the launcher gives up and stops the stack, as it does at
   the first failure of a ``never`` service. When the last service has exited with code 0, the
-  stack is done.
+  stack is done. When a service's main process exits, what is left of its process group is
+  killed (SIGKILL) before anything else happens.
 - Shutdown (duration elapsed, SIGINT/SIGTERM to the launcher, a fatal failure) sends SIGINT to
   every child's process group, then SIGTERM to the groups still alive after ``sigint_s``, then
   SIGKILL after ``sigterm_s``, waiting at most ``sigkill_s`` more; children are always reaped.
@@ -41,9 +42,9 @@ from typing import IO, Any
 
 import zenoh
 
-from activeteleop.launcher import zenoh_config
 from activeteleop.launcher.stack import ServiceSpec, Stack, StackError, load_stack
 from activeteleop.protocol import keys
+from activeteleop.services.runtime import zenoh_config
 
 LAUNCHER = "launcher"
 EXIT_OK = 0
@@ -155,7 +156,8 @@ class Supervisor:
     """Runs one stack until its duration elapses, a stop is requested or a service fails.
 
     `echo` receives every output line (default: printed to stdout). `out_dir`, if given, receives
-    ``launcher.log`` (everything echoed), ``events.jsonl`` and ``logs/<service>.log``.
+    ``launcher.log`` (everything echoed), ``events.jsonl`` and ``logs/<service>.log``, rewritten
+    by each run.
     """
 
     def __init__(self, stack: Stack, out_dir: Path | None = None,
@@ -185,8 +187,11 @@ class Supervisor:
         self.endpoints: tuple[str, ...] = ()  # where the launcher listens (ports resolved)
         self._launcher_log: IO[str] | None = None
         self._events_log: IO[str] | None = None
+        self._orphans_checked = 0.0
         for spec in stack.services.values():  # expand once now: {out} problems show up early
             self._argv(spec)
+            self._env(spec)
+            self._cwd(spec)
 
     # ---- what tests and callers look at -----------------------------------------------------
     @property
@@ -247,7 +252,8 @@ class Supervisor:
     def _line(self, who: str, text: str) -> None:
         line = f"[{who}]".ljust(self._width) + " " + text
         with self._lock:
-            self._echo(line)
+            with contextlib.suppress(OSError, ValueError):  # a closed or broken stdout
+                self._echo(line)
             if self._launcher_log is not None:
                 self._launcher_log.write(line + "\n")
                 self._launcher_log.flush()
@@ -449,6 +455,9 @@ class Supervisor:
                     return
         if all(s.state == "exited" for s in self._services.values()):
             self.request_stop("every service has exited with code 0", EXIT_OK)
+        if self._subreaper and now - self._orphans_checked > 1.0:
+            self._orphans_checked = now
+            self._reap_orphans()
 
     def _record_exit(self, s: _Service) -> None:
         """Record the exit of s.proc (already reaped), then decide what comes next."""
@@ -458,7 +467,8 @@ class Supervisor:
         ran = time.monotonic() - s.started_at
         how = f"signal {_signal_name(-code)}" if code < 0 else f"code {code}"
         self._event(s.spec.name, "exit", pid=s.proc.pid, code=code, ran_s=round(ran, 4))
-        leftovers = group_alive(s.proc.pid)
+        # while stopping, the escalation takes care of the rest of the group
+        leftovers = not self._stop.is_set() and group_alive(s.proc.pid)
         if leftovers:
             with contextlib.suppress(ProcessLookupError, PermissionError):
                 os.killpg(s.proc.pid, signal.SIGKILL)
@@ -567,9 +577,12 @@ class Supervisor:
         1 (a failure), or the code given to `request_stop` (128 + signal for signals)."""
         self._t0 = time.monotonic()
         if self.out_dir is not None:
+            # one run per folder: the files start empty (restarts append to a service's log)
             (self.out_dir / "logs").mkdir(parents=True, exist_ok=True)
-            self._launcher_log = open(self.out_dir / "launcher.log", "a", encoding="utf-8")  # noqa: SIM115
-            self._events_log = open(self.out_dir / "events.jsonl", "a", encoding="utf-8")  # noqa: SIM115
+            for name in self._services:
+                (self.out_dir / "logs" / f"{name}.log").write_text("", encoding="utf-8")
+            self._launcher_log = open(self.out_dir / "launcher.log", "w", encoding="utf-8")  # noqa: SIM115
+            self._events_log = open(self.out_dir / "events.jsonl", "w", encoding="utf-8")  # noqa: SIM115
         try:
             try:
                 self._open_zenoh()

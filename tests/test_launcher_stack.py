@@ -1,0 +1,260 @@
+"""Stack files: parsing, defaults, and bad files refused with the field and the line."""
+
+from __future__ import annotations
+
+import re
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from activeteleop.launcher import stack as st
+from activeteleop.launcher.stack import StackError, load_stack, parse_stack
+
+
+def refuse(text: str) -> str:
+    """The message of the StackError that parsing `text` raises."""
+    with pytest.raises(StackError) as info:
+        parse_stack(textwrap.dedent(text).lstrip("\n"), "bad.toml")
+    return str(info.value)
+
+
+def test_docstring_example_is_a_valid_stack(tmp_path):
+    block = st.__doc__.split(".. code-block:: toml", 1)[1].split("\nPlaceholders", 1)[0]
+    text = textwrap.dedent(block)
+    stack = parse_stack(text, tmp_path / "sim.toml")
+    assert stack.name == "sim" and stack.vehicle == "uav1" and stack.duration_s == 60.0
+    assert stack.order == ("uav-sim", "estimator")
+    est = stack.services["estimator"]
+    assert est.restart == "on-failure" and est.depends_on == ("uav-sim",)
+    assert est.backoff == st.Backoff(0.5, 2.0, 10.0, 30.0)
+
+
+def test_a_full_stack_parses_with_defaults_and_placeholders(tmp_path):
+    path = tmp_path / "demo.toml"
+    path.write_text(textwrap.dedent("""
+        vehicle = "uav7"
+        ready_timeout_s = 4
+        [env]
+        COMMON = 3
+        [zenoh]
+        listen = ["tcp/127.0.0.1:0"]
+        [services.late]
+        command = ["{python}", "late.py"]
+        depends_on = ["early"]
+        restart = "on-failure"
+        max_restarts = 2
+        backoff = { initial_s = 0.1, factor = 3, max_s = 0.5 }
+        [services.early]
+        command = "{python} -c 'print(1)' --flag"
+        args = ["{stack_dir}/x", "{vehicle}-{service}"]
+        env = { A = "b", N = 1.5 }
+        ready = "started"
+        ready_timeout_s = 2.5
+        cwd = "sub"
+    """))
+    stack = load_stack(path)
+    assert stack.name == "demo"  # the file's stem
+    assert stack.order == ("early", "late")  # dependencies first, file order otherwise
+    assert stack.env == {"COMMON": "3"}
+    early, late = stack.services["early"], stack.services["late"]
+    assert early.command == ("{python}", "-c", "print(1)", "--flag", "{stack_dir}/x",
+                             "{vehicle}-{service}")
+    assert early.env == {"A": "b", "N": "1.5"}
+    assert early.ready == "started" and early.ready_timeout_s == 2.5 and early.cwd == "sub"
+    assert early.restart == "never" and early.line == 14
+    assert late.ready_timeout_s == 4.0 and late.max_restarts == 2 and late.line == 8
+    assert [late.backoff.delay(n) for n in (1, 2, 3)] == pytest.approx([0.1, 0.3, 0.5])
+    expanded = [stack.expand(early, part, None) for part in early.command]
+    assert expanded[0] == sys.executable
+    assert expanded[4:] == [f"{tmp_path}/x", "uav7-early"]
+    assert not stack.uses_out()
+
+
+def test_out_placeholder_needs_an_output_folder():
+    stack = parse_stack('[services.a]\ncommand = ["rec", "--dir", "{out}/rec"]\n', "s.toml")
+    assert stack.uses_out()
+    spec = stack.services["a"]
+    assert stack.expand(spec, "{out}/rec", Path("/tmp/o")) == "/tmp/o/rec"
+    with pytest.raises(StackError, match="--out"):
+        stack.expand(spec, "{out}/rec", None)
+
+
+# ---- the bad files of the issue: unknown field, missing command, cycle, restart, dependency ----
+def test_unknown_field_names_field_and_line():
+    msg = refuse("""
+        name = "t"
+        [services.a]
+        command = ["x"]
+        restrat = "on-failure"
+    """)
+    assert msg.startswith("bad.toml, line 4: services.a.restrat: unknown field")
+    assert "restart" in msg  # the known fields are listed
+
+
+def test_unknown_top_level_field():
+    msg = refuse("""
+        vehicel = "uav1"
+        [services.a]
+        command = "x"
+    """)
+    assert "line 1: vehicel: unknown field" in msg
+
+
+def test_missing_command_names_the_service_table_line():
+    msg = refuse("""
+        [services.a]
+        command = "x"
+
+        [services.b]
+        depends_on = ["a"]
+    """)
+    assert msg.startswith("bad.toml, line 4: services.b.command: missing")
+
+
+def test_dependency_cycle_is_named_with_its_line():
+    msg = refuse("""
+        [services.a]
+        command = "x"
+        depends_on = ["b"]
+        [services.b]
+        command = "x"
+        depends_on = ["c"]
+        [services.c]
+        command = "x"
+        depends_on = ["a"]
+    """)
+    assert msg == "bad.toml, line 3: services.a.depends_on: dependency cycle: a -> b -> c -> a"
+
+
+def test_self_dependency():
+    msg = refuse('[services.a]\ncommand = "x"\ndepends_on = ["a"]\n')
+    assert msg == "bad.toml, line 3: services.a.depends_on: a service cannot depend on itself"
+
+
+def test_bad_restart_policy():
+    msg = refuse("""
+        [services.a]
+        command = "x"
+        restart = "always"
+    """)
+    assert msg == ('bad.toml, line 3: services.a.restart: must be "never" or "on-failure", '
+                   'got "always"')
+
+
+def test_unknown_dependency():
+    msg = refuse("""
+        [services.a]
+        command = "x"
+        depends_on = ["ghost"]
+    """)
+    assert msg.startswith('bad.toml, line 3: services.a.depends_on: unknown service "ghost"')
+
+
+@pytest.mark.parametrize(("line", "field", "expect"), [
+    ('command = 5', "services.a.command", "must be an array of strings, got integer 5"),
+    ('command = ["x", 3]', "services.a.command", "item 1 is integer 3"),
+    ('command = []', "services.a.command", "must not be empty"),
+    ('command = "x \'unclosed"', "services.a.command", "cannot be split"),
+    ('command = "x"\nmax_restarts = "3"', "services.a.max_restarts",
+     'must be an integer, got string "3"'),
+    ('command = "x"\nmax_restarts = -1', "services.a.max_restarts", "at least 0"),
+    ('command = "x"\ndepends_on = "b"', "services.a.depends_on", "must be an array of strings"),
+    ('command = "x"\nbackoff = 2', "services.a.backoff", "must be a table"),
+    ('command = "x"\nready_timeout_s = 0', "services.a.ready_timeout_s", "greater than 0"),
+    ('command = "x"\nready = "soon"', "services.a.ready", 'must be "liveliness" or "started"'),
+    ('command = "x"\nenv = { X = [1] }', "services.a.env.X", "string or a number"),
+    ('command = "x"\nargs = ["{pyton}"]', "services.a.args", "unknown placeholder {pyton}"),
+    ('command = "x"\ncwd = true', "services.a.cwd", "must be a string, got boolean true"),
+])
+def test_wrong_types_name_field_and_line(line, field, expect):
+    text = "name = \"t\"\n\n[services.a]\n" + line + "\n"
+    msg = refuse(text)
+    lineno = 3 + line.count("\n") + 1
+    assert msg.startswith(f"bad.toml, line {lineno}: {field}: "), msg
+    assert expect in msg
+
+
+def test_nested_tables_inline_tables_and_dotted_keys_are_located():
+    msg = refuse("""
+        [services]
+        a = { command = "x", restrat = "never" }
+        b.command = "x"
+        b.restart = "sometimes"
+
+        [services.c]
+        command = "x"
+        backoff = { initial_s = 1, facter = 2 }
+
+        [services.d]
+        command = "x"
+        [services.d.backoff]
+        initial_s = 1
+        maxs = 3
+    """)
+    lines = msg.splitlines()
+    assert lines[0].startswith("bad.toml, line 2: services.a.restrat: unknown field")
+    assert lines[1].startswith('bad.toml, line 4: services.b.restart: must be "never"')
+    assert lines[2].startswith("bad.toml, line 8: services.c.backoff.facter: unknown field")
+    assert lines[3].startswith("bad.toml, line 14: services.d.backoff.maxs: unknown field")
+    assert len(lines) == 4
+
+
+def test_comments_and_multiline_strings_do_not_confuse_the_lines():
+    msg = refuse('''
+        # restrat = "x" in a comment
+        [services.a]
+        command = "x"
+        env = { NOTE = """first
+        restrat = 1
+        """ }
+        [services.b]
+        command = "x" # restrat = 2
+        "restrat" = "never"
+    ''')
+    assert msg.startswith('bad.toml, line 9: services.b.restrat: unknown field')
+
+
+def test_quoted_service_names_and_bad_token_names():
+    msg = refuse("""
+        [services."Cam 1"]
+        command = "x"
+    """)
+    assert msg.startswith('bad.toml, line 1: services."Cam 1": a service announced by a '
+                          "liveliness token needs a key-safe name")
+    ok = parse_stack('[services."Cam 1"]\ncommand = "x"\nready = "started"\n', "ok.toml")
+    assert list(ok.services) == ["Cam 1"]
+
+
+def test_several_problems_are_reported_together_in_line_order():
+    msg = refuse("""
+        [services.b]
+        depends_on = ["a"]
+        restart = "often"
+        [services.a]
+        command = "x"
+        wat = 1
+    """)
+    lines = msg.splitlines()
+    assert [re.match(r"bad\.toml, line (\d+):", ln).group(1) for ln in lines] == ["1", "3", "6"]
+
+
+def test_other_bad_files():
+    assert "services: missing" in refuse('name = "t"\n')
+    assert "no services" in refuse("[services]\n")
+    assert "not valid TOML" in refuse('[services.a]\ncommand = "x\n')
+    assert refuse('[services.a]\ncommand = "x\n').startswith("bad.toml, line 2: not valid TOML")
+    assert "zenoh.listen" in refuse('[zenoh]\nlisten = ["nowhere"]\n[services.a]\ncommand="x"\n')
+    assert "line 2: zenoh.config: no such file" in refuse(
+        '[zenoh]\nconfig = "missing.json5"\n[services.a]\ncommand="x"\n')
+    assert "line 1: vehicle:" in refuse('vehicle = "UAV/1"\n[services.a]\ncommand="x"\n')
+    assert "line 2: shutdown.sigkill_s" in refuse(
+        '[shutdown]\nsigkill_s = 0\n[services.a]\ncommand="x"\n')
+    assert "max_s: must be at least initial_s" in refuse(
+        '[services.a]\ncommand="x"\nbackoff = { initial_s = 2, max_s = 1 }\n')
+
+
+def test_unreadable_file(tmp_path):
+    with pytest.raises(StackError, match="cannot read the stack file"):
+        load_stack(tmp_path / "nope.toml")

@@ -1,0 +1,405 @@
+"""The launcher with real processes over Zenoh on 127.0.0.1 (free ports), bounded in time.
+
+The services are a small Python script written into tmp_path and run with sys.executable: it
+declares its liveliness token (unless told not to), can publish or subscribe, crash, exit, or
+ignore SIGINT and SIGTERM (with a grandchild in its process group that does the same).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import pytest
+
+from activeteleop.launcher import up
+from activeteleop.launcher.stack import StackError, load_stack
+from activeteleop.launcher.supervisor import Supervisor, pid_alive
+
+SERVICE = r'''
+import argparse, os, signal, subprocess, sys, time
+
+p = argparse.ArgumentParser()
+p.add_argument("--delay", type=float, default=0.0)  # before the token
+p.add_argument("--no-token", action="store_true")
+p.add_argument("--exit", type=int, default=None)
+p.add_argument("--after", type=float, default=0.0)  # before the exit
+p.add_argument("--stubborn", action="store_true")
+p.add_argument("--spawn", action="store_true")  # a grandchild that sleeps
+p.add_argument("--pub", default=None)
+p.add_argument("--sub", default=None)
+a = p.parse_args()
+name = os.environ["ACTIVETELEOP_SERVICE"]
+print(f"hello from {name} pid {os.getpid()} "
+      f"connect {os.environ['ACTIVETELEOP_ZENOH_CONNECT']}", flush=True)
+if a.stubborn:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    child = subprocess.Popen([sys.executable, "-c",
+        "import signal, time; signal.signal(signal.SIGINT, signal.SIG_IGN); "
+        "signal.signal(signal.SIGTERM, signal.SIG_IGN); time.sleep(60)"])
+    print(f"grandchild pid {child.pid}", flush=True)
+if a.spawn:
+    child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    print(f"grandchild pid {child.pid}", flush=True)
+time.sleep(a.delay)
+session = None
+if not a.no_token or a.pub or a.sub:
+    from activeteleop.services.runtime import zenoh_config
+    from activeteleop.protocol import keys
+    session = zenoh_config.open_session()
+    if a.sub:
+        def got(sample):
+            print(f"got {sample.payload.to_string()} on {sample.key_expr}", flush=True)
+        sub = session.declare_subscriber(a.sub, got)
+    if not a.no_token:
+        vehicle = os.environ["ACTIVETELEOP_VEHICLE"]
+        token = session.liveliness().declare_token(keys.liveliness_key(vehicle, name))
+        print("token declared", file=sys.stderr, flush=True)
+if a.exit is not None:
+    time.sleep(a.after)
+    print(f"exiting with {a.exit}", flush=True)
+    os._exit(a.exit)
+try:
+    i = 0
+    while True:
+        if a.pub:
+            session.put(a.pub, f"ping {i}")
+            i += 1
+        time.sleep(0.05)
+except KeyboardInterrupt:
+    print("interrupted, bye", flush=True)
+    if session is not None:
+        session.close()
+'''
+
+HEADER = """
+name = "test"
+vehicle = "uav9"
+[zenoh]
+listen = ["tcp/127.0.0.1:0"]
+[shutdown]
+sigint_s = 3.0
+sigterm_s = 2.0
+sigkill_s = 3.0
+"""
+
+
+def service(name: str, *args: str, extra: str = "") -> str:
+    argv = ", ".join(json.dumps(a) for a in ["{python}", "{stack_dir}/svc.py", *args])
+    return f"[services.{name}]\ncommand = [{argv}]\n{textwrap.dedent(extra)}\n"
+
+
+def write_stack(tmp_path: Path, *services: str, header: str = HEADER) -> Path:
+    (tmp_path / "svc.py").write_text(SERVICE)
+    path = tmp_path / "stack.toml"
+    path.write_text(header + "\n" + "\n".join(services))
+    return path
+
+
+class Lines:
+    """Collects the launcher's output lines (thread-safe)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._lines: list[str] = []
+
+    def __call__(self, line: str) -> None:
+        with self._lock:
+            self._lines.append(line)
+
+    @property
+    def all(self) -> list[str]:
+        with self._lock:
+            return list(self._lines)
+
+    def of(self, service: str) -> list[str]:
+        prefix = f"[{service}]"
+        return [ln[len(prefix):].strip() for ln in self.all if ln.startswith(prefix + " ")]
+
+
+def wait_for(predicate, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return
+        time.sleep(0.02)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+def assert_all_dead(pids: list[int]) -> None:
+    alive = [pid for pid in pids if pid_alive(pid)]
+    for pid in alive:  # never leave anything behind, even when the test fails
+        os.kill(pid, signal.SIGKILL)
+    assert not alive, f"processes left alive: {alive}"
+
+
+@contextmanager
+def supervised(path: Path, duration_s: float | None = None) -> Iterator[tuple[Supervisor, Lines,
+                                                                           dict]]:
+    """Run a Supervisor in a thread; on leaving, stop it, join it and check nothing survives."""
+    lines = Lines()
+    sup = Supervisor(load_stack(path), echo=lines)
+    result: dict = {}
+    thread = threading.Thread(target=lambda: result.setdefault("code", sup.run(duration_s)))
+    thread.start()
+    try:
+        yield sup, lines, result
+    finally:
+        sup.request_stop("test over")
+        thread.join(timeout=20)
+        pids = [pid for ps in sup.pids.values() for pid in ps]
+        pids += [int(m) for ln in lines.all for m in re.findall(r"grandchild pid (\d+)", ln)]
+        assert_all_dead(pids)
+        assert not thread.is_alive(), "the supervisor did not stop"
+
+
+def finish(result: dict, timeout: float) -> int:
+    wait_for(lambda: "code" in result, timeout, "the supervisor to finish")
+    return result["code"]
+
+
+def only(sup: Supervisor, service: str, kind: str):
+    events = sup.events_of(service, kind)
+    assert len(events) == 1, (service, kind, events)
+    return events[0]
+
+
+def test_dependency_order_readiness_log_prefixes_and_the_mesh(tmp_path):
+    path = write_stack(
+        tmp_path,
+        service("a", "--delay", "0.8", "--pub", "activeteleop/v1/uav9/a/ping"),
+        service("b", "--sub", "activeteleop/v1/uav9/a/ping", extra='depends_on = ["a"]'),
+        service("c", "--no-token", extra='depends_on = ["b"]\nready = "started"'),
+    )
+    with supervised(path) as (sup, lines, result):
+        wait_for(lambda: any(ln.startswith("hello from c") for ln in lines.of("c")) and
+                 any(ln.startswith("got ping") for ln in lines.of("b")), 10, "c and a ping")
+        sup.request_stop("enough")
+        assert finish(result, 10) == 0
+    start_a, ready_a = only(sup, "a", "start"), only(sup, "a", "ready")
+    start_b, ready_b = only(sup, "b", "start"), only(sup, "b", "ready")
+    start_c, ready_c = only(sup, "c", "start"), only(sup, "c", "ready")
+    assert ready_a.t >= start_a.t + 0.8  # a declares its token after 0.8 s ...
+    assert start_b.t >= ready_a.t  # ... and b starts only once it is seen
+    assert start_c.t >= ready_b.t
+    assert ready_c.detail["how"] == "process started" and ready_c.t - start_c.t < 0.1
+    assert "token activeteleop/v1/uav9/a/alive seen" in ready_a.detail["how"]
+    # every line of a child carries its prefix, stderr included
+    for name in ("a", "b", "c"):
+        hello = [ln for ln in lines.of(name) if ln.startswith(f"hello from {name}")]
+        assert len(hello) == 1, "\n".join(lines.all)
+        # services connect to the launcher's loopback endpoint, a free port picked at start
+        assert hello[0].endswith(f"connect {sup.endpoints[0]}")
+    assert re.fullmatch(r"tcp/127\.0\.0\.1:\d+", sup.endpoints[0])
+    assert "token declared" in lines.of("a") and "token declared" in lines.of("b")
+    assert "interrupted, bye" in lines.of("b")
+    assert all(ln.startswith("[") for ln in lines.all)
+    assert sup.restart_counts == {"a": 0, "b": 0, "c": 0}
+    assert only(sup, "launcher", "stop").detail["reason"] == "enough"
+
+
+def test_on_failure_restarts_with_backoff_up_to_max_restarts(tmp_path):
+    path = write_stack(
+        tmp_path,
+        service("steady"),
+        service("crasher", "--no-token", "--exit", "3", extra="""
+            restart = "on-failure"
+            ready = "started"
+            max_restarts = 3
+            backoff = { initial_s = 0.2, factor = 2.0, max_s = 0.5 }
+        """),
+    )
+    with supervised(path, duration_s=20) as (sup, lines, result):
+        assert finish(result, 15) == 1  # it gave up: a failure of the stack
+    assert sup.restart_counts == {"steady": 0, "crasher": 3}
+    assert len(sup.pids["crasher"]) == 4 and len(set(sup.pids["crasher"])) == 4
+    starts = sup.events_of("crasher", "start")
+    exits = sup.events_of("crasher", "exit")
+    assert [e.detail["code"] for e in exits] == [3, 3, 3, 3]
+    assert [e.detail["attempt"] for e in starts] == [0, 1, 2, 3]
+    scheduled = [e.detail["delay_s"] for e in sup.events_of("crasher", "restart-scheduled")]
+    assert scheduled == pytest.approx([0.2, 0.4, 0.5])
+    for delay, ended, restarted in zip(scheduled, exits[:-1], starts[1:], strict=True):
+        assert delay - 0.01 <= restarted.t - ended.t < delay + 0.5
+    assert only(sup, "crasher", "gave-up").detail["restarts"] == 3
+    assert "after 3 restarts" in sup.stop_reason
+    assert lines.of("crasher").count("exiting with 3") == 4
+    # the rest of the stack was shut down, not restarted
+    assert only(sup, "steady", "signal").detail["signal"] == "SIGINT"
+    assert len(sup.pids["steady"]) == 1
+
+
+def test_never_restart_failure_stops_the_stack_and_exit_0_is_final(tmp_path):
+    path = write_stack(
+        tmp_path,
+        service("once", "--exit", "0", "--after", "0.1", extra='restart = "on-failure"'),
+        service("fragile", "--exit", "4", "--after", "1.0", extra='depends_on = ["once"]'),
+    )
+    with supervised(path, duration_s=20) as (sup, lines, result):
+        assert finish(result, 10) == 1
+    assert len(sup.pids["once"]) == 1 and len(sup.pids["fragile"]) == 1
+    assert not sup.events_of(kind="restart-scheduled")
+    assert [e.detail["code"] for e in sup.events_of("once", "exit")] == [0]
+    assert "fragile failed (exit 4) and its restart policy is never" in sup.stop_reason
+
+
+def test_what_an_exited_service_leaves_in_its_process_group_is_killed(tmp_path):
+    path = write_stack(tmp_path, service("steady"),
+                       service("parent", "--spawn", "--exit", "0", "--after", "0.3"))
+    with supervised(path, duration_s=20) as (sup, lines, result):
+        wait_for(lambda: sup.events_of("parent", "leftovers-killed"), 10, "the leftovers")
+        grandchild = [int(m) for ln in lines.of("parent")
+                      for m in re.findall(r"grandchild pid (\d+)", ln)]
+        assert len(grandchild) == 1
+        wait_for(lambda: not pid_alive(grandchild[0]), 2, "the grandchild to die")
+        assert "code" not in result  # the stack goes on
+    assert [e.detail["code"] for e in sup.events_of("parent", "exit")] == [0]
+
+
+def test_a_stack_whose_services_all_exit_0_is_done(tmp_path):
+    path = write_stack(tmp_path, service("a", "--no-token", "--exit", "0",
+                                         extra='ready = "started"'),
+                       service("b", "--exit", "0", "--after", "0.2"))
+    with supervised(path, duration_s=20) as (sup, lines, result):
+        assert finish(result, 10) == 0
+    assert sup.stop_reason == "every service has exited with code 0"
+    assert not sup.events_of(kind="signal")
+
+
+def test_a_dependency_that_is_never_ready_stops_the_stack(tmp_path):
+    path = write_stack(tmp_path, service("mute", "--no-token", extra="ready_timeout_s = 0.8"),
+                       service("waiter", extra='depends_on = ["mute"]'))
+    with supervised(path, duration_s=20) as (sup, lines, result):
+        assert finish(result, 10) == 1
+    assert not sup.pids["waiter"]
+    timeout = only(sup, "mute", "ready-timeout")
+    assert 0.8 <= timeout.t < 1.5
+    assert sup.stop_reason == "mute was not ready within 0.8 s and waiter depends on it"
+    assert any("token activeteleop/v1/uav9/mute/alive not seen" in ln
+               for ln in lines.of("launcher"))
+
+
+def test_a_command_that_cannot_start(tmp_path):
+    path = write_stack(tmp_path, '[services.ghost]\ncommand = ["/nonexistent/ghost"]\n')
+    with supervised(path, duration_s=20) as (sup, lines, result):
+        assert finish(result, 10) == 1
+    assert only(sup, "ghost", "spawn-error")
+    assert "ghost failed (exit 127)" in sup.stop_reason
+
+
+def test_shutdown_escalates_sigint_sigterm_sigkill_to_the_process_group(tmp_path):
+    header = HEADER.replace("sigint_s = 3.0", "sigint_s = 0.5").replace("sigterm_s = 2.0",
+                                                                         "sigterm_s = 0.5")
+    path = write_stack(tmp_path, service("stubborn", "--stubborn"), service("polite"),
+                       header=header)
+    with supervised(path, duration_s=1.5) as (sup, lines, result):
+        assert finish(result, 15) == 0
+    signals = [(e.detail["signal"], e.t) for e in sup.events_of("stubborn", "signal")]
+    assert [s for s, _ in signals] == ["SIGINT", "SIGTERM", "SIGKILL"]
+    (_, t_int), (_, t_term), (_, t_kill) = signals
+    assert 0.45 <= t_term - t_int < 1.0 and 0.45 <= t_kill - t_term < 1.0
+    assert [e.detail["signal"] for e in sup.events_of("polite", "signal")] == ["SIGINT"]
+    assert [e.detail["code"] for e in sup.events_of("polite", "exit")] == [0]
+    assert [e.detail["code"] for e in sup.events_of("stubborn", "exit")] == [-signal.SIGKILL]
+    assert only(sup, "launcher", "stopped").t - t_int < 0.5 + 0.5 + 1.0
+    grandchild = [int(m) for ln in lines.of("stubborn")
+                  for m in re.findall(r"grandchild pid (\d+)", ln)]
+    assert len(grandchild) == 1
+    assert_all_dead(grandchild + sup.pids["stubborn"] + sup.pids["polite"])
+
+
+@contextmanager
+def launcher_process(stack: Path, out: Path) -> Iterator[subprocess.Popen]:
+    """`up(stack, None, out)` in a process of its own; killed if the test leaves it running."""
+    code = ("import sys; from pathlib import Path; from activeteleop.launcher import up; "
+            f"sys.exit(up(Path({str(stack)!r}), None, Path({str(out)!r})))")
+    launcher = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.DEVNULL,
+                                stderr=subprocess.PIPE, start_new_session=True)
+    try:
+        yield launcher
+    finally:
+        if launcher.poll() is None:
+            os.killpg(launcher.pid, signal.SIGKILL)
+            launcher.wait()
+        launcher.stderr.close()
+
+
+def read_events(out: Path) -> list[dict]:
+    path = out / "events.jsonl"
+    if not path.exists():
+        return []
+    return [json.loads(ln) for ln in path.read_text().splitlines() if ln.strip()]
+
+
+def has_event(out: Path, service: str, kind: str, **detail) -> bool:
+    return any(e["service"] == service and e["kind"] == kind
+               and all(e["detail"].get(k) == v for k, v in detail.items())
+               for e in read_events(out))
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_the_launcher_process_stops_its_stack_on_a_signal(tmp_path, sig):
+    header = HEADER.replace("sigint_s = 3.0", "sigint_s = 0.5").replace("sigterm_s = 2.0",
+                                                                         "sigterm_s = 0.5")
+    path = write_stack(tmp_path, service("a"), service("stubborn", "--stubborn",
+                                                       extra='depends_on = ["a"]'),
+                       header=header)
+    out = tmp_path / "out"
+    with launcher_process(path, out) as launcher:
+        wait_for(lambda: has_event(out, "stubborn", "ready"), 15, "the stack to be ready")
+        launcher.send_signal(sig)
+        assert launcher.wait(timeout=15) == 128 + sig, launcher.stderr.read().decode()
+    timeline = read_events(out)
+    pids = [e["detail"]["pid"] for e in timeline if e["kind"] == "start"]
+    log = (out / "launcher.log").read_text()
+    pids += [int(m) for m in re.findall(r"grandchild pid (\d+)", log)]
+    assert len(pids) == 3
+    assert_all_dead(pids)
+    stop = next(e for e in timeline if e["kind"] == "stop")
+    assert stop["detail"] == {"reason": f"received {sig.name}", "code": 128 + sig}
+    assert [e["detail"]["signal"] for e in timeline
+            if e["kind"] == "signal" and e["service"] == "stubborn"] == [
+        "SIGINT", "SIGTERM", "SIGKILL"]
+    assert re.search(r"^\[a\] +hello from a", log, re.M)
+    assert "hello from a" in (out / "logs" / "a.log").read_text()
+
+
+def test_further_signals_hurry_the_escalation(tmp_path):
+    header = HEADER.replace("sigint_s = 3.0", "sigint_s = 30").replace("sigterm_s = 2.0",
+                                                                        "sigterm_s = 30")
+    path = write_stack(tmp_path, service("stubborn", "--stubborn"), header=header)
+    out = tmp_path / "out"
+    with launcher_process(path, out) as launcher:
+        wait_for(lambda: has_event(out, "stubborn", "ready"), 15, "the stack to be ready")
+        t0 = time.monotonic()
+        for sig in ("SIGINT", "SIGTERM"):
+            launcher.send_signal(signal.SIGINT)
+            wait_for(lambda s=sig: has_event(out, "stubborn", "signal", signal=s), 5, sig)
+        launcher.send_signal(signal.SIGTERM)
+        assert launcher.wait(timeout=10) == 128 + signal.SIGINT  # the first signal's code
+        assert time.monotonic() - t0 < 5  # far from the 60 s the stages would wait
+    assert has_event(out, "stubborn", "signal", signal="SIGKILL")
+    assert_all_dead([e["detail"]["pid"] for e in read_events(out) if e["kind"] == "start"])
+
+
+def test_up_refuses_bad_files_and_durations(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[services.a]\ncommand = "x"\nrestart = "always"\n')
+    with pytest.raises(StackError, match=r"line 3: services\.a\.restart"):
+        up(bad, 1.0, None)
+    good = write_stack(tmp_path, service("a", extra='env = { X = "{out}" }'))
+    with pytest.raises(ValueError, match="positive"):
+        up(good, 0.0, tmp_path)
+    with pytest.raises(StackError, match="output folder"):
+        up(good, 1.0, None)
