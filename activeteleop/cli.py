@@ -39,6 +39,10 @@ def _experiment(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
+    if args.target == "vision":
+        from activeteleop.tools.bench import vision
+
+        return vision.main(json_path=args.json)
     from activeteleop.tools.bench import estimator
 
     return estimator.main(json_path=args.json, sizes=args.sizes)
@@ -78,11 +82,11 @@ def build_parser() -> argparse.ArgumentParser:
     stack.set_defaults(func=_up)
 
     bench = sub.add_parser("bench", help="benchmarks that print a table and JSON")
-    bench.add_argument("target", choices=("estimator",))
+    bench.add_argument("target", choices=("estimator", "vision"))
     bench.add_argument("--json", default=None, help="write the rows to this JSON file")
     bench.add_argument(
         "--sizes", type=lambda s: [int(v) for v in s.split(",")], default=None,
-        help="comma-separated feature counts (default 25,225,2000,10000)",
+        help="estimator: comma-separated feature counts (default 25,225,2000,10000)",
     )
     bench.set_defaults(func=_bench)
     return parser
