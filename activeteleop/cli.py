@@ -59,6 +59,21 @@ def _up(args: argparse.Namespace) -> int:
         return 2
 
 
+SERVICES = {
+    "master": "activeteleop.services.master.service",
+    "uav-sim": "activeteleop.services.uav_sim.service",
+    "vision": "activeteleop.services.vision.service",
+    "estimator": "activeteleop.services.estimator.service",
+}
+
+
+def _run(args: argparse.Namespace) -> int:
+    import importlib
+
+    module = importlib.import_module(SERVICES[args.service])
+    return module.main(args.config)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="activeteleop", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -80,6 +95,11 @@ def build_parser() -> argparse.ArgumentParser:
     stack.add_argument("--duration", type=float, default=None, help="stop after S seconds")
     stack.add_argument("--out", default=None, help="folder for logs and the run's output")
     stack.set_defaults(func=_up)
+
+    run = sub.add_parser("run", help="run one service over Zenoh (as the launcher does)")
+    run.add_argument("service", choices=tuple(SERVICES))
+    run.add_argument("--config", default=None, help="service settings (TOML)")
+    run.set_defaults(func=_run)
 
     bench = sub.add_parser("bench", help="benchmarks that print a table and JSON")
     bench.add_argument("target", choices=("estimator", "vision"))

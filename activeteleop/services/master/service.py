@@ -1,0 +1,94 @@
+"""`activeteleop run master`: the master station over Zenoh (a thin shell around MasterNode).
+
+The 1 kHz device loop (sleep until each deadline) with the simulated operator (HumanArm with a
+seeded WanderIntention). Publishes the VelocityCommand every `command_every` ticks (200 Hz by
+default) and MasterState every `state_every` ticks (50 Hz); applies the received AssistiveForce
+(MasterNode drops a force whose stamp is older than 200 ms to zero).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from activeteleop.protocol import messages
+from activeteleop.protocol.generated import messages_pb2 as pb
+from activeteleop.services.master.node import MasterConfig, MasterNode
+from activeteleop.services.operator.arm import ArmParams, HumanArm, ReleasedMaster, WanderIntention
+from activeteleop.services.runtime import zenoh_node
+from activeteleop.services.runtime.zenoh_node import Periodic, ZenohNode, now_ns
+
+SERVICE = "master"
+_log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class MasterSettings:
+    seed: int = 1
+    rate_hz: float = 1000.0
+    command_every: int = 5
+    state_every: int = 20
+    operator: str = "wander"  # "wander" | "released"
+    operator_speed: float = 1.0
+    acceptance: float = 0.5
+    feedback: bool = True
+
+
+def main(config: str | None = None) -> int:
+    zenoh_node.configure_logging(SERVICE)
+    s = zenoh_node.load_settings(config, SERVICE, MasterSettings())
+    node = MasterNode(MasterConfig(rate_hz=s.rate_hz))
+    node.feedback_enabled = s.feedback
+    if s.operator == "released":
+        operator = ReleasedMaster()
+    else:
+        intention = WanderIntention(np.random.default_rng(s.seed), speed=s.operator_speed)
+        operator = HumanArm(ArmParams(acceptance=s.acceptance), intention,
+                            node.config.velocity_scale)
+    lock = threading.Lock()
+    uav_xy = np.zeros(2)
+    last_force_s = [-np.inf]
+
+    def on_force(msg: pb.AssistiveForce) -> None:
+        with lock:
+            stamp_s = messages.seconds(msg.header.stamp_ns)
+            node.receive_force(messages.vector(msg.f_a_n), stamp_s)
+            last_force_s[0] = max(last_force_s[0], stamp_s)
+
+    def on_uav(msg: pb.UavState) -> None:
+        uav_xy[:] = messages.vector(msg.position_m)[:2]
+
+    zn = ZenohNode(SERVICE)
+    try:
+        cmd_pub = zn.publisher("command")
+        state_pub = zn.publisher("state")
+        zn.subscribe("estimator", "force", on_force)
+        zn.subscribe("uav-sim", "state", on_uav)
+        zn.ready()
+        loop = Periodic(s.rate_hz, zn.stop)
+        t0 = time.time_ns()
+        tick = 0
+        stamp = now_ns()
+        while not zn.stop.is_set():
+            t = messages.seconds(stamp)
+            dev = node.device
+            f_h = operator.force(messages.seconds(stamp - t0), dev.x, dev.xd, uav_xy.copy())
+            with lock:
+                out = node.step(t, f_h)
+            if tick % s.command_every == 0:
+                cmd_pub.put(messages.velocity_command(cmd_pub.header(stamp), out.v_s))
+            if tick % s.state_every == 0:
+                fresh = t - last_force_s[0] <= node.config.force_timeout_s
+                state_pub.put(messages.master_state(
+                    state_pub.header(stamp), dev.x, dev.xd, out.r_m, out.f_m,
+                    feedback_enabled=node.feedback_enabled, force_fresh=bool(fresh)))
+            tick += 1
+            stamp = loop.wait()
+        _log.info("stopping after %d ticks (%d overruns)", loop.ticks, loop.overruns)
+    finally:
+        zn.close()
+    return 0

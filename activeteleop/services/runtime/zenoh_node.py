@@ -1,0 +1,216 @@
+"""The shared shell of a service process over Zenoh (the thin layer around a pure node).
+
+A `ZenohNode` opens the session from the launcher's environment (zenoh_config), declares
+publishers (each with its own codec.HeaderStamper), subscribers that decode with codec.Decoder
+and one shared codec.DropCounters (a bad payload is counted, logged at a limited rate and
+dropped; the handler never sees it), publishes the service's ServiceStatus periodically, and
+announces the service with its liveliness token once `ready()` is called. SIGINT and SIGTERM
+set `stop`; `close()` undeclares everything.
+
+Clock: every stamp on the bus is ``time.time_ns()`` (one host, one clock: the master's force
+time-out and the UAV's command time-out compare stamps made by other processes).
+
+Service settings: `load_settings(path, service, defaults)` reads a TOML file; keys at the top
+level apply to every service, a table named after the service overrides them; a key that is not
+in `defaults` is an error (no silent typos).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import signal
+import threading
+import time
+import tomllib
+from collections.abc import Callable
+from dataclasses import fields, is_dataclass, replace
+from pathlib import Path
+from typing import Any, TypeVar
+
+import zenoh
+from google.protobuf.message import Message
+
+from activeteleop.protocol import codec, keys, messages
+from activeteleop.protocol.generated import messages_pb2 as pb
+from activeteleop.services.runtime import zenoh_config
+
+T = TypeVar("T")
+_log = logging.getLogger(__name__)
+DEFAULT_VEHICLE = "uav1"
+STATUS_PERIOD_S = 1.0
+
+
+def now_ns() -> int:
+    """The bus clock (ns since the epoch)."""
+    return time.time_ns()
+
+
+def load_settings(path: str | Path | None, service: str, defaults: T) -> T:
+    """`defaults` (a dataclass instance) updated from the TOML file at path (see module doc)."""
+    if path is None:
+        return defaults
+    with open(path, "rb") as f:
+        data = tomllib.load(f)
+    if not is_dataclass(defaults):
+        raise TypeError("defaults must be a dataclass instance")
+    names = {f.name for f in fields(defaults)}
+    values: dict[str, Any] = {k: v for k, v in data.items() if not isinstance(v, dict)}
+    table = data.get(service, {})
+    if not isinstance(table, dict):
+        raise ValueError(f"{path}: {service} must be a table")
+    values.update(table)
+    unknown = sorted(set(values) - names)
+    own_unknown = [k for k in unknown if k in table]
+    if own_unknown:
+        raise ValueError(f"{path}: {service}: unknown setting(s) {', '.join(own_unknown)}")
+    return replace(defaults, **{k: v for k, v in values.items() if k in names})
+
+
+class Publisher:
+    """A publisher of one key: stamps headers, validates (codec.encode) and puts."""
+
+    def __init__(self, session: zenoh.Session, key: str, source: str) -> None:
+        self.key = key
+        self.message_type = codec.message_type_for_key(key)
+        self.encoding = codec.encoding(self.message_type)
+        self.stamper = codec.HeaderStamper(source)
+        self._pub = session.declare_publisher(key)
+        self.sent = 0
+        self.refused = 0
+
+    def header(self, stamp_ns: int) -> pb.Header:
+        return self.stamper.header(stamp_ns)
+
+    def put(self, msg: Message) -> bool:
+        """Publish msg (its header already made with `header`); False if it failed validation
+        (NaN, inf, bad shape: never leaves the node)."""
+        try:
+            payload = codec.encode(msg)
+        except codec.InvalidMessageError as exc:
+            self.refused += 1
+            _log.warning("not publishing on %s: %s", self.key, exc)
+            return False
+        self._pub.put(payload, encoding=self.encoding)
+        self.sent += 1
+        return True
+
+    def undeclare(self) -> None:
+        with contextlib.suppress(Exception):  # already closed with the session
+            self._pub.undeclare()
+
+
+class ZenohNode:
+    """Session, liveliness, publishers, decoding subscribers, status and signals of a service."""
+
+    def __init__(self, service: str, vehicle: str | None = None,
+                 install_signals: bool = True) -> None:
+        self.service = service
+        self.vehicle = vehicle or os.environ.get(zenoh_config.ENV_VEHICLE) or DEFAULT_VEHICLE
+        self.stop = threading.Event()
+        self.drops = codec.DropCounters(interval_s=5.0)
+        self.session = zenoh_config.open_session()
+        self._publishers: list[Publisher] = []
+        self._subscribers: list[Any] = []
+        self._token: Any = None
+        self._status_pub = self.publisher(keys.STATUS_TOPIC, service=service)
+        self._status_thread: threading.Thread | None = None
+        self.source = f"{service}@{os.getpid()}"
+        if install_signals and threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(sig, self._on_signal)
+
+    def _on_signal(self, signum: int, _frame: object) -> None:
+        self.stop.set()
+
+    def key(self, topic: str, service: str | None = None) -> str:
+        return keys.key(self.vehicle, service or self.service, topic)
+
+    def publisher(self, topic: str, service: str | None = None) -> Publisher:
+        pub = Publisher(self.session, self.key(topic, service), source=self.service)
+        self._publishers.append(pub)
+        return pub
+
+    def subscribe(self, service: str, topic: str, handler: Callable[[Any], None]) -> None:
+        """handler(message) for every payload on (service, topic) that decodes and validates;
+        the rest is counted in `drops`. An exception in handler is logged, never raised."""
+        key = self.key(topic, service)
+        decoder = codec.decoder_for_key(key, self.drops)
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            msg = decoder(sample.payload, key=key, encoding=str(sample.encoding))
+            if msg is None:
+                return
+            try:
+                handler(msg)
+            except Exception:
+                _log.exception("handler of %s failed", key)
+
+        self._subscribers.append(self.session.declare_subscriber(key, on_sample))
+
+    def ready(self) -> None:
+        """Declare the liveliness token and start the periodic ServiceStatus."""
+        self._token = self.session.liveliness().declare_token(
+            keys.liveliness_key(self.vehicle, self.service))
+        self._status_thread = threading.Thread(target=self._status_loop, daemon=True,
+                                               name="status")
+        self._status_thread.start()
+        _log.info("%s ready (vehicle %s)", self.service, self.vehicle)
+
+    def publish_status(self) -> None:
+        pub = self._status_pub
+        pub.put(messages.service_status(pub.header(now_ns()), self.drops.by_key()))
+
+    def _status_loop(self) -> None:
+        while not self.stop.wait(STATUS_PERIOD_S):
+            try:
+                self.publish_status()
+            except Exception:
+                _log.exception("status publication failed")
+
+    def close(self) -> None:
+        self.stop.set()
+        if self._status_thread is not None:
+            self._status_thread.join(timeout=2.0)
+        for item in [self._token, *self._subscribers]:
+            if item is not None:
+                with contextlib.suppress(Exception):
+                    item.undeclare()
+        for pub in self._publishers:
+            pub.undeclare()
+        with contextlib.suppress(Exception):
+            self.session.close()
+
+
+class Periodic:
+    """A real-time loop at rate_hz: `wait()` sleeps until the next deadline and returns the
+    bus time (ns) of the tick. A tick late by more than one period skips the missed deadlines
+    (counted in `overruns`) instead of bursting to catch up."""
+
+    def __init__(self, rate_hz: float, stop: threading.Event | None = None) -> None:
+        if not rate_hz > 0:
+            raise ValueError("rate_hz must be positive")
+        self.period_ns = round(1e9 / rate_hz)
+        self.stop = stop
+        self._next = time.monotonic_ns()
+        self.overruns = 0
+        self.ticks = 0
+
+    def wait(self) -> int:
+        self._next += self.period_ns
+        now = time.monotonic_ns()
+        delay = self._next - now
+        if delay > 0:
+            time.sleep(delay * 1e-9)
+        elif -delay > self.period_ns:
+            self.overruns += 1
+            self._next = now
+        self.ticks += 1
+        return now_ns()
+
+
+def configure_logging(service: str) -> None:
+    level = os.environ.get("ACTIVETELEOP_LOG", "info").upper()
+    logging.basicConfig(level=getattr(logging, level, logging.INFO),
+                        format=f"%(asctime)s {service} %(levelname)s %(name)s: %(message)s")

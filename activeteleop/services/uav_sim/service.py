@@ -1,0 +1,117 @@
+"""`activeteleop run uav-sim`: the simulated UAV over Zenoh (a thin shell around UAV, MarkerWorld).
+
+One real-time loop at `step_hz` (200 Hz): integrate (8) over the elapsed time, apply the latest
+received VelocityCommand (its stamp is the command time: with none newer than 500 ms the UAV
+hovers), publish one velocity sample per tick with its covariance N_v (every sample is
+published, so the estimator averages them per image as in the lockstep runtime, with N_v / n),
+UavState every tick, a GPS fix at `gps_hz` and, at `camera_hz`, the rendered downward camera
+image (pybullet MarkerWorld, `width` x `height`) with its CameraCalibration. The features are
+`world.feature_cluster(default_rng(world_seed), n_features, half_width)` with ids 0..N-1
+(`features()` rebuilds them for a test's ground truth).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from dataclasses import dataclass
+
+import numpy as np
+
+from activeteleop.protocol import messages
+from activeteleop.protocol.generated import messages_pb2 as pb
+from activeteleop.services.runtime import zenoh_node
+from activeteleop.services.runtime.zenoh_node import Periodic, ZenohNode
+from activeteleop.services.uav_sim import world
+from activeteleop.services.uav_sim.camera import CameraConfig
+from activeteleop.services.uav_sim.kinematics import UAV, UAVConfig
+
+SERVICE = "uav-sim"
+_log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class UavSimSettings:
+    seed: int = 1          # sensor noise
+    world_seed: int = 7    # feature layout
+    n_features: int = 25
+    half_width: float = 20.0
+    step_hz: float = 200.0
+    gps_hz: float = 10.0
+    camera_hz: float = 15.0
+    width: int = 320
+    height: int = 240
+    hfov_deg: float = 90.0
+
+
+def features(s: UavSimSettings) -> np.ndarray:
+    """The true features (N, 3) of these settings (ids 0..N-1)."""
+    return world.feature_cluster(np.random.default_rng(s.world_seed), s.n_features, s.half_width)
+
+
+def camera_config(s: UavSimSettings) -> CameraConfig:
+    return CameraConfig(width=s.width, height=s.height, hfov_deg=s.hfov_deg)
+
+
+def main(config: str | None = None) -> int:
+    zenoh_node.configure_logging(SERVICE)
+    s = zenoh_node.load_settings(config, SERVICE, UavSimSettings())
+    from activeteleop.services.uav_sim.render import MarkerWorld  # pybullet: only here
+
+    uav = UAV(UAVConfig(), np.random.default_rng(s.seed))
+    cam = camera_config(s)
+    K, D = cam.intrinsics()
+    scene = MarkerWorld(features(s))
+    lock = threading.Lock()
+    pending: list[tuple[np.ndarray, float]] = []
+
+    def on_command(msg: pb.VelocityCommand) -> None:
+        with lock:
+            pending[:] = [(messages.vector(msg.v_s_mps), messages.seconds(msg.header.stamp_ns))]
+
+    zn = ZenohNode(SERVICE)
+    try:
+        pubs = {t: zn.publisher(t) for t in
+                ("state", "gps", "velocity", "camera/image", "camera/calibration")}
+        zn.subscribe("master", "command", on_command)
+        zn.ready()
+        loop = Periodic(s.step_hz, zn.stop)
+        # GPS and camera on their own deadlines (bus time), not tick counts: a tick that the
+        # rendering makes late does not slow them down
+        gps_period, cam_period = round(1e9 / s.gps_hz), round(1e9 / s.camera_hz)
+        stamp = zenoh_node.now_ns()
+        next_gps = next_cam = stamp
+        last = stamp
+        while not zn.stop.is_set():
+            t = messages.seconds(stamp)
+            uav.step(t, messages.seconds(stamp - last))
+            last = stamp
+            with lock:
+                cmd = pending.pop() if pending else None
+            if cmd is not None and cmd[1] >= t - uav.config.command_timeout_s:
+                uav.command(*cmd)
+            hovering = not np.any(uav.velocity)
+            p = pubs["state"]
+            p.put(messages.uav_state(p.header(stamp), uav.xy, uav.velocity,
+                                     uav.config.altitude, hovering=hovering))
+            p = pubs["velocity"]
+            p.put(messages.velocity_measurement(p.header(stamp), uav.measure_velocity(),
+                                                uav.config.velocity_cov))
+            if stamp >= next_gps:
+                next_gps = max(next_gps + gps_period, stamp - gps_period)
+                p = pubs["gps"]
+                p.put(messages.gps_fix(p.header(stamp), uav.measure_gps(), uav.config.gps_cov))
+            if stamp >= next_cam:
+                next_cam = max(next_cam + cam_period, stamp - cam_period)
+                p = pubs["camera/calibration"]
+                p.put(messages.camera_calibration(p.header(stamp), cam.width, cam.height,
+                                                  K[0, 0], K[1, 1], K[0, 2], K[1, 2], D))
+                pixels = scene.render(uav.position, cam)
+                p = pubs["camera/image"]
+                p.put(messages.camera_image(p.header(stamp), pixels, "rgb8"))
+            stamp = loop.wait()
+        _log.info("stopping after %d ticks (%d overruns)", loop.ticks, loop.overruns)
+    finally:
+        zn.close()
+        scene.close()
+    return 0

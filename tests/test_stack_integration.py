@@ -1,0 +1,241 @@
+"""The whole stack as real processes over Zenoh on 127.0.0.1, started by the launcher.
+
+One stack (a copy of deploy/sim.toml whose master restarts only after a long back-off, so
+that killing it leaves the UAV without commands for the rest of the module) runs for the whole
+module; the tests run in file order, each a phase of one session:
+
+1. the estimates converge and the force reaches the master;
+2. killing the estimator: the master's force is zero within 250 ms, the launcher restarts the
+   estimator and it rebuilds its map;
+3. killing the master: the UAV hovers within 600 ms;
+4. random and truncated payloads on every key: no service dies, the drop counters rise, the
+   UAV does not move.
+
+Ground truth: the uav-sim's features are rebuilt from its default settings (same seed).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+
+from activeteleop.launcher.stack import load_stack
+from activeteleop.launcher.supervisor import Supervisor
+from activeteleop.protocol import codec, keys, messages
+from activeteleop.protocol.generated import messages_pb2 as pb
+from activeteleop.services.runtime import zenoh_config
+from activeteleop.services.uav_sim.service import UavSimSettings, features
+
+ROOT = Path(__file__).resolve().parents[1]
+VEHICLE = "uav1"
+RUN_S = 22.0
+
+
+class Bus:
+    """What the test sees on the bus: every decoded message with its arrival time."""
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self.session = session
+        self.lock = threading.Lock()
+        self.log: dict[str, list[tuple[float, object]]] = {}
+        self.subs = []
+        for (service, topic), mtype in codec.TOPIC_TYPES.items():
+            if topic == "camera/image":
+                continue
+            self._sub(keys.key(VEHICLE, service, topic), mtype)
+        for service in keys.TOPICS:
+            self._sub(keys.key(VEHICLE, service, keys.STATUS_TOPIC), pb.ServiceStatus)
+
+    def _sub(self, key: str, mtype) -> None:
+        decoder = codec.Decoder(mtype)
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            msg = decoder(sample.payload, key=key)
+            if msg is not None:
+                with self.lock:
+                    self.log.setdefault(key, []).append((time.monotonic(), msg))
+
+        self.subs.append(self.session.declare_subscriber(key, on_sample))
+
+    def since(self, service: str, topic: str, t0: float = 0.0) -> list[tuple[float, object]]:
+        with self.lock:
+            return [e for e in self.log.get(keys.key(VEHICLE, service, topic), []) if e[0] >= t0]
+
+    def wait_for(self, predicate, timeout_s: float, poll_s: float = 0.01):
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            result = predicate()
+            if result:
+                return result
+            time.sleep(poll_s)
+        return None
+
+
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("stack")
+    text = (ROOT / "deploy" / "sim.toml").read_text()
+    master_never = '[services.master]\ncommand = "{python} -m activeteleop run master"\n' \
+                   'depends_on = ["uav-sim", "estimator"]\nrestart = "never"\n'
+    assert master_never in text
+    text = text.replace(master_never, master_never.replace(
+        'restart = "never"\n',
+        'restart = "on-failure"\nbackoff = { initial_s = 600.0, max_s = 600.0 }\n'))
+    path = tmp / "sim.toml"
+    path.write_text(text)
+    lines: list[str] = []
+    sup = Supervisor(load_stack(path), out_dir=tmp / "out", echo=lines.append)
+    codes: list[int] = []
+    runner = threading.Thread(target=lambda: codes.append(sup.run(120.0)), daemon=True)
+    runner.start()
+    session = None
+    try:
+        deadline = time.monotonic() + 10
+        while not sup.endpoints and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert sup.endpoints, "the launcher did not open its Zenoh session"
+        session = zenoh.open(zenoh_config.peer_config(connect=sup.connect_endpoints()))
+        bus = Bus(session)
+        ok = bus.wait_for(lambda: bus.since("master", "state"), 30.0)
+        assert ok, "no MasterState within 30 s:\n" + "\n".join(lines[-40:])
+        yield sup, bus, lines
+    finally:
+        if session is not None:
+            session.close()
+        sup.request_stop("test done")
+        runner.join(timeout=20)
+        assert not runner.is_alive(), "the launcher did not stop"
+
+
+def _chi_error(bus: Bus, fmap: pb.FeatureMap, truth: np.ndarray) -> float:
+    """sum over the tracked features of |chi_hat - chi_true|, chi_true from the UAV state
+    closest in stamp to the map."""
+    states = bus.since("uav-sim", "state")
+    stamps = np.array([m.header.stamp_ns for _, m in states])
+    state = states[int(np.argmin(np.abs(stamps - fmap.header.stamp_ns)))][1]
+    position = messages.vector(state.position_m)
+    arrays = messages.feature_map_arrays(fmap)
+    ids = arrays.ids[arrays.tracked]
+    chi_true = 1.0 / np.linalg.norm(truth[ids] - position, axis=1)
+    return float(np.abs(arrays.inverse_depth[arrays.tracked] - chi_true).sum()), ids.size
+
+
+def test_estimates_converge_and_force_reaches_master(stack):
+    sup, bus, lines = stack
+    truth = features(UavSimSettings())
+    time.sleep(RUN_S)
+    maps = [m for _, m in bus.since("estimator", "map")]
+    assert len(maps) >= 10, "too few FeatureMap messages"
+    first_err, first_n = _chi_error(bus, maps[0], truth)
+    last = [_chi_error(bus, m, truth) for m in maps[-3:]]
+    last_err = float(np.mean([e for e, _ in last]))
+    print(f"chi_tot: {first_err:.4f} 1/m over {first_n} features -> {last_err:.4f} 1/m over "
+          f"{last[-1][1]} ({len(maps)} maps)")
+    # per-feature errors, so a map that grows does not hide convergence
+    assert last_err / max(last[-1][1], 1) <= 0.5 * first_err / max(first_n, 1)
+    positions = messages.feature_map_arrays(maps[-1])
+    err = np.linalg.norm(positions.positions - truth[positions.ids], axis=1)
+    print(f"map position error: median {np.median(err):.2f} m over {err.size} features")
+    f_m = np.array([m.f_m[:2] for _, m in bus.since("master", "state")])
+    assert np.linalg.norm(f_m, axis=1).max() > 1e-3, "no force reached the master"
+    forces = bus.since("estimator", "force")
+    span = forces[-1][0] - forces[0][0]
+    print(f"force messages: {len(forces) / span:.1f} Hz; commands: "
+          f"{len(bus.since('master', 'command')) / span:.1f} Hz; velocity samples "
+          f"{len(bus.since('uav-sim', 'velocity')) / span:.1f} Hz")
+
+
+def test_killing_estimator_zeroes_force_and_launcher_restarts_it(stack):
+    sup, bus, lines = stack
+    assert bus.wait_for(lambda: any(m.force_fresh for _, m in bus.since(
+        "master", "state", time.monotonic() - 0.2)), 5.0), "the master has no fresh force"
+    pid = sup.pids["estimator"][-1]
+    t_kill = time.monotonic()
+    os.kill(pid, signal.SIGKILL)
+
+    def zeroed():
+        return [t for t, m in bus.since("master", "state", t_kill)
+                if not m.force_fresh and not any(m.f_m)]
+
+    zero = bus.wait_for(zeroed, 2.0)
+    assert zero, "the master's force did not go to zero"
+    print(f"force zero {1e3 * (zero[0] - t_kill):.0f} ms after killing the estimator")
+    # one MasterState every 20 ms: the state that shows it may come up to 20 ms later
+    assert zero[0] - t_kill <= 0.25 + 0.02
+    restarted = bus.wait_for(lambda: len(sup.pids["estimator"]) >= 2, 10.0)
+    assert restarted, "the estimator was not restarted:\n" + "\n".join(lines[-20:])
+    assert sup.restart_counts.get("estimator") == 1
+
+    def rebuilt():  # maps of the new process: its header sequence starts again at 0
+        return [m for _, m in bus.since("estimator", "map", t_kill)
+                if m.header.seq < 10 and len(m.feature_ids) > 0]
+
+    assert bus.wait_for(rebuilt, 15.0), "the restarted estimator publishes no map"
+    assert bus.wait_for(lambda: any(m.force_fresh for _, m in bus.since(
+        "master", "state", time.monotonic() - 0.2)), 5.0), "no force after the restart"
+    print(f"estimator back: map of {len(rebuilt()[-1].feature_ids)} features "
+          f"{time.monotonic() - t_kill:.1f} s after the kill")
+
+
+def test_killing_master_makes_uav_hover(stack):
+    sup, bus, lines = stack
+    moving = bus.wait_for(lambda: [m for _, m in bus.since("uav-sim", "state",
+                                                          time.monotonic() - 0.1)
+                                   if m.mode == pb.FLIGHT_MODE_VELOCITY], 5.0)
+    assert moving, "the UAV is not flying on the master's commands"
+    pid = sup.pids["master"][-1]
+    t_kill = time.monotonic()
+    os.kill(pid, signal.SIGKILL)
+
+    def hovering():
+        return [t for t, m in bus.since("uav-sim", "state", t_kill)
+                if m.mode == pb.FLIGHT_MODE_HOVER and m.velocity_mps.x == m.velocity_mps.y == 0]
+
+    hover = bus.wait_for(hovering, 2.0)
+    assert hover, "the UAV did not hover"
+    print(f"hover {1e3 * (hover[0] - t_kill):.0f} ms after killing the master")
+    assert hover[0] - t_kill <= 0.6
+    time.sleep(0.3)
+    later = bus.since("uav-sim", "state", hover[0] + 0.01)
+    assert all(m.mode == pb.FLIGHT_MODE_HOVER for _, m in later)
+
+
+def test_garbage_on_every_key_is_dropped(stack):
+    sup, bus, lines = stack
+    rng = np.random.default_rng(3)
+    pids = {name: list(p) for name, p in sup.pids.items()}
+    t0 = time.monotonic()
+    start = bus.since("uav-sim", "state", t0 - 0.2)[-1][1]
+    good = codec.encode(messages.velocity_command(
+        pb.Header(stamp_ns=time.time_ns(), seq=0, source="test"), [3.0, 0.0]))
+    targets = [keys.key(VEHICLE, s, t) for (s, t) in codec.TOPIC_TYPES]
+    pubs = [bus.session.declare_publisher(k) for k in targets]
+    for _ in range(40):
+        for pub in pubs:
+            pub.put(rng.bytes(int(rng.integers(0, 300))))
+            pub.put(good[: int(rng.integers(1, len(good)))])  # truncated command
+            pub.put(b"")
+        time.sleep(0.02)
+    for pub in pubs:
+        pub.undeclare()
+    time.sleep(1.5)  # one ServiceStatus period
+    states = [m for _, m in bus.since("uav-sim", "state", t0)]
+    assert states and all(m.mode == pb.FLIGHT_MODE_HOVER for m in states)
+    moved = max(np.linalg.norm(messages.vector(m.position_m) - messages.vector(start.position_m))
+                for m in states)
+    assert moved == 0.0
+    for service in ("uav-sim", "vision", "estimator"):
+        status = bus.since(service, keys.STATUS_TOPIC, t0 + 1.0)
+        assert status, f"no ServiceStatus from {service}"
+        drops = sum(status[-1][1].drops_by_key.values())
+        print(f"{service}: {drops} drops")
+        assert drops > 0
+    assert {n: list(p) for n, p in sup.pids.items()} == pids, "a service restarted"
+    assert sup.stop_reason is None
