@@ -78,6 +78,10 @@ def main(config: str | None = None) -> int:
             dev = node.device
             f_h = operator.force(messages.seconds(stamp - t0), dev.x, dev.xd, uav_xy.copy())
             with lock:
+                # the device model advances by a fixed tick: replay the ticks a late wake-up
+                # skipped so that the simulated device stays on real time
+                for _ in range(loop.skipped):
+                    node.step(t, f_h)
                 out = node.step(t, f_h)
             if tick % s.command_every == 0:
                 cmd_pub.put(messages.velocity_command(cmd_pub.header(stamp), out.v_s))

@@ -186,7 +186,9 @@ class ZenohNode:
 class Periodic:
     """A real-time loop at rate_hz: `wait()` sleeps until the next deadline and returns the
     bus time (ns) of the tick. A tick late by more than one period skips the missed deadlines
-    (counted in `overruns`) instead of bursting to catch up."""
+    (counted in `overruns`; `skipped` says how many the last wait skipped) instead of bursting
+    to catch up, so a node whose model advances by a fixed step can step `1 + skipped` times to
+    stay on real time."""
 
     def __init__(self, rate_hz: float, stop: threading.Event | None = None) -> None:
         if not rate_hz > 0:
@@ -196,15 +198,18 @@ class Periodic:
         self._next = time.monotonic_ns()
         self.overruns = 0
         self.ticks = 0
+        self.skipped = 0
 
     def wait(self) -> int:
         self._next += self.period_ns
         now = time.monotonic_ns()
         delay = self._next - now
+        self.skipped = 0
         if delay > 0:
             time.sleep(delay * 1e-9)
         elif -delay > self.period_ns:
             self.overruns += 1
+            self.skipped = int(-delay // self.period_ns)
             self._next = now
         self.ticks += 1
         return now_ns()
