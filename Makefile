@@ -5,8 +5,9 @@ STAMP := $(VENV)/.installed
 BIN := $(VENV)/bin
 SEEDS ?= 3
 OUT ?= out
+DURATION ?= 60
 
-.PHONY: run test lint venv clean proto
+.PHONY: run test lint venv clean proto experiments
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -17,7 +18,10 @@ $(STAMP): pyproject.toml
 venv: $(STAMP)
 
 run: $(STAMP)
-	$(BIN)/activeteleop experiment all --seeds $(SEEDS) --out $(OUT)
+	$(BIN)/activeteleop report --out $(OUT)/sim --duration $(DURATION)
+
+experiments: $(STAMP)
+	$(BIN)/activeteleop experiment all --seeds $(SEEDS) --out $(OUT)/experiments
 
 test: $(STAMP)
 	$(BIN)/ruff check .

@@ -39,6 +39,18 @@ def _experiment(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
+    if args.target == "latency":
+        from activeteleop.tools.bench import latency
+
+        return latency.main(json_path=args.json)
+    if args.target == "master-loop":
+        from activeteleop.tools.bench import master_loop
+
+        return master_loop.main(json_path=args.json)
+    if args.target == "transport":
+        from activeteleop.tools.bench import transport
+
+        return transport.main(json_path=args.json)
     if args.target == "vision":
         from activeteleop.tools.bench import vision
 
@@ -64,6 +76,7 @@ SERVICES = {
     "uav-sim": "activeteleop.services.uav_sim.service",
     "vision": "activeteleop.services.vision.service",
     "estimator": "activeteleop.services.estimator.service",
+    "report": "activeteleop.services.report.service",
 }
 
 
@@ -72,6 +85,23 @@ def _run(args: argparse.Namespace) -> int:
 
     module = importlib.import_module(SERVICES[args.service])
     return module.main(args.config)
+
+
+def _report(args: argparse.Namespace) -> int:
+    from activeteleop.launcher.stack import StackError
+    from activeteleop.tools import report
+
+    if args.only:
+        from activeteleop.services.uav_sim.service import UavSimSettings, features
+
+        report.write_report(Path(args.out), features(UavSimSettings()))
+        print(f"report: {Path(args.out).resolve() / report.REPORT_DIR / 'report.md'}")
+        return 0
+    try:
+        return report.run_main_job(Path(args.out), args.duration)
+    except (StackError, ValueError) as exc:
+        print(f"activeteleop report: {exc}", file=sys.stderr)
+        return 2
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -101,8 +131,16 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--config", default=None, help="service settings (TOML)")
     run.set_defaults(func=_run)
 
+    rep = sub.add_parser("report", help="the main job: run deploy/sim.toml, then its report")
+    rep.add_argument("--out", default="out/sim", help="output folder (logs, record, report)")
+    rep.add_argument("--duration", type=float, default=60.0, help="run time in s (default 60)")
+    rep.add_argument("--only", action="store_true",
+                     help="no run: rewrite the report from OUT/record")
+    rep.set_defaults(func=_report)
+
     bench = sub.add_parser("bench", help="benchmarks that print a table and JSON")
-    bench.add_argument("target", choices=("estimator", "vision"))
+    bench.add_argument(
+        "target", choices=("estimator", "vision", "latency", "master-loop", "transport"))
     bench.add_argument("--json", default=None, help="write the rows to this JSON file")
     bench.add_argument(
         "--sizes", type=lambda s: [int(v) for v in s.split(",")], default=None,

@@ -1,0 +1,387 @@
+"""The run's report: plots, summary.json and report.md from the report collector's CSV files.
+
+`write_report(out_dir, truth)` reads ``<out_dir>/record/*.csv`` (written by
+``activeteleop run report``, see activeteleop.services.report.service) and writes
+``<out_dir>/report/``: chi_error.png, chi_tot.png, force.png, path.png, latency.png,
+summary.json and report.md. `run_main_job(out_dir, duration_s)` runs deploy/sim.toml with the
+launcher for a bounded time, then writes the report (``make run``).
+
+Definitions (all times on the bus clock, ``time.time_ns()``, one host):
+
+- chi error of feature i at a FeatureMap: |chi_hat_i - chi_i| with chi_hat_i the map's inverse
+  depth estimate and chi_i = 1 / |p_i - p_uav| the true inverse distance, p_i the true feature
+  and p_uav the UavState closest in stamp to the map (tracked features only);
+  chi_tot = sum of the chi errors over the tracked features (1/m). The map's world position
+  error |p_hat_i - p_i| is reported too.
+- image -> force: AssistiveForce arrival at the collector minus its header stamp (the image's
+  exposure stamp).
+- force -> master: for each MasterState with a fresh force, the AssistiveForce (received within
+  the master's 200 ms time-out before the state's stamp) whose F_a is closest to the applied
+  F_m[:2] (the master re-projects F_a on the null space of v_s, so they are close, not equal);
+  the first state that shows a force gives its applied time. Latency = that state's stamp minus
+  the force's arrival at the collector (so it includes the up-to-20 ms period of MasterState at
+  50 Hz, an upper bound), and image -> applied = that stamp minus the image stamp.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from activeteleop.tools.experiments.output import plt, save_figure, write_json
+
+RECORD_DIR = "record"
+REPORT_DIR = "report"
+FORCE_TIMEOUT_NS = 200_000_000
+ROOT = Path(__file__).resolve().parents[2]
+
+
+# ---- reading ----------------------------------------------------------------------------------
+def read_table(path: Path) -> dict[str, np.ndarray]:
+    """Columns of one CSV file: *_ns and seq as int64, source/service/key as str, the rest float."""
+    with path.open(newline="", encoding="utf-8") as fh:
+        reader = csv.reader(fh)
+        header = next(reader, [])
+        rows = list(reader)
+    out: dict[str, np.ndarray] = {}
+    for j, name in enumerate(header):
+        values = [r[j] for r in rows if len(r) == len(header)]
+        if name in ("source", "service", "key"):
+            out[name] = np.array(values, dtype=str)
+        elif name.endswith("_ns") or name in ("seq", "id", "drops"):
+            out[name] = np.array([int(v) for v in values], dtype=np.int64)
+        else:
+            out[name] = np.array([float(v) for v in values], dtype=np.float64)
+    return out
+
+
+def read_record(record_dir: Path) -> dict[str, dict[str, np.ndarray]]:
+    return {p.stem: read_table(p) for p in sorted(Path(record_dir).glob("*.csv"))}
+
+
+# ---- figures ----------------------------------------------------------------------------------
+def _pct(values: np.ndarray) -> dict[str, Any]:
+    values = np.asarray(values, dtype=float)
+    values = values[np.isfinite(values)]
+    if values.size == 0:
+        return {"n": 0, "p50_ms": None, "p99_ms": None, "max_ms": None}
+    return {"n": int(values.size), "p50_ms": float(np.percentile(values, 50)),
+            "p99_ms": float(np.percentile(values, 99)), "max_ms": float(values.max())}
+
+
+def chi_errors(rec: dict[str, dict[str, np.ndarray]], truth: np.ndarray) -> dict[str, np.ndarray]:
+    """Per (map, tracked feature) rows: map stamp, id, chi error, position error; and per map:
+    stamp, chi_tot, number tracked."""
+    m, u = rec.get("map"), rec.get("uav_state")
+    empty = {k: np.zeros(0) for k in ("stamp_ns", "id", "chi_err", "pos_err", "map_stamp_ns",
+                                      "chi_tot", "n_tracked")}
+    if m is None or u is None or m["stamp_ns"].size == 0 or u["stamp_ns"].size == 0:
+        return empty
+    order = np.argsort(u["stamp_ns"])
+    u_stamp = u["stamp_ns"][order]
+    u_pos = np.column_stack([u["x"], u["y"], u["z"]])[order]
+    keep = (m["tracked"] > 0) & (m["id"] >= 0) & (m["id"] < len(truth))
+    stamp, ids = m["stamp_ns"][keep], m["id"][keep]
+    k = np.clip(np.searchsorted(u_stamp, stamp), 1, len(u_stamp) - 1) if len(u_stamp) > 1 \
+        else np.zeros(len(stamp), dtype=int)
+    if len(u_stamp) > 1:
+        k = np.where(np.abs(u_stamp[k - 1] - stamp) <= np.abs(u_stamp[k] - stamp), k - 1, k)
+    p_uav = u_pos[k]
+    chi_true = 1.0 / np.linalg.norm(truth[ids] - p_uav, axis=1)
+    chi_err = np.abs(m["chi"][keep] - chi_true)
+    est = np.column_stack([m["x"], m["y"], m["z"]])[keep]
+    pos_err = np.linalg.norm(est - truth[ids], axis=1)
+    # maps are told apart by (source, seq): a restarted estimator starts its seq again at 0
+    map_key = np.char.add(m["source"][keep], np.char.add("/", stamp.astype(str)))
+    _, first, inv = np.unique(map_key, return_index=True, return_inverse=True)
+    chi_tot = np.bincount(inv, weights=chi_err)
+    n_tracked = np.bincount(inv)
+    by_time = np.argsort(stamp[first])
+    return {"stamp_ns": stamp, "id": ids, "chi_err": chi_err, "pos_err": pos_err,
+            "map_stamp_ns": stamp[first][by_time], "chi_tot": chi_tot[by_time],
+            "n_tracked": n_tracked[by_time]}
+
+
+def force_to_master(rec: dict[str, dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """The matching described in the module doc: per force applied, (force recv, image stamp,
+    first state stamp showing it)."""
+    f, s = rec.get("force"), rec.get("master_state")
+    if f is None or s is None or f["recv_ns"].size == 0 or s["stamp_ns"].size == 0:
+        return {"force_recv_ns": np.zeros(0), "image_ns": np.zeros(0), "applied_ns": np.zeros(0)}
+    f_order = np.argsort(f["recv_ns"])
+    f_recv, f_stamp = f["recv_ns"][f_order], f["stamp_ns"][f_order]
+    f_val = np.column_stack([f["fa_x"], f["fa_y"]])[f_order]
+    applied: dict[int, int] = {}
+    for j in np.argsort(s["stamp_ns"]):
+        fm = np.array([s["fm_x"][j], s["fm_y"][j]])
+        t = s["stamp_ns"][j]
+        if not s["fresh"][j] or not np.any(fm):
+            continue
+        lo, hi = np.searchsorted(f_recv, [t - FORCE_TIMEOUT_NS, t], side="right")
+        if hi <= lo:
+            continue
+        cand = np.arange(lo, hi)
+        best = int(cand[np.argmin(np.linalg.norm(f_val[cand] - fm, axis=1))])
+        applied.setdefault(best, int(t))
+    idx = np.array(sorted(applied), dtype=int)
+    return {"force_recv_ns": f_recv[idx], "image_ns": f_stamp[idx],
+            "applied_ns": np.array([applied[i] for i in idx], dtype=np.int64)}
+
+
+def rates(rec: dict[str, dict[str, np.ndarray]]) -> dict[str, dict[str, Any]]:
+    """Per table: messages, rate (Hz over the span of arrivals) and header sequence gaps."""
+    out = {}
+    for name, t in rec.items():
+        if name == "status" or "recv_ns" not in t:
+            continue
+        recv, seq, src = t["recv_ns"], t["seq"], t["source"]
+        if name == "map":  # one row per feature: one message per (source, seq, stamp)
+            _, first = np.unique(np.char.add(src, np.char.add("/", t["stamp_ns"].astype(str))),
+                                 return_index=True)
+            first = np.sort(first)
+            recv, seq, src = recv[first], seq[first], src[first]
+        n = int(recv.size)
+        span = float(recv.max() - recv.min()) * 1e-9 if n > 1 else 0.0
+        gaps = 0
+        for s in np.unique(src):
+            d = np.diff(seq[src == s].astype(np.int64))
+            gaps += int(np.sum(d[d > 1] - 1))
+        out[name] = {"messages": n, "rate_hz": (n - 1) / span if span > 0 else None,
+                     "seq_gaps": gaps}
+    return out
+
+
+def drops(rec: dict[str, dict[str, np.ndarray]]) -> dict[str, dict[str, int]]:
+    """The last ServiceStatus of each service: drops by key."""
+    st = rec.get("status")
+    out: dict[str, dict[str, int]] = {}
+    if st is None or st["recv_ns"].size == 0:
+        return out
+    for service in np.unique(st["service"]):
+        sel = st["service"] == service
+        last = st["recv_ns"][sel].max()
+        rows = sel & (st["recv_ns"] == last)
+        out[str(service)] = {str(k): int(n) for k, n in zip(st["key"][rows], st["drops"][rows],
+                                                            strict=True) if k}
+    return out
+
+
+def _finite(x: Any) -> Any:
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
+def write_report(out_dir: Path, truth: np.ndarray) -> dict[str, Any]:
+    """Write <out_dir>/report/ from <out_dir>/record/ and the true features (N, 3), ids 0..N-1;
+    returns the summary (also in summary.json)."""
+    out_dir = Path(out_dir)
+    rec = read_record(out_dir / RECORD_DIR)
+    dest = out_dir / REPORT_DIR
+    dest.mkdir(parents=True, exist_ok=True)
+    truth = np.asarray(truth, dtype=float)
+    times = [t["recv_ns"].min() for t in rec.values() if "recv_ns" in t and t["recv_ns"].size]
+    t0 = int(min(times)) if times else 0
+
+    def sec(ns: np.ndarray) -> np.ndarray:
+        return (np.asarray(ns, dtype=np.int64) - t0) * 1e-9
+
+    chi = chi_errors(rec, truth)
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for i in np.unique(chi["id"]):
+        sel = chi["id"] == i
+        ax.plot(sec(chi["stamp_ns"][sel]), chi["chi_err"][sel], lw=0.8)
+    ax.set(xlabel="t (s)", ylabel=r"$|\hat\chi_i - \chi_i|$ (1/m)", yscale="log",
+           title=f"chi error per feature ({np.unique(chi['id']).size} features)")
+    ax.grid(alpha=0.3)
+    save_figure(fig, dest / "chi_error.png")
+
+    fig, ax = plt.subplots(figsize=(8, 4))
+    ax.plot(sec(chi["map_stamp_ns"]), chi["chi_tot"], color="k", label=r"$\chi_{tot}$")
+    ax.set(xlabel="t (s)", ylabel=r"$\chi_{tot}$ (1/m)", title="chi_tot (tracked features)")
+    ax2 = ax.twinx()
+    ax2.plot(sec(chi["map_stamp_ns"]), chi["n_tracked"], color="tab:blue", lw=0.8, alpha=0.6)
+    ax2.set_ylabel("tracked features", color="tab:blue")
+    ax.grid(alpha=0.3)
+    save_figure(fig, dest / "chi_tot.png")
+
+    f, ms = rec.get("force"), rec.get("master_state")
+    fig, ax = plt.subplots(figsize=(8, 4))
+    if f is not None and f["recv_ns"].size:
+        ax.plot(sec(f["stamp_ns"]), np.hypot(f["fa_x"], f["fa_y"]), lw=0.8,
+                label=r"$|F_a|$ (estimator)")
+    if ms is not None and ms["stamp_ns"].size:
+        ax.plot(sec(ms["stamp_ns"]), np.hypot(ms["fm_x"], ms["fm_y"]), lw=0.8, alpha=0.8,
+                label=r"$|F_m|$ applied (master)")
+    ax.set(xlabel="t (s)", ylabel="N", title="assistive force")
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="upper right")
+    ax.grid(alpha=0.3)
+    save_figure(fig, dest / "force.png")
+
+    u = rec.get("uav_state")
+    fig, ax = plt.subplots(figsize=(7, 7))
+    ax.scatter(truth[:, 0], truth[:, 1], marker="x", color="k", label="true features", zorder=3)
+    if u is not None and u["x"].size:
+        ax.plot(u["x"], u["y"], color="tab:green", lw=1.0, label="UAV path")
+        ax.plot(u["x"][:1], u["y"][:1], "o", color="tab:green")
+    m = rec.get("map")
+    est = None
+    if m is not None and m["stamp_ns"].size:
+        last = m["stamp_ns"] == m["stamp_ns"].max()
+        est = np.column_stack([m["id"][last], m["x"][last], m["y"][last], m["tracked"][last]])
+        ax.scatter(est[:, 1], est[:, 2], facecolors="none", edgecolors="tab:red",
+                   label="estimated map (last)", zorder=4)
+        for i, x, y, _ in est:
+            if 0 <= int(i) < len(truth):
+                ax.plot([truth[int(i), 0], x], [truth[int(i), 1], y], color="tab:red", lw=0.5)
+    ax.set(xlabel="east (m)", ylabel="north (m)", title="UAV path, map over the true features")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.legend(loc="best", fontsize=8)
+    ax.grid(alpha=0.3)
+    save_figure(fig, dest / "path.png")
+
+    lat_force = np.zeros(0)
+    if f is not None and f["recv_ns"].size:
+        lat_force = (f["recv_ns"] - f["stamp_ns"]) * 1e-6
+    match = force_to_master(rec)
+    lat_master = (match["applied_ns"] - match["force_recv_ns"]) * 1e-6
+    lat_e2e = (match["applied_ns"] - match["image_ns"]) * 1e-6
+    fig, ax = plt.subplots(figsize=(8, 4))
+    for values, label in ((lat_force, "image -> force at collector"),
+                          (lat_master, "force -> MasterState applied"),
+                          (lat_e2e, "image -> MasterState applied")):
+        if values.size:
+            ax.hist(values, bins=60, histtype="step", label=label)
+    ax.set(xlabel="ms", ylabel="messages", title="latency", yscale="log")
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    save_figure(fig, dest / "latency.png")
+
+    n = chi["chi_tot"].size
+    head = chi["chi_tot"][: max(1, min(3, n))] if n else np.zeros(0)
+    tail = chi["chi_tot"][-3:] if n else np.zeros(0)
+    chi_first = float(head.mean()) if head.size else None
+    chi_last = float(tail.mean()) if tail.size else None
+    pos_last = None
+    if est is not None:
+        ok = (est[:, 0] >= 0) & (est[:, 0] < len(truth))
+        pos_last = float(np.median(np.linalg.norm(
+            est[ok, 1:3] - truth[est[ok, 0].astype(int), :2], axis=1))) if ok.any() else None
+    summary = {
+        "duration_s": float(max(t["recv_ns"].max() for t in rec.values()
+                                if "recv_ns" in t and t["recv_ns"].size) - t0) * 1e-9
+        if times else 0.0,
+        "chi": {
+            "definition": "chi_tot = sum over tracked features of |chi_hat - 1/|p_i - p_uav||",
+            "maps": int(n),
+            "chi_tot_first_per_m": chi_first, "chi_tot_last_per_m": chi_last,
+            "chi_tot_drop_ratio": (1.0 - chi_last / chi_first)
+            if chi_first and chi_last is not None else None,
+            "tracked_first": int(chi["n_tracked"][0]) if n else 0,
+            "tracked_last": int(chi["n_tracked"][-1]) if n else 0,
+            "chi_mean_first_per_m": chi_first / max(int(chi["n_tracked"][0]), 1) if n else None,
+            "chi_mean_last_per_m": chi_last / max(int(chi["n_tracked"][-1]), 1) if n else None,
+            "map_xy_error_median_last_m": pos_last,
+        },
+        "force": {
+            "fa_max_n": float(np.hypot(f["fa_x"], f["fa_y"]).max())
+            if f is not None and f["recv_ns"].size else None,
+            "fm_max_n": float(np.hypot(ms["fm_x"], ms["fm_y"]).max())
+            if ms is not None and ms["stamp_ns"].size else None,
+            "fresh_fraction": float(ms["fresh"].mean())
+            if ms is not None and ms["stamp_ns"].size else None,
+        },
+        "latency": {"image_to_force_at_collector": _pct(lat_force),
+                    "force_to_master_applied": _pct(lat_master),
+                    "image_to_master_applied": _pct(lat_e2e)},
+        "rates": rates(rec),
+        "drops_by_service": drops(rec),
+    }
+    summary = _clean(summary)
+    write_json(dest / "summary.json", summary)
+    (dest / "report.md").write_text(_markdown(summary), encoding="utf-8")
+    return summary
+
+
+def _clean(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {k: _clean(v) for k, v in x.items()}
+    return _finite(x)
+
+
+def _fmt(x: Any, spec: str = ".3g") -> str:
+    return "-" if x is None else format(x, spec)
+
+
+def _markdown(s: dict[str, Any]) -> str:
+    c, lat = s["chi"], s["latency"]
+    lines = [
+        "# Run report", "",
+        f"Recorded {s['duration_s']:.1f} s of the bus. Figures: chi_error.png, chi_tot.png, "
+        "force.png, path.png, latency.png; numbers in summary.json.", "",
+        "## Estimation", "",
+        f"- {c['definition']} (UavState closest in stamp to each FeatureMap).",
+        f"- chi_tot: {_fmt(c['chi_tot_first_per_m'])} 1/m over {c['tracked_first']} features "
+        f"-> {_fmt(c['chi_tot_last_per_m'])} 1/m over {c['tracked_last']} "
+        f"(drop {_fmt(c['chi_tot_drop_ratio'], '.0%')}"
+        f", {c['maps']} maps).",
+        f"- mean chi error per feature: {_fmt(c['chi_mean_first_per_m'])} -> "
+        f"{_fmt(c['chi_mean_last_per_m'])} 1/m; median map xy error at the end "
+        f"{_fmt(c['map_xy_error_median_last_m'])} m.", "",
+        "## Force", "",
+        f"- max |F_a| {_fmt(s['force']['fa_max_n'])} N, max |F_m| "
+        f"{_fmt(s['force']['fm_max_n'])} N, fresh in {_fmt(s['force']['fresh_fraction'], '.0%')}"
+        " of MasterStates.", "",
+        "## Latency (bus clock, one host)", "",
+        "| path | n | p50 ms | p99 ms | max ms |", "|---|---|---|---|---|",
+    ]
+    for name, v in lat.items():
+        lines.append(f"| {name.replace('_', ' ')} | {v['n']} | {_fmt(v['p50_ms'], '.2f')} | "
+                     f"{_fmt(v['p99_ms'], '.2f')} | {_fmt(v['max_ms'], '.2f')} |")
+    lines += ["", "force -> master applied includes the 20 ms MasterState period (upper bound).",
+              "", "## Rates and drops", "", "| table | messages | Hz | seq gaps |",
+              "|---|---|---|---|"]
+    for name, v in s["rates"].items():
+        lines.append(f"| {name} | {v['messages']} | {_fmt(v['rate_hz'], '.1f')} | "
+                     f"{v['seq_gaps']} |")
+    lines += ["", "Drops (last ServiceStatus of each service):", ""]
+    for service, by_key in s["drops_by_service"].items():
+        lines.append(f"- {service}: {sum(by_key.values())}"
+                     + (f" ({', '.join(f'{k}: {n}' for k, n in by_key.items())})" if by_key
+                        else ""))
+    return "\n".join(lines) + "\n"
+
+
+# ---- the main job -----------------------------------------------------------------------------
+def default_stack() -> Path:
+    for base in (ROOT, Path.cwd()):
+        path = base / "deploy" / "sim.toml"
+        if path.is_file():
+            return path
+    return ROOT / "deploy" / "sim.toml"
+
+
+def run_main_job(out_dir: Path, duration_s: float) -> int:
+    """`make run`: deploy/sim.toml for duration_s with the launcher, then the report."""
+    from activeteleop.launcher import up
+    from activeteleop.services.uav_sim.service import UavSimSettings, features
+
+    out_dir = Path(out_dir).resolve()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    code = up(default_stack(), duration_s, out_dir)
+    if not (out_dir / RECORD_DIR).is_dir():
+        print(f"activeteleop: no record in {out_dir / RECORD_DIR} (launcher exit {code})")
+        return code or 1
+    summary = write_report(out_dir, features(UavSimSettings()))
+    c, lat = summary["chi"], summary["latency"]
+    print(f"chi_tot {_fmt(c['chi_tot_first_per_m'])} -> {_fmt(c['chi_tot_last_per_m'])} 1/m; "
+          f"image->force p50/p99 {_fmt(lat['image_to_force_at_collector']['p50_ms'], '.1f')}/"
+          f"{_fmt(lat['image_to_force_at_collector']['p99_ms'], '.1f')} ms")
+    print(f"report: {out_dir / REPORT_DIR / 'report.md'} (plots and summary.json beside it)")
+    return code
