@@ -34,11 +34,11 @@ from collections.abc import Callable
 from typing import Generic, TypeVar
 
 import numpy as np
-from google.protobuf import descriptor_pb2
 from google.protobuf.message import DecodeError, Message
 from google.protobuf.unknown_fields import UnknownFieldSet
 
 from activeteleop.protocol import keys
+from activeteleop.protocol.descriptors import descriptor_set
 from activeteleop.protocol.generated import messages_pb2 as pb
 
 M = TypeVar("M", bound=Message)
@@ -115,21 +115,9 @@ def encoding(message_type: type[Message] | Message) -> str:
 
 
 def file_descriptor_set(message_type: type[Message] | Message) -> bytes:
-    """Serialized FileDescriptorSet of the message's schema file and its dependencies
-    (dependencies first): the schema blob of an MCAP protobuf channel."""
-    fds = descriptor_pb2.FileDescriptorSet()
-    seen: set[str] = set()
-
-    def add(file_descriptor) -> None:
-        if file_descriptor.name in seen:
-            return
-        seen.add(file_descriptor.name)
-        for dep in file_descriptor.dependencies:
-            add(dep)
-        file_descriptor.CopyToProto(fds.file.add())
-
-    add(message_type.DESCRIPTOR.file)
-    return fds.SerializeToString(deterministic=True)
+    """The schema blob of an MCAP protobuf channel: the message's schema file and its
+    dependencies as a FileDescriptorSet."""
+    return descriptor_set([message_type.DESCRIPTOR.file])
 
 
 # ---- validation ----------------------------------------------------------------------------

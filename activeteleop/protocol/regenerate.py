@@ -30,7 +30,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from google.protobuf import descriptor_pb2
+from activeteleop.protocol.descriptors import descriptor_set
 
 HERE = Path(__file__).resolve().parent
 PROTO_ROOT = HERE / "proto"
@@ -77,20 +77,10 @@ def external_imports() -> list[str]:
 def external_descriptor_set() -> bytes:
     """FileDescriptorSet of the imported external schemas and of everything they import,
     dependencies first, taken from the installed Python packages."""
-    fds = descriptor_pb2.FileDescriptorSet()
-    seen: set[str] = set()
-
-    def add(file_descriptor) -> None:
-        if file_descriptor.name in seen:
-            return
-        seen.add(file_descriptor.name)
-        for dep in file_descriptor.dependencies:
-            add(dep)
-        file_descriptor.CopyToProto(fds.file.add())
-
-    for proto_path in external_imports():
-        add(importlib.import_module(_external_module(proto_path)).DESCRIPTOR)
-    return fds.SerializeToString(deterministic=True)
+    return descriptor_set(
+        importlib.import_module(_external_module(proto_path)).DESCRIPTOR
+        for proto_path in external_imports()
+    )
 
 
 def protoc_args(out_dir: Path, descriptor_set: Path) -> list[str]:

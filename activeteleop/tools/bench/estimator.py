@@ -16,18 +16,17 @@ repeats of per-step means, after a warm-up; they are printed, never asserted.
 
 from __future__ import annotations
 
-import json
 import os
 import statistics
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
 from activeteleop.services.estimator import dynamics, ekf
+from activeteleop.tools.bench.rows import write_rows
 
 DEFAULT_SIZES = (25, 225, 2000, 10_000)
 FILTERPY_FEATURES = 225
@@ -260,7 +259,5 @@ def main(json_path: str | None = None, sizes: list[int] | None = None) -> int:
     print("; ".join(notes))
     for line in _targets(rows):
         print(line)
-    if json_path is not None:
-        Path(json_path).write_text(json.dumps(rows, indent=2) + "\n")
-        print(f"rows written to {json_path}")
+    write_rows(json_path, rows)
     return 0

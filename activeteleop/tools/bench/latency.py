@@ -44,6 +44,7 @@ import numpy as np
 
 from activeteleop.protocol import keys, messages
 from activeteleop.services.runtime import zenoh_config
+from activeteleop.tools.bench.rows import write_rows
 
 VEHICLE = "bench"
 RATE_HZ = 30.0
@@ -272,9 +273,7 @@ def main(json_path: str | None = None, features: Sequence[int] = FEATURES,
         verdict = "met" if r["p99_ms"] < TARGET_P99_MS else "NOT met"
         print(f"target p99 < {TARGET_P99_MS:.0f} ms at {r['features']} features: "
               f"{r['p99_ms']:.2f} ms, {verdict}")
-    if json_path is not None:
-        Path(json_path).write_text(json.dumps(rows, indent=2) + "\n")
-        print(f"rows written to {json_path}")
+    write_rows(json_path, rows)
     return 0
 
 

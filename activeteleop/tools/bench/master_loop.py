@@ -14,16 +14,15 @@ the number of periods over 2 ms. Printed, never asserted.
 
 from __future__ import annotations
 
-import json
 import os
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
 
 from activeteleop.protocol import messages
 from activeteleop.tools.bench.latency import listen_endpoint
+from activeteleop.tools.bench.rows import write_rows
 
 RATE_HZ = 1000.0
 DURATION_S = 10.0
@@ -118,7 +117,5 @@ def main(json_path: str | None = None, duration_s: float = DURATION_S) -> int:
           "no real-time priority")
     verdict = "met" if row["p99_ms"] < TARGET_P99_MS else "NOT met"
     print(f"target p99 period error < {TARGET_P99_MS:.0f} ms: {row['p99_ms']:.3f} ms, {verdict}")
-    if json_path is not None:
-        Path(json_path).write_text(json.dumps([row], indent=2) + "\n")
-        print(f"rows written to {json_path}")
+    write_rows(json_path, [row])
     return 0

@@ -22,12 +22,10 @@ load hits both. ratio = ours / bare of p50 (and of p99). Printed, never asserted
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
 from google.protobuf.message import Message
@@ -35,6 +33,7 @@ from google.protobuf.message import Message
 from activeteleop.protocol import messages
 from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.tools.bench.latency import child_env, spawn, stats_ms, stop, wait_alive
+from activeteleop.tools.bench.rows import write_rows
 
 PING = "bench-ping"
 PONG = "bench-pong"
@@ -198,9 +197,7 @@ def main(json_path: str | None = None) -> int:
         verdict = "met" if r["ratio"] <= TARGET_RATIO else "NOT met"
         print(f"target ratio <= {TARGET_RATIO} for {r['payload']}: p50 {r['ratio']:.2f}x "
               f"({verdict}), p99 {r['p99_ratio']:.2f}x")
-    if json_path is not None:
-        Path(json_path).write_text(json.dumps(rows, indent=2) + "\n")
-        print(f"rows written to {json_path}")
+    write_rows(json_path, rows)
     return 0
 
 

@@ -21,10 +21,8 @@ Figures are printed, never asserted.
 
 from __future__ import annotations
 
-import json
 import statistics
 import time
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -34,6 +32,7 @@ from activeteleop.services.uav_sim import world
 from activeteleop.services.uav_sim.camera import CameraConfig, true_bearings
 from activeteleop.services.uav_sim.render import MarkerWorld, expected_detectable
 from activeteleop.services.vision.detector import MarkerDetector
+from activeteleop.tools.bench.rows import write_rows
 
 RESOLUTIONS = ((640, 480), (320, 240))
 FRAMES = 8
@@ -171,7 +170,5 @@ def main(json_path: str | None = None) -> int:
             verdict = "met" if r["fps"] >= TARGET_FPS else "NOT met"
             print(f"target >= {TARGET_FPS:.0f} fps at 640x480 with {r['cv_threads']} OpenCV "
                   f"thread(s): {r['fps']:.0f} fps, {verdict}")
-    if json_path is not None:
-        Path(json_path).write_text(json.dumps(rows, indent=2) + "\n")
-        print(f"rows written to {json_path}")
+    write_rows(json_path, rows)
     return 0
