@@ -258,3 +258,13 @@ def test_other_bad_files():
 def test_unreadable_file(tmp_path):
     with pytest.raises(StackError, match="cannot read the stack file"):
         load_stack(tmp_path / "nope.toml")
+
+
+def test_backoff_delay_is_capped_without_overflow():
+    from activeteleop.launcher.stack import Backoff
+
+    b = Backoff(initial_s=0.2, factor=10.0, max_s=5.0)
+    assert b.delay(1) == 0.2
+    assert b.delay(2) == pytest.approx(2.0)
+    assert b.delay(3) == 5.0
+    assert b.delay(10_000) == 5.0

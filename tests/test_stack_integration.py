@@ -158,17 +158,19 @@ def test_killing_estimator_zeroes_force_and_launcher_restarts_it(stack):
         "master", "state", time.monotonic() - 0.2)), 5.0), "the master has no fresh force"
     pid = sup.pids["estimator"][-1]
     t_kill = time.monotonic()
+    t_kill_ns = time.time_ns()
     os.kill(pid, signal.SIGKILL)
 
-    def zeroed():
-        return [t for t, m in bus.since("master", "state", t_kill)
+    def zeroed():  # the master's own stamps, so that delivery to the test does not count
+        return [m.header.stamp_ns for _, m in bus.since("master", "state", t_kill)
                 if not m.force_fresh and not any(m.f_m)]
 
     zero = bus.wait_for(zeroed, 2.0)
     assert zero, "the master's force did not go to zero"
-    print(f"force zero {1e3 * (zero[0] - t_kill):.0f} ms after killing the estimator")
+    zero_s = (min(zero) - t_kill_ns) * 1e-9
+    print(f"force zero {1e3 * zero_s:.0f} ms after killing the estimator")
     # one MasterState every 20 ms: the state that shows it may come up to 20 ms later
-    assert zero[0] - t_kill <= 0.25 + 0.02
+    assert zero_s <= 0.25 + 0.02
     restarted = bus.wait_for(lambda: len(sup.pids["estimator"]) >= 2, 10.0)
     assert restarted, "the estimator was not restarted:\n" + "\n".join(lines[-20:])
     assert sup.restart_counts.get("estimator") == 1
@@ -192,18 +194,20 @@ def test_killing_master_makes_uav_hover(stack):
     assert moving, "the UAV is not flying on the master's commands"
     pid = sup.pids["master"][-1]
     t_kill = time.monotonic()
+    t_kill_ns = time.time_ns()
     os.kill(pid, signal.SIGKILL)
 
-    def hovering():
-        return [t for t, m in bus.since("uav-sim", "state", t_kill)
+    def hovering():  # (receipt time, the UAV's own stamp)
+        return [(t, m.header.stamp_ns) for t, m in bus.since("uav-sim", "state", t_kill)
                 if m.mode == pb.FLIGHT_MODE_HOVER and m.velocity_mps.x == m.velocity_mps.y == 0]
 
     hover = bus.wait_for(hovering, 2.0)
     assert hover, "the UAV did not hover"
-    print(f"hover {1e3 * (hover[0] - t_kill):.0f} ms after killing the master")
-    assert hover[0] - t_kill <= 0.6
+    hover_s = (hover[0][1] - t_kill_ns) * 1e-9
+    print(f"hover {1e3 * hover_s:.0f} ms after killing the master")
+    assert hover_s <= 0.6
     time.sleep(0.3)
-    later = bus.since("uav-sim", "state", hover[0] + 0.01)
+    later = bus.since("uav-sim", "state", hover[0][0] + 0.01)
     assert all(m.mode == pb.FLIGHT_MODE_HOVER for _, m in later)
 
 

@@ -96,7 +96,12 @@ class Backoff:
 
     def delay(self, restart: int) -> float:
         """Delay before the restart number `restart` (1 for the first)."""
-        return min(self.max_s, self.initial_s * self.factor ** max(0, restart - 1))
+        delay = self.initial_s
+        for _ in range(max(0, restart - 1)):
+            if delay >= self.max_s:
+                break
+            delay *= self.factor
+        return min(self.max_s, delay)
 
 
 @dataclass(frozen=True)

@@ -54,19 +54,22 @@ def main(config: str | None = None) -> int:
     last_force_s = [-np.inf]
 
     def on_force(msg: pb.AssistiveForce) -> None:
+        # freshness from the local time of receipt (see zenoh_node: clocks)
+        received_s = zenoh_node.local_time_s()
         with lock:
-            stamp_s = messages.seconds(msg.header.stamp_ns)
-            node.receive_force(messages.vector(msg.f_a_n), stamp_s)
-            last_force_s[0] = max(last_force_s[0], stamp_s)
+            node.receive_force(messages.vector(msg.f_a_n), received_s)
+            last_force_s[0] = received_s
 
     def on_uav(msg: pb.UavState) -> None:
-        uav_xy[:] = messages.vector(msg.position_m)[:2]
+        xy = messages.vector(msg.position_m)[:2]
+        with lock:
+            uav_xy[:] = xy
 
     zn = ZenohNode(SERVICE)
     try:
         cmd_pub = zn.publisher("command")
         state_pub = zn.publisher("state")
-        zn.subscribe("estimator", "force", on_force)
+        zn.subscribe("estimator", "force", on_force, max_age_s=node.config.force_timeout_s)
         zn.subscribe("uav-sim", "state", on_uav)
         zn.ready()
         loop = Periodic(s.rate_hz, zn.stop)
@@ -74,9 +77,11 @@ def main(config: str | None = None) -> int:
         tick = 0
         stamp = now_ns()
         while not zn.stop.is_set():
-            t = messages.seconds(stamp)
+            t = zenoh_node.local_time_s()
             dev = node.device
-            f_h = operator.force(messages.seconds(stamp - t0), dev.x, dev.xd, uav_xy.copy())
+            with lock:
+                xy = uav_xy.copy()
+            f_h = operator.force(messages.seconds(stamp - t0), dev.x, dev.xd, xy)
             with lock:
                 # the device model advances by a fixed tick: replay the ticks a late wake-up
                 # skipped so that the simulated device stays on real time

@@ -7,8 +7,12 @@ dropped; the handler never sees it), publishes the service's ServiceStatus perio
 announces the service with its liveliness token once `ready()` is called. SIGINT and SIGTERM
 set `stop`; `close()` undeclares everything.
 
-Clock: every stamp on the bus is ``time.time_ns()`` (one host, one clock: the master's force
-time-out and the UAV's command time-out compare stamps made by other processes).
+Clocks: every stamp on the bus is ``time.time_ns()``. A subscriber drops a message stamped
+more than FUTURE_TOLERANCE_S ahead of the local clock, and, when given `max_age_s`, one older
+than that on arrival (clock skew between hosts then fails safe: nothing is accepted). Time-outs
+inside a process run on its monotonic clock (`local_time_s`), from the time of receipt, so a
+forged future stamp cannot keep a command or a force fresh and a step of the wall clock cannot
+stretch a time-out or the UAV's integration step.
 
 Service settings: `load_settings(path, service, defaults)` reads a TOML file; keys at the top
 level apply to every service, a table named after the service overrides them; a key that is not
@@ -42,9 +46,31 @@ DEFAULT_VEHICLE = "uav1"
 STATUS_PERIOD_S = 1.0
 
 
+#: How far ahead of the local clock a stamp may be (clock offset between hosts, s).
+FUTURE_TOLERANCE_S = 0.5
+
+
 def now_ns() -> int:
     """The bus clock (ns since the epoch)."""
     return time.time_ns()
+
+
+def arrival_verdict(
+    stamp_ns: int, arrival_ns: int, max_age_s: float | None
+) -> tuple[str, str] | None:
+    """None if a message stamped stamp_ns may be used on arrival at arrival_ns, else the drop
+    (kind, detail): stamped more than FUTURE_TOLERANCE_S ahead, or older than max_age_s."""
+    age_s = (arrival_ns - stamp_ns) * 1e-9
+    if age_s < -FUTURE_TOLERANCE_S:
+        return "future", f"stamp {-age_s:.3f} s ahead"
+    if max_age_s is not None and age_s > max_age_s:
+        return "stale", f"{age_s:.3f} s old on arrival"
+    return None
+
+
+def local_time_s() -> float:
+    """The process's monotonic clock (s), for time-outs and integration steps."""
+    return time.monotonic_ns() * 1e-9
 
 
 def load_settings(path: str | Path | None, service: str, defaults: T) -> T:
@@ -132,15 +158,26 @@ class ZenohNode:
         self._publishers.append(pub)
         return pub
 
-    def subscribe(self, service: str, topic: str, handler: Callable[[Any], None]) -> None:
-        """handler(message) for every payload on (service, topic) that decodes and validates;
-        the rest is counted in `drops`. An exception in handler is logged, never raised."""
+    def subscribe(
+        self,
+        service: str,
+        topic: str,
+        handler: Callable[[Any], None],
+        max_age_s: float | None = None,
+    ) -> None:
+        """handler(message) for every payload on (service, topic) that decodes and validates
+        and whose stamp is neither in the future nor (with max_age_s) stale on arrival; the
+        rest is counted in `drops`. An exception in handler is logged, never raised."""
         key = self.key(topic, service)
         decoder = codec.decoder_for_key(key, self.drops)
 
         def on_sample(sample: zenoh.Sample) -> None:
             msg = decoder(sample.payload, key=key, encoding=str(sample.encoding))
             if msg is None:
+                return
+            verdict = arrival_verdict(msg.header.stamp_ns, now_ns(), max_age_s)
+            if verdict is not None:
+                self.drops.drop(key, *verdict)
                 return
             try:
                 handler(msg)

@@ -66,14 +66,16 @@ def main(config: str | None = None) -> int:
     pending: list[tuple[np.ndarray, float]] = []
 
     def on_command(msg: pb.VelocityCommand) -> None:
+        # freshness from the local time of receipt (see zenoh_node: clocks)
         with lock:
-            pending[:] = [(messages.vector(msg.v_s_mps), messages.seconds(msg.header.stamp_ns))]
+            pending[:] = [(messages.vector(msg.v_s_mps), zenoh_node.local_time_s())]
 
     zn = ZenohNode(SERVICE)
     try:
         pubs = {t: zn.publisher(t) for t in
                 ("state", "gps", "velocity", "camera/image", "camera/calibration")}
-        zn.subscribe("master", "command", on_command)
+        zn.subscribe("master", "command", on_command,
+                     max_age_s=uav.config.command_timeout_s)
         zn.ready()
         loop = Periodic(s.step_hz, zn.stop)
         # GPS and camera on their own deadlines (bus time), not tick counts: a tick that the
@@ -81,11 +83,11 @@ def main(config: str | None = None) -> int:
         gps_period, cam_period = round(1e9 / s.gps_hz), round(1e9 / s.camera_hz)
         stamp = zenoh_node.now_ns()
         next_gps = next_cam = stamp
-        last = stamp
+        last = zenoh_node.local_time_s()
         while not zn.stop.is_set():
-            t = messages.seconds(stamp)
-            uav.step(t, messages.seconds(stamp - last))
-            last = stamp
+            t = zenoh_node.local_time_s()
+            uav.step(t, t - last)
+            last = t
             with lock:
                 cmd = pending.pop() if pending else None
             if cmd is not None and cmd[1] >= t - uav.config.command_timeout_s:

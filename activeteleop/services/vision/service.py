@@ -26,6 +26,10 @@ SERVICE = "vision"
 _log = logging.getLogger(__name__)
 
 
+#: Image encodings the detector takes (8-bit colour or grey).
+DETECTABLE_ENCODINGS = ("rgb8", "mono8", "8UC1")
+
+
 @dataclass(frozen=True)
 class VisionSettings:
     dictionary: str = "DICT_4X4_250"
@@ -77,13 +81,15 @@ def main(config: str | None = None) -> int:
                 node.detector = MarkerDetector(K, D if D.size else np.zeros(5), detector_config)
                 _log.info("calibration %dx%d, f = %.1f px", c.width, c.height, K[0, 0])
             stamp = image_msg.header.stamp_ns
+            image_key = zn.key("camera/image", "uav-sim")
+            if image_msg.image.encoding not in DETECTABLE_ENCODINGS:
+                zn.drops.drop(image_key, "invalid",
+                              f"encoding {image_msg.image.encoding} not detectable")
+                continue
             try:
-                pixels = messages.image_array(image_msg)
-                if pixels.ndim == 3 and image_msg.image.encoding != "rgb8":
-                    raise ValueError(f"encoding {image_msg.image.encoding} not supported")
-                det = node.on_image(stamp, pixels)
-            except ValueError as exc:
-                zn.drops.drop(zn.key("camera/image", "uav-sim"), "invalid", str(exc))
+                det = node.on_image(stamp, messages.image_array(image_msg))
+            except Exception as exc:  # a valid message must never stop the service
+                zn.drops.drop(image_key, "error", f"{type(exc).__name__}: {exc}")
                 continue
             pub.put(messages.bearings(pub.header(stamp), det.ids, det.bearings,
                                       image_seq=image_msg.header.seq))
