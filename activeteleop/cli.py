@@ -64,6 +64,10 @@ def _up(args: argparse.Namespace) -> int:
     from activeteleop.launcher import up
     from activeteleop.launcher.stack import StackError
 
+    if args.stack is None:
+        from activeteleop.tools.report import default_stack
+
+        args.stack = default_stack()
     try:
         return up(Path(args.stack), args.duration, Path(args.out) if args.out else None)
     except (StackError, ValueError) as exc:
@@ -121,7 +125,8 @@ def build_parser() -> argparse.ArgumentParser:
     exp.set_defaults(func=_experiment)
 
     stack = sub.add_parser("up", help="start, watch and stop a stack of services")
-    stack.add_argument("stack", help="stack file (TOML), e.g. deploy/sim.toml")
+    stack.add_argument("stack", nargs="?", default=None,
+                       help="stack file (TOML); default deploy/sim.toml")
     stack.add_argument("--duration", type=float, default=None, help="stop after S seconds")
     stack.add_argument("--out", default=None, help="folder for logs and the run's output")
     stack.set_defaults(func=_up)
