@@ -81,6 +81,7 @@ SERVICES = {
     "vision": "activeteleop.services.vision.service",
     "estimator": "activeteleop.services.estimator.service",
     "report": "activeteleop.services.report.service",
+    "recorder": "activeteleop.services.recorder.service",
 }
 
 
@@ -89,6 +90,13 @@ def _run(args: argparse.Namespace) -> int:
 
     module = importlib.import_module(SERVICES[args.service])
     return module.main(args.config)
+
+
+def _record(args: argparse.Namespace) -> int:
+    from activeteleop.services.recorder import service
+
+    return service.main(args.config, out=args.out, keys=tuple(args.keys) if args.keys else None,
+                        duration_s=args.duration)
 
 
 def _report(args: argparse.Namespace) -> int:
@@ -135,6 +143,15 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("service", choices=tuple(SERVICES))
     run.add_argument("--config", default=None, help="service settings (TOML)")
     run.set_defaults(func=_run)
+
+    rec = sub.add_parser("record", help="record the bus into an MCAP file")
+    rec.add_argument("--out", required=True, help="the MCAP file (FILE.mcap)")
+    rec.add_argument("--keys", nargs="+", default=None, metavar="PATTERN",
+                     help="key expressions to record (default activeteleop/v1/**)")
+    rec.add_argument("--duration", type=float, default=None, help="stop after S seconds")
+    rec.add_argument("--config", default=None, help="recorder settings (TOML): chunk size, "
+                     "rotation (max_bytes, max_duration_s)")
+    rec.set_defaults(func=_record)
 
     rep = sub.add_parser("report", help="the main job: run deploy/sim.toml, then its report")
     rep.add_argument("--out", default="out/sim", help="output folder (logs, record, report)")

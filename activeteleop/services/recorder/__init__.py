@@ -1,0 +1,1 @@
+"""The recorder service: the bus into MCAP files (recorder.McapRecorder; service.main)."""

@@ -1,0 +1,134 @@
+"""`activeteleop run recorder` and `activeteleop record`: the bus into MCAP.
+
+A passive Zenoh shell around recorder.McapRecorder: it subscribes to key expressions (default
+``activeteleop/v1/**``), and records every sample raw -- the exact payload bytes, never decoded,
+on a channel named after the sample's key, with the arrival time on the bus clock
+(``time.time_ns()``) as log and publish time and a per-key sequence number counting from 0.
+The Zenoh callbacks only queue the samples; one writer thread compresses and writes, so a slow
+disk does not stall the session. On SIGINT/SIGTERM (or after ``duration_s``) the subscribers are
+undeclared, the queue is drained and the file is finished. The service declares its liveliness
+token and publishes its ServiceStatus like every service (and records it, if it matches).
+
+Settings (TOML table ``[recorder]``, see zenoh_node.load_settings): ``out`` (the MCAP file; ""
+-> ``$ACTIVETELEOP_OUT/recording.mcap``, else ``recording.mcap``), ``keys``, ``chunk_size``,
+``max_bytes`` and ``max_duration_s`` (rotation, 0 = off; see recorder), ``duration_s`` (0 = until
+stopped).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import queue
+import threading
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+from activeteleop.protocol import keys
+from activeteleop.services.recorder.recorder import DEFAULT_CHUNK_SIZE, McapRecorder
+from activeteleop.services.runtime import zenoh_config, zenoh_node
+from activeteleop.services.runtime.zenoh_node import ZenohNode
+
+SERVICE = "recorder"
+DEFAULT_KEYS = (f"{keys.PREFIX}/{keys.VERSION}/**",)
+DEFAULT_FILE = "recording.mcap"
+_log = logging.getLogger(__name__)
+_STOP = object()
+
+
+@dataclass(frozen=True)
+class RecorderSettings:
+    out: str = ""
+    keys: tuple[str, ...] = DEFAULT_KEYS
+    chunk_size: int = DEFAULT_CHUNK_SIZE
+    max_bytes: int = 0
+    max_duration_s: float = 0.0
+    duration_s: float = 0.0
+
+
+def out_path(s: RecorderSettings) -> Path:
+    if s.out:
+        return Path(s.out)
+    folder = os.environ.get(zenoh_config.ENV_OUT, "")
+    return Path(folder) / DEFAULT_FILE if folder else Path(DEFAULT_FILE)
+
+
+class SampleWriter:
+    """Queue of (key, payload, arrival ns) drained into a McapRecorder by one thread."""
+
+    def __init__(self, recorder: McapRecorder) -> None:
+        self.recorder = recorder
+        self.queue: queue.SimpleQueue = queue.SimpleQueue()
+        self.received = 0
+        self.failed = 0
+        self._seq: dict[str, int] = {}
+        self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
+        self._thread.start()
+
+    def on_sample(self, sample) -> None:
+        """Zenoh callback: queue the raw sample (never decodes)."""
+        self.queue.put((str(sample.key_expr), sample.payload.to_bytes(), zenoh_node.now_ns()))
+        self.received += 1
+
+    def _run(self) -> None:
+        while True:
+            item = self.queue.get()
+            if item is _STOP:
+                return
+            key, payload, t_ns = item
+            seq = self._seq.get(key, 0)
+            self._seq[key] = seq + 1
+            try:
+                self.recorder.write(key, payload, t_ns, t_ns, seq)
+            except Exception:
+                self.failed += 1
+                if self.failed == 1:
+                    _log.exception("writing a sample of %s failed", key)
+
+    def close(self, timeout_s: float = 30.0) -> None:
+        """Write what is queued, then finish the file."""
+        self.queue.put(_STOP)
+        self._thread.join(timeout=timeout_s)
+        self.recorder.close()
+
+
+def record(s: RecorderSettings, stop: threading.Event | None = None) -> int:
+    """Record until SIGINT/SIGTERM, `stop` or s.duration_s; returns the exit code."""
+    path = out_path(s)
+    rec = McapRecorder(path, chunk_size=s.chunk_size, max_bytes=s.max_bytes or None,
+                       max_duration_s=s.max_duration_s or None)
+    writer = SampleWriter(rec)
+    zn = ZenohNode(SERVICE)
+    subs = []
+    try:
+        for pattern in s.keys:
+            subs.append(zn.session.declare_subscriber(pattern, writer.on_sample))
+        zn.ready()
+        _log.info("recording %s into %s", ", ".join(s.keys), path)
+        end = time.monotonic() + s.duration_s if s.duration_s > 0 else None
+        while not zn.stop.is_set() and not (stop is not None and stop.is_set()):
+            zn.stop.wait(0.1)
+            if end is not None and time.monotonic() >= end:
+                break
+    finally:
+        for sub in subs:
+            try:
+                sub.undeclare()
+            except Exception:
+                _log.debug("undeclare failed", exc_info=True)
+        writer.close()
+        zn.close()
+    files = ", ".join(str(p) for p in rec.files) or "(no message, no file)"
+    _log.info("recorded %d of %d samples (%d payload bytes) into %s", rec.messages,
+              writer.received, rec.bytes, files)
+    print(f"recorder: {rec.messages} messages, {rec.bytes} payload bytes -> {files}", flush=True)
+    return 0 if writer.failed == 0 else 1
+
+
+def main(config: str | None = None, **overrides) -> int:
+    zenoh_node.configure_logging(SERVICE)
+    s = zenoh_node.load_settings(config, SERVICE, RecorderSettings())
+    s = replace(s, **{k: v for k, v in overrides.items() if v is not None})
+    s = replace(s, keys=tuple(s.keys))
+    return record(s)
