@@ -99,6 +99,12 @@ def _record(args: argparse.Namespace) -> int:
                         duration_s=args.duration)
 
 
+def _replay(args: argparse.Namespace) -> int:
+    from activeteleop.tools import replay
+
+    return replay.main(args)
+
+
 def _report(args: argparse.Namespace) -> int:
     from activeteleop.launcher.stack import StackError
     from activeteleop.tools import report
@@ -152,6 +158,28 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--config", default=None, help="recorder settings (TOML): chunk size, "
                      "rotation (max_bytes, max_duration_s)")
     rec.set_defaults(func=_record)
+
+    rpl = sub.add_parser("replay", help="replay an MCAP recording onto Zenoh, or offline into "
+                         "a fresh estimator")
+    rpl.add_argument("file", help="the MCAP file (or the base name of a rotated recording)")
+    rpl.add_argument("--rate", type=float, default=1.0, help="speed factor (default 1)")
+    rpl.add_argument("--loop", action="store_true", help="repeat until interrupted")
+    rpl.add_argument("--keys", nargs="+", default=None, metavar="PATTERN",
+                     help="replay only keys intersecting these key expressions")
+    rpl.add_argument("--start-offset", type=float, default=0.0, metavar="S",
+                     help="skip the first S seconds of the recording")
+    rpl.add_argument("--remap", nargs="+", default=None, metavar="FROM=TO",
+                     help="replace key prefix FROM by TO")
+    rpl.add_argument("--wait", type=float, default=1.0, metavar="S",
+                     help="wait up to S seconds for a peer before publishing (default 1)")
+    rpl.add_argument("--offline", action="store_true",
+                     help="no Zenoh: feed the recording into a fresh estimator, as fast as it "
+                          "goes, and write the estimates to --out")
+    rpl.add_argument("--out", default=None, help="offline: the MCAP file of the estimates")
+    rpl.add_argument("--map-hz", type=float, default=None,
+                     help="offline: FeatureMap rate in recording time (default: every image)")
+    rpl.add_argument("--quiet", action="store_true", help="no progress bar")
+    rpl.set_defaults(func=_replay)
 
     rep = sub.add_parser("report", help="the main job: run deploy/sim.toml, then its report")
     rep.add_argument("--out", default="out/sim", help="output folder (logs, record, report)")

@@ -1,0 +1,333 @@
+"""Replay of MCAP recordings: onto Zenoh with their timing, and offline into the estimator."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from activeteleop.protocol import codec, keys, messages
+from activeteleop.services.estimator.node import EstimatorNode
+from activeteleop.services.recorder.recorder import McapRecorder
+from activeteleop.tools import mcap_io, replay
+
+ROOT = Path(__file__).resolve().parents[1]
+V = "uav1"
+RAW_KEY = "someone/else/blob"
+
+
+def _bus_messages(n: int) -> list[tuple[str, bytes]]:
+    """n (key, payload) on six keys (five typed, one raw), cycling through them."""
+    st = {name: codec.HeaderStamper(name) for name in ("master", "uav-sim", "estimator", "vision")}
+    out = []
+    for i in range(n):
+        t = 1_700_000_000_000_000_000 + i * 1_000_000
+        kind = i % 6
+        if kind == 0:
+            key, msg = keys.key(V, "master", "command"), messages.velocity_command(
+                st["master"].header(t), [0.1 * i, -0.2])
+        elif kind == 1:
+            key, msg = keys.key(V, "uav-sim", "velocity"), messages.velocity_measurement(
+                st["uav-sim"].header(t), [0.01 * i, 0.5, 0.0], 0.01)
+        elif kind == 2:
+            key, msg = keys.key(V, "estimator", "force"), messages.assistive_force(
+                st["estimator"].header(t), [1.0, -1.0], [0.2, 0.1], 3)
+        elif kind == 3:
+            s = np.array([[0.0, 0.0, 1.0], [0.6, 0.0, 0.8]])
+            key, msg = keys.key(V, "vision", "bearings"), messages.bearings(
+                st["vision"].header(t), [3, 7], s, image_seq=i)
+        elif kind == 4:
+            key, msg = keys.key(V, "uav-sim", "gps"), messages.gps_fix(
+                st["uav-sim"].header(t), [1.0, 2.0, 3.0 + i], 0.25)
+        else:
+            out.append((RAW_KEY, bytes([i % 256]) * (1 + i % 17)))
+            continue
+        out.append((key, codec.encode(msg)))
+    return out
+
+
+def _write(path: Path, msgs, step_ns: int = 1_000_000, **kwargs) -> None:
+    rec = McapRecorder(path, **kwargs)
+    for i, (key, payload) in enumerate(msgs):
+        rec.write(key, payload, log_time_ns=10_000 + i * step_ns, sequence=i)
+    rec.close()
+
+
+# ---- units -----------------------------------------------------------------------------------
+
+def test_remap_and_key_filter():
+    remaps = replay.parse_remap(["activeteleop/v1/uav1=activeteleop/v1/uav2/", "a=b"])
+    assert remaps == [("activeteleop/v1/uav1", "activeteleop/v1/uav2"), ("a", "b")]
+    assert replay.remap_key("activeteleop/v1/uav1/master/command", remaps) == \
+        "activeteleop/v1/uav2/master/command"
+    assert replay.remap_key("activeteleop/v1/uav10/x", remaps) == "activeteleop/v1/uav10/x"
+    assert replay.remap_key("a", remaps) == "b"
+    with pytest.raises(ValueError):
+        replay.parse_remap(["nothing"])
+    keep = replay.KeyFilter(["activeteleop/v1/*/uav-sim/**", "someone/**"])
+    assert keep("activeteleop/v1/uav1/uav-sim/camera/image")
+    assert keep(RAW_KEY)
+    assert not keep("activeteleop/v1/uav1/master/command")
+    assert replay.KeyFilter(None)("anything/at/all")
+
+
+def test_stamp_seconds_is_the_lockstep_clock():
+    for now_ns in range(0, 20_000_000_000, 1_000_000):
+        t = now_ns / 1_000_000_000
+        assert replay.stamp_seconds(messages.nanoseconds(t)) == t
+
+
+# ---- online: a replay process over loopback Zenoh -----------------------------------------
+
+def _env(endpoint: str) -> dict[str, str]:
+    from activeteleop.services.runtime import zenoh_config
+
+    env = dict(os.environ, **{zenoh_config.ENV_CONNECT: endpoint,
+                              zenoh_config.ENV_LISTEN: "tcp/127.0.0.1:0",
+                              zenoh_config.ENV_VEHICLE: V, "ACTIVETELEOP_LOG": "warning"})
+    env.pop(zenoh_config.ENV_CONFIG, None)
+    return env
+
+
+def _replay_into_subscriber(path: Path, extra: list[str], expect: int,
+                            timeout_s: float = 40.0):
+    zenoh = pytest.importorskip("zenoh")
+    from activeteleop.services.runtime import zenoh_config
+
+    endpoint = f"tcp/127.0.0.1:{zenoh_config.free_port()}"
+    session = zenoh.open(zenoh_config.peer_config(listen=[endpoint]))
+    got: list[tuple[str, bytes, str, float]] = []
+    lock = threading.Lock()
+
+    def on_sample(sample) -> None:
+        with lock:
+            got.append((str(sample.key_expr), sample.payload.to_bytes(), str(sample.encoding),
+                        time.monotonic()))
+
+    # one subscriber: its callbacks run in arrival order (two could interleave)
+    subs = [session.declare_subscriber("**", on_sample)]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "activeteleop", "replay", str(path), "--wait", "10", *extra],
+        cwd=ROOT, env=_env(endpoint), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        stdout, stderr = proc.communicate(timeout=timeout_s)
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline:
+            with lock:
+                if len(got) >= expect:
+                    break
+            time.sleep(0.05)
+        time.sleep(0.2)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)
+        for sub in subs:
+            sub.undeclare()
+        session.close()
+    assert proc.returncode == 0, stderr.decode()[-2000:]
+    with lock:
+        return list(got), stdout.decode()
+
+
+def test_record_then_replay_gives_back_every_message_same_bytes_key_and_order(tmp_path):
+    msgs = _bus_messages(300)
+    path = tmp_path / "run.mcap"
+    _write(path, msgs, step_ns=5_000_000, chunk_size=4096)  # 1.5 s of recording
+    got, stdout = _replay_into_subscriber(path, ["--rate", "5"], expect=len(msgs))
+    assert "published 300 messages" in stdout
+    assert [(k, p) for k, p, _, _ in got] == msgs       # every one, same bytes, key, order
+    typed = [e for k, _, e, _ in got if k != RAW_KEY]
+    assert typed[0] == codec.ENCODING_PREFIX + "activeteleop.v1.VelocityCommand"
+    span = got[-1][3] - got[0][3]                        # timing: 1.495 s / 5 = 0.3 s
+    assert 0.2 < span < 2.0
+
+
+def test_replay_filters_keys_skips_the_start_and_remaps(tmp_path):
+    msgs = _bus_messages(120)
+    path = tmp_path / "run.mcap"
+    _write(path, msgs, step_ns=1_000_000)
+    prefix = f"activeteleop/v1/{V}"
+    got, _ = _replay_into_subscriber(
+        path, ["--rate", "10", "--keys", f"{prefix}/uav-sim/**", "--start-offset", "0.06",
+               "--remap", f"{prefix}=activeteleop/v1/uav2", "--quiet"], expect=1)
+    # log times 0, 1, ... ms: the first 60 messages are skipped
+    want = [(k.replace(prefix, "activeteleop/v1/uav2"), p) for k, p in msgs[60:]
+            if "/uav-sim/" in k]
+    assert [(k, p) for k, p, _, _ in got] == want and want
+
+
+# ---- offline: determinism of a recorded lockstep run ------------------------------------------
+
+class RecordingEstimator(EstimatorNode):
+    """An EstimatorNode that records each of its inputs (stamped with the simulated time) on
+    the bus keys the live estimator subscribes to, then runs it."""
+
+    def __init__(self, config, recorder: McapRecorder) -> None:
+        super().__init__(config)
+        self.recorder = recorder
+        self.stampers = {k: codec.HeaderStamper(k) for k in ("v", "gps", "cmd", "b")}
+        self.n = 0
+
+    def _rec(self, service: str, topic: str, msg, t: float) -> None:
+        ns = messages.nanoseconds(t)
+        self.recorder.write(keys.key(V, service, topic), codec.encode(msg), ns, ns, self.n)
+        self.n += 1
+
+    def on_velocity(self, t, v_world):
+        msg = messages.velocity_measurement(self.stampers["v"].header(messages.nanoseconds(t)),
+                                            v_world, self.config.velocity_cov)
+        self._rec("uav-sim", "velocity", msg, t)
+        return super().on_velocity(t, v_world)
+
+    def on_gps(self, t, position):
+        msg = messages.gps_fix(self.stampers["gps"].header(messages.nanoseconds(t)), position,
+                               self.config.gps_cov)
+        self._rec("uav-sim", "gps", msg, t)
+        return super().on_gps(t, position)
+
+    def on_command(self, t, v_s):
+        msg = messages.velocity_command(self.stampers["cmd"].header(messages.nanoseconds(t)),
+                                        v_s)
+        self._rec("master", "command", msg, t)
+        return super().on_command(t, v_s)
+
+    def on_frame(self, t, feature_ids, bearings):
+        msg = messages.bearings(self.stampers["b"].header(messages.nanoseconds(t)), feature_ids,
+                                bearings)
+        self._rec("vision", "bearings", msg, t)
+        return super().on_frame(t, feature_ids, bearings)
+
+
+def _lockstep_run(path: Path, seed: int = 3):
+    from activeteleop.services.operator.arm import ArmParams, HumanArm, WanderIntention
+    from activeteleop.services.runtime.session import SessionConfig, TeleopSession
+    from activeteleop.services.uav_sim import world
+    from activeteleop.services.uav_sim.camera import CameraConfig
+
+    rng = np.random.default_rng(seed)
+    features = world.feature_cluster(rng, 8, half_width=10.0)
+    config = SessionConfig(duration_s=5.0, camera=CameraConfig(always_in_view=True))
+    operator = HumanArm(ArmParams(), WanderIntention(np.random.default_rng(seed), ramp_s=0.0),
+                        config.master.velocity_scale)
+    session = TeleopSession(config, features, operator, seed)
+    recorder = McapRecorder(path, chunk_size=64 * 1024)
+    session.estimator = RecordingEstimator(config.estimator, recorder)
+    try:
+        record = session.run()
+    finally:
+        recorder.close()
+    return session, record
+
+
+def test_recorded_lockstep_run_replayed_offline_reproduces_the_estimates_exactly(tmp_path):
+    rec_path, est_path = tmp_path / "inputs.mcap", tmp_path / "est.mcap"
+    session, record = _lockstep_run(rec_path)
+    live = session.estimator
+    assert len(live.map) == 8
+
+    result = replay.replay_offline(rec_path, est_path, config=session.config.estimator)
+    assert result.report.complete and result.drops == 0 and result.skipped_frames == 0
+    assert result.frames == len(record.t) == 150
+    assert result.inputs == {"velocity": 5000, "gps": 50, "bearings": 150, "command": 5000}
+    assert np.array_equal(np.asarray(result.forces), np.asarray(record.f_a))
+    node = result.node
+    n = len(live.map)
+    assert len(node.map) == n
+    assert np.array_equal(node.map.ids[:n], live.map.ids[:n])
+    assert np.array_equal(node.map.x[:n], live.map.x[:n])
+    assert np.array_equal(node.map.P[:n], live.map.P[:n])
+    assert np.array_equal(node.v_s, live.v_s)
+
+    # the estimates file: a force per image (stamped with it) and a map per image
+    got, report = mcap_io.read_messages(est_path)
+    assert report.complete
+    force_key, map_key = keys.key(V, "estimator", "force"), keys.key(V, "estimator", "map")
+    forces = [codec.Decoder(codec.message_type_for_key(force_key))(m.payload)
+              for m in got if m.key == force_key]
+    assert np.array_equal([messages.vector(f.f_a_n) for f in forces], np.asarray(record.f_a))
+    assert [f.header.stamp_ns for f in forces] == [messages.nanoseconds(t) for t in record.t]
+    maps = [m for m in got if m.key == map_key]
+    assert len(maps) == result.maps == 150
+    last = messages.feature_map_arrays(
+        codec.Decoder(codec.message_type_for_key(map_key))(maps[-1].payload))
+    ids, positions, covariances = live.map.world_estimate()
+    assert np.array_equal(last.ids, ids) and np.array_equal(last.positions, positions)
+    assert np.array_equal(last.inverse_depth, live.map.x[:n, 3])
+
+    # the command line does the same, and a map rate thins the maps
+    out2 = tmp_path / "est2.mcap"
+    proc = subprocess.run(
+        [sys.executable, "-m", "activeteleop", "replay", str(rec_path), "--offline", "--out",
+         str(out2), "--map-hz", "2"], cwd=ROOT, capture_output=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr.decode()[-2000:]
+    assert b"150 frames" in proc.stdout
+    got2, _ = mcap_io.read_messages(out2)
+    assert [m.payload for m in got2 if m.key == force_key] == \
+        [m.payload for m in got if m.key == force_key]
+    assert len([m for m in got2 if m.key == map_key]) == 10
+
+
+# ---- truncated recordings ------------------------------------------------------------------
+
+def _inputs(n: int) -> list[tuple[str, bytes]]:
+    st = codec.HeaderStamper("sim")
+    rng = np.random.default_rng(0)
+    out = []
+    for i in range(n):
+        t = (i + 1) * 1_000_000
+        out.append((keys.key(V, "uav-sim", "velocity"), codec.encode(
+            messages.velocity_measurement(st.header(t), [0.5, 0.0, 0.0], 0.01))))
+        if i % 10 == 0:
+            out.append((keys.key(V, "uav-sim", "gps"), codec.encode(
+                messages.gps_fix(st.header(t), [0.5 * t * 1e-9, 0.0, 10.0], 0.25))))
+        if i % 33 == 0:
+            s = rng.normal(size=(4, 3)) * 0.2 + [0.0, 0.0, 1.0]
+            s /= np.linalg.norm(s, axis=1, keepdims=True)
+            out.append((keys.key(V, "vision", "bearings"), codec.encode(
+                messages.bearings(st.header(t), [0, 1, 2, 3], s))))
+    return out
+
+
+def _truncated(tmp_path: Path) -> Path:
+    from mcap.reader import make_reader
+
+    whole = tmp_path / "whole.mcap"
+    _write(whole, _inputs(2000), chunk_size=4096)
+    with open(whole, "rb") as fh:
+        chunks = make_reader(fh).get_summary().chunk_indexes
+    assert len(chunks) >= 4
+    start, length = chunks[-2].chunk_start_offset, chunks[-2].chunk_length
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(whole.read_bytes()[: start + length // 2])
+    return cut
+
+
+def test_truncated_recording_replays_what_was_recovered_and_says_so(tmp_path):
+    cut = _truncated(tmp_path)
+    _, report = mcap_io.read_messages(cut)
+    assert not report.complete and report.messages > 0
+
+    result = replay.replay_offline(cut, tmp_path / "est.mcap")
+    assert not result.report.complete and result.report.messages == report.messages
+    assert result.frames > 10 and len(result.node.map) == 4
+
+    offline = subprocess.run(
+        [sys.executable, "-m", "activeteleop", "replay", str(cut), "--offline", "--out",
+         str(tmp_path / "est2.mcap")], cwd=ROOT, capture_output=True, timeout=60)
+    online = subprocess.run(
+        [sys.executable, "-m", "activeteleop", "replay", str(cut), "--rate", "1000",
+         "--wait", "0"], cwd=ROOT, capture_output=True, timeout=60,
+        env=_env("tcp/127.0.0.1:1"))  # nobody there: publishes into the void
+    for proc in (offline, online):
+        assert proc.returncode == 0, proc.stderr.decode()[-2000:]
+        out = proc.stdout.decode()
+        assert "truncated" in out and f"{report.messages} messages" in out
+        assert "Traceback" not in proc.stderr.decode()
+    assert f"published {report.messages} messages" in online.stdout.decode()
