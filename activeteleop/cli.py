@@ -105,6 +105,12 @@ def _replay(args: argparse.Namespace) -> int:
     return replay.main(args)
 
 
+def _plot(args: argparse.Namespace) -> int:
+    from activeteleop.tools import plot_mcap
+
+    return plot_mcap.main(args)
+
+
 def _report(args: argparse.Namespace) -> int:
     from activeteleop.launcher.stack import StackError
     from activeteleop.tools import report
@@ -180,6 +186,14 @@ def build_parser() -> argparse.ArgumentParser:
                      help="offline: FeatureMap rate in recording time (default: every image)")
     rpl.add_argument("--quiet", action="store_true", help="no progress bar")
     rpl.set_defaults(func=_replay)
+
+    plot = sub.add_parser("plot", help="PNG plots and summary.json of an MCAP recording")
+    plot.add_argument("file", help="the MCAP file (or the base name of a rotated recording)")
+    plot.add_argument("--out", required=True, help="folder for the plots and summary.json")
+    plot.add_argument("--truth", choices=("sim-default", "none"), default="sim-default",
+                      help="true features: the simulator's default world (assumed; default) "
+                           "or none (no chi error plots)")
+    plot.set_defaults(func=_plot)
 
     rep = sub.add_parser("report", help="the main job: run deploy/sim.toml, then its report")
     rep.add_argument("--out", default="out/sim", help="output folder (logs, record, report)")

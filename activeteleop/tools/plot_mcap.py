@@ -1,0 +1,250 @@
+"""`activeteleop plot FILE.mcap --out DIR`: PNG plots and summary.json from an MCAP recording.
+
+The recording (one file, or the base name of a rotated one; a truncated file is read up to its
+last complete chunk, tools.mcap_io) is turned into the report collector's tables: every
+message of a key ``activeteleop/v1/<vehicle>/<service>/<topic>`` that names a table of
+services.report.service.TABLES is decoded (codec) and split into rows by that table's own
+extractor, with the MCAP log time (the recorder's receive time) as ``recv_ns``. The tables are
+written to ``DIR/record/*.csv`` (so ``activeteleop report --only --out DIR`` can rebuild the
+full report from them) and read back with tools.report.read_record, and the figures and
+metrics reuse tools.report (chi_errors, force_to_master, rates, drops).
+
+Ground truth. A recording holds no true feature positions (no truth message is recorded), so
+the truth is a choice: ``sim-default`` (the default) takes the simulator's default world,
+``features(UavSimSettings())`` (right for a recording of an unchanged deploy/sim.toml), and
+``none`` plots no chi error. The plot titles and summary.json name the truth used.
+
+Writes DIR/chi_error.png and DIR/chi_tot.png (with truth), DIR/force.png, DIR/path.png (the UAV
+path with the last map, over the true features when there are some) and DIR/summary.json.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from activeteleop.protocol import codec, keys
+from activeteleop.protocol.generated import messages_pb2 as pb
+from activeteleop.tools import mcap_io, report
+from activeteleop.tools.experiments.output import plt, save_figure, write_json
+
+TRUTH_CHOICES = ("sim-default", "none")
+RECORD_DIR = report.RECORD_DIR
+#: tables not decoded (no columns of their own, and images are expensive to validate)
+SKIPPED_TABLES = ("image",)
+
+
+def truth_features(choice: str) -> tuple[np.ndarray | None, str]:
+    """(true features (N, 3) or None, a description for titles and the summary)."""
+    if choice == "none":
+        return None, "none"
+    if choice == "sim-default":
+        from activeteleop.services.uav_sim.service import UavSimSettings, features
+
+        return (np.asarray(features(UavSimSettings()), dtype=float),
+                "assumed: the simulator's default world (features(UavSimSettings()))")
+    raise ValueError(f"truth must be one of {', '.join(TRUTH_CHOICES)}, got {choice!r}")
+
+
+def recording_tables(path: str | Path | Sequence[str | Path], record_dir: Path
+                     ) -> tuple[dict[str, dict[str, np.ndarray]], mcap_io.ReadReport,
+                                dict[str, int]]:
+    """The report collector's tables of a recording (also written to record_dir as CSV), the
+    ReadReport, and drops by key (payloads that did not decode)."""
+    from activeteleop.services.report.service import TABLES, Recorder
+
+    by_topic = {(service, topic): name for name, (service, topic, _, _) in TABLES.items()
+                if name not in SKIPPED_TABLES}
+    rec = Recorder()
+    counters = codec.DropCounters()
+    decoders: dict[str, codec.Decoder] = {}
+    read = mcap_io.ReadReport()
+    for m in mcap_io.iter_messages(path, read):
+        try:
+            _, service, topic = keys.parse(m.key)
+        except ValueError:
+            continue
+        table = "status" if topic == codec.STATUS_TOPIC else by_topic.get((service, topic))
+        if table is None:
+            continue
+        dec = decoders.get(m.key)
+        if dec is None:
+            dec = decoders[m.key] = codec.decoder_for_key(m.key, counters,
+                                                          allow_unknown_fields=True)
+        msg = dec(m.payload, key=m.key)
+        if msg is None:
+            continue
+        h = msg.header
+        base = [m.log_time_ns, h.stamp_ns, h.seq, h.source]
+        if table == "status":
+            assert isinstance(msg, pb.ServiceStatus)
+            rows = [base + [service, k, int(n)] for k, n in sorted(msg.drops_by_key.items())]
+            rec.rows["status"].extend(rows or [base + [service, "", 0]])
+        else:
+            rec.rows[table].extend(base + extra for extra in TABLES[table][3](msg))
+    rec.write(Path(record_dir))
+    tables = report.read_record(Path(record_dir))
+    for name in SKIPPED_TABLES:
+        tables.pop(name, None)
+    return tables, read, counters.by_key()
+
+
+def _mean(values: np.ndarray) -> float | None:
+    return float(np.mean(values)) if values.size else None
+
+
+def plot_recording(path: str | Path | Sequence[str | Path], out_dir: str | Path,
+                   truth: str = "sim-default") -> dict[str, Any]:
+    """Write the plots and summary.json of a recording into out_dir; returns the summary."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    true, truth_note = truth_features(truth)
+    rec, read, dropped = recording_tables(path, out / RECORD_DIR)
+    times = [t["recv_ns"].min() for t in rec.values() if "recv_ns" in t and t["recv_ns"].size]
+    ends = [t["recv_ns"].max() for t in rec.values() if "recv_ns" in t and t["recv_ns"].size]
+    t0 = int(min(times)) if times else 0
+
+    def sec(ns: np.ndarray) -> np.ndarray:
+        return (np.asarray(ns, dtype=np.int64) - t0) * 1e-9
+
+    files: list[str] = []
+    suffix = "" if true is None else f"\ntruth {truth_note}"
+    chi_summary: dict[str, Any] = {"truth": truth_note}
+    if true is not None:
+        chi = report.chi_errors(rec, true)
+        ids = np.unique(chi["id"])
+        fig, ax = plt.subplots(figsize=(8, 4.8))
+        for i in ids:
+            sel = chi["id"] == i
+            ax.plot(sec(chi["stamp_ns"][sel]), chi["chi_err"][sel], lw=0.8)
+        ax.set(xlabel="t (s)", ylabel=r"$|\hat\chi_i - \chi_i|$ (1/m)",
+               title=f"chi error per feature ({ids.size} features){suffix}")
+        if chi["chi_err"].size and np.all(chi["chi_err"] > 0):
+            ax.set_yscale("log")
+        ax.grid(alpha=0.3)
+        save_figure(fig, out / "chi_error.png")
+        files.append("chi_error.png")
+
+        fig, ax = plt.subplots(figsize=(8, 4.5))
+        ax.plot(sec(chi["map_stamp_ns"]), chi["chi_tot"], color="k")
+        ax.set(xlabel="t (s)", ylabel=r"$\chi_{tot}$ (1/m)",
+               title=f"chi_tot (tracked features){suffix}")
+        ax2 = ax.twinx()
+        ax2.plot(sec(chi["map_stamp_ns"]), chi["n_tracked"], color="tab:blue", lw=0.8,
+                 alpha=0.6)
+        ax2.set_ylabel("tracked features", color="tab:blue")
+        ax.grid(alpha=0.3)
+        save_figure(fig, out / "chi_tot.png")
+        files.append("chi_tot.png")
+
+        n = chi["chi_tot"].size
+        first = _mean(chi["chi_tot"][:min(3, n)])
+        last = _mean(chi["chi_tot"][-3:] if n else chi["chi_tot"])
+        chi_summary.update({
+            "definition": "chi_tot = sum over tracked features of |chi_hat - 1/|p_i - p_uav||",
+            "maps": int(n), "features": int(ids.size),
+            "chi_tot_first_per_m": first, "chi_tot_last_per_m": last,
+            "chi_tot_drop_ratio": (1.0 - last / first) if first and last is not None else None,
+            "chi_err_max_last_map_per_m": float(chi["chi_err"][chi["stamp_ns"]
+                                                == chi["stamp_ns"].max()].max())
+            if chi["chi_err"].size else None,
+        })
+
+    f, ms = rec.get("force"), rec.get("master_state")
+    has_f = f is not None and f["recv_ns"].size > 0
+    has_ms = ms is not None and ms["stamp_ns"].size > 0
+    fig, ax = plt.subplots(figsize=(8, 4))
+    if has_f:
+        ax.plot(sec(f["stamp_ns"]), np.hypot(f["fa_x"], f["fa_y"]), lw=0.8,
+                label=r"$|F_a|$ (estimator)")
+    if has_ms:
+        ax.plot(sec(ms["stamp_ns"]), np.hypot(ms["fm_x"], ms["fm_y"]), lw=0.8, alpha=0.8,
+                label=r"$|F_m|$ applied (master)")
+    ax.set(xlabel="t (s)", ylabel="N", title="assistive force")
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="upper right")
+    ax.grid(alpha=0.3)
+    save_figure(fig, out / "force.png")
+    files.append("force.png")
+
+    u, m = rec.get("uav_state"), rec.get("map")
+    fig, ax = plt.subplots(figsize=(7, 7))
+    if true is not None:
+        ax.scatter(true[:, 0], true[:, 1], marker="x", color="k", zorder=3,
+                   label="true features (assumed)" if truth == "sim-default"
+                   else "true features")
+    if u is not None and u["x"].size:
+        ax.plot(u["x"], u["y"], color="tab:green", lw=1.0, label="UAV path")
+        ax.plot(u["x"][:1], u["y"][:1], "o", color="tab:green")
+    est = None
+    if m is not None and m["stamp_ns"].size:
+        last = m["stamp_ns"] == m["stamp_ns"].max()
+        est = np.column_stack([m["id"][last], m["x"][last], m["y"][last]])
+        ax.scatter(est[:, 1], est[:, 2], facecolors="none", edgecolors="tab:red", zorder=4,
+                   label="estimated map (last)")
+        if true is not None:
+            for i, x, y in est:
+                if 0 <= int(i) < len(true):
+                    ax.plot([true[int(i), 0], x], [true[int(i), 1], y], color="tab:red",
+                            lw=0.5)
+    title = ("UAV path, map over the true features" if true is not None
+             else "UAV path and the last map (no truth)")
+    ax.set(xlabel="east (m)", ylabel="north (m)", title=title + suffix)
+    ax.set_aspect("equal", adjustable="datalim")
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="best", fontsize=8)
+    ax.grid(alpha=0.3)
+    save_figure(fig, out / "path.png")
+    files.append("path.png")
+
+    match = report.force_to_master(rec)
+    summary = {
+        "recording": [str(p) for p in read.files],
+        "read": {"messages": read.messages, "payload_bytes": read.bytes,
+                 "complete": read.complete, "truncated": read.truncated,
+                 "recovered_chunks": read.recovered_chunks, "errors": read.errors,
+                 "summary": read.summary()},
+        "undecodable_by_key": dropped,
+        "duration_s": float(max(ends) - t0) * 1e-9 if ends else 0.0,
+        "truth": truth_note,
+        "chi": chi_summary,
+        "force": {
+            "fa_max_n": float(np.hypot(f["fa_x"], f["fa_y"]).max()) if has_f else None,
+            "fm_max_n": float(np.hypot(ms["fm_x"], ms["fm_y"]).max()) if has_ms else None,
+            "fresh_fraction": float(ms["fresh"].mean()) if has_ms else None,
+        },
+        "latency": {
+            "image_to_force_at_recorder": report._pct(
+                (f["recv_ns"] - f["stamp_ns"]) * 1e-6 if has_f else np.zeros(0)),
+            "force_to_master_applied": report._pct(
+                (match["applied_ns"] - match["force_recv_ns"]) * 1e-6),
+        },
+        "map_features_last": int(est.shape[0]) if est is not None else 0,
+        "rates": report.rates(rec),
+        "drops_by_service": report.drops(rec),
+        "files": files,
+    }
+    summary = report._clean(summary)
+    write_json(out / "summary.json", summary)
+    return summary
+
+
+def main(args) -> int:
+    out = Path(args.out)
+    try:
+        summary = plot_recording(args.file, out, truth=args.truth)
+    except FileNotFoundError as exc:
+        print(f"activeteleop plot: {exc}")
+        return 2
+    print(f"read: {summary['read']['summary']}")
+    print(f"truth: {summary['truth']}")
+    c = summary["chi"]
+    if "chi_tot_first_per_m" in c:
+        print(f"chi_tot {report._fmt(c['chi_tot_first_per_m'])} -> "
+              f"{report._fmt(c['chi_tot_last_per_m'])} 1/m over {c['maps']} maps")
+    print(f"plots: {', '.join(str(out / name) for name in summary['files'])}")
+    print(f"summary: {out / 'summary.json'}")
+    return 0
