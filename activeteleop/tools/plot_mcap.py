@@ -29,7 +29,7 @@ import numpy as np
 from activeteleop.protocol import codec, keys
 from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.tools import mcap_io, report
-from activeteleop.tools.experiments.output import plt, save_figure, write_json
+from activeteleop.tools.experiments.output import write_json
 
 TRUTH_CHOICES = ("sim-default", "none")
 RECORD_DIR = report.RECORD_DIR
@@ -103,49 +103,23 @@ def plot_recording(path: str | Path | Sequence[str | Path], out_dir: str | Path,
     out.mkdir(parents=True, exist_ok=True)
     true, truth_note = truth_features(truth)
     rec, read, dropped = recording_tables(path, out / RECORD_DIR)
-    times = [t["recv_ns"].min() for t in rec.values() if "recv_ns" in t and t["recv_ns"].size]
-    ends = [t["recv_ns"].max() for t in rec.values() if "recv_ns" in t and t["recv_ns"].size]
-    t0 = int(min(times)) if times else 0
-
-    def sec(ns: np.ndarray) -> np.ndarray:
-        return (np.asarray(ns, dtype=np.int64) - t0) * 1e-9
+    t0, t_end = report.time_span(rec)
+    sec = report.seconds_since(t0)
 
     files: list[str] = []
-    suffix = "" if true is None else f"\ntruth {truth_note}"
+    note = "" if true is None else f"\ntruth {truth_note}"
     chi_summary: dict[str, Any] = {"truth": truth_note}
     if true is not None:
         chi = report.chi_errors(rec, true)
-        ids = np.unique(chi["id"])
-        fig, ax = plt.subplots(figsize=(8, 4.8))
-        for i in ids:
-            sel = chi["id"] == i
-            ax.plot(sec(chi["stamp_ns"][sel]), chi["chi_err"][sel], lw=0.8)
-        ax.set(xlabel="t (s)", ylabel=r"$|\hat\chi_i - \chi_i|$ (1/m)",
-               title=f"chi error per feature ({ids.size} features){suffix}")
-        if chi["chi_err"].size and np.all(chi["chi_err"] > 0):
-            ax.set_yscale("log")
-        ax.grid(alpha=0.3)
-        save_figure(fig, out / "chi_error.png")
-        files.append("chi_error.png")
-
-        fig, ax = plt.subplots(figsize=(8, 4.5))
-        ax.plot(sec(chi["map_stamp_ns"]), chi["chi_tot"], color="k")
-        ax.set(xlabel="t (s)", ylabel=r"$\chi_{tot}$ (1/m)",
-               title=f"chi_tot (tracked features){suffix}")
-        ax2 = ax.twinx()
-        ax2.plot(sec(chi["map_stamp_ns"]), chi["n_tracked"], color="tab:blue", lw=0.8,
-                 alpha=0.6)
-        ax2.set_ylabel("tracked features", color="tab:blue")
-        ax.grid(alpha=0.3)
-        save_figure(fig, out / "chi_tot.png")
-        files.append("chi_tot.png")
-
+        report.plot_chi_error(chi, sec, out / "chi_error.png", note)
+        report.plot_chi_tot(chi, sec, out / "chi_tot.png", note)
+        files += ["chi_error.png", "chi_tot.png"]
         n = chi["chi_tot"].size
         first = _mean(chi["chi_tot"][:min(3, n)])
         last = _mean(chi["chi_tot"][-3:] if n else chi["chi_tot"])
         chi_summary.update({
             "definition": "chi_tot = sum over tracked features of |chi_hat - 1/|p_i - p_uav||",
-            "maps": int(n), "features": int(ids.size),
+            "maps": int(n), "features": int(np.unique(chi["id"]).size),
             "chi_tot_first_per_m": first, "chi_tot_last_per_m": last,
             "chi_tot_drop_ratio": (1.0 - last / first) if first and last is not None else None,
             "chi_err_max_last_map_per_m": float(chi["chi_err"][chi["stamp_ns"]
@@ -153,52 +127,15 @@ def plot_recording(path: str | Path | Sequence[str | Path], out_dir: str | Path,
             if chi["chi_err"].size else None,
         })
 
+    report.plot_force(rec, sec, out / "force.png")
+    report.plot_path(rec, true, out / "path.png", note,
+                     truth_label="true features (assumed)" if truth == "sim-default"
+                     else "true features")
+    files += ["force.png", "path.png"]
     f, ms = rec.get("force"), rec.get("master_state")
     has_f = f is not None and f["recv_ns"].size > 0
     has_ms = ms is not None and ms["stamp_ns"].size > 0
-    fig, ax = plt.subplots(figsize=(8, 4))
-    if has_f:
-        ax.plot(sec(f["stamp_ns"]), np.hypot(f["fa_x"], f["fa_y"]), lw=0.8,
-                label=r"$|F_a|$ (estimator)")
-    if has_ms:
-        ax.plot(sec(ms["stamp_ns"]), np.hypot(ms["fm_x"], ms["fm_y"]), lw=0.8, alpha=0.8,
-                label=r"$|F_m|$ applied (master)")
-    ax.set(xlabel="t (s)", ylabel="N", title="assistive force")
-    if ax.get_legend_handles_labels()[0]:
-        ax.legend(loc="upper right")
-    ax.grid(alpha=0.3)
-    save_figure(fig, out / "force.png")
-    files.append("force.png")
-
-    u, m = rec.get("uav_state"), rec.get("map")
-    fig, ax = plt.subplots(figsize=(7, 7))
-    if true is not None:
-        ax.scatter(true[:, 0], true[:, 1], marker="x", color="k", zorder=3,
-                   label="true features (assumed)" if truth == "sim-default"
-                   else "true features")
-    if u is not None and u["x"].size:
-        ax.plot(u["x"], u["y"], color="tab:green", lw=1.0, label="UAV path")
-        ax.plot(u["x"][:1], u["y"][:1], "o", color="tab:green")
-    est = None
-    if m is not None and m["stamp_ns"].size:
-        last = m["stamp_ns"] == m["stamp_ns"].max()
-        est = np.column_stack([m["id"][last], m["x"][last], m["y"][last]])
-        ax.scatter(est[:, 1], est[:, 2], facecolors="none", edgecolors="tab:red", zorder=4,
-                   label="estimated map (last)")
-        if true is not None:
-            for i, x, y in est:
-                if 0 <= int(i) < len(true):
-                    ax.plot([true[int(i), 0], x], [true[int(i), 1], y], color="tab:red",
-                            lw=0.5)
-    title = ("UAV path, map over the true features" if true is not None
-             else "UAV path and the last map (no truth)")
-    ax.set(xlabel="east (m)", ylabel="north (m)", title=title + suffix)
-    ax.set_aspect("equal", adjustable="datalim")
-    if ax.get_legend_handles_labels()[0]:
-        ax.legend(loc="best", fontsize=8)
-    ax.grid(alpha=0.3)
-    save_figure(fig, out / "path.png")
-    files.append("path.png")
+    est = report.last_map(rec)
 
     match = report.force_to_master(rec)
     summary = {
@@ -208,7 +145,7 @@ def plot_recording(path: str | Path | Sequence[str | Path], out_dir: str | Path,
                  "recovered_chunks": read.recovered_chunks, "errors": read.errors,
                  "summary": read.summary()},
         "undecodable_by_key": dropped,
-        "duration_s": float(max(ends) - t0) * 1e-9 if ends else 0.0,
+        "duration_s": (t_end - t0) * 1e-9,
         "truth": truth_note,
         "chi": chi_summary,
         "force": {
@@ -217,9 +154,9 @@ def plot_recording(path: str | Path | Sequence[str | Path], out_dir: str | Path,
             "fresh_fraction": float(ms["fresh"].mean()) if has_ms else None,
         },
         "latency": {
-            "image_to_force_at_recorder": report._pct(
+            "image_to_force_at_recorder": report.percentiles(
                 (f["recv_ns"] - f["stamp_ns"]) * 1e-6 if has_f else np.zeros(0)),
-            "force_to_master_applied": report._pct(
+            "force_to_master_applied": report.percentiles(
                 (match["applied_ns"] - match["force_recv_ns"]) * 1e-6),
         },
         "map_features_last": int(est.shape[0]) if est is not None else 0,
@@ -227,7 +164,7 @@ def plot_recording(path: str | Path | Sequence[str | Path], out_dir: str | Path,
         "drops_by_service": report.drops(rec),
         "files": files,
     }
-    summary = report._clean(summary)
+    summary = report.clean_json(summary)
     write_json(out / "summary.json", summary)
     return summary
 
@@ -243,8 +180,8 @@ def main(args) -> int:
     print(f"truth: {summary['truth']}")
     c = summary["chi"]
     if "chi_tot_first_per_m" in c:
-        print(f"chi_tot {report._fmt(c['chi_tot_first_per_m'])} -> "
-              f"{report._fmt(c['chi_tot_last_per_m'])} 1/m over {c['maps']} maps")
+        print(f"chi_tot {report.fmt(c['chi_tot_first_per_m'])} -> "
+              f"{report.fmt(c['chi_tot_last_per_m'])} 1/m over {c['maps']} maps")
     print(f"plots: {', '.join(str(out / name) for name in summary['files'])}")
     print(f"summary: {out / 'summary.json'}")
     return 0

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import csv
 import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -64,7 +65,7 @@ def read_record(record_dir: Path) -> dict[str, dict[str, np.ndarray]]:
 
 
 # ---- figures ----------------------------------------------------------------------------------
-def _pct(values: np.ndarray) -> dict[str, Any]:
+def percentiles(values: np.ndarray) -> dict[str, Any]:
     values = np.asarray(values, dtype=float)
     values = values[np.isfinite(values)]
     if values.size == 0:
@@ -176,39 +177,48 @@ def _finite(x: Any) -> Any:
     return x
 
 
-def write_report(out_dir: Path, truth: np.ndarray) -> dict[str, Any]:
-    """Write <out_dir>/report/ from <out_dir>/record/ and the true features (N, 3), ids 0..N-1;
-    returns the summary (also in summary.json)."""
-    out_dir = Path(out_dir)
-    rec = read_record(out_dir / RECORD_DIR)
-    dest = out_dir / REPORT_DIR
-    dest.mkdir(parents=True, exist_ok=True)
-    truth = np.asarray(truth, dtype=float)
-    times = [t["recv_ns"].min() for t in rec.values() if "recv_ns" in t and t["recv_ns"].size]
-    t0 = int(min(times)) if times else 0
+def time_span(rec: dict[str, dict[str, np.ndarray]]) -> tuple[int, int]:
+    """(first, last) receive time (ns) over every table of a record; (0, 0) if empty."""
+    recv = [t["recv_ns"] for t in rec.values() if "recv_ns" in t and t["recv_ns"].size]
+    if not recv:
+        return 0, 0
+    return int(min(r.min() for r in recv)), int(max(r.max() for r in recv))
 
-    def sec(ns: np.ndarray) -> np.ndarray:
-        return (np.asarray(ns, dtype=np.int64) - t0) * 1e-9
 
-    chi = chi_errors(rec, truth)
+def seconds_since(t0_ns: int) -> Callable[[np.ndarray], np.ndarray]:
+    """ns stamps -> seconds since t0_ns, for the time axes."""
+    return lambda ns: (np.asarray(ns, dtype=np.int64) - t0_ns) * 1e-9
+
+
+def plot_chi_error(chi: dict[str, np.ndarray], sec: Callable, path: Path, note: str = "") -> None:
+    """chi error of every feature over time (log scale when every error is positive)."""
+    ids = np.unique(chi["id"])
     fig, ax = plt.subplots(figsize=(8, 4.5))
-    for i in np.unique(chi["id"]):
+    for i in ids:
         sel = chi["id"] == i
         ax.plot(sec(chi["stamp_ns"][sel]), chi["chi_err"][sel], lw=0.8)
-    ax.set(xlabel="t (s)", ylabel=r"$|\hat\chi_i - \chi_i|$ (1/m)", yscale="log",
-           title=f"chi error per feature ({np.unique(chi['id']).size} features)")
+    ax.set(xlabel="t (s)", ylabel=r"$|\hat\chi_i - \chi_i|$ (1/m)",
+           title=f"chi error per feature ({ids.size} features){note}")
+    if chi["chi_err"].size and np.all(chi["chi_err"] > 0):
+        ax.set_yscale("log")
     ax.grid(alpha=0.3)
-    save_figure(fig, dest / "chi_error.png")
+    save_figure(fig, path)
 
+
+def plot_chi_tot(chi: dict[str, np.ndarray], sec: Callable, path: Path, note: str = "") -> None:
+    """chi_tot over time, with the number of tracked features on a second axis."""
     fig, ax = plt.subplots(figsize=(8, 4))
     ax.plot(sec(chi["map_stamp_ns"]), chi["chi_tot"], color="k", label=r"$\chi_{tot}$")
-    ax.set(xlabel="t (s)", ylabel=r"$\chi_{tot}$ (1/m)", title="chi_tot (tracked features)")
+    ax.set(xlabel="t (s)", ylabel=r"$\chi_{tot}$ (1/m)", title=f"chi_tot (tracked features){note}")
     ax2 = ax.twinx()
     ax2.plot(sec(chi["map_stamp_ns"]), chi["n_tracked"], color="tab:blue", lw=0.8, alpha=0.6)
     ax2.set_ylabel("tracked features", color="tab:blue")
     ax.grid(alpha=0.3)
-    save_figure(fig, dest / "chi_tot.png")
+    save_figure(fig, path)
 
+
+def plot_force(rec: dict[str, dict[str, np.ndarray]], sec: Callable, path: Path) -> None:
+    """|F_a| published by the estimator and |F_m| applied by the master over time."""
     f, ms = rec.get("force"), rec.get("master_state")
     fig, ax = plt.subplots(figsize=(8, 4))
     if f is not None and f["recv_ns"].size:
@@ -221,29 +231,65 @@ def write_report(out_dir: Path, truth: np.ndarray) -> dict[str, Any]:
     if ax.get_legend_handles_labels()[0]:
         ax.legend(loc="upper right")
     ax.grid(alpha=0.3)
-    save_figure(fig, dest / "force.png")
+    save_figure(fig, path)
 
-    u = rec.get("uav_state")
+
+def last_map(rec: dict[str, dict[str, np.ndarray]]) -> np.ndarray | None:
+    """(id, x, y) rows of the last FeatureMap of the record, None if there is none."""
+    m = rec.get("map")
+    if m is None or not m["stamp_ns"].size:
+        return None
+    last = m["stamp_ns"] == m["stamp_ns"].max()
+    return np.column_stack([m["id"][last], m["x"][last], m["y"][last]])
+
+
+def plot_path(rec: dict[str, dict[str, np.ndarray]], truth: np.ndarray | None, path: Path,
+              note: str = "", truth_label: str = "true features") -> None:
+    """The UAV path and the last map, over the true features (each estimate linked to its
+    feature) when truth is given."""
+    u, est = rec.get("uav_state"), last_map(rec)
     fig, ax = plt.subplots(figsize=(7, 7))
-    ax.scatter(truth[:, 0], truth[:, 1], marker="x", color="k", label="true features", zorder=3)
+    if truth is not None:
+        ax.scatter(truth[:, 0], truth[:, 1], marker="x", color="k", label=truth_label, zorder=3)
     if u is not None and u["x"].size:
         ax.plot(u["x"], u["y"], color="tab:green", lw=1.0, label="UAV path")
         ax.plot(u["x"][:1], u["y"][:1], "o", color="tab:green")
-    m = rec.get("map")
-    est = None
-    if m is not None and m["stamp_ns"].size:
-        last = m["stamp_ns"] == m["stamp_ns"].max()
-        est = np.column_stack([m["id"][last], m["x"][last], m["y"][last], m["tracked"][last]])
+    if est is not None:
         ax.scatter(est[:, 1], est[:, 2], facecolors="none", edgecolors="tab:red",
                    label="estimated map (last)", zorder=4)
-        for i, x, y, _ in est:
-            if 0 <= int(i) < len(truth):
-                ax.plot([truth[int(i), 0], x], [truth[int(i), 1], y], color="tab:red", lw=0.5)
-    ax.set(xlabel="east (m)", ylabel="north (m)", title="UAV path, map over the true features")
+        if truth is not None:
+            for i, x, y in est:
+                if 0 <= int(i) < len(truth):
+                    ax.plot([truth[int(i), 0], x], [truth[int(i), 1], y], color="tab:red",
+                            lw=0.5)
+    title = ("UAV path, map over the true features" if truth is not None
+             else "UAV path and the last map (no truth)")
+    ax.set(xlabel="east (m)", ylabel="north (m)", title=title + note)
     ax.set_aspect("equal", adjustable="datalim")
-    ax.legend(loc="best", fontsize=8)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="best", fontsize=8)
     ax.grid(alpha=0.3)
-    save_figure(fig, dest / "path.png")
+    save_figure(fig, path)
+
+
+def write_report(out_dir: Path, truth: np.ndarray) -> dict[str, Any]:
+    """Write <out_dir>/report/ from <out_dir>/record/ and the true features (N, 3), ids 0..N-1;
+    returns the summary (also in summary.json)."""
+    out_dir = Path(out_dir)
+    rec = read_record(out_dir / RECORD_DIR)
+    dest = out_dir / REPORT_DIR
+    dest.mkdir(parents=True, exist_ok=True)
+    truth = np.asarray(truth, dtype=float)
+    t0, t_end = time_span(rec)
+    sec = seconds_since(t0)
+
+    chi = chi_errors(rec, truth)
+    plot_chi_error(chi, sec, dest / "chi_error.png")
+    plot_chi_tot(chi, sec, dest / "chi_tot.png")
+    plot_force(rec, sec, dest / "force.png")
+    plot_path(rec, truth, dest / "path.png")
+    f, ms = rec.get("force"), rec.get("master_state")
+    est = last_map(rec)
 
     lat_force = np.zeros(0)
     if f is not None and f["recv_ns"].size:
@@ -274,9 +320,7 @@ def write_report(out_dir: Path, truth: np.ndarray) -> dict[str, Any]:
         pos_last = float(np.median(np.linalg.norm(
             est[ok, 1:3] - truth[est[ok, 0].astype(int), :2], axis=1))) if ok.any() else None
     summary = {
-        "duration_s": float(max(t["recv_ns"].max() for t in rec.values()
-                                if "recv_ns" in t and t["recv_ns"].size) - t0) * 1e-9
-        if times else 0.0,
+        "duration_s": (t_end - t0) * 1e-9,
         "chi": {
             "definition": "chi_tot = sum over tracked features of |chi_hat - 1/|p_i - p_uav||",
             "maps": int(n),
@@ -297,25 +341,25 @@ def write_report(out_dir: Path, truth: np.ndarray) -> dict[str, Any]:
             "fresh_fraction": float(ms["fresh"].mean())
             if ms is not None and ms["stamp_ns"].size else None,
         },
-        "latency": {"image_to_force_at_collector": _pct(lat_force),
-                    "force_to_master_applied": _pct(lat_master),
-                    "image_to_master_applied": _pct(lat_e2e)},
+        "latency": {"image_to_force_at_collector": percentiles(lat_force),
+                    "force_to_master_applied": percentiles(lat_master),
+                    "image_to_master_applied": percentiles(lat_e2e)},
         "rates": rates(rec),
         "drops_by_service": drops(rec),
     }
-    summary = _clean(summary)
+    summary = clean_json(summary)
     write_json(dest / "summary.json", summary)
     (dest / "report.md").write_text(_markdown(summary), encoding="utf-8")
     return summary
 
 
-def _clean(x: Any) -> Any:
+def clean_json(x: Any) -> Any:
     if isinstance(x, dict):
-        return {k: _clean(v) for k, v in x.items()}
+        return {k: clean_json(v) for k, v in x.items()}
     return _finite(x)
 
 
-def _fmt(x: Any, spec: str = ".3g") -> str:
+def fmt(x: Any, spec: str = ".3g") -> str:
     return "-" if x is None else format(x, spec)
 
 
@@ -327,28 +371,28 @@ def _markdown(s: dict[str, Any]) -> str:
         "force.png, path.png, latency.png; numbers in summary.json.", "",
         "## Estimation", "",
         f"- {c['definition']} (UavState closest in stamp to each FeatureMap).",
-        f"- chi_tot: {_fmt(c['chi_tot_first_per_m'])} 1/m over {c['tracked_first']} features "
-        f"-> {_fmt(c['chi_tot_last_per_m'])} 1/m over {c['tracked_last']} "
-        f"(drop {_fmt(c['chi_tot_drop_ratio'], '.0%')}"
+        f"- chi_tot: {fmt(c['chi_tot_first_per_m'])} 1/m over {c['tracked_first']} features "
+        f"-> {fmt(c['chi_tot_last_per_m'])} 1/m over {c['tracked_last']} "
+        f"(drop {fmt(c['chi_tot_drop_ratio'], '.0%')}"
         f", {c['maps']} maps).",
-        f"- mean chi error per feature: {_fmt(c['chi_mean_first_per_m'])} -> "
-        f"{_fmt(c['chi_mean_last_per_m'])} 1/m; median map xy error at the end "
-        f"{_fmt(c['map_xy_error_median_last_m'])} m.", "",
+        f"- mean chi error per feature: {fmt(c['chi_mean_first_per_m'])} -> "
+        f"{fmt(c['chi_mean_last_per_m'])} 1/m; median map xy error at the end "
+        f"{fmt(c['map_xy_error_median_last_m'])} m.", "",
         "## Force", "",
-        f"- max |F_a| {_fmt(s['force']['fa_max_n'])} N, max |F_m| "
-        f"{_fmt(s['force']['fm_max_n'])} N, fresh in {_fmt(s['force']['fresh_fraction'], '.0%')}"
+        f"- max |F_a| {fmt(s['force']['fa_max_n'])} N, max |F_m| "
+        f"{fmt(s['force']['fm_max_n'])} N, fresh in {fmt(s['force']['fresh_fraction'], '.0%')}"
         " of MasterStates.", "",
         "## Latency (bus clock, one host)", "",
         "| path | n | p50 ms | p99 ms | max ms |", "|---|---|---|---|---|",
     ]
     for name, v in lat.items():
-        lines.append(f"| {name.replace('_', ' ')} | {v['n']} | {_fmt(v['p50_ms'], '.2f')} | "
-                     f"{_fmt(v['p99_ms'], '.2f')} | {_fmt(v['max_ms'], '.2f')} |")
+        lines.append(f"| {name.replace('_', ' ')} | {v['n']} | {fmt(v['p50_ms'], '.2f')} | "
+                     f"{fmt(v['p99_ms'], '.2f')} | {fmt(v['max_ms'], '.2f')} |")
     lines += ["", "force -> master applied includes the 20 ms MasterState period (upper bound).",
               "", "## Rates and drops", "", "| table | messages | Hz | seq gaps |",
               "|---|---|---|---|"]
     for name, v in s["rates"].items():
-        lines.append(f"| {name} | {v['messages']} | {_fmt(v['rate_hz'], '.1f')} | "
+        lines.append(f"| {name} | {v['messages']} | {fmt(v['rate_hz'], '.1f')} | "
                      f"{v['seq_gaps']} |")
     lines += ["", "Drops (last ServiceStatus of each service):", ""]
     for service, by_key in s["drops_by_service"].items():
@@ -380,8 +424,8 @@ def run_main_job(out_dir: Path, duration_s: float) -> int:
         return code or 1
     summary = write_report(out_dir, features(UavSimSettings()))
     c, lat = summary["chi"], summary["latency"]
-    print(f"chi_tot {_fmt(c['chi_tot_first_per_m'])} -> {_fmt(c['chi_tot_last_per_m'])} 1/m; "
-          f"image->force p50/p99 {_fmt(lat['image_to_force_at_collector']['p50_ms'], '.1f')}/"
-          f"{_fmt(lat['image_to_force_at_collector']['p99_ms'], '.1f')} ms")
+    print(f"chi_tot {fmt(c['chi_tot_first_per_m'])} -> {fmt(c['chi_tot_last_per_m'])} 1/m; "
+          f"image->force p50/p99 {fmt(lat['image_to_force_at_collector']['p50_ms'], '.1f')}/"
+          f"{fmt(lat['image_to_force_at_collector']['p99_ms'], '.1f')} ms")
     print(f"report: {out_dir / REPORT_DIR / 'report.md'} (plots and summary.json beside it)")
     return code
