@@ -77,10 +77,10 @@ def test_remap_and_key_filter():
     assert replay.KeyFilter(None)("anything/at/all")
 
 
-def test_stamp_seconds_is_the_lockstep_clock():
+def test_bus_seconds_are_the_lockstep_clock():
     for now_ns in range(0, 20_000_000_000, 1_000_000):
         t = now_ns / 1_000_000_000
-        assert replay.stamp_seconds(messages.nanoseconds(t)) == t
+        assert messages.seconds(messages.nanoseconds(t)) == t
 
 
 # ---- online: a replay process over loopback Zenoh -----------------------------------------

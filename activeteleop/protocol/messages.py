@@ -27,8 +27,9 @@ def nanoseconds(t_s: float) -> int:
 
 
 def seconds(stamp_ns: int) -> float:
-    """The bus's int ns to float seconds."""
-    return stamp_ns * 1e-9
+    """The bus's int ns to float seconds, correctly rounded (stamp_ns / 1e9, exactly the
+    lockstep runtime's clock, so offline replay of a lockstep recording reproduces it)."""
+    return int(stamp_ns) / 1_000_000_000
 
 
 def timestamp(stamp_ns: int) -> Timestamp:

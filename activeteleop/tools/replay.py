@@ -23,12 +23,12 @@ the lockstep TeleopSession and of the live estimator service:
   stamp order (the live service's rule), and a command stamped before T is already in effect;
 - a Bearings message stamped at or before the previous image is skipped (as the live service).
 
-Stamps become seconds as ``stamp_ns / 1e9`` (correctly rounded), which is exactly the lockstep
-runtime's ``t = now_ns / 1e9``, so a lockstep run recorded with ``messages.nanoseconds(t)``
-replays to the same estimates bit for bit. The estimates go to a new MCAP (McapRecorder): the
-AssistiveForce of every image on ``<vehicle>/estimator/force`` stamped with the image's stamp,
-and the FeatureMap on ``<vehicle>/estimator/map`` after every image (``map_hz=None``) or at
-``map_hz`` of recording time.
+Stamps become seconds with ``messages.seconds`` (``stamp_ns / 1e9``, correctly rounded),
+exactly the lockstep runtime's ``t = now_ns / 1e9``, so a lockstep run recorded with
+``messages.nanoseconds(t)`` replays to the same estimates bit for bit. The estimates go to a
+new MCAP (McapRecorder): the AssistiveForce of every image on ``<vehicle>/estimator/force``
+stamped with the image's stamp, and the FeatureMap on ``<vehicle>/estimator/map`` after
+every image (``map_hz=None``) or at ``map_hz`` of recording time.
 
 A truncated recording (recorder killed) is replayed as far as it could be read; the
 `mcap_io.ReadReport` summary says how much that was. Nothing raises for a damaged file.
@@ -61,11 +61,6 @@ _INPUT_TYPES = {
     pb.Bearings: "bearings",
     pb.VelocityCommand: "command",
 }
-
-
-def stamp_seconds(stamp_ns: int) -> float:
-    """ns -> s as the lockstep runtime computes its t (now_ns / 1e9, correctly rounded)."""
-    return int(stamp_ns) / NS
 
 
 # ---- key filter and remapping ----------------------------------------------------------------
@@ -313,6 +308,7 @@ def replay_offline(
     from tqdm import tqdm
 
     from activeteleop.services.estimator.node import EstimatorConfig, EstimatorNode
+    from activeteleop.services.estimator.service import feature_map_message
     from activeteleop.services.recorder.recorder import McapRecorder
 
     node = EstimatorNode(EstimatorConfig() if config is None else config)
@@ -329,7 +325,7 @@ def replay_offline(
     try:
         for stamp, kind, key, msg in tqdm(inputs, unit="msg", desc="offline", file=out,
                                           disable=not progress, leave=False):
-            t = stamp_seconds(stamp)
+            t = messages.seconds(stamp)
             result.inputs[kind] = result.inputs.get(kind, 0) + 1
             if kind == "velocity":
                 node.on_velocity(t, messages.vector(msg.velocity_mps))
@@ -374,23 +370,6 @@ def _vehicle(key: str) -> str:
         return keys.parse(key)[0]
     except ValueError:
         return "uav1"
-
-
-def feature_map_message(node, header: pb.Header) -> pb.FeatureMap | None:
-    """The node's map as a FeatureMap (as the live service publishes it), None if empty or
-    its covariance cannot be mapped to the world frame."""
-    fmap = node.map
-    n = len(fmap)
-    if not n:
-        return None
-    try:
-        ids, positions, covariances = fmap.world_estimate()
-    except np.linalg.LinAlgError:
-        return None
-    msg = messages.feature_map(header, ids, positions, covariances, fmap.tracked[:n],
-                               fmap.x[:n, 3], fmap.P[:n, 3, 3], fmap.reinit_counts["neighbours"],
-                               fmap.reinit_counts["gps"])
-    return msg if codec.validate(msg) is None else None
 
 
 # ---- command line ----------------------------------------------------------------------------

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from activeteleop.protocol import messages
+from activeteleop.protocol import codec, messages
 from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.estimator.node import EstimatorConfig, EstimatorNode
 from activeteleop.services.runtime import zenoh_node
@@ -110,15 +110,24 @@ def main(config: str | None = None) -> int:
     return 0
 
 
-def publish_map(node: EstimatorNode, pub: zenoh_node.Publisher) -> None:
+def feature_map_message(node: EstimatorNode, header: pb.Header) -> pb.FeatureMap | None:
+    """The node's map as a FeatureMap; None if it is empty, its covariance cannot be mapped
+    to the world frame, or the message does not validate."""
     fmap = node.map
     n = len(fmap)
+    if not n:
+        return None
     try:
         ids, positions, covariances = fmap.world_estimate()
     except np.linalg.LinAlgError:
-        return
-    msg = messages.feature_map(
-        pub.header(zenoh_node.now_ns()), ids, positions, covariances, fmap.tracked[:n],
-        fmap.x[:n, 3], fmap.P[:n, 3, 3], fmap.reinit_counts["neighbours"],
-        fmap.reinit_counts["gps"])
-    pub.put(msg)
+        return None
+    msg = messages.feature_map(header, ids, positions, covariances, fmap.tracked[:n],
+                               fmap.x[:n, 3], fmap.P[:n, 3, 3], fmap.reinit_counts["neighbours"],
+                               fmap.reinit_counts["gps"])
+    return msg if codec.validate(msg) is None else None
+
+
+def publish_map(node: EstimatorNode, pub: zenoh_node.Publisher) -> None:
+    msg = feature_map_message(node, pub.header(zenoh_node.now_ns()))
+    if msg is not None:
+        pub.put(msg)
