@@ -46,19 +46,18 @@ def main(config: str | None = None) -> int:
     frames: list[pb.Bearings] = []
     order = itertools.count()
 
-    def on_velocity(msg: pb.VelocityMeasurement) -> None:
+    def buffer(kind: str, stamp_ns: int, value: np.ndarray) -> None:
+        """Keep a velocity or GPS sample until the image it precedes (oldest dropped first)."""
         with cond:
-            heapq.heappush(samples, (msg.header.stamp_ns, next(order), "v",
-                                     messages.vector(msg.velocity_mps)))
+            heapq.heappush(samples, (stamp_ns, next(order), kind, value))
             if len(samples) > MAX_BUFFER:
                 heapq.heappop(samples)
 
+    def on_velocity(msg: pb.VelocityMeasurement) -> None:
+        buffer("v", msg.header.stamp_ns, messages.vector(msg.velocity_mps))
+
     def on_gps(msg: pb.GpsFix) -> None:
-        with cond:
-            heapq.heappush(samples, (msg.header.stamp_ns, next(order), "gps",
-                                     messages.vector(msg.position_m)))
-            if len(samples) > MAX_BUFFER:
-                heapq.heappop(samples)
+        buffer("gps", msg.header.stamp_ns, messages.vector(msg.position_m))
 
     def on_command(msg: pb.VelocityCommand) -> None:
         with cond:
