@@ -190,9 +190,9 @@ def build_parser() -> argparse.ArgumentParser:
     plot = sub.add_parser("plot", help="PNG plots and summary.json of an MCAP recording")
     plot.add_argument("file", help="the MCAP file (or the base name of a rotated recording)")
     plot.add_argument("--out", required=True, help="folder for the plots and summary.json")
-    plot.add_argument("--truth", choices=("sim-default", "none"), default="sim-default",
-                      help="true features: the simulator's default world (assumed; default) "
-                           "or none (no chi error plots)")
+    plot.add_argument("--truth", choices=("recorded", "sim-default", "none"), default="recorded",
+                      help="true features: the simulator's uav-sim/truth in the recording "
+                           "(default), the simulator's default world (assumed), or none")
     plot.set_defaults(func=_plot)
 
     rep = sub.add_parser("report", help="the main job: run deploy/sim.toml, then its report")

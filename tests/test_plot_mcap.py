@@ -38,19 +38,24 @@ def _uav_at(t_ns: int) -> np.ndarray:
     return np.array([-5.0 + s, 0.5 * s, 32.0])
 
 
-def _write_recording(path: Path, chunk_size: int = 1024 * 1024) -> None:
+def _write_recording(path: Path, chunk_size: int = 1024 * 1024, with_truth: bool = True) -> None:
     """8 s: UavState at 50 Hz, a FeatureMap of the sim's default features at 2 Hz whose
-    inverse depth (and position) errors shrink geometrically, AssistiveForce at 15 Hz and
-    MasterState at 50 Hz applying it."""
+    inverse depth (and position) errors shrink geometrically, AssistiveForce at 15 Hz,
+    MasterState at 50 Hz applying it and (with_truth) the true features at 1 Hz."""
     truth = features(UavSimSettings())
     rng = np.random.default_rng(3)
-    stampers = {name: codec.HeaderStamper(name) for name in ("uav", "est", "force", "master")}
+    stampers = {name: codec.HeaderStamper(name)
+                for name in ("uav", "est", "force", "master", "truth")}
     rec = McapRecorder(path, chunk_size=chunk_size)
     k_uav = keys.key("uav1", "uav-sim", "state")
     k_map = keys.key("uav1", "estimator", "map")
     k_force = keys.key("uav1", "estimator", "force")
     k_master = keys.key("uav1", "master", "state")
     events = []
+    for k in range(8 if with_truth else 0):
+        t = T0 + 1000 * MS * k
+        msg = messages.feature_truth(stampers["truth"].header(t), np.arange(len(truth)), truth)
+        events.append((t + MS, keys.key("uav1", "uav-sim", "truth"), msg))
     for k in range(400):
         t = T0 + 20 * MS * k
         msg = messages.uav_state(stampers["uav"].header(t), _uav_at(t), [1.0, 0.5, 0.0], 32.0,
@@ -102,8 +107,8 @@ def test_plot_recording_converges(recording: Path, tmp_path: Path) -> None:
     on_disk = json.loads((out / "summary.json").read_text())
     assert on_disk == summary
     assert all(math.isfinite(v) for v in _numbers(on_disk))
-    assert summary["read"]["complete"] and summary["read"]["messages"] == 936
-    assert "default world" in summary["truth"]
+    assert summary["read"]["complete"] and summary["read"]["messages"] == 944
+    assert summary["truth"] == "recorded (uav-sim/truth)"
     c = summary["chi"]
     assert c["maps"] == 16 and c["features"] == UavSimSettings().n_features
     assert c["chi_tot_last_per_m"] < 0.01 * c["chi_tot_first_per_m"]
@@ -113,6 +118,29 @@ def test_plot_recording_converges(recording: Path, tmp_path: Path) -> None:
     assert summary["rates"]["map"]["messages"] == 16
     assert summary["latency"]["image_to_force_at_recorder"]["p50_ms"] == pytest.approx(10.0)
     assert (out / "record" / "map.csv").is_file()
+
+
+def test_recording_without_truth_plots_no_chi_error_unless_a_world_is_assumed(tmp_path):
+    path = tmp_path / "no_truth.mcap"
+    _write_recording(path, with_truth=False)
+    summary = plot_mcap.plot_recording(path, tmp_path / "recorded")
+    assert summary["truth"].startswith("none: the recording has no uav-sim/truth")
+    assert summary["files"] == ["force.png", "path.png"]
+    assumed = plot_mcap.plot_recording(path, tmp_path / "assumed", truth="sim-default")
+    assert "default world" in assumed["truth"]
+    assert assumed["chi"]["chi_tot_drop_ratio"] > 0.99
+
+
+def test_recorded_truth_is_indexed_by_feature_id(tmp_path):
+    path = tmp_path / "sparse.mcap"
+    with McapRecorder(path) as rec:
+        msg = messages.feature_truth(codec.HeaderStamper("sim").header(T0), [2, 5],
+                                     [[1.0, 2.0, 0.0], [3.0, 4.0, 0.5]])
+        rec.write(keys.key("uav1", "uav-sim", "truth"), codec.encode(msg), T0)
+    true = plot_mcap.recorded_truth(path)
+    assert true.shape == (6, 3)
+    assert true[5].tolist() == [3.0, 4.0, 0.5] and true[2].tolist() == [1.0, 2.0, 0.0]
+    assert np.isnan(true[[0, 1, 3, 4]]).all()
 
 
 def test_plot_without_truth(recording: Path, tmp_path: Path) -> None:
@@ -131,7 +159,7 @@ def test_plot_truncated_recording(tmp_path: Path) -> None:
     cut.write_bytes(data[: len(data) * 2 // 3])
     summary = plot_mcap.plot_recording(cut, tmp_path / "out")
     assert not summary["read"]["complete"]
-    assert 0 < summary["read"]["messages"] < 936
+    assert 0 < summary["read"]["messages"] < 944
     assert "truncated" in summary["read"]["summary"]
     assert (tmp_path / "out" / "path.png").is_file()
     assert all(math.isfinite(v) for v in _numbers(summary))
@@ -144,7 +172,7 @@ def test_cli_plot(recording: Path, tmp_path: Path) -> None:
          str(recording), "--out", str(out)],
         cwd=ROOT, capture_output=True, text=True, timeout=60, check=False)
     assert done.returncode == 0, done.stderr
-    assert "936 messages" in done.stdout and "summary.json" in done.stdout
+    assert "944 messages" in done.stdout and "summary.json" in done.stdout
     for name in PLOTS:
         assert (out / name).is_file()
 

@@ -73,6 +73,12 @@ def feature_maps(draw):
 
 
 @st.composite
+def feature_truths(draw):
+    ids = draw(feature_ids)
+    return messages.feature_truth(draw(headers), ids, np.array(draw(vec(3 * len(ids)))))
+
+
+@st.composite
 def images(draw):
     encoding = draw(st.sampled_from(sorted(messages.IMAGE_LAYOUTS)))
     dtype, channels = messages.IMAGE_LAYOUTS[encoding]
@@ -114,6 +120,7 @@ MESSAGES = {
     "CameraCalibration": calibrations(),
     "CameraImage": images(),
     "FeatureMap": feature_maps(),
+    "FeatureTruth": feature_truths(),
     "ServiceStatus": st.builds(messages.service_status, headers,
                                st.dictionaries(st.text(min_size=1, max_size=40),
                                                st.integers(0, 2**64 - 1), max_size=5)),
@@ -162,7 +169,7 @@ def test_a_payload_of_another_type_is_dropped(name, data):
         out = Decoder(other)(data, key="k")
         if out is not None:
             assert header_only
-            assert other in (pb.Bearings, pb.FeatureMap, pb.ServiceStatus)
+            assert other in (pb.Bearings, pb.FeatureMap, pb.FeatureTruth, pb.ServiceStatus)
 
 
 def test_zenoh_zbytes_payloads_and_key_exprs():
@@ -256,6 +263,7 @@ def _valid(name):
                                                    np.tile(np.eye(3), (2, 1, 1)),
                                                    [True, False], [0.05, 0.04], [1e-4, 2e-4],
                                                    4, 1),
+        "FeatureTruth": lambda: messages.feature_truth(h, [3, 7], [[1, 2, 0], [3, 4, 0.5]]),
         "CameraCalibration": lambda: messages.camera_calibration(h, 640, 480, 320, 320, 320,
                                                                  240),
         "CameraImage": lambda: messages.camera_image(h, np.zeros((4, 6), np.uint8), "mono8"),
@@ -286,7 +294,7 @@ NONFINITE_CASES = [
     ("VelocityMeasurement", "velocity_covariance_m2ps2[0]"),
     ("Bearings", "bearings[2]"), ("FeatureMap", "positions_m[1]"),
     ("FeatureMap", "covariances_m2[8]"), ("FeatureMap", "inverse_depth_per_m[0]"),
-    ("FeatureMap", "inverse_depth_var_per_m2[1]"),
+    ("FeatureMap", "inverse_depth_var_per_m2[1]"), ("FeatureTruth", "positions_m[4]"),
     ("CameraCalibration", "calibration.K[2]"),
 ]
 
@@ -333,6 +341,8 @@ INVALID_CASES = {
     "map unknown status": ("FeatureMap", lambda m: m.status.__setitem__(0, 9)),
     "map negative variance": ("FeatureMap",
                               lambda m: m.inverse_depth_var_per_m2.__setitem__(0, -1)),
+    "truth not 3 per id": ("FeatureTruth", lambda m: m.positions_m.pop()),
+    "truth duplicate ids": ("FeatureTruth", lambda m: m.feature_ids.__setitem__(1, 3)),
     "image data length": ("CameraImage", lambda m: setattr(m.image, "data", b"\0" * 23)),
     "image encoding": ("CameraImage", lambda m: setattr(m.image, "encoding", "jpeg")),
     "image step": ("CameraImage", lambda m: setattr(m.image, "step", 5)),

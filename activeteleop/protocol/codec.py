@@ -72,6 +72,7 @@ TOPIC_TYPES: dict[tuple[str, str], type[Message]] = {
     ("vision", "bearings"): pb.Bearings,
     ("estimator", "force"): pb.AssistiveForce,
     ("estimator", "map"): pb.FeatureMap,
+    ("uav-sim", "truth"): pb.FeatureTruth,
 }
 
 #: Every top-level message type of the schema (each carries a Header as field 1).
@@ -86,6 +87,7 @@ MESSAGE_TYPES: tuple[type[Message], ...] = (
     pb.CameraCalibration,
     pb.CameraImage,
     pb.FeatureMap,
+    pb.FeatureTruth,
     pb.ServiceStatus,
 )
 
@@ -330,6 +332,17 @@ def _feature_map(m: pb.FeatureMap) -> str | None:
     return _covariances(_floats(m.covariances_m2).reshape(n, 9), "covariances_m2")
 
 
+def _feature_truth(m: pb.FeatureTruth) -> str | None:
+    ids, reason = _feature_ids(m.feature_ids)
+    if reason:
+        return reason
+    if len(m.positions_m) != 3 * ids.size:
+        return f"positions_m has {len(m.positions_m)} values, expected 3 per id ({ids.size} ids)"
+    if not np.isfinite(_floats(m.positions_m)).all():
+        return "non-finite positions_m"
+    return None
+
+
 def _service_status(m: pb.ServiceStatus) -> str | None:
     return None if all(m.drops_by_key) else "empty key in drops_by_key"
 
@@ -345,6 +358,7 @@ _VALIDATORS: dict[str, Callable[[Message], str | None]] = {
     pb.CameraCalibration.DESCRIPTOR.full_name: _camera_calibration,
     pb.CameraImage.DESCRIPTOR.full_name: _camera_image,
     pb.FeatureMap.DESCRIPTOR.full_name: _feature_map,
+    pb.FeatureTruth.DESCRIPTOR.full_name: _feature_truth,
     pb.ServiceStatus.DESCRIPTOR.full_name: _service_status,
 }
 

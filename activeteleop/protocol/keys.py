@@ -14,7 +14,7 @@ VERSION = "v1"
 #: Topics published on the bus, by publishing service.
 TOPICS: dict[str, tuple[str, ...]] = {
     "master": ("command", "state"),
-    "uav-sim": ("state", "gps", "velocity", "camera/image", "camera/calibration"),
+    "uav-sim": ("state", "gps", "velocity", "camera/image", "camera/calibration", "truth"),
     "vision": ("bearings",),
     "estimator": ("force", "map"),
 }

@@ -244,6 +244,19 @@ def feature_map_arrays(msg: pb.FeatureMap) -> FeatureMapArrays:
     )
 
 
+def feature_truth(header: pb.Header, feature_ids, positions) -> pb.FeatureTruth:
+    """feature_ids (N,); true positions (N, 3), world ENU, m."""
+    ids = np.asarray(feature_ids, dtype=np.int64).ravel()
+    return pb.FeatureTruth(header=header, feature_ids=ids.tolist(),
+                           positions_m=_flat(positions, 3 * ids.size))
+
+
+def feature_truth_arrays(msg: pb.FeatureTruth) -> tuple[np.ndarray, np.ndarray]:
+    """(feature ids (N,) int64, true positions (N, 3)) of a (validated) FeatureTruth."""
+    return (np.asarray(msg.feature_ids, dtype=np.int64),
+            np.asarray(msg.positions_m, dtype=np.float64).reshape(-1, 3))
+
+
 def bearings_arrays(msg: pb.Bearings) -> tuple[np.ndarray, np.ndarray]:
     """(feature ids (M,) int64, unit bearings (M, 3)) of a (validated) Bearings message."""
     return (np.asarray(msg.feature_ids, dtype=np.int64),

@@ -9,9 +9,10 @@ written to ``DIR/record/*.csv`` (so ``activeteleop report --only --out DIR`` can
 full report from them) and read back with tools.report.read_record, and the figures and
 metrics reuse tools.report (chi_errors, force_to_master, rates, drops).
 
-Ground truth. A recording holds no true feature positions (no truth message is recorded), so
-the truth is a choice: ``sim-default`` (the default) takes the simulator's default world,
-``features(UavSimSettings())`` (right for a recording of an unchanged deploy/sim.toml), and
+Ground truth. ``recorded`` (the default) takes the last FeatureTruth the simulator published on
+``<vehicle>/uav-sim/truth`` in the recording (none in a recording of a real vehicle: then no chi
+error is plotted, and the summary says why); ``sim-default`` assumes the simulator's default
+world, ``features(UavSimSettings())`` (for a recording made before uav-sim published its truth);
 ``none`` plots no chi error. The plot titles and summary.json name the truth used.
 
 Writes DIR/chi_error.png and DIR/chi_tot.png (with truth), DIR/force.png, DIR/path.png (the UAV
@@ -26,21 +27,46 @@ from typing import Any
 
 import numpy as np
 
-from activeteleop.protocol import codec, keys
+from activeteleop.protocol import codec, keys, messages
 from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.tools import mcap_io, report
 from activeteleop.tools.experiments.output import write_json
 
-TRUTH_CHOICES = ("sim-default", "none")
+TRUTH_CHOICES = ("recorded", "sim-default", "none")
 RECORD_DIR = report.RECORD_DIR
 #: tables not decoded (no columns of their own, and images are expensive to validate)
 SKIPPED_TABLES = ("image",)
 
 
-def truth_features(choice: str) -> tuple[np.ndarray | None, str]:
-    """(true features (N, 3) or None, a description for titles and the summary)."""
+def recorded_truth(path: str | Path | Sequence[str | Path]) -> np.ndarray | None:
+    """The true features of the last valid FeatureTruth in a recording, as an array indexed by
+    feature id ((max id + 1, 3), NaN rows for ids it does not name), or None if it has none."""
+    counters = codec.DropCounters()
+    decoder = codec.Decoder(pb.FeatureTruth, counters=counters)
+    last = None
+    for m in mcap_io.iter_messages(path, mcap_io.ReadReport()):
+        if m.key.endswith("/uav-sim/truth"):
+            msg = decoder(m.payload, key=m.key)
+            last = msg if msg is not None else last
+    if last is None or not last.feature_ids:
+        return None
+    ids, positions = messages.feature_truth_arrays(last)
+    dense = np.full((int(ids.max()) + 1, 3), np.nan)
+    dense[ids] = positions
+    return dense
+
+
+def truth_features(choice: str, path: str | Path | Sequence[str | Path] | None = None
+                   ) -> tuple[np.ndarray | None, str]:
+    """(true features by id or None, a description for titles and the summary)."""
     if choice == "none":
         return None, "none"
+    if choice == "recorded":
+        true = None if path is None else recorded_truth(path)
+        if true is None:
+            return None, ("none: the recording has no uav-sim/truth (--truth sim-default assumes "
+                          "the simulator's default world)")
+        return true, "recorded (uav-sim/truth)"
     if choice == "sim-default":
         from activeteleop.services.uav_sim.service import UavSimSettings, features
 
@@ -97,11 +123,11 @@ def _mean(values: np.ndarray) -> float | None:
 
 
 def plot_recording(path: str | Path | Sequence[str | Path], out_dir: str | Path,
-                   truth: str = "sim-default") -> dict[str, Any]:
+                   truth: str = "recorded") -> dict[str, Any]:
     """Write the plots and summary.json of a recording into out_dir; returns the summary."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    true, truth_note = truth_features(truth)
+    true, truth_note = truth_features(truth, path)
     rec, read, dropped = recording_tables(path, out / RECORD_DIR)
     t0, t_end = report.time_span(rec)
     sec = report.seconds_since(t0)

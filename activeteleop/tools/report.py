@@ -86,6 +86,7 @@ def chi_errors(rec: dict[str, dict[str, np.ndarray]], truth: np.ndarray) -> dict
     u_stamp = u["stamp_ns"][order]
     u_pos = np.column_stack([u["x"], u["y"], u["z"]])[order]
     keep = (m["tracked"] > 0) & (m["id"] >= 0) & (m["id"] < len(truth))
+    keep[keep] = np.isfinite(truth[m["id"][keep]]).all(axis=1)  # ids without a true position
     stamp, ids = m["stamp_ns"][keep], m["id"][keep]
     k = np.clip(np.searchsorted(u_stamp, stamp), 1, len(u_stamp) - 1) if len(u_stamp) > 1 \
         else np.zeros(len(stamp), dtype=int)

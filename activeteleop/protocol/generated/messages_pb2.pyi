@@ -178,6 +178,16 @@ class FeatureMap(_message.Message):
     reinitialisations_gps: int
     def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., feature_ids: _Optional[_Iterable[int]] = ..., positions_m: _Optional[_Iterable[float]] = ..., covariances_m2: _Optional[_Iterable[float]] = ..., status: _Optional[_Iterable[_Union[FeatureStatus, str]]] = ..., inverse_depth_per_m: _Optional[_Iterable[float]] = ..., inverse_depth_var_per_m2: _Optional[_Iterable[float]] = ..., reinitialisations_neighbours: _Optional[int] = ..., reinitialisations_gps: _Optional[int] = ...) -> None: ...
 
+class FeatureTruth(_message.Message):
+    __slots__ = ("header", "feature_ids", "positions_m")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    FEATURE_IDS_FIELD_NUMBER: _ClassVar[int]
+    POSITIONS_M_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    feature_ids: _containers.RepeatedScalarFieldContainer[int]
+    positions_m: _containers.RepeatedScalarFieldContainer[float]
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., feature_ids: _Optional[_Iterable[int]] = ..., positions_m: _Optional[_Iterable[float]] = ...) -> None: ...
+
 class ServiceStatus(_message.Message):
     __slots__ = ("header", "drops_by_key")
     class DropsByKeyEntry(_message.Message):

@@ -5,9 +5,10 @@ received VelocityCommand (its stamp is the command time: with none newer than 50
 hovers), publish one velocity sample per tick with its covariance N_v (every sample is
 published, so the estimator averages them per image as in the lockstep runtime, with N_v / n),
 UavState every tick, a GPS fix at `gps_hz` and, at `camera_hz`, the rendered downward camera
-image (pybullet MarkerWorld, `width` x `height`) with its CameraCalibration. The features are
-`world.feature_cluster(default_rng(world_seed), n_features, half_width)` with ids 0..N-1
-(`features()` rebuilds them for a test's ground truth).
+image (pybullet MarkerWorld, `width` x `height`) with its CameraCalibration, and the true
+features (FeatureTruth, the ground truth of recordings and of the Foxglove scene) at TRUTH_HZ.
+The features are `world.feature_cluster(default_rng(world_seed), n_features, half_width)` with
+ids 0..N-1 (`features()` rebuilds them for a test's ground truth).
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from activeteleop.services.uav_sim.camera import CameraConfig
 from activeteleop.services.uav_sim.kinematics import UAV, UAVConfig
 
 SERVICE = "uav-sim"
+TRUTH_HZ = 1.0
 _log = logging.getLogger(__name__)
 
 
@@ -61,7 +63,7 @@ def main(config: str | None = None) -> int:
     uav = UAV(UAVConfig(), np.random.default_rng(s.seed))
     cam = camera_config(s)
     K, D = cam.intrinsics()
-    scene = MarkerWorld(features(s))
+    scene = MarkerWorld(features(s))  # marker i is feature i
     lock = threading.Lock()
     pending: list[tuple[np.ndarray, float]] = []
 
@@ -73,7 +75,7 @@ def main(config: str | None = None) -> int:
     zn = ZenohNode(SERVICE)
     try:
         pubs = {t: zn.publisher(t) for t in
-                ("state", "gps", "velocity", "camera/image", "camera/calibration")}
+                ("state", "gps", "velocity", "camera/image", "camera/calibration", "truth")}
         zn.subscribe("master", "command", on_command,
                      max_age_s=uav.config.command_timeout_s)
         zn.ready()
@@ -81,8 +83,11 @@ def main(config: str | None = None) -> int:
         # GPS and camera on their own deadlines (bus time), not tick counts: a tick that the
         # rendering makes late does not slow them down
         gps_period, cam_period = round(1e9 / s.gps_hz), round(1e9 / s.camera_hz)
+        truth_period = round(1e9 / TRUTH_HZ)
+        true_features = features(s)
+        truth_ids = np.arange(len(true_features))
         stamp = zenoh_node.now_ns()
-        next_gps = next_cam = stamp
+        next_gps = next_cam = next_truth = stamp
         last = zenoh_node.local_time_s()
         while not zn.stop.is_set():
             t = zenoh_node.local_time_s()
@@ -103,6 +108,10 @@ def main(config: str | None = None) -> int:
                 next_gps = max(next_gps + gps_period, stamp - gps_period)
                 p = pubs["gps"]
                 p.put(messages.gps_fix(p.header(stamp), uav.measure_gps(), uav.config.gps_cov))
+            if stamp >= next_truth:
+                next_truth = max(next_truth + truth_period, stamp - truth_period)
+                p = pubs["truth"]
+                p.put(messages.feature_truth(p.header(stamp), truth_ids, true_features))
             if stamp >= next_cam:
                 next_cam = max(next_cam + cam_period, stamp - cam_period)
                 p = pubs["camera/calibration"]
