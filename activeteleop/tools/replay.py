@@ -88,7 +88,9 @@ def remap_key(key: str, remaps: Sequence[tuple[str, str]]) -> str:
 
 
 class KeyFilter:
-    """Keys matching any of the Zenoh key expressions (all keys if none); cached per key."""
+    """Bus keys matching any of the Zenoh key expressions (every bus key if none); cached per
+    key. A recording's channels that are no Zenoh key (the recorder's Foxglove channels,
+    ``/tf``, ``/uav1/scene``, ...) never match: they were never on the bus."""
 
     def __init__(self, patterns: Sequence[str] | None) -> None:
         import zenoh
@@ -98,13 +100,11 @@ class KeyFilter:
         self._cache: dict[str, bool] = {}
 
     def __call__(self, key: str) -> bool:
-        if not self.patterns:
-            return True
         hit = self._cache.get(key)
         if hit is None:
             try:
                 ke = self._zenoh.KeyExpr(key)
-                hit = any(p.intersects(ke) for p in self.patterns)
+                hit = not self.patterns or any(p.intersects(ke) for p in self.patterns)
             except Exception:  # not a valid key expression: cannot match
                 hit = False
             self._cache[key] = hit

@@ -2,7 +2,9 @@
 
 `McapRecorder.write(key, payload, log_time_ns, publish_time_ns, sequence)` appends one message:
 
-- one MCAP channel per key expression (topic = the key, metadata ``{"key": key}``);
+- one MCAP channel per key expression (topic = the key, metadata ``{"key": key}``), and one per
+  extra channel written with its own ChannelSpec (the Foxglove channels, topics beginning
+  with ``/``, which no Zenoh key can);
 - a key of a known type (``codec.message_type_for_key``: codec.TOPIC_TYPES or a service's
   status) gets message encoding ``protobuf`` and the schema ``codec.file_descriptor_set(type)``
   named after the message's full name (one schema record per type and file); any other key gets
@@ -102,7 +104,8 @@ class McapRecorder:
         self.files: list[Path] = []     # every file started, in order
         self.messages = 0               # messages written, all files
         self.bytes = 0                  # payload bytes written, all files
-        self._specs: dict[str, ChannelSpec] = {}
+        self._specs: dict[str, ChannelSpec] = {}        # bus keys
+        self._extra_specs: dict[str, ChannelSpec] = {}  # other channels, as first given
         self._lock = threading.Lock()
         self._file: _File | None = None
         self._closed = False
@@ -132,13 +135,15 @@ class McapRecorder:
         return (self.max_duration_ns is not None and f.first_log_ns is not None
                 and log_time_ns - f.first_log_ns >= self.max_duration_ns)
 
-    def _channel(self, f: _File, key: str) -> int:
-        channel_id = f.channels.get(key)
+    def _channel(self, f: _File, topic: str, spec: ChannelSpec | None) -> int:
+        channel_id = f.channels.get(topic)
         if channel_id is not None:
             return channel_id
-        spec = self._specs.get(key)
+        bus_key = spec is None
         if spec is None:
-            spec = self._specs[key] = channel_spec(key)
+            spec = self._specs.get(topic)
+            if spec is None:
+                spec = self._specs[topic] = channel_spec(topic)
         schema_id = 0
         if spec.schema_name:
             schema_id = f.schemas.get(spec.schema_name, 0)
@@ -146,17 +151,21 @@ class McapRecorder:
                 schema_id = f.writer.register_schema(spec.schema_name, spec.schema_encoding,
                                                      spec.schema_data)
                 f.schemas[spec.schema_name] = schema_id
-        channel_id = f.writer.register_channel(key, spec.message_encoding, schema_id,
-                                               {"key": key})
-        f.channels[key] = channel_id
+        metadata = {"key": topic} if bus_key else {}
+        channel_id = f.writer.register_channel(topic, spec.message_encoding, schema_id, metadata)
+        f.channels[topic] = channel_id
         return channel_id
 
     # ---- API -----------------------------------------------------------------------------
 
     def write(self, key: str, payload: bytes, log_time_ns: int,
-              publish_time_ns: int | None = None, sequence: int = 0) -> None:
+              publish_time_ns: int | None = None, sequence: int = 0,
+              spec: ChannelSpec | None = None) -> None:
         """Append one message (payload stored as is). publish_time_ns defaults to the log time;
-        sequence is stored modulo 2**32 (MCAP's field is 32 bits)."""
+        sequence is stored modulo 2**32 (MCAP's field is 32 bits). A bus key's channel is
+        channel_spec(key), with metadata {"key": key}; a channel that is not a bus key (the
+        Foxglove channels of services.viz.scene) comes with its own `spec` (the first one
+        given for a topic is kept) and no metadata."""
         data = bytes(payload)
         log_time_ns = int(log_time_ns)
         publish = log_time_ns if publish_time_ns is None else int(publish_time_ns)
@@ -169,7 +178,9 @@ class McapRecorder:
                 self._file = f = None
             if f is None:
                 self._file = f = self._open()
-            channel_id = self._channel(f, key)
+            if spec is not None:
+                spec = self._extra_specs.setdefault(key, spec)
+            channel_id = self._channel(f, key, spec)
             f.writer.add_message(channel_id, log_time_ns, data, publish,
                                  sequence=int(sequence) & 0xFFFFFFFF)
             if f.first_log_ns is None:

@@ -5,14 +5,19 @@ A passive Zenoh shell around recorder.McapRecorder: it subscribes to key express
 on a channel named after the sample's key, with the arrival time on the bus clock
 (``time.time_ns()``) as log and publish time and a per-key sequence number counting from 0.
 The Zenoh callbacks only queue the samples; one writer thread compresses and writes, so a slow
-disk does not stall the session. On SIGINT/SIGTERM (or after ``duration_s``) the subscribers are
-undeclared, the queue is drained and the file is finished. The service declares its liveliness
-token and publishes its ServiceStatus like every service (and records it, if it matches).
+disk does not stall the session. With ``foxglove`` (the default) the writer also converts each
+sample with services.viz.scene.FoxgloveScenes and records the Foxglove channels it gives
+(``/tf``, ``/<vehicle>/scene``, ``/<vehicle>/camera/image``, ...: topics that no Zenoh key can
+have) at the sample's log time, so the file opens in Foxglove as a 3D scene with the image;
+the raw channels stay exactly what was on the bus. On SIGINT/SIGTERM (or after ``duration_s``)
+the subscribers are undeclared, the queue is drained and the file is finished. The service
+declares its liveliness token and publishes its ServiceStatus like every service (and records
+it, if it matches).
 
 Settings (TOML table ``[recorder]``, see zenoh_node.load_settings): ``out`` (the MCAP file; ""
 -> ``$ACTIVETELEOP_OUT/recording.mcap``, else ``recording.mcap``), ``keys``, ``chunk_size``,
 ``max_bytes`` and ``max_duration_s`` (rotation, 0 = off; see recorder), ``duration_s`` (0 = until
-stopped).
+stopped), ``foxglove`` (record the Foxglove channels too).
 """
 
 from __future__ import annotations
@@ -26,9 +31,14 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from activeteleop.protocol import keys
-from activeteleop.services.recorder.recorder import DEFAULT_CHUNK_SIZE, McapRecorder
+from activeteleop.services.recorder.recorder import (
+    DEFAULT_CHUNK_SIZE,
+    ChannelSpec,
+    McapRecorder,
+)
 from activeteleop.services.runtime import zenoh_config, zenoh_node
 from activeteleop.services.runtime.zenoh_node import ZenohNode
+from activeteleop.services.viz.scene import FoxgloveScenes
 
 SERVICE = "recorder"
 DEFAULT_KEYS = (f"{keys.PREFIX}/{keys.VERSION}/**",)
@@ -45,6 +55,7 @@ class RecorderSettings:
     max_bytes: int = 0
     max_duration_s: float = 0.0
     duration_s: float = 0.0
+    foxglove: bool = True
 
 
 def out_path(s: RecorderSettings) -> Path:
@@ -57,11 +68,13 @@ def out_path(s: RecorderSettings) -> Path:
 class SampleWriter:
     """Queue of (key, payload, arrival ns) drained into a McapRecorder by one thread."""
 
-    def __init__(self, recorder: McapRecorder) -> None:
+    def __init__(self, recorder: McapRecorder, foxglove: bool = False) -> None:
         self.recorder = recorder
+        self.scenes = FoxgloveScenes() if foxglove else None
         self.queue: queue.SimpleQueue = queue.SimpleQueue()
         self.received = 0
         self.failed = 0
+        self.derived = 0
         self._seq: dict[str, int] = {}
         self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
         self._thread.start()
@@ -81,10 +94,20 @@ class SampleWriter:
             self._seq[key] = seq + 1
             try:
                 self.recorder.write(key, payload, t_ns, t_ns, seq)
+                if self.scenes is not None:
+                    self._write_derived(key, payload, t_ns)
             except Exception:
                 self.failed += 1
                 if self.failed == 1:
                     _log.exception("writing a sample of %s failed", key)
+
+    def _write_derived(self, key: str, payload: bytes, t_ns: int) -> None:
+        for m in self.scenes.on_payload(key, payload):
+            seq = self._seq.get(m.topic, 0)
+            self._seq[m.topic] = seq + 1
+            self.recorder.write(m.topic, m.payload, t_ns, t_ns, seq, spec=ChannelSpec(
+                m.schema_name, m.schema_encoding, m.schema_data, m.message_encoding))
+            self.derived += 1
 
     def close(self, timeout_s: float = 30.0) -> None:
         """Write what is queued, then finish the file."""
@@ -98,7 +121,7 @@ def record(s: RecorderSettings, stop: threading.Event | None = None) -> int:
     path = out_path(s)
     rec = McapRecorder(path, chunk_size=s.chunk_size, max_bytes=s.max_bytes or None,
                        max_duration_s=s.max_duration_s or None)
-    writer = SampleWriter(rec)
+    writer = SampleWriter(rec, foxglove=s.foxglove)
     zn = ZenohNode(SERVICE)
     subs = []
     try:
@@ -120,9 +143,11 @@ def record(s: RecorderSettings, stop: threading.Event | None = None) -> int:
         writer.close()
         zn.close()
     files = ", ".join(str(p) for p in rec.files) or "(no message, no file)"
-    _log.info("recorded %d of %d samples (%d payload bytes) into %s", rec.messages,
+    _log.info("recorded %d samples and %d Foxglove messages of %d samples received (%d payload "
+              "bytes in all) into %s", rec.messages - writer.derived, writer.derived,
               writer.received, rec.bytes, files)
-    print(f"recorder: {rec.messages} messages, {rec.bytes} payload bytes -> {files}", flush=True)
+    print(f"recorder: {rec.messages - writer.derived} bus messages + {writer.derived} Foxglove "
+          f"messages, {rec.bytes} payload bytes -> {files}", flush=True)
     return 0 if writer.failed == 0 else 1
 
 

@@ -1,0 +1,1 @@
+"""The `viz` service: the live bus in Foxglove (scene.py converts, service.py serves)."""
