@@ -272,3 +272,15 @@ def test_recorder_process_records_the_bus_and_finishes_on_sigint(tmp_path):
     schemas = mcap_io.channel_schemas(out)
     name, _, data = schemas[force_key]
     assert _message_class(name, data).FromString(forces[0].payload).header.source == "test"
+
+
+def test_an_existing_recording_is_never_overwritten(tmp_path):
+    from activeteleop.services.recorder.service import unused_path
+
+    path = tmp_path / "run.mcap"
+    assert unused_path(path) == path
+    path.write_bytes(b"first run")
+    assert unused_path(path) == tmp_path / "run.1.mcap"
+    (tmp_path / "run.1-0000.mcap").write_bytes(b"a rotated second run")
+    assert unused_path(path) == tmp_path / "run.2.mcap"
+    assert path.read_bytes() == b"first run"

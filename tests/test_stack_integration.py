@@ -9,13 +9,16 @@ module; the tests run in file order, each a phase of one session:
    estimator and it rebuilds its map;
 3. killing the master: the UAV hovers within 600 ms;
 4. random and truncated payloads on every key: no service dies, the drop counters rise, the
-   UAV does not move.
+   UAV does not move;
+5. the stack stopped, its recorder's file (deploy/sim.toml records the bus) reads back with the
+   mcap library's reader, and every channel decodes with its own embedded schema.
 
 Ground truth: the uav-sim's features are rebuilt from its default settings (same seed).
 """
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import threading
@@ -25,6 +28,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+from google.protobuf.message import DecodeError
+from mcap.reader import make_reader
 
 from activeteleop.launcher.stack import load_stack
 from activeteleop.launcher.supervisor import Supervisor
@@ -36,6 +42,8 @@ from activeteleop.services.uav_sim.service import UavSimSettings, features
 ROOT = Path(__file__).resolve().parents[1]
 VEHICLE = "uav1"
 RUN_S = 22.0
+#: bus time at which test_garbage_on_every_key_is_dropped began
+GARBAGE_FROM_NS: list[int] = []
 
 
 class Bus:
@@ -105,12 +113,17 @@ def stack(tmp_path_factory):
         bus = Bus(session)
         ok = bus.wait_for(lambda: bus.since("master", "state"), 30.0)
         assert ok, "no MasterState within 30 s:\n" + "\n".join(lines[-40:])
-        yield sup, bus, lines
+        def stop() -> None:
+            sup.request_stop("test done")
+            runner.join(timeout=30)
+            assert not runner.is_alive(), "the launcher did not stop"
+
+        yield sup, bus, lines, stop, tmp / "out"
     finally:
         if session is not None:
             session.close()
         sup.request_stop("test done")
-        runner.join(timeout=20)
+        runner.join(timeout=30)
         assert not runner.is_alive(), "the launcher did not stop"
 
 
@@ -128,7 +141,7 @@ def _chi_error(bus: Bus, fmap: pb.FeatureMap, truth: np.ndarray) -> float:
 
 
 def test_estimates_converge_and_force_reaches_master(stack):
-    sup, bus, lines = stack
+    sup, bus, lines, *_ = stack
     truth = features(UavSimSettings())
     time.sleep(RUN_S)
     maps = [m for _, m in bus.since("estimator", "map")]
@@ -153,7 +166,7 @@ def test_estimates_converge_and_force_reaches_master(stack):
 
 
 def test_killing_estimator_zeroes_force_and_launcher_restarts_it(stack):
-    sup, bus, lines = stack
+    sup, bus, lines, *_ = stack
     assert bus.wait_for(lambda: any(m.force_fresh for _, m in bus.since(
         "master", "state", time.monotonic() - 0.2)), 5.0), "the master has no fresh force"
     pid = sup.pids["estimator"][-1]
@@ -187,7 +200,7 @@ def test_killing_estimator_zeroes_force_and_launcher_restarts_it(stack):
 
 
 def test_killing_master_makes_uav_hover(stack):
-    sup, bus, lines = stack
+    sup, bus, lines, *_ = stack
     moving = bus.wait_for(lambda: [m for _, m in bus.since("uav-sim", "state",
                                                           time.monotonic() - 0.1)
                                    if m.mode == pb.FLIGHT_MODE_VELOCITY], 5.0)
@@ -212,7 +225,8 @@ def test_killing_master_makes_uav_hover(stack):
 
 
 def test_garbage_on_every_key_is_dropped(stack):
-    sup, bus, lines = stack
+    sup, bus, lines, *_ = stack
+    GARBAGE_FROM_NS.append(time.time_ns())
     rng = np.random.default_rng(3)
     pids = {name: list(p) for name, p in sup.pids.items()}
     t0 = time.monotonic()
@@ -243,3 +257,59 @@ def test_garbage_on_every_key_is_dropped(stack):
         assert drops > 0
     assert {n: list(p) for n, p in sup.pids.items()} == pids, "a service restarted"
     assert sup.stop_reason is None
+
+
+def _embedded_class(schema):
+    """The message class of a protobuf channel, built from its embedded FileDescriptorSet only
+    (not from this package's generated code)."""
+    fds = descriptor_pb2.FileDescriptorSet.FromString(schema.data)
+    pool = descriptor_pool.DescriptorPool()
+    for f in fds.file:
+        pool.Add(f)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name))
+
+
+def test_the_recording_reads_back_and_every_channel_decodes_with_its_schema(stack):
+    sup, _, lines, stop, out = stack
+    stop()
+    path = out / "recording.mcap"
+    assert path.is_file(), "\n".join(lines[-30:])
+    garbage_from = GARBAGE_FROM_NS[0] if GARBAGE_FROM_NS else None
+    classes: dict[int, object] = {}
+    decoded: dict[str, int] = {}
+    undecodable_after_garbage = 0
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics.message_count > 0
+        for schema, channel, message in reader.iter_messages():
+            before_garbage = garbage_from is None or message.log_time < garbage_from
+            if channel.message_encoding == "json":
+                assert schema.encoding == "jsonschema"
+                json.loads(message.data)
+            else:
+                assert channel.message_encoding == "protobuf" and schema.encoding == "protobuf"
+                cls = classes.get(schema.id)
+                if cls is None:
+                    cls = classes[schema.id] = _embedded_class(schema)
+                try:
+                    msg = cls.FromString(message.data)
+                    ok = not channel.topic.startswith(keys.PREFIX) or msg.header.source != ""
+                except DecodeError:
+                    ok = False
+                if before_garbage or channel.topic.startswith("/"):
+                    assert ok, f"{channel.topic}: a message does not decode"
+                elif not ok:
+                    undecodable_after_garbage += 1
+                    continue
+            decoded[channel.topic] = decoded.get(channel.topic, 0) + 1
+    bus_topics = {keys.key(VEHICLE, s, t) for (s, t) in codec.TOPIC_TYPES}
+    foxglove = {"/tf", "/uav1/scene", "/uav1/camera/image", "/uav1/camera/calibration",
+                "/uav1/estimation"}
+    assert bus_topics | foxglove <= set(decoded), sorted(set(decoded))
+    statuses = {keys.key(VEHICLE, s, keys.STATUS_TOPIC) for s in
+                ("uav-sim", "vision", "estimator", "master", "recorder")}
+    assert statuses <= set(decoded)
+    # the garbage of phase 4 was recorded as it was on the bus, not cleaned up
+    assert undecodable_after_garbage > 0
+    print({k: v for k, v in sorted(decoded.items())})

@@ -17,7 +17,8 @@ it, if it matches).
 Settings (TOML table ``[recorder]``, see zenoh_node.load_settings): ``out`` (the MCAP file; ""
 -> ``$ACTIVETELEOP_OUT/recording.mcap``, else ``recording.mcap``), ``keys``, ``chunk_size``,
 ``max_bytes`` and ``max_duration_s`` (rotation, 0 = off; see recorder), ``duration_s`` (0 = until
-stopped), ``foxglove`` (record the Foxglove channels too).
+stopped), ``foxglove`` (record the Foxglove channels too). An existing recording is never
+overwritten: the file becomes ``<stem>.1<suffix>`` (then ``.2``, ...), see `unused_path`.
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ from activeteleop.services.recorder.recorder import (
     DEFAULT_CHUNK_SIZE,
     ChannelSpec,
     McapRecorder,
+    part_path,
 )
 from activeteleop.services.runtime import zenoh_config, zenoh_node
 from activeteleop.services.runtime.zenoh_node import ZenohNode
@@ -63,6 +65,17 @@ def out_path(s: RecorderSettings) -> Path:
         return Path(s.out)
     folder = os.environ.get(zenoh_config.ENV_OUT, "")
     return Path(folder) / DEFAULT_FILE if folder else Path(DEFAULT_FILE)
+
+
+def unused_path(path: Path) -> Path:
+    """path, or ``<stem>.1<suffix>``, ``<stem>.2<suffix>``, ... : the first name of which
+    neither the file nor its first rotated part exists. A recorder never overwrites a
+    recording (one restarted by the launcher keeps the file of its first run)."""
+    candidate, n = path, 0
+    while candidate.exists() or part_path(candidate, 0).exists():
+        n += 1
+        candidate = path.with_name(f"{path.stem}.{n}{path.suffix}")
+    return candidate
 
 
 class SampleWriter:
@@ -118,7 +131,10 @@ class SampleWriter:
 
 def record(s: RecorderSettings, stop: threading.Event | None = None) -> int:
     """Record until SIGINT/SIGTERM, `stop` or s.duration_s; returns the exit code."""
-    path = out_path(s)
+    wanted = out_path(s)
+    path = unused_path(wanted)
+    if path != wanted:
+        _log.warning("%s exists: recording into %s", wanted, path)
     rec = McapRecorder(path, chunk_size=s.chunk_size, max_bytes=s.max_bytes or None,
                        max_duration_s=s.max_duration_s or None)
     writer = SampleWriter(rec, foxglove=s.foxglove)
