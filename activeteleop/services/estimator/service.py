@@ -1,17 +1,18 @@
 """`activeteleop run estimator`: Alg. 1 over Zenoh (a thin shell around EstimatorNode).
 
-Velocity samples and GPS fixes are buffered with their stamps; for each Bearings message (stamp
-T, the image's stamp) every buffered sample stamped at or before T is fed to the node in stamp
-order, then `on_frame(T, ...)`: the velocity averaged per image is the one measured up to that
-image. Samples later than T wait for the next image. The master's VelocityCommand is the v_s of
-(12). Publishes the AssistiveForce of every image (stamped with the image's stamp, so the
-master's 200 ms time-out counts from the exposure) and the FeatureMap at `map_hz`.
+Velocity samples, GPS fixes and Bearings frames go through an InputBuffer (input_buffer.py):
+a frame stamped T (the image's stamp) is processed once a velocity sample stamped after T has
+arrived, or `max_sample_wait_s` after it arrived, and then every buffered sample stamped at or
+before T is fed to the node in stamp order before `on_frame(T, ...)`: the velocity averaged per
+image is the one measured up to that image, whatever order the keys arrived in. Samples later
+than T wait for the next image. The master's VelocityCommand is the v_s of (12), applied on
+arrival. Publishes the AssistiveForce of every image (stamped with the image's stamp, so the
+master's 200 ms time-out counts from the exposure) and, at `map_hz`, the FeatureMap stamped
+with the last image it was updated with.
 """
 
 from __future__ import annotations
 
-import heapq
-import itertools
 import logging
 import threading
 import time
@@ -21,20 +22,20 @@ import numpy as np
 
 from activeteleop.protocol import codec, messages
 from activeteleop.protocol.generated import messages_pb2 as pb
+from activeteleop.services.estimator.input_buffer import InputBuffer
 from activeteleop.services.estimator.node import EstimatorConfig, EstimatorNode
 from activeteleop.services.runtime import zenoh_node
 from activeteleop.services.runtime.zenoh_node import ZenohNode
 
 SERVICE = "estimator"
 _log = logging.getLogger(__name__)
-#: Most samples buffered waiting for an image (a stalled camera): the oldest go first.
-MAX_BUFFER = 20000
 
 
 @dataclass(frozen=True)
 class EstimatorSettings:
     gain: float = 1.0
     map_hz: float = 2.0
+    max_sample_wait_s: float = 0.05
 
 
 def main(config: str | None = None) -> int:
@@ -42,22 +43,17 @@ def main(config: str | None = None) -> int:
     s = zenoh_node.load_settings(config, SERVICE, EstimatorSettings())
     node = EstimatorNode(EstimatorConfig(gain=s.gain))
     cond = threading.Condition()
-    samples: list[tuple[int, int, str, np.ndarray]] = []  # heap of (stamp, n, kind, value)
-    frames: list[pb.Bearings] = []
-    order = itertools.count()
-
-    def buffer(kind: str, stamp_ns: int, value: np.ndarray) -> None:
-        """Keep a velocity or GPS sample until the image it precedes (oldest dropped first)."""
-        with cond:
-            heapq.heappush(samples, (stamp_ns, next(order), kind, value))
-            if len(samples) > MAX_BUFFER:
-                heapq.heappop(samples)
+    inputs = InputBuffer(max_wait_s=s.max_sample_wait_s)
 
     def on_velocity(msg: pb.VelocityMeasurement) -> None:
-        buffer("v", msg.header.stamp_ns, messages.vector(msg.velocity_mps))
+        with cond:
+            inputs.add_sample("v", msg.header.stamp_ns, messages.vector(msg.velocity_mps))
+            if inputs.pending_frames:
+                cond.notify()
 
     def on_gps(msg: pb.GpsFix) -> None:
-        buffer("gps", msg.header.stamp_ns, messages.vector(msg.position_m))
+        with cond:
+            inputs.add_sample("gps", msg.header.stamp_ns, messages.vector(msg.position_m))
 
     def on_command(msg: pb.VelocityCommand) -> None:
         with cond:
@@ -65,45 +61,49 @@ def main(config: str | None = None) -> int:
 
     def on_bearings(msg: pb.Bearings) -> None:
         with cond:
-            frames.append(msg)
+            inputs.add_frame(msg.header.stamp_ns, msg, zenoh_node.local_time_s())
             cond.notify()
 
     zn = ZenohNode(SERVICE)
     try:
         force_pub = zn.publisher("force")
         map_pub = zn.publisher("map")
-        zn.subscribe("uav-sim", "velocity", on_velocity)
-        zn.subscribe("uav-sim", "gps", on_gps)
+        # one subscriber: velocity and GPS reach the buffer in the order they were published
+        zn.subscribe_topics("uav-sim", {"velocity": on_velocity, "gps": on_gps})
         zn.subscribe("master", "command", on_command)
         zn.subscribe("vision", "bearings", on_bearings)
         zn.ready()
         next_map = time.monotonic()
-        last_stamp = -1
         while not zn.stop.is_set():
             with cond:
-                if not frames:
-                    cond.wait(0.1)
-                batch, frames[:] = list(frames), []
-            for msg in sorted(batch, key=lambda m: m.header.stamp_ns):
-                stamp = msg.header.stamp_ns
-                if stamp <= last_stamp:  # out of order or repeated image: skip
+                releases = inputs.release(zenoh_node.local_time_s())
+                if not releases:
+                    deadline = inputs.next_deadline()
+                    wait = 0.1 if deadline is None else deadline - zenoh_node.local_time_s()
+                    cond.wait(min(0.1, max(wait, 0.0005)))
                     continue
-                last_stamp = stamp
-                with cond:
-                    while samples and samples[0][0] <= stamp:
-                        t_ns, _, kind, value = heapq.heappop(samples)
+                outputs = []
+                for r in releases:
+                    for stamp_ns, kind, value in r.samples:
                         if kind == "v":
-                            node.on_velocity(messages.seconds(t_ns), value)
+                            node.on_velocity(messages.seconds(stamp_ns), value)
                         else:
-                            node.on_gps(messages.seconds(t_ns), value)
-                    ids, bearings = messages.bearings_arrays(msg)
-                    out = node.on_frame(messages.seconds(stamp), ids, bearings)
+                            node.on_gps(messages.seconds(stamp_ns), value)
+                    ids, bearings = messages.bearings_arrays(r.message)
+                    out = node.on_frame(messages.seconds(r.stamp_ns), ids, bearings)
+                    outputs.append((r.stamp_ns, out, ids.size))
+            for stamp, out, n_view in outputs:
                 force_pub.put(messages.assistive_force(force_pub.header(stamp), out.f_a,
-                                                       out.j_bar, ids.size))
-            if time.monotonic() >= next_map and len(node.map):
+                                                       out.j_bar, n_view))
+            if time.monotonic() >= next_map and len(node.map) and inputs.last_released_ns >= 0:
                 next_map = time.monotonic() + 1.0 / s.map_hz
-                publish_map(node, map_pub)
-        _log.info("stopping with %d features in the map", len(node.map))
+                with cond:
+                    publish_map(node, map_pub, inputs.last_released_ns)
+        _log.info("stopping with %d features in the map; %d frames released on time-out "
+                  "(no later velocity sample within %.0f ms), %d skipped (out of order), "
+                  "%d samples late (after their frame: %s), %d dropped (buffer full)",
+                  len(node.map), inputs.timed_out, 1e3 * s.max_sample_wait_s, inputs.skipped,
+                  inputs.late_samples, inputs.late_by_kind, inputs.dropped_samples)
     finally:
         zn.close()
     return 0
@@ -126,7 +126,8 @@ def feature_map_message(node: EstimatorNode, header: pb.Header) -> pb.FeatureMap
     return msg if codec.validate(msg) is None else None
 
 
-def publish_map(node: EstimatorNode, pub: zenoh_node.Publisher) -> None:
-    msg = feature_map_message(node, pub.header(zenoh_node.now_ns()))
+def publish_map(node: EstimatorNode, pub: zenoh_node.Publisher, image_stamp_ns: int) -> None:
+    """The map, stamped with the last image it was updated with (the FeatureMap contract)."""
+    msg = feature_map_message(node, pub.header(image_stamp_ns))
     if msg is not None:
         pub.put(msg)

@@ -168,10 +168,35 @@ class ZenohNode:
         """handler(message) for every payload on (service, topic) that decodes and validates
         and whose stamp is neither in the future nor (with max_age_s) stale on arrival; the
         rest is counted in `drops`. An exception in handler is logged, never raised."""
-        key = self.key(topic, service)
-        decoder = codec.decoder_for_key(key, self.drops)
+        self.subscribe_topics(service, {topic: handler}, max_age_s)
+
+    def subscribe_topics(
+        self,
+        service: str,
+        handlers: dict[str, Callable[[Any], None]],
+        max_age_s: float | None = None,
+    ) -> None:
+        """`subscribe` for several one-chunk topics of one service through ONE subscriber on
+        ``<service>/*``, so that their samples reach the handlers in the order they arrived
+        (separate subscribers are called back independently: under load a GPS fix can come
+        after a later velocity sample). Samples of other topics are ignored undecoded."""
+        if len(handlers) == 1:
+            (topic,) = handlers
+            keyexpr = self.key(topic, service)
+        else:
+            if any("/" in t for t in handlers):
+                raise ValueError("subscribe_topics: topics of one key chunk only")
+            keyexpr = f"{keys.PREFIX}/{keys.VERSION}/{self.vehicle}/{service}/*"
+        routes = {self.key(t, service): (h, codec.decoder_for_key(self.key(t, service),
+                                                                    self.drops))
+                  for t, h in handlers.items()}
 
         def on_sample(sample: zenoh.Sample) -> None:
+            key = str(sample.key_expr)
+            route = routes.get(key)
+            if route is None:
+                return
+            handler, decoder = route
             msg = decoder(sample.payload, key=key, encoding=str(sample.encoding))
             if msg is None:
                 return
@@ -184,7 +209,7 @@ class ZenohNode:
             except Exception:
                 _log.exception("handler of %s failed", key)
 
-        self._subscribers.append(self.session.declare_subscriber(key, on_sample))
+        self._subscribers.append(self.session.declare_subscriber(keyexpr, on_sample))
 
     def ready(self) -> None:
         """Declare the liveliness token and start the periodic ServiceStatus."""

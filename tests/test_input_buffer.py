@@ -1,0 +1,117 @@
+"""services.estimator.input_buffer: inputs arriving in any order are fed in stamp order."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from activeteleop.services.estimator.input_buffer import InputBuffer
+
+MS = 1_000_000
+
+
+def _stream(n_frames: int = 6):
+    """Velocity every 5 ms, GPS every 50 ms, a frame every 33 ms, in stamp order."""
+    items = []
+    for k in range(0, 200):
+        items.append(("v", 5 * MS * k, np.array([float(k), 0.0, 0.0])))
+        if k % 10 == 0:
+            items.append(("gps", 5 * MS * k, np.array([0.0, float(k), 32.0])))
+    for f in range(1, n_frames + 1):
+        items.append(("frame", 33 * MS * f, f"frame{f}"))
+    items.sort(key=lambda it: (it[1], it[0] == "frame"))
+    return items
+
+
+def _feed(buf: InputBuffer, items, now: float = 0.0):
+    out = []
+    for kind, stamp, value in items:
+        if kind == "frame":
+            buf.add_frame(stamp, value, now)
+        else:
+            buf.add_sample(kind, stamp, value)
+        out += buf.release(now)
+    return out
+
+
+def _flat(releases):
+    return [(r.stamp_ns, [(s, k, v.tolist()) for s, k, v in r.samples]) for r in releases]
+
+
+def test_a_frame_waits_for_a_later_velocity_sample_then_takes_every_earlier_sample():
+    buf = InputBuffer(max_wait_s=1.0)
+    buf.add_sample("v", 10 * MS, np.zeros(3))
+    buf.add_frame(20 * MS, "f", arrival_s=0.0)
+    assert buf.release(0.0) == []                     # velocity up to 20 ms not all in yet
+    buf.add_sample("gps", 20 * MS, np.ones(3))
+    buf.add_sample("v", 20 * MS, np.zeros(3))
+    assert buf.release(0.0) == []                     # a sample stamped T may still come
+    buf.add_sample("v", 25 * MS, np.zeros(3))
+    (r,) = buf.release(0.0)
+    assert r.stamp_ns == 20 * MS and not r.timed_out
+    assert [(s, k) for s, k, _ in r.samples] == [(10 * MS, "v"), (20 * MS, "v"),
+                                                 (20 * MS, "gps")]   # velocity first at a tie
+    assert buf.pending_frames == 0 and buf.timed_out == 0
+
+
+def test_a_stalled_telemetry_stream_releases_the_frame_after_max_wait():
+    buf = InputBuffer(max_wait_s=0.05)
+    buf.add_sample("v", 10 * MS, np.zeros(3))
+    buf.add_frame(20 * MS, "f", arrival_s=1.0)
+    assert buf.next_deadline() == pytest.approx(1.05)
+    assert buf.release(1.049) == []
+    (r,) = buf.release(1.05)
+    assert r.timed_out and buf.timed_out == 1 and len(r.samples) == 1
+    buf.add_sample("v", 15 * MS, np.zeros(3))          # arrives after its frame: late
+    assert buf.late_samples == 1 and buf.late_by_kind == {"v": 1}
+
+
+def test_frames_stamped_before_a_released_one_are_skipped():
+    buf = InputBuffer(max_wait_s=0.0)
+    buf.add_frame(50 * MS, "late", 0.0)
+    assert [r.message for r in buf.release(0.0)] == ["late"]
+    buf.add_frame(40 * MS, "older", 0.0)
+    buf.add_frame(50 * MS, "again", 0.0)
+    assert buf.release(0.0) == [] and buf.skipped == 2
+
+
+def test_the_buffer_is_bounded():
+    buf = InputBuffer(max_samples=3)
+    for k in range(5):
+        buf.add_sample("v", k, np.zeros(3))
+    assert buf.dropped_samples == 2
+    buf.add_frame(10, "f", 0.0)
+    buf.add_sample("v", 11, np.zeros(3))             # the oldest (2) goes
+    (r,) = buf.release(0.0)
+    assert [s for s, _, _ in r.samples] == [3, 4] and buf.dropped_samples == 3
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.data())
+def test_any_arrival_order_within_the_gate_gives_the_stamp_order_result(data):
+    """Shuffle the arrivals (a frame may overtake samples, samples may overtake each other),
+    as long as no sample comes after a velocity sample stamped past its frame: the frames
+    and what is fed before each are those of the stamp-ordered stream."""
+    items = _stream()
+    expected = _flat(_feed(InputBuffer(max_wait_s=10.0), items))
+    assert [s for s, _ in expected] == [33 * MS * f for f in range(1, 7)]
+    # a random permutation that only swaps items whose stamps are within 4 ms, plus frames
+    # arriving early (up to 30 ms before their stamp's samples)
+    keys = []
+    for kind, stamp, _ in items:
+        jitter = data.draw(st.integers(0, 4 * MS)) if kind != "frame" else \
+            -data.draw(st.integers(0, 30 * MS))
+        keys.append(stamp + jitter)
+    order = sorted(range(len(items)), key=lambda i: keys[i])
+    shuffled = [items[i] for i in order]
+    # the gate's one assumption: velocity arrives in stamp order on its key
+    vel = [s for k, s, _ in shuffled if k == "v"]
+    if vel != sorted(vel):
+        shuffled = sorted(shuffled, key=lambda it: it[1] if it[0] == "v"
+                          else keys[items.index(it)])
+    buf = InputBuffer(max_wait_s=10.0)
+    got = _flat(_feed(buf, shuffled))
+    assert got == expected
+    assert buf.late_samples == 0 and buf.timed_out == 0
