@@ -55,6 +55,10 @@ def _bench(args: argparse.Namespace) -> int:
         from activeteleop.tools.bench import vision
 
         return vision.main(json_path=args.json)
+    if args.target == "recorder":
+        from activeteleop.tools.bench import recorder
+
+        return recorder.main(json_path=args.json, duration_s=args.duration)
     from activeteleop.tools.bench import estimator
 
     return estimator.main(json_path=args.json, sizes=args.sizes)
@@ -82,6 +86,7 @@ SERVICES = {
     "estimator": "activeteleop.services.estimator.service",
     "report": "activeteleop.services.report.service",
     "recorder": "activeteleop.services.recorder.service",
+    "viz": "activeteleop.services.viz.service",
 }
 
 
@@ -96,10 +101,14 @@ def _record(args: argparse.Namespace) -> int:
     from activeteleop.services.recorder import service
 
     return service.main(args.config, out=args.out, keys=tuple(args.keys) if args.keys else None,
-                        duration_s=args.duration)
+                        duration_s=args.duration, foxglove=False if args.no_foxglove else None)
 
 
 def _replay(args: argparse.Namespace) -> int:
+    if args.into:
+        from activeteleop.tools import replay_into
+
+        return replay_into.main(args)
     from activeteleop.tools import replay
 
     return replay.main(args)
@@ -163,6 +172,8 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--duration", type=float, default=None, help="stop after S seconds")
     rec.add_argument("--config", default=None, help="recorder settings (TOML): chunk size, "
                      "rotation (max_bytes, max_duration_s)")
+    rec.add_argument("--no-foxglove", action="store_true",
+                     help="record only the bus (no Foxglove scene, image and tf channels)")
     rec.set_defaults(func=_record)
 
     rpl = sub.add_parser("replay", help="replay an MCAP recording onto Zenoh, or offline into "
@@ -181,7 +192,12 @@ def build_parser() -> argparse.ArgumentParser:
     rpl.add_argument("--offline", action="store_true",
                      help="no Zenoh: feed the recording into a fresh estimator, as fast as it "
                           "goes, and write the estimates to --out")
-    rpl.add_argument("--out", default=None, help="offline: the MCAP file of the estimates")
+    rpl.add_argument("--into", default=None, choices=("estimator",),
+                     help="start a fresh SERVICE (deploy/replay-SERVICE.toml, with a recorder) "
+                          "and replay the recording into it, without the old SERVICE's keys; "
+                          "the new recording goes to --out DIR")
+    rpl.add_argument("--out", default=None,
+                     help="offline: the MCAP file of the estimates; --into: the output folder")
     rpl.add_argument("--map-hz", type=float, default=None,
                      help="offline: FeatureMap rate in recording time (default: every image)")
     rpl.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -204,8 +220,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     bench = sub.add_parser("bench", help="benchmarks that print a table and JSON")
     bench.add_argument(
-        "target", choices=("estimator", "vision", "latency", "master-loop", "transport"))
+        "target",
+        choices=("estimator", "vision", "latency", "master-loop", "transport", "recorder"))
     bench.add_argument("--json", default=None, help="write the rows to this JSON file")
+    bench.add_argument("--duration", type=float, default=None,
+                       help="recorder: seconds of publishing (default 10)")
     bench.add_argument(
         "--sizes", type=lambda s: [int(v) for v in s.split(",")], default=None,
         help="estimator: comma-separated feature counts (default 25,225,2000,10000)",

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from activeteleop.protocol import codec, keys, messages
+from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.estimator.node import EstimatorNode
 from activeteleop.services.recorder.recorder import McapRecorder
 from activeteleop.tools import mcap_io, replay
@@ -331,3 +332,53 @@ def test_truncated_recording_replays_what_was_recovered_and_says_so(tmp_path):
         assert "truncated" in out and f"{report.messages} messages" in out
         assert "Traceback" not in proc.stderr.decode()
     assert f"published {report.messages} messages" in online.stdout.decode()
+
+
+# ---- into a fresh service ------------------------------------------------------------------
+
+def test_replay_into_a_fresh_estimator_at_2x_reproduces_the_offline_estimates(tmp_path):
+    """deploy/replay-estimator.toml as real processes: the recorded inputs of a lockstep run
+    (1 kHz velocity and commands, 30 Hz images), replayed at 2x, give the fresh estimator
+    exactly the maps of the offline replay at the same image stamps (its InputBuffer puts the
+    keys back in stamp order); the old estimator's outputs are not replayed."""
+    from activeteleop.tools import replay_into
+
+    lockstep = tmp_path / "lockstep.mcap"
+    _, record = _lockstep_run(lockstep)
+    flight = tmp_path / "flight.mcap"
+    got, _ = mcap_io.read_messages(lockstep)
+    old = codec.HeaderStamper("old-estimator")
+    force_key, map_key = keys.key(V, "estimator", "force"), keys.key(V, "estimator", "map")
+    with McapRecorder(flight) as rec:
+        for i, m in enumerate(got):
+            rec.write(m.key, m.payload, m.log_time_ns, sequence=i)
+            if m.key.endswith("vision/bearings"):
+                rec.write(force_key, codec.encode(messages.assistive_force(
+                    old.header(m.log_time_ns), [9.0, 9.0], [1.0, 1.0], 1)), m.log_time_ns)
+    lines: list[str] = []
+    res = replay_into.replay_into(flight, "estimator", tmp_path / "out", rate=2.0,
+                                  progress=False, echo=lines.append)
+    assert res.code == 0, "\n".join(lines[-30:])
+    assert res.published == len(got)          # every input, none of the old forces
+    assert res.recording == [tmp_path / "out" / "recording.mcap"]
+    new, report = mcap_io.read_messages(res.recording[0])
+    assert report.complete
+    forces = [codec.Decoder(pb.AssistiveForce)(m.payload) for m in new if m.key == force_key]
+    assert all(f.header.source != "old-estimator" for f in forces)
+    bearing_stamps = [messages.nanoseconds(t) for t in record.t]
+    assert [f.header.stamp_ns for f in forces] == bearing_stamps   # every image, in order
+    maps = [codec.Decoder(pb.FeatureMap)(m.payload) for m in new if m.key == map_key]
+    assert len(maps) >= 2 and {m.header.stamp_ns for m in maps} <= set(bearing_stamps)
+
+    offline = replay.replay_offline(flight, tmp_path / "offline.mcap")
+    est, _ = mcap_io.read_messages(offline.out_files[0])
+    offline_maps = {d.header.stamp_ns: d for d in (codec.Decoder(pb.FeatureMap)(m.payload)
+                                                    for m in est if m.key == map_key)}
+    for fresh in maps:
+        a = messages.feature_map_arrays(fresh)
+        b = messages.feature_map_arrays(offline_maps[fresh.header.stamp_ns])
+        assert np.array_equal(a.ids, b.ids)
+        assert np.array_equal(a.inverse_depth, b.inverse_depth)
+        assert np.array_equal(a.positions, b.positions)
+    log = (tmp_path / "out" / "logs" / "estimator.log").read_text()
+    print(f"{len(maps)} maps equal to the offline replay's; " + log.splitlines()[-1][-160:])

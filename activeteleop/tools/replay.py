@@ -92,11 +92,13 @@ class KeyFilter:
     key. A recording's channels that are no Zenoh key (the recorder's Foxglove channels,
     ``/tf``, ``/uav1/scene``, ...) never match: they were never on the bus."""
 
-    def __init__(self, patterns: Sequence[str] | None) -> None:
+    def __init__(self, patterns: Sequence[str] | None,
+                 exclude: Sequence[str] | None = None) -> None:
         import zenoh
 
         self._zenoh = zenoh
         self.patterns = [zenoh.KeyExpr(p) for p in patterns or ()]
+        self.exclude = [zenoh.KeyExpr(p) for p in exclude or ()]
         self._cache: dict[str, bool] = {}
 
     def __call__(self, key: str) -> bool:
@@ -104,7 +106,8 @@ class KeyFilter:
         if hit is None:
             try:
                 ke = self._zenoh.KeyExpr(key)
-                hit = not self.patterns or any(p.intersects(ke) for p in self.patterns)
+                hit = ((not self.patterns or any(p.intersects(ke) for p in self.patterns))
+                       and not any(p.intersects(ke) for p in self.exclude))
             except Exception:  # not a valid key expression: cannot match
                 hit = False
             self._cache[key] = hit
@@ -160,6 +163,7 @@ def replay_online(
     rate: float = 1.0,
     loop: bool = False,
     patterns: Sequence[str] | None = None,
+    exclude: Sequence[str] | None = None,
     start_offset_s: float = 0.0,
     remaps: Sequence[tuple[str, str]] = (),
     progress: bool = True,
@@ -176,7 +180,7 @@ def replay_online(
     if not rate > 0:
         raise ValueError("rate must be > 0")
     files = mcap_io.recording_files(path)
-    keep = KeyFilter(patterns)
+    keep = KeyFilter(patterns, exclude)
     own = session is None
     if own:
         from activeteleop.services.runtime import zenoh_config

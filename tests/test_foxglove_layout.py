@@ -1,0 +1,111 @@
+"""The committed Foxglove layout (deploy/foxglove) against its generator and the bus."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from activeteleop.protocol import codec, keys
+from activeteleop.services.viz.scene import FoxgloveScene
+from activeteleop.tools import foxglove_layout as fl_tool
+
+
+def test_the_committed_layout_is_what_the_generator_writes():
+    assert fl_tool.LAYOUT_FILE.read_text() == fl_tool.layout_text(), (
+        "deploy/foxglove/activeteleop-layout.json is out of date: "
+        "python -m activeteleop.tools.foxglove_layout")
+    assert fl_tool.main(["--check"]) == 0
+
+
+def test_the_generator_is_deterministic(tmp_path):
+    out = tmp_path / "layout.json"
+    assert fl_tool.main(["--out", str(out)]) == 0
+    first = out.read_text()
+    assert fl_tool.main(["--out", str(out)]) == 0
+    assert out.read_text() == first == fl_tool.layout_text()
+    assert first.endswith("}\n") and json.loads(first)["version"] == 1
+    out.write_text(first.replace("uav1", "uav2"))
+    assert fl_tool.main(["--check", "--out", str(out)]) == 1
+
+
+def test_every_topic_of_the_layout_is_produced_by_the_recorder_or_viz():
+    data = json.loads(fl_tool.LAYOUT_FILE.read_text())
+    scene_topics = set(FoxgloveScene(fl_tool.VEHICLE).topics.values())
+    bus_keys = {keys.key(fl_tool.VEHICLE, s, t) for s, t in codec.TOPIC_TYPES}
+    topics = set()
+    for what, ref in fl_tool.references(data):
+        topics.add(ref if what == "topic" else fl_tool.parse_message_path(ref)[0])
+    assert topics <= scene_topics | bus_keys, topics - scene_topics - bus_keys
+    assert fl_tool.problems(data) == []
+    # what the issue asks for is there
+    refs = {ref for _, ref in fl_tool.references(data)}
+    assert {"/tf", "/uav1/scene", "/uav1/camera/image", "/uav1/camera/calibration"} <= refs
+    assert {"activeteleop/v1/uav1/estimator/force.f_a_n.x",
+            "activeteleop/v1/uav1/estimator/force.f_a_n.y",
+            "/uav1/estimation.chi_tot_per_m", "/uav1/estimation.map_rmse_m",
+            '"activeteleop/v1/uav1/uav-sim/state".velocity_mps.x',
+            '"activeteleop/v1/uav1/uav-sim/state".velocity_mps.y',
+            "activeteleop/v1/uav1/master/state.f_m[0]",
+            "activeteleop/v1/uav1/master/state.f_m[1]"} <= refs
+
+
+def test_the_panels_are_there():
+    data = json.loads(fl_tool.LAYOUT_FILE.read_text())
+
+    def panels(node):
+        if isinstance(node, dict):
+            if node.get("type") == "panel":
+                yield node
+            for value in node.values():
+                yield from panels(value)
+        elif isinstance(node, list):
+            for item in node:
+                yield from panels(item)
+
+    found = list(panels(data["content"]))
+    kinds = sorted(p["panelType"] for p in found)
+    assert kinds == ["Image", "Plot", "Plot", "Plot", "Plot", "ThreeDee"]
+    three_d = next(p for p in found if p["panelType"] == "ThreeDee")["config"]
+    assert three_d["followTf"] == "uav1" and three_d["fixedFrame"] == "world"
+    assert three_d["layers"]["grid"]["layerId"] == "foxglove.Grid"
+    image = next(p for p in found if p["panelType"] == "Image")["config"]["imageMode"]
+    assert image == {"imageTopic": "/uav1/camera/image",
+                     "calibrationTopic": "/uav1/camera/calibration"}
+
+
+@pytest.mark.parametrize(("path", "topic", "parts"), [
+    ("/uav1/estimation.chi_tot_per_m", "/uav1/estimation", [("chi_tot_per_m", None)]),
+    ("activeteleop/v1/uav1/master/state.f_m[1]", "activeteleop/v1/uav1/master/state",
+     [("f_m", 1)]),
+    ('"activeteleop/v1/uav1/uav-sim/state".velocity_mps.x',
+     "activeteleop/v1/uav1/uav-sim/state", [("velocity_mps", None), ("x", None)]),
+    ('"a \\"b\\"".c', 'a "b"', [("c", None)]),
+])
+def test_message_paths_parse(path, topic, parts):
+    assert fl_tool.parse_message_path(path) == (topic, parts)
+
+
+def test_topics_are_quoted_only_when_an_older_foxglove_could_not_parse_them():
+    assert fl_tool.quote_topic("/uav1/scene") == "/uav1/scene"
+    assert fl_tool.quote_topic("activeteleop/v1/uav1/estimator/force") == (
+        "activeteleop/v1/uav1/estimator/force")
+    assert fl_tool.quote_topic("activeteleop/v1/uav1/uav-sim/state") == (
+        '"activeteleop/v1/uav1/uav-sim/state"')
+    assert fl_tool.quote_topic('a"b') == '"a\\"b"'
+
+
+@pytest.mark.parametrize(("path", "why"), [
+    ("activeteleop/v1/uav1/estimator/force.f_a_n.z", "no field z"),
+    ("activeteleop/v1/uav1/estimator/force.f_a_n", "is a message"),
+    ("activeteleop/v1/uav1/master/state.f_m", "is repeated"),
+    ("activeteleop/v1/uav1/estimator/force.f_a_n[0].x", "is not repeated"),
+    ("/uav1/estimation.chi", "no field chi"),
+    ("/uav1/estimation.timestamp", "not a number"),
+    ("activeteleop/v1/uav1/estimator/forces.x", "produced by neither"),
+    ("/uav2/scene.entities", "produced by neither"),
+])
+def test_a_drifted_reference_is_a_problem(path, why):
+    data = {"content": {"config": {"paths": [{"value": path}]}}}
+    found = fl_tool.problems(data)
+    assert len(found) == 1 and why in found[0], found
