@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import json
 
+import cv2
 import numpy as np
 import pytest
+from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
@@ -109,7 +111,8 @@ def test_a_flight_becomes_transforms_scene_image_and_estimates(stamper):
         t = 5 * MS * k
         out += _feed(sc, "uav-sim", "state", messages.uav_state(
             stamper.header(t), [0.01 * k, 0.0, 32.0], [2.0, 0.0, 0.0], 32.0, hovering=False))
-    pixels = np.arange(24 * 32 * 3, dtype=np.uint8).reshape(24, 32, 3)
+    yy, xx = np.mgrid[0:24, 0:32]
+    pixels = np.stack([8 * xx, 10 * yy, 255 - 8 * xx], axis=-1).astype(np.uint8)
     out += _feed(sc, "uav-sim", "camera/image", messages.camera_image(stamper.header(MS * 990),
                                                                       pixels, "rgb8"))
     out += _feed(sc, "estimator", "force", messages.assistive_force(
@@ -134,8 +137,13 @@ def test_a_flight_becomes_transforms_scene_image_and_estimates(stamper):
     assert [(t.parent_frame_id, t.child_frame_id) for t in tf.transforms] == [
         ("world", "uav1"), ("uav1", "uav1/camera")]
     assert tf.transforms[0].translation.x == pytest.approx(0.01 * 196)
-    image = RawImage.FromString(by_topic["/uav1/camera/image"][0].payload)
-    assert image.frame_id == "uav1/camera" and image.data == pixels.tobytes()
+    (image_msg,) = by_topic["/uav1/camera/image"]
+    assert image_msg.schema_name == "foxglove.CompressedImage"
+    image = CompressedImage.FromString(image_msg.payload)
+    assert image.frame_id == "uav1/camera" and image.format == "jpeg"
+    assert image.timestamp.nanos == 990 * MS
+    bgr = cv2.imdecode(np.frombuffer(image.data, np.uint8), cv2.IMREAD_COLOR)
+    assert np.abs(bgr[:, :, ::-1].astype(int) - pixels).mean() < 3.0   # RGB, JPEG at 90
     updates = [SceneUpdate.FromString(m.payload) for m in by_topic["/uav1/scene"]]
     entities = {e.id: e for u in updates for e in u.entities}
     assert {"uav1/body", "uav1/path", "uav1/footprint", "uav1/force", "uav1/map",
@@ -164,3 +172,22 @@ def test_invalid_payloads_are_counted_other_vehicles_and_keys_ignored(stamper):
     assert scenes.on_payload("not/a/bus/key", _payload(msg)) == []
     assert scenes.on_payload(keys.key(V, "vision", "bearings"), b"") == []   # no scene of it
     assert set(scenes.scenes) == {"uav1", "uav2"}
+
+
+@pytest.mark.parametrize("fmt, encoding", [("raw", "rgb8"), ("jpeg", "mono16")])
+def test_raw_images_are_passed_through_exactly(stamper, fmt, encoding):
+    """image_format raw, or an encoding JPEG cannot hold: the embedded RawImage, as is."""
+    sc = FoxgloveScene(V, SceneConfig(image_format=fmt))
+    dtype, channels = messages.IMAGE_LAYOUTS[encoding]
+    pixels = np.random.default_rng(1).integers(0, 200, size=(6, 8, channels)).astype(dtype)
+    (m,) = _feed(sc, "uav-sim", "camera/image",
+                 messages.camera_image(stamper.header(7), pixels.squeeze(), encoding))
+    assert m.schema_name == "foxglove.RawImage"
+    image = RawImage.FromString(m.payload)
+    assert image.frame_id == "uav1/camera" and image.encoding == encoding
+    assert image.data == pixels.tobytes()
+
+
+def test_a_bad_image_format_is_refused():
+    with pytest.raises(ValueError, match="image_format"):
+        SceneConfig(image_format="png")

@@ -158,6 +158,7 @@ def test_settings_from_toml(tmp_path):
 
 @pytest.mark.parametrize(("text", "field"), [
     ('port = "x"', "viz.port"),
+    ('image_format = "png"', "viz.image_format"),
     ("port = 70000", "viz.port"),
     ("port = true", "viz.port"),
     ("host = 5", "viz.host"),
@@ -275,7 +276,8 @@ def viz_process(tmp_path):
     endpoint = f"tcp/127.0.0.1:{zenoh_config.free_port()}"
     session = zenoh.open(zenoh_config.peer_config(listen=[endpoint]))
     config = tmp_path / "viz.toml"
-    config.write_text('[viz]\nhost = "127.0.0.1"\nport = 0\n')
+    # raw images: the exact pixels through the whole pipe (JPEG is scene.py's, tested there)
+    config.write_text('[viz]\nhost = "127.0.0.1"\nport = 0\nimage_format = "raw"\n')
     env = dict(os.environ, **{zenoh_config.ENV_CONNECT: endpoint,
                               zenoh_config.ENV_LISTEN: "tcp/127.0.0.1:0",
                               zenoh_config.ENV_VEHICLE: V, "ACTIVETELEOP_LOG": "warning"})

@@ -17,8 +17,10 @@ it, if it matches).
 Settings (TOML table ``[recorder]``, see zenoh_node.load_settings): ``out`` (the MCAP file; ""
 -> ``$ACTIVETELEOP_OUT/recording.mcap``, else ``recording.mcap``), ``keys``, ``chunk_size``,
 ``max_bytes`` and ``max_duration_s`` (rotation, 0 = off; see recorder), ``duration_s`` (0 = until
-stopped), ``foxglove`` (record the Foxglove channels too). An existing recording is never
-overwritten: the file becomes ``<stem>.1<suffix>`` (then ``.2``, ...), see `unused_path`.
+stopped), ``foxglove`` (record the Foxglove channels too), ``foxglove_image`` (``jpeg``, the
+default, or ``raw``: the Foxglove copy of the camera image, see services.viz.scene). An
+existing recording is never overwritten: the file becomes ``<stem>.1<suffix>`` (then ``.2``,
+...), see `unused_path`.
 """
 
 from __future__ import annotations
@@ -40,7 +42,7 @@ from activeteleop.services.recorder.recorder import (
 )
 from activeteleop.services.runtime import zenoh_config, zenoh_node
 from activeteleop.services.runtime.zenoh_node import ZenohNode
-from activeteleop.services.viz.scene import FoxgloveScenes
+from activeteleop.services.viz.scene import FoxgloveScenes, SceneConfig
 
 SERVICE = "recorder"
 DEFAULT_KEYS = (f"{keys.PREFIX}/{keys.VERSION}/**",)
@@ -58,6 +60,7 @@ class RecorderSettings:
     max_duration_s: float = 0.0
     duration_s: float = 0.0
     foxglove: bool = True
+    foxglove_image: str = "jpeg"
 
 
 def out_path(s: RecorderSettings) -> Path:
@@ -81,9 +84,11 @@ def unused_path(path: Path) -> Path:
 class SampleWriter:
     """Queue of (key, payload, arrival ns) drained into a McapRecorder by one thread."""
 
-    def __init__(self, recorder: McapRecorder, foxglove: bool = False) -> None:
+    def __init__(self, recorder: McapRecorder, foxglove: bool = False,
+                 foxglove_image: str = "jpeg") -> None:
         self.recorder = recorder
-        self.scenes = FoxgloveScenes() if foxglove else None
+        self.scenes = FoxgloveScenes(SceneConfig(image_format=foxglove_image)) \
+            if foxglove else None
         self.queue: queue.SimpleQueue = queue.SimpleQueue()
         self.received = 0
         self.failed = 0
@@ -137,7 +142,7 @@ def record(s: RecorderSettings, stop: threading.Event | None = None) -> int:
         _log.warning("%s exists: recording into %s", wanted, path)
     rec = McapRecorder(path, chunk_size=s.chunk_size, max_bytes=s.max_bytes or None,
                        max_duration_s=s.max_duration_s or None)
-    writer = SampleWriter(rec, foxglove=s.foxglove)
+    writer = SampleWriter(rec, foxglove=s.foxglove, foxglove_image=s.foxglove_image)
     zn = ZenohNode(SERVICE)
     subs = []
     try:

@@ -9,10 +9,14 @@ WebSocket server). Channels (``V`` the vehicle id):
   at its UavState position; the simulator has no attitude, so no rotation) -> ``V/camera``
   (the optical frame of frames.py: x east, y south, z down, a half turn about x), at most
   ``tf_hz`` in stamp time;
-- ``/V/camera/image`` (foxglove.RawImage) and ``/V/camera/calibration``
-  (foxglove.CameraCalibration): the embedded Foxglove messages of CameraImage and
-  CameraCalibration, with frame_id ``V/camera``, so the 3D panel draws the camera frustum and
-  projects the scene into the image;
+- ``/V/camera/image`` and ``/V/camera/calibration`` (foxglove.CameraCalibration): the image
+  of CameraImage and the embedded calibration, with frame_id ``V/camera``, so the 3D panel
+  draws the camera frustum and projects the scene into the image. The image is a
+  foxglove.CompressedImage, JPEG at ``jpeg_quality`` (``image_format = "jpeg"``, the default:
+  a viewing copy about a tenth of the raw size, whatever MCAP chunk it lands in; the bus
+  channel keeps the exact pixels), or the embedded foxglove.RawImage as is
+  (``image_format = "raw"``, and always for encodings JPEG cannot hold: 16-bit, float,
+  Bayer, YUV);
 - ``/V/scene`` (foxglove.SceneUpdate), entities in ``world`` unless said otherwise:
 
   - ``V/body`` a box in frame ``V`` (frame locked), ``V/path`` the UAV path (a point every
@@ -41,10 +45,12 @@ import math
 from collections import deque
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 from foxglove_schemas_protobuf.ArrowPrimitive_pb2 import ArrowPrimitive
 from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
 from foxglove_schemas_protobuf.Color_pb2 import Color
+from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from foxglove_schemas_protobuf.CubePrimitive_pb2 import CubePrimitive
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
@@ -66,6 +72,10 @@ from activeteleop.protocol.descriptors import descriptor_set
 from activeteleop.protocol.generated import messages_pb2 as pb
 
 WORLD_FRAME = "world"
+IMAGE_FORMATS = ("jpeg", "raw")
+#: RawImage encodings JPEG can hold, and the OpenCV conversion to BGR (None: mono as is).
+_JPEG_CONVERSIONS = {"rgb8": cv2.COLOR_RGB2BGR, "bgr8": None, "8UC3": None, "mono8": None,
+                     "8UC1": None, "rgba8": cv2.COLOR_RGBA2BGR, "bgra8": cv2.COLOR_BGRA2BGR}
 PROTOBUF = "protobuf"
 JSON = "json"
 NS = 1_000_000_000
@@ -105,6 +115,15 @@ class SceneConfig:
     body_size_m: tuple[float, float, float] = (0.8, 0.8, 0.25)
     truth_size_m: float = 0.6
     uav_history_s: float = 5.0
+    image_format: str = "jpeg"
+    jpeg_quality: int = 90
+
+    def __post_init__(self) -> None:
+        if self.image_format not in IMAGE_FORMATS:
+            raise ValueError(f"image_format must be one of {', '.join(IMAGE_FORMATS)}, "
+                             f"got {self.image_format!r}")
+        if not 1 <= self.jpeg_quality <= 100:
+            raise ValueError(f"jpeg_quality must be in 1..100, got {self.jpeg_quality}")
 
 
 @dataclass(frozen=True)
@@ -228,7 +247,8 @@ def estimation_figures(fmap: messages.FeatureMapArrays, truth: np.ndarray | None
 class FoxgloveScene:
     """Bus messages of one vehicle -> Foxglove messages (see the module doc)."""
 
-    def __init__(self, vehicle: str = "uav1", config: SceneConfig | None = None) -> None:
+    def __init__(self, vehicle: str = "uav1", config: SceneConfig | None = None,
+                 counters: codec.DropCounters | None = None) -> None:
         self.vehicle = vehicle
         self.config = config or SceneConfig()
         self.body_frame = vehicle
@@ -236,7 +256,7 @@ class FoxgloveScene:
         self.topics = {name: f"/{vehicle}/{name}" for name in
                        ("scene", "camera/image", "camera/calibration", "estimation")}
         self.topics["tf"] = "/tf"
-        self.counters = codec.DropCounters()
+        self.counters = codec.DropCounters() if counters is None else counters
         self._decoders: dict[str, codec.Decoder | None] = {}
         self._uav: deque[tuple[int, np.ndarray]] = deque()
         self._path: list[np.ndarray] = []
@@ -364,6 +384,17 @@ class FoxgloveScene:
         return [_message(self.topics["camera/calibration"], out)]
 
     def _on_image(self, msg: pb.CameraImage) -> list[FoxgloveMessage]:
+        c = self.config
+        conversion = _JPEG_CONVERSIONS.get(msg.image.encoding, ...)
+        if c.image_format == "jpeg" and conversion is not ...:
+            pixels = messages.image_array(msg)
+            if conversion is not None:
+                pixels = cv2.cvtColor(pixels, conversion)
+            ok, data = cv2.imencode(".jpg", pixels, [cv2.IMWRITE_JPEG_QUALITY, c.jpeg_quality])
+            if ok:
+                return [_message(self.topics["camera/image"], CompressedImage(
+                    timestamp=msg.image.timestamp, frame_id=self.camera_frame,
+                    data=data.tobytes(), format="jpeg"))]
         out = RawImage()
         out.CopyFrom(msg.image)
         out.frame_id = self.camera_frame
@@ -420,10 +451,13 @@ _HANDLERS = {
 
 
 class FoxgloveScenes:
-    """One FoxgloveScene per vehicle, made when a vehicle's first message arrives."""
+    """One FoxgloveScene per vehicle, made when a vehicle's first message arrives; payloads
+    that do not decode are counted in `counters` (shared by every vehicle's scene)."""
 
-    def __init__(self, config: SceneConfig | None = None) -> None:
+    def __init__(self, config: SceneConfig | None = None,
+                 counters: codec.DropCounters | None = None) -> None:
         self.config = config
+        self.counters = codec.DropCounters() if counters is None else counters
         self.scenes: dict[str, FoxgloveScene] = {}
 
     def on_payload(self, key: str, payload: bytes) -> list[FoxgloveMessage]:
@@ -433,8 +467,8 @@ class FoxgloveScenes:
             return []
         scene = self.scenes.get(vehicle)
         if scene is None:
-            scene = self.scenes[vehicle] = FoxgloveScene(vehicle, self.config)
+            scene = self.scenes[vehicle] = FoxgloveScene(vehicle, self.config, self.counters)
         return scene.on_payload(key, payload)
 
     def drops(self) -> int:
-        return sum(s.counters.count() for s in self.scenes.values())
+        return self.counters.count()

@@ -36,7 +36,8 @@ a 3D, an Image and Plot panels.
 
 Settings (TOML table ``[viz]``, see zenoh_node.load_settings; every value is type-checked and a
 bad one is an error naming its field): ``host`` ("127.0.0.1"), ``port`` (8765; 0 = any free
-port), ``keys``, ``raw``, ``scene``, ``queue_messages``, ``queue_bytes``.
+port), ``keys``, ``raw``, ``scene``, ``queue_messages``, ``queue_bytes``, ``image_format``
+(``jpeg``, the default, or ``raw``: the camera image of the scene channels, see scene.py).
 """
 
 from __future__ import annotations
@@ -56,7 +57,7 @@ from activeteleop.protocol import codec, keys
 from activeteleop.services.recorder.recorder import channel_spec
 from activeteleop.services.runtime import zenoh_node
 from activeteleop.services.runtime.zenoh_node import ZenohNode
-from activeteleop.services.viz.scene import FoxgloveScene, FoxgloveScenes
+from activeteleop.services.viz.scene import IMAGE_FORMATS, FoxgloveScenes, SceneConfig
 
 SERVICE = "viz"
 SERVER_NAME = "activeteleop viz"
@@ -77,6 +78,7 @@ class VizSettings:
     scene: bool = True
     queue_messages: int = 1024
     queue_bytes: int = 64 * 1024 * 1024
+    image_format: str = "jpeg"
 
 
 def check_settings(s: VizSettings) -> VizSettings:
@@ -104,6 +106,8 @@ def check_settings(s: VizSettings) -> VizSettings:
     for name in ("queue_messages", "queue_bytes"):
         if getattr(s, name) < 1:
             fail(name, "at least 1")
+    if s.image_format not in IMAGE_FORMATS:
+        fail("image_format", f"one of {', '.join(IMAGE_FORMATS)}")
     if not (s.raw or s.scene):
         raise ValueError(f"{SERVICE}.raw and {SERVICE}.scene are both false: nothing to serve")
     return replace(s, keys=tuple(s.keys))
@@ -188,13 +192,15 @@ class VizBridge:
     (queue overflow, undecodable payloads, failed conversions) are counted in `drops`."""
 
     def __init__(self, context: foxglove.Context, drops: codec.DropCounters, *,
-                 raw: bool = True, scene: bool = True, queue_messages: int = 1024,
+                 raw: bool = True, scene: bool = True, image_format: str = "jpeg",
+                 queue_messages: int = 1024,
                  queue_bytes: int = 64 * 1024 * 1024,
                  clock: Callable[[], int] = zenoh_node.now_ns) -> None:
         self.context = context
         self.drops = drops
         self.raw = raw
-        self.scenes = FoxgloveScenes() if scene else None
+        self.scenes = FoxgloveScenes(SceneConfig(image_format=image_format), drops) \
+            if scene else None
         self.clock = clock
         self.queue = SampleQueue(queue_messages, queue_bytes)
         #: topic -> its channel, or None for a topic that is not served (no schema, error).
@@ -250,7 +256,6 @@ class VizBridge:
                     channel.log(payload, log_time=t_ns)
                     self.logged += 1
             if self.scenes is not None:
-                self._share_counters(key)
                 for m in self.scenes.on_payload(key, payload):
                     channel = self._channel(m.topic, m.schema_name, m.schema_encoding,
                                             m.schema_data, m.message_encoding)
@@ -259,18 +264,6 @@ class VizBridge:
                         self.logged += 1
         except Exception as exc:  # one bad sample must not stop the worker
             self.drops.drop(key, "error", f"{type(exc).__name__}: {exc}")
-
-    def _share_counters(self, key: str) -> None:
-        """Make the FoxgloveScene of key's vehicle count its decode drops in `drops` (so they
-        reach ServiceStatus): FoxgloveScenes would give each scene counters of its own."""
-        try:
-            vehicle = keys.parse(key)[0]
-        except ValueError:
-            return
-        if vehicle not in self.scenes.scenes:
-            scene = FoxgloveScene(vehicle, self.scenes.config)
-            scene.counters = self.drops   # before its first payload: no decoder made yet
-            self.scenes.scenes[vehicle] = scene
 
     def _raw_channel(self, key: str) -> foxglove.Channel | None:
         if key in self.channels:
@@ -314,7 +307,7 @@ def serve(s: VizSettings, stop: threading.Event | None = None) -> int:
     """Serve the bus until SIGINT/SIGTERM or `stop`; returns the exit code."""
     context = foxglove.Context()
     zn = ZenohNode(SERVICE)
-    bridge = VizBridge(context, zn.drops, raw=s.raw, scene=s.scene,
+    bridge = VizBridge(context, zn.drops, raw=s.raw, scene=s.scene, image_format=s.image_format,
                        queue_messages=s.queue_messages, queue_bytes=s.queue_bytes)
     server = None
     subs = []
