@@ -87,6 +87,8 @@ SERVICES = {
     "report": "activeteleop.services.report.service",
     "recorder": "activeteleop.services.recorder.service",
     "viz": "activeteleop.services.viz.service",
+    "camera": "activeteleop.services.camera.service",
+    "mavlink-bridge": "activeteleop.services.mavlink_bridge.service",
 }
 
 
@@ -94,7 +96,19 @@ def _run(args: argparse.Namespace) -> int:
     import importlib
 
     module = importlib.import_module(SERVICES[args.service])
+    if args.url is not None:
+        if args.service != "mavlink-bridge":
+            print(f"activeteleop run: --url is for mavlink-bridge, not {args.service}",
+                  file=sys.stderr)
+            return 2
+        return module.main(args.config, url=args.url)
     return module.main(args.config)
+
+
+def _vehicle(args: argparse.Namespace) -> int:
+    from activeteleop.tools import vehicle_cli
+
+    return vehicle_cli.main(args)
 
 
 def _record(args: argparse.Namespace) -> int:
@@ -163,7 +177,18 @@ def build_parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="run one service over Zenoh (as the launcher does)")
     run.add_argument("service", choices=tuple(SERVICES))
     run.add_argument("--config", default=None, help="service settings (TOML)")
+    run.add_argument("--url", default=None,
+                     help="mavlink-bridge: the MAVLink link, in pymavlink's form (udpin:HOST:PORT, "
+                          "udpout:HOST:PORT, tcp:HOST:PORT, /dev/ttyUSB0)")
     run.set_defaults(func=_run)
+
+    veh = sub.add_parser("vehicle", help="an explicit operator command to the MAVLink bridge")
+    veh.add_argument("action", choices=("arm", "disarm", "takeoff", "engage", "hold", "land"))
+    veh.add_argument("--altitude", type=float, default=0.0,
+                     help="takeoff: metres above home (default: the bridge's flight height)")
+    veh.add_argument("--wait", type=float, default=3.0, metavar="S",
+                     help="print the bridge's vehicle status for S seconds (default 3)")
+    veh.set_defaults(func=_vehicle)
 
     rec = sub.add_parser("record", help="record the bus into an MCAP file")
     rec.add_argument("--out", required=True, help="the MCAP file (FILE.mcap)")

@@ -121,6 +121,16 @@ MESSAGES = {
     "CameraImage": images(),
     "FeatureMap": feature_maps(),
     "FeatureTruth": feature_truths(),
+    "VehicleCommand": st.builds(messages.vehicle_command, headers,
+                                st.sampled_from([1, 2, 3, 4, 5, 6]), st.floats(0, 1e4)),
+    "VehicleStatus": st.builds(
+        pb.VehicleStatus, header=headers, autopilot=st.sampled_from(["", "px4", "ardupilot"]),
+        connected=st.booleans(), armed=st.booleans(), mode=st.text(max_size=20),
+        heartbeat_age_s=st.floats(-1, 1e6), command_fresh=st.booleans(),
+        streaming_s=st.floats(0, 1e6), last_ack_command=st.integers(0, 2**32 - 1),
+        last_ack_result=st.text(max_size=20), event=st.text(max_size=80),
+        roll_rad=moderate, pitch_rad=moderate, yaw_rad=moderate,
+        reconnections=st.integers(0, 2**32 - 1)),
     "ServiceStatus": st.builds(messages.service_status, headers,
                                st.dictionaries(st.text(min_size=1, max_size=40),
                                                st.integers(0, 2**64 - 1), max_size=5)),
@@ -169,7 +179,8 @@ def test_a_payload_of_another_type_is_dropped(name, data):
         out = Decoder(other)(data, key="k")
         if out is not None:
             assert header_only
-            assert other in (pb.Bearings, pb.FeatureMap, pb.FeatureTruth, pb.ServiceStatus)
+            assert other in (pb.Bearings, pb.FeatureMap, pb.FeatureTruth, pb.VehicleStatus,
+                             pb.ServiceStatus)
 
 
 def test_zenoh_zbytes_payloads_and_key_exprs():
@@ -264,6 +275,7 @@ def _valid(name):
                                                    [True, False], [0.05, 0.04], [1e-4, 2e-4],
                                                    4, 1),
         "FeatureTruth": lambda: messages.feature_truth(h, [3, 7], [[1, 2, 0], [3, 4, 0.5]]),
+        "VehicleCommand": lambda: messages.vehicle_command(h, pb.VEHICLE_ACTION_TAKEOFF, 32.0),
         "CameraCalibration": lambda: messages.camera_calibration(h, 640, 480, 320, 320, 320,
                                                                  240),
         "CameraImage": lambda: messages.camera_image(h, np.zeros((4, 6), np.uint8), "mono8"),
@@ -295,6 +307,7 @@ NONFINITE_CASES = [
     ("Bearings", "bearings[2]"), ("FeatureMap", "positions_m[1]"),
     ("FeatureMap", "covariances_m2[8]"), ("FeatureMap", "inverse_depth_per_m[0]"),
     ("FeatureMap", "inverse_depth_var_per_m2[1]"), ("FeatureTruth", "positions_m[4]"),
+    ("VehicleCommand", "takeoff_altitude_m"),
     ("CameraCalibration", "calibration.K[2]"),
 ]
 
@@ -341,6 +354,10 @@ INVALID_CASES = {
     "map unknown status": ("FeatureMap", lambda m: m.status.__setitem__(0, 9)),
     "map negative variance": ("FeatureMap",
                               lambda m: m.inverse_depth_var_per_m2.__setitem__(0, -1)),
+    "no vehicle action": ("VehicleCommand", lambda m: setattr(m, "action", 0)),
+    "unknown vehicle action": ("VehicleCommand", lambda m: setattr(m, "action", 99)),
+    "negative takeoff altitude": ("VehicleCommand",
+                                  lambda m: setattr(m, "takeoff_altitude_m", -1.0)),
     "truth not 3 per id": ("FeatureTruth", lambda m: m.positions_m.pop()),
     "truth duplicate ids": ("FeatureTruth", lambda m: m.feature_ids.__setitem__(1, 3)),
     "image data length": ("CameraImage", lambda m: setattr(m.image, "data", b"\0" * 23)),

@@ -303,7 +303,8 @@ def test_the_recording_reads_back_and_every_channel_decodes_with_its_schema(stac
                     undecodable_after_garbage += 1
                     continue
             decoded[channel.topic] = decoded.get(channel.topic, 0) + 1
-    bus_topics = {keys.key(VEHICLE, s, t) for (s, t) in codec.TOPIC_TYPES}
+    bus_topics = {keys.key(VEHICLE, s, t) for (s, t) in codec.TOPIC_TYPES
+                  if s in ("uav-sim", "vision", "estimator", "master")}
     foxglove = {"/tf", "/uav1/scene", "/uav1/camera/image", "/uav1/camera/calibration",
                 "/uav1/estimation"}
     assert bus_topics | foxglove <= set(decoded), sorted(set(decoded))

@@ -73,6 +73,8 @@ TOPIC_TYPES: dict[tuple[str, str], type[Message]] = {
     ("estimator", "force"): pb.AssistiveForce,
     ("estimator", "map"): pb.FeatureMap,
     ("uav-sim", "truth"): pb.FeatureTruth,
+    ("operator", "vehicle-command"): pb.VehicleCommand,
+    ("mavlink-bridge", "vehicle"): pb.VehicleStatus,
 }
 
 #: Every top-level message type of the schema (each carries a Header as field 1).
@@ -88,6 +90,8 @@ MESSAGE_TYPES: tuple[type[Message], ...] = (
     pb.CameraImage,
     pb.FeatureMap,
     pb.FeatureTruth,
+    pb.VehicleCommand,
+    pb.VehicleStatus,
     pb.ServiceStatus,
 )
 
@@ -343,6 +347,27 @@ def _feature_truth(m: pb.FeatureTruth) -> str | None:
     return None
 
 
+def _vehicle_command(m: pb.VehicleCommand) -> str | None:
+    if m.action not in _VEHICLE_ACTIONS:
+        return "unspecified or unknown action"
+    if not (math.isfinite(m.takeoff_altitude_m) and m.takeoff_altitude_m >= 0):
+        return "takeoff_altitude_m must be finite and >= 0"
+    return None
+
+
+_VEHICLE_ACTIONS = frozenset(v.number for v in pb.VehicleAction.DESCRIPTOR.values) - {0}
+
+
+def _vehicle_status(m: pb.VehicleStatus) -> str | None:
+    if not _all_finite((m.heartbeat_age_s, m.streaming_s, m.roll_rad, m.pitch_rad, m.yaw_rad)):
+        return "non-finite number"
+    if m.heartbeat_age_s < -1 or m.streaming_s < 0:
+        return "negative heartbeat_age_s or streaming_s"
+    if m.autopilot not in ("", "px4", "ardupilot"):
+        return f"unknown autopilot {m.autopilot[:20]!r}"
+    return None
+
+
 def _service_status(m: pb.ServiceStatus) -> str | None:
     return None if all(m.drops_by_key) else "empty key in drops_by_key"
 
@@ -359,6 +384,8 @@ _VALIDATORS: dict[str, Callable[[Message], str | None]] = {
     pb.CameraImage.DESCRIPTOR.full_name: _camera_image,
     pb.FeatureMap.DESCRIPTOR.full_name: _feature_map,
     pb.FeatureTruth.DESCRIPTOR.full_name: _feature_truth,
+    pb.VehicleCommand.DESCRIPTOR.full_name: _vehicle_command,
+    pb.VehicleStatus.DESCRIPTOR.full_name: _vehicle_status,
     pb.ServiceStatus.DESCRIPTOR.full_name: _service_status,
 }
 

@@ -4,6 +4,8 @@
 - Camera frame C: the downward camera of the paper (Sec. III) with constant orientation:
   x_C = east, y_C = south, z_C = down (optical axis). A point below the UAV has z_C > 0.
 - Master frame: the first two device DOFs map to world east and north through Q (11).
+- NED (north, east, down), MAVLink's local frame, appears only in the MAVLink bridge, through
+  `enu_ned` (the one place where the two are converted).
 - Time: seconds as float inside nodes.
 """
 
@@ -40,3 +42,13 @@ def planar_to_world(v_plane: np.ndarray) -> np.ndarray:
 def planar_velocity_in_camera(v_plane: np.ndarray) -> np.ndarray:
     """Camera-frame linear velocity of a camera moving with planar world velocity v_plane."""
     return world_to_camera(planar_to_world(v_plane))
+
+
+def enu_ned(vectors: np.ndarray) -> np.ndarray:
+    """ENU (east, north, up) vectors (..., 3) as NED (north, east, down), or NED as ENU: the
+    same swap of x and y with z negated, its own inverse. For positions (about a shared
+    origin), velocities and accelerations alike."""
+    v = np.asarray(vectors, dtype=float)
+    if v.shape[-1] != 3:
+        raise ValueError(f"enu_ned needs vectors of 3 components, got shape {v.shape}")
+    return np.stack([v[..., 1], v[..., 0], -v[..., 2]], axis=-1)

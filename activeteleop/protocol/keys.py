@@ -17,9 +17,11 @@ TOPICS: dict[str, tuple[str, ...]] = {
     "uav-sim": ("state", "gps", "velocity", "camera/image", "camera/calibration", "truth"),
     "vision": ("bearings",),
     "estimator": ("force", "map"),
+    "operator": ("vehicle-command",),
+    "mavlink-bridge": ("vehicle",),
 }
 
-SERVICES = tuple(TOPICS) + ("recorder", "mavlink-bridge", "camera", "viz")
+SERVICES = tuple(TOPICS) + ("recorder", "camera", "viz")
 
 #: Topic on which every service publishes its ServiceStatus (drop counters and health).
 STATUS_TOPIC = "status"

@@ -257,6 +257,13 @@ def feature_truth_arrays(msg: pb.FeatureTruth) -> tuple[np.ndarray, np.ndarray]:
             np.asarray(msg.positions_m, dtype=np.float64).reshape(-1, 3))
 
 
+def vehicle_command(header: pb.Header, action: int, takeoff_altitude_m: float = 0.0
+                    ) -> pb.VehicleCommand:
+    """action: a pb.VEHICLE_ACTION_* value."""
+    return pb.VehicleCommand(header=header, action=action,
+                             takeoff_altitude_m=float(takeoff_altitude_m))
+
+
 def bearings_arrays(msg: pb.Bearings) -> tuple[np.ndarray, np.ndarray]:
     """(feature ids (M,) int64, unit bearings (M, 3)) of a (validated) Bearings message."""
     return (np.asarray(msg.feature_ids, dtype=np.int64),

@@ -21,12 +21,29 @@ class FeatureStatus(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     FEATURE_STATUS_UNSPECIFIED: _ClassVar[FeatureStatus]
     FEATURE_STATUS_TRACKED: _ClassVar[FeatureStatus]
     FEATURE_STATUS_LOST: _ClassVar[FeatureStatus]
+
+class VehicleAction(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+    __slots__ = ()
+    VEHICLE_ACTION_UNSPECIFIED: _ClassVar[VehicleAction]
+    VEHICLE_ACTION_ARM: _ClassVar[VehicleAction]
+    VEHICLE_ACTION_DISARM: _ClassVar[VehicleAction]
+    VEHICLE_ACTION_TAKEOFF: _ClassVar[VehicleAction]
+    VEHICLE_ACTION_ENGAGE: _ClassVar[VehicleAction]
+    VEHICLE_ACTION_HOLD: _ClassVar[VehicleAction]
+    VEHICLE_ACTION_LAND: _ClassVar[VehicleAction]
 FLIGHT_MODE_UNSPECIFIED: FlightMode
 FLIGHT_MODE_HOVER: FlightMode
 FLIGHT_MODE_VELOCITY: FlightMode
 FEATURE_STATUS_UNSPECIFIED: FeatureStatus
 FEATURE_STATUS_TRACKED: FeatureStatus
 FEATURE_STATUS_LOST: FeatureStatus
+VEHICLE_ACTION_UNSPECIFIED: VehicleAction
+VEHICLE_ACTION_ARM: VehicleAction
+VEHICLE_ACTION_DISARM: VehicleAction
+VEHICLE_ACTION_TAKEOFF: VehicleAction
+VEHICLE_ACTION_ENGAGE: VehicleAction
+VEHICLE_ACTION_HOLD: VehicleAction
+VEHICLE_ACTION_LAND: VehicleAction
 
 class Header(_message.Message):
     __slots__ = ("stamp_ns", "seq", "source")
@@ -187,6 +204,50 @@ class FeatureTruth(_message.Message):
     feature_ids: _containers.RepeatedScalarFieldContainer[int]
     positions_m: _containers.RepeatedScalarFieldContainer[float]
     def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., feature_ids: _Optional[_Iterable[int]] = ..., positions_m: _Optional[_Iterable[float]] = ...) -> None: ...
+
+class VehicleCommand(_message.Message):
+    __slots__ = ("header", "action", "takeoff_altitude_m")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    ACTION_FIELD_NUMBER: _ClassVar[int]
+    TAKEOFF_ALTITUDE_M_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    action: VehicleAction
+    takeoff_altitude_m: float
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., action: _Optional[_Union[VehicleAction, str]] = ..., takeoff_altitude_m: _Optional[float] = ...) -> None: ...
+
+class VehicleStatus(_message.Message):
+    __slots__ = ("header", "autopilot", "connected", "armed", "mode", "heartbeat_age_s", "command_fresh", "streaming_s", "last_ack_command", "last_ack_result", "event", "roll_rad", "pitch_rad", "yaw_rad", "reconnections")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    AUTOPILOT_FIELD_NUMBER: _ClassVar[int]
+    CONNECTED_FIELD_NUMBER: _ClassVar[int]
+    ARMED_FIELD_NUMBER: _ClassVar[int]
+    MODE_FIELD_NUMBER: _ClassVar[int]
+    HEARTBEAT_AGE_S_FIELD_NUMBER: _ClassVar[int]
+    COMMAND_FRESH_FIELD_NUMBER: _ClassVar[int]
+    STREAMING_S_FIELD_NUMBER: _ClassVar[int]
+    LAST_ACK_COMMAND_FIELD_NUMBER: _ClassVar[int]
+    LAST_ACK_RESULT_FIELD_NUMBER: _ClassVar[int]
+    EVENT_FIELD_NUMBER: _ClassVar[int]
+    ROLL_RAD_FIELD_NUMBER: _ClassVar[int]
+    PITCH_RAD_FIELD_NUMBER: _ClassVar[int]
+    YAW_RAD_FIELD_NUMBER: _ClassVar[int]
+    RECONNECTIONS_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    autopilot: str
+    connected: bool
+    armed: bool
+    mode: str
+    heartbeat_age_s: float
+    command_fresh: bool
+    streaming_s: float
+    last_ack_command: int
+    last_ack_result: str
+    event: str
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+    reconnections: int
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., autopilot: _Optional[str] = ..., connected: _Optional[bool] = ..., armed: _Optional[bool] = ..., mode: _Optional[str] = ..., heartbeat_age_s: _Optional[float] = ..., command_fresh: _Optional[bool] = ..., streaming_s: _Optional[float] = ..., last_ack_command: _Optional[int] = ..., last_ack_result: _Optional[str] = ..., event: _Optional[str] = ..., roll_rad: _Optional[float] = ..., pitch_rad: _Optional[float] = ..., yaw_rad: _Optional[float] = ..., reconnections: _Optional[int] = ...) -> None: ...
 
 class ServiceStatus(_message.Message):
     __slots__ = ("header", "drops_by_key")

@@ -1,0 +1,252 @@
+"""The MAVLink bridge's logic, without I/O: setpoints, mode handling, safety, status.
+
+`BridgeNode` is fed what arrives (vehicle HEARTBEAT, COMMAND_ACK, positions, attitude, the
+master's VelocityCommand, the operator's VehicleCommand) with the local monotonic time, and
+`tick(t)`, called at `setpoint_hz` (>= 20 Hz), returns the velocity setpoint to stream and the
+commands to send. The service (service.py) does the MAVLink and Zenoh I/O.
+
+Rules (docs/mavlink.md):
+
+- Setpoints are streamed all the time, engaged or not (PX4 only enters OFFBOARD on a live
+  stream): SET_POSITION_TARGET_LOCAL_NED, velocity only, in MAV_FRAME_LOCAL_NED. Horizontal:
+  the master's v_s (world ENU, m/s, clamped to `max_speed_mps`) while its command is fresh,
+  i.e. received less than `command_timeout_s` (0.5 s) ago; else zero (still streamed: the
+  vehicle stops and stays put). Vertical: the flight height held by a proportional law,
+  vz_up = clamp(k (h_ref - h), +-`max_climb_mps`), h from LOCAL_POSITION_NED; 0 until a
+  position is known. The conversion to NED is frames.enu_ned.
+- Nothing is armed, taken off or switched on the bridge's own initiative: only an operator
+  VehicleCommand does. ENGAGE asks for the autopilot's engaged mode (PX4 OFFBOARD, ArduPilot
+  GUIDED); PX4 is asked only once setpoints have streamed for `offboard_stream_s` (1 s), then
+  again every `engage_retry_s` until the heartbeat shows the mode, a COMMAND_ACK refuses it,
+  or `engage_tries` are spent. A vehicle that leaves the engaged mode (the pilot took over, the
+  autopilot fell back to hold) is not re-engaged: that takes a new ENGAGE.
+- No vehicle heartbeat for `heartbeat_timeout_s` (3 s): lost (reported; the service reopens
+  the link); the next heartbeat counts a reconnection, and the service asks for its telemetry
+  again. Mode changes and every COMMAND_ACK become events (logged and published).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from activeteleop.protocol import frames
+from activeteleop.protocol.generated import messages_pb2 as pb
+from activeteleop.services.mavlink_bridge import autopilots as ap
+
+#: SET_POSITION_TARGET_LOCAL_NED type_mask: use vx, vy, vz; ignore position, acceleration,
+#: yaw and yaw rate (bits 0-2, 6-8, 10, 11 of POSITION_TARGET_TYPEMASK).
+VELOCITY_ONLY_TYPE_MASK = 0b0000_1101_1100_0111
+
+
+@dataclass(frozen=True)
+class BridgeConfig:
+    flight_height_m: float = 32.0
+    command_timeout_s: float = 0.5
+    max_speed_mps: float = 5.0
+    altitude_gain_per_s: float = 0.8
+    max_climb_mps: float = 1.5
+    offboard_stream_s: float = 1.0
+    engage_retry_s: float = 1.0
+    engage_tries: int = 5
+    heartbeat_timeout_s: float = 3.0
+    setpoint_hz: float = 30.0
+
+    def __post_init__(self) -> None:
+        if self.setpoint_hz < 20:
+            raise ValueError(f"setpoint_hz must be >= 20 (offboard streams), got "
+                             f"{self.setpoint_hz}")
+        for name in ("command_timeout_s", "heartbeat_timeout_s", "max_speed_mps",
+                     "max_climb_mps", "altitude_gain_per_s", "engage_retry_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+
+
+@dataclass
+class Tick:
+    """What to send now: the velocity setpoint (NED, m/s) and commands."""
+
+    velocity_ned: np.ndarray
+    commands: list[ap.Command] = field(default_factory=list)
+
+
+ACTION_NAMES = {v.number: v.name.removeprefix("VEHICLE_ACTION_")
+                for v in pb.VehicleAction.DESCRIPTOR.values}
+
+
+class BridgeNode:
+    """See the module doc. Times are local monotonic seconds."""
+
+    def __init__(self, config: BridgeConfig | None = None) -> None:
+        self.config = config or BridgeConfig()
+        self.autopilot: str | None = None
+        self.armed = False
+        self.mode = ""
+        self.last_heartbeat: float | None = None
+        self.connected = False
+        self.reconnections = 0
+        self.altitude_m: float | None = None
+        self.home_amsl_m: float | None = None
+        self.attitude = (0.0, 0.0, 0.0)
+        self.last_ack: tuple[int, str] = (0, "")
+        self.events: list[str] = []
+        self.event = ""
+        self._command: tuple[np.ndarray, float] | None = None   # v_s ENU xy, receipt time
+        self._stream_since: float | None = None
+        self._last_tick: float | None = None
+        self._engage: dict | None = None                        # pending ENGAGE
+        self.lost_reported = False
+
+    # ---- inputs ---------------------------------------------------------------------------
+
+    def _say(self, text: str) -> None:
+        self.events.append(text)
+        self.event = text
+
+    def take_events(self) -> list[str]:
+        out, self.events = self.events, []
+        return out
+
+    def on_heartbeat(self, t: float, autopilot: int, base_mode: int, custom_mode: int) -> None:
+        flav = ap.flavour(autopilot)
+        if flav is None:
+            return
+        if self.autopilot != flav:
+            self._say(f"vehicle is {flav}")
+            self.autopilot = flav
+        if not self.connected:
+            if self.lost_reported:
+                self.reconnections += 1
+                self._say(f"heartbeat back (reconnection {self.reconnections})")
+            self.connected = True
+            self.lost_reported = False
+        self.last_heartbeat = t
+        armed = bool(base_mode & ap.MAV_MODE_FLAG_SAFETY_ARMED)
+        mode = ap.mode_name(flav, custom_mode)
+        if mode != self.mode:
+            self._say(f"mode {self.mode or '?'} -> {mode}")
+            if self._engage is not None and mode == ap.ENGAGED_MODE[flav]:
+                self._engage = None
+            elif (self.mode == ap.ENGAGED_MODE.get(flav) and self._engage is None):
+                self._say(f"left {self.mode}: not re-engaged (a new ENGAGE is needed)")
+            self.mode = mode
+        if armed != self.armed:
+            self._say("armed" if armed else "disarmed")
+            self.armed = armed
+
+    def on_ack(self, command: int, result: int) -> None:
+        name = ap.MAV_RESULT_NAMES.get(int(result), str(result))
+        self.last_ack = (int(command), name)
+        self._say(f"COMMAND_ACK {ap.COMMAND_NAMES.get(int(command), command)}: {name}")
+        if (self._engage is not None and int(command) == ap.MAV_CMD_DO_SET_MODE
+                and int(result) in (2, 3, 4)):  # DENIED, UNSUPPORTED, FAILED: final
+            self._say(f"engage refused ({name})")
+            self._engage = None
+
+    def on_local_position(self, position_ned: np.ndarray) -> None:
+        self.altitude_m = float(-position_ned[2])
+
+    def on_global_position(self, alt_amsl_m: float, relative_alt_m: float) -> None:
+        self.home_amsl_m = float(alt_amsl_m - relative_alt_m)
+
+    def on_attitude(self, roll: float, pitch: float, yaw: float) -> None:
+        self.attitude = (float(roll), float(pitch), float(yaw))
+
+    def on_master_command(self, t: float, v_s_enu: np.ndarray) -> None:
+        """The master's v_s (world ENU, the flight plane), received at local time t."""
+        self._command = (np.asarray(v_s_enu, dtype=float)[:2].copy(), t)
+
+    def on_operator(self, t: float, action: int, takeoff_altitude_m: float = 0.0
+                    ) -> list[ap.Command]:
+        """An operator VehicleCommand: the commands to send now (ENGAGE may wait)."""
+        name = ACTION_NAMES.get(int(action), str(action))
+        if self.autopilot is None:
+            self._say(f"{name} refused: no vehicle heartbeat yet")
+            return []
+        flav = self.autopilot
+        self._say(f"operator: {name}")
+        if action == pb.VEHICLE_ACTION_ARM:
+            return [ap.arm(True)]
+        if action == pb.VEHICLE_ACTION_DISARM:
+            return [ap.arm(False)]
+        if action == pb.VEHICLE_ACTION_TAKEOFF:
+            alt = takeoff_altitude_m or self.config.flight_height_m
+            return [ap.takeoff(flav, alt, self.home_amsl_m)]
+        if action == pb.VEHICLE_ACTION_HOLD:
+            self._engage = None
+            return [ap.set_mode(flav, ap.HOLD_MODE[flav])]
+        if action == pb.VEHICLE_ACTION_LAND:
+            self._engage = None
+            return [ap.land(flav)]
+        if action == pb.VEHICLE_ACTION_ENGAGE:
+            self._engage = {"tries": 0, "next": t}
+            return self._engage_step(t)
+        return []
+
+    # ---- the periodic step ----------------------------------------------------------------
+
+    def command_age(self, t: float) -> float:
+        return math.inf if self._command is None else t - self._command[1]
+
+    def streaming_s(self, t: float) -> float:
+        return 0.0 if self._stream_since is None else t - self._stream_since
+
+    def setpoint_enu(self, t: float) -> np.ndarray:
+        """The velocity to stream now, world ENU (see the module doc)."""
+        c = self.config
+        v = np.zeros(3)
+        if self._command is not None and self.command_age(t) < c.command_timeout_s:
+            xy = self._command[0]
+            speed = float(np.hypot(*xy))
+            v[:2] = xy if speed <= c.max_speed_mps else xy * (c.max_speed_mps / speed)
+        if self.altitude_m is not None:
+            v[2] = float(np.clip(c.altitude_gain_per_s * (c.flight_height_m - self.altitude_m),
+                                 -c.max_climb_mps, c.max_climb_mps))
+        return v
+
+    def _engage_step(self, t: float) -> list[ap.Command]:
+        e, c, flav = self._engage, self.config, self.autopilot
+        if e is None or flav is None or t < e["next"]:
+            return []
+        if flav == ap.PX4 and self.streaming_s(t) < c.offboard_stream_s:
+            self.event = f"engage: waiting for {c.offboard_stream_s:g} s of setpoints"
+            return []
+        if e["tries"] >= c.engage_tries:
+            self._say(f"engage gave up after {e['tries']} tries (mode {self.mode})")
+            self._engage = None
+            return []
+        e["tries"] += 1
+        e["next"] = t + c.engage_retry_s
+        return [ap.set_mode(flav, ap.ENGAGED_MODE[flav])]
+
+    def tick(self, t: float) -> Tick:
+        """Call at setpoint_hz: the setpoint (NED) and the commands due."""
+        c = self.config
+        gap = math.inf if self._last_tick is None else t - self._last_tick
+        if gap > 3.0 / c.setpoint_hz:     # the stream paused (or starts): count again
+            self._stream_since = t
+        self._last_tick = t
+        if (self.connected and self.last_heartbeat is not None
+                and t - self.last_heartbeat > c.heartbeat_timeout_s):
+            self.connected = False
+            self.lost_reported = True
+            self._say(f"vehicle heartbeat lost ({t - self.last_heartbeat:.1f} s)")
+        return Tick(frames.enu_ned(self.setpoint_enu(t)), self._engage_step(t))
+
+    @property
+    def engaged(self) -> bool:
+        return self.autopilot is not None and self.mode == ap.ENGAGED_MODE[self.autopilot]
+
+    def status(self, t: float) -> dict:
+        """The fields of a VehicleStatus."""
+        roll, pitch, yaw = self.attitude
+        return dict(
+            autopilot=self.autopilot or "", connected=self.connected, armed=self.armed,
+            mode=self.mode,
+            heartbeat_age_s=-1.0 if self.last_heartbeat is None else t - self.last_heartbeat,
+            command_fresh=self.command_age(t) < self.config.command_timeout_s,
+            streaming_s=self.streaming_s(t), last_ack_command=self.last_ack[0],
+            last_ack_result=self.last_ack[1], event=self.event[:200],
+            roll_rad=roll, pitch_rad=pitch, yaw_rad=yaw, reconnections=self.reconnections)

@@ -1,0 +1,175 @@
+"""The MAVLink bridge's pure parts: modes, commands, setpoints, safety rules, telemetry."""
+
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+import pytest
+
+from activeteleop.protocol.generated import messages_pb2 as pb
+from activeteleop.services.mavlink_bridge import autopilots as ap
+from activeteleop.services.mavlink_bridge import telemetry
+from activeteleop.services.mavlink_bridge.node import (
+    VELOCITY_ONLY_TYPE_MASK,
+    BridgeConfig,
+    BridgeNode,
+)
+
+os.environ.setdefault("MAVLINK20", "1")
+mavutil = pytest.importorskip("pymavlink.mavutil")
+mav = mavutil.mavlink
+
+OFFBOARD = ap.px4_custom_mode(6)
+LOITER = ap.px4_custom_mode(4, 3)
+POSCTL = ap.px4_custom_mode(3)
+ARMED = ap.MAV_MODE_FLAG_SAFETY_ARMED | ap.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+
+
+def test_constants_match_pymavlink():
+    assert ap.MAV_AUTOPILOT_PX4 == mav.MAV_AUTOPILOT_PX4
+    assert ap.MAV_AUTOPILOT_ARDUPILOTMEGA == mav.MAV_AUTOPILOT_ARDUPILOTMEGA
+    assert ap.MAV_CMD_DO_SET_MODE == mav.MAV_CMD_DO_SET_MODE
+    assert ap.MAV_CMD_COMPONENT_ARM_DISARM == mav.MAV_CMD_COMPONENT_ARM_DISARM
+    assert ap.MAV_CMD_NAV_TAKEOFF == mav.MAV_CMD_NAV_TAKEOFF
+    assert ap.MAV_CMD_SET_MESSAGE_INTERVAL == mav.MAV_CMD_SET_MESSAGE_INTERVAL
+    assert ap.MAV_MODE_FLAG_SAFETY_ARMED == mav.MAV_MODE_FLAG_SAFETY_ARMED
+    ignore = (mav.POSITION_TARGET_TYPEMASK_X_IGNORE | mav.POSITION_TARGET_TYPEMASK_Y_IGNORE
+              | mav.POSITION_TARGET_TYPEMASK_Z_IGNORE | mav.POSITION_TARGET_TYPEMASK_AX_IGNORE
+              | mav.POSITION_TARGET_TYPEMASK_AY_IGNORE | mav.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+              | mav.POSITION_TARGET_TYPEMASK_YAW_IGNORE
+              | mav.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
+    assert ignore == VELOCITY_ONLY_TYPE_MASK
+    for name, n in ap.ARDUCOPTER_NUMBERS.items():
+        assert mavutil.mode_mapping_acm[n] == name
+
+
+def test_modes_and_commands():
+    assert ap.mode_name(ap.PX4, OFFBOARD) == "OFFBOARD"
+    assert ap.mode_name(ap.PX4, LOITER) == "AUTO.LOITER"
+    assert ap.mode_name(ap.ARDUPILOT, 4) == "GUIDED"
+    assert ap.set_mode(ap.PX4, "OFFBOARD").params[:3] == (1.0, 6.0, 0.0)
+    assert ap.set_mode(ap.ARDUPILOT, "GUIDED").params[:2] == (1.0, 4.0)
+    assert ap.takeoff(ap.PX4, 32.0, 100.0).params[6] == 132.0          # AMSL
+    assert ap.takeoff(ap.ARDUPILOT, 32.0, 100.0).params[6] == 32.0     # above home
+    assert math.isnan(ap.takeoff(ap.PX4, 32.0, None).params[6])        # PX4's default
+    assert ap.message_interval(32, 50.0).params[:2] == (32.0, 20000.0)
+    assert ap.land(ap.ARDUPILOT).params[1] == 9.0                      # LAND mode
+
+
+def _px4(node, t=0.0, mode=POSCTL, armed=True):
+    node.on_heartbeat(t, ap.MAV_AUTOPILOT_PX4, ARMED if armed else 1, mode)
+
+
+def test_setpoint_follows_a_fresh_command_and_stops_on_a_stale_one():
+    node = BridgeNode(BridgeConfig(flight_height_m=32.0))
+    node.on_local_position(np.array([0.0, 0.0, -32.0]))        # at the flight height
+    node.on_master_command(10.0, np.array([1.0, 0.0]))          # east
+    assert np.allclose(node.tick(10.1).velocity_ned, [0.0, 1.0, 0.0])   # NED: east is y
+    node.on_master_command(10.2, np.array([0.0, 2.0]))          # north
+    assert np.allclose(node.tick(10.6).velocity_ned, [2.0, 0.0, 0.0])
+    assert np.allclose(node.tick(10.7).velocity_ned, 0.0)       # 0.5 s old: zero, still sent
+    node.on_master_command(11.0, np.array([30.0, 40.0]))        # 50 m/s: clamped to 5
+    assert np.hypot(*node.tick(11.0).velocity_ned[:2]) == pytest.approx(5.0)
+
+
+def test_altitude_is_held_at_the_flight_height():
+    node = BridgeNode(BridgeConfig(flight_height_m=32.0, altitude_gain_per_s=0.8,
+                                   max_climb_mps=1.5))
+    assert node.tick(0.0).velocity_ned[2] == 0.0                # no position yet
+    node.on_local_position(np.array([0.0, 0.0, -31.0]))         # 1 m low
+    assert node.tick(0.1).velocity_ned[2] == pytest.approx(-0.8)   # climb: NED down < 0
+    node.on_local_position(np.array([0.0, 0.0, -10.0]))
+    assert node.tick(0.2).velocity_ned[2] == pytest.approx(-1.5)   # clamped
+    node.on_local_position(np.array([0.0, 0.0, -40.0]))
+    assert node.tick(0.3).velocity_ned[2] == pytest.approx(1.5)
+
+
+def test_nothing_is_armed_or_switched_without_an_operator_command():
+    node = BridgeNode()
+    _px4(node, armed=False)
+    commands = [c for k in range(300) for c in node.tick(0.033 * k).commands]
+    assert commands == []
+    assert node.on_operator(1.0, pb.VEHICLE_ACTION_ARM)[0].command == \
+        ap.MAV_CMD_COMPONENT_ARM_DISARM
+
+
+def test_px4_engage_waits_for_one_second_of_setpoints_then_retries_then_stops():
+    node = BridgeNode(BridgeConfig(setpoint_hz=30.0, engage_tries=3, engage_retry_s=1.0))
+    _px4(node)
+    node.tick(0.0)
+    assert node.on_operator(0.1, pb.VEHICLE_ACTION_ENGAGE) == []   # streamed 0.1 s only
+    sent = []
+    for k in range(4, 200):                                     # up to 6.6 s
+        t = k / 30.0
+        for c in node.tick(t).commands:
+            sent.append((t, c))
+    times = [t for t, _ in sent]
+    assert times[0] >= 1.0 and all(c.params[1] == 6.0 for _, c in sent)
+    assert len(sent) == 3 and np.allclose(np.diff(times), 1.0, atol=0.05)
+    assert any("gave up" in e for e in node.take_events())
+
+
+def test_px4_engage_completes_when_the_heartbeat_shows_offboard_and_is_not_redone():
+    node = BridgeNode()
+    _px4(node)
+    for k in range(40):
+        node.tick(k / 30.0)
+    (cmd,) = node.on_operator(1.4, pb.VEHICLE_ACTION_ENGAGE)
+    assert cmd.command == ap.MAV_CMD_DO_SET_MODE
+    _px4(node, 1.5, OFFBOARD)
+    assert node.engaged
+    _px4(node, 2.0, LOITER)                                     # fell back to hold
+    assert not node.engaged
+    assert all(not node.tick(2.0 + k / 30.0).commands for k in range(100))
+    assert any("not re-engaged" in e for e in node.take_events())
+
+
+def test_a_refused_mode_change_ends_the_engage():
+    node = BridgeNode()
+    _px4(node)
+    for k in range(40):
+        node.tick(k / 30.0)
+    node.on_operator(1.4, pb.VEHICLE_ACTION_ENGAGE)
+    node.on_ack(ap.MAV_CMD_DO_SET_MODE, 2)                      # DENIED
+    assert node.last_ack == (ap.MAV_CMD_DO_SET_MODE, "DENIED")
+    assert all(not node.tick(1.5 + k / 30.0).commands for k in range(100))
+
+
+def test_ardupilot_engage_is_guided_at_once():
+    node = BridgeNode()
+    node.on_heartbeat(0.0, ap.MAV_AUTOPILOT_ARDUPILOTMEGA, 1, 5)   # LOITER
+    (cmd,) = node.on_operator(0.0, pb.VEHICLE_ACTION_ENGAGE)
+    assert cmd.params[:2] == (1.0, 4.0)
+
+
+def test_heartbeat_loss_and_reconnection_are_reported():
+    node = BridgeNode(BridgeConfig(heartbeat_timeout_s=3.0))
+    _px4(node, 0.0)
+    node.tick(2.9)
+    assert node.connected
+    node.tick(3.2)
+    assert not node.connected and node.status(3.2)["heartbeat_age_s"] == pytest.approx(3.2)
+    _px4(node, 5.0)
+    assert node.connected and node.reconnections == 1
+    events = node.take_events()
+    assert any("lost" in e for e in events) and any("reconnection 1" in e for e in events)
+
+
+def test_operator_commands_before_any_heartbeat_are_refused():
+    node = BridgeNode()
+    assert node.on_operator(0.0, pb.VEHICLE_ACTION_ARM) == []
+    assert "no vehicle heartbeat" in node.event
+
+
+def test_geodetic_projection_round_trip_and_scale():
+    origin = telemetry.GeoOrigin(44.6, 10.9, 50.0)
+    p = telemetry.geodetic_to_enu(44.6 + 1e-4, 10.9 + 1e-4, 82.0, origin)
+    assert p[1] == pytest.approx(11.13, abs=0.01)               # 1e-4 deg of latitude
+    assert p[0] == pytest.approx(11.13 * math.cos(math.radians(44.6)), abs=0.01)
+    assert p[2] == pytest.approx(32.0)
+    o = telemetry.origin_from_pair(44.6 + 1e-4, 10.9 + 1e-4, 82.0, p)
+    assert (o.lat_deg, o.lon_deg, o.alt_m) == pytest.approx((44.6, 10.9, 50.0))
+    pos, vel = telemetry.local_position_enu(4.0, 3.0, -32.0, 1.0, 0.0, 0.0)
+    assert np.array_equal(pos, [3.0, 4.0, 32.0]) and np.array_equal(vel, [0.0, 1.0, 0.0])
