@@ -78,12 +78,27 @@ def test_altitude_is_held_at_the_flight_height():
     node = BridgeNode(BridgeConfig(flight_height_m=32.0, altitude_gain_per_s=0.8,
                                    max_climb_mps=1.5))
     assert node.tick(0.0).velocity_ned[2] == 0.0                # no position yet
+    node.on_local_position(np.array([0.0, 0.0, -0.3]))          # on the ground
+    node.on_master_command(0.0, np.array([1.0, 0.0]))
+    assert np.array_equal(node.tick(0.05).velocity_ned, np.zeros(3))   # never lifts off
     node.on_local_position(np.array([0.0, 0.0, -31.0]))         # 1 m low
     assert node.tick(0.1).velocity_ned[2] == pytest.approx(-0.8)   # climb: NED down < 0
     node.on_local_position(np.array([0.0, 0.0, -10.0]))
     assert node.tick(0.2).velocity_ned[2] == pytest.approx(-1.5)   # clamped
     node.on_local_position(np.array([0.0, 0.0, -40.0]))
     assert node.tick(0.3).velocity_ned[2] == pytest.approx(1.5)
+
+
+def test_the_stream_is_timed_from_the_first_setpoint_sent_to_a_known_vehicle():
+    node = BridgeNode()
+    for k in range(60):                      # 2 s of ticks before any heartbeat: not sent
+        node.tick(k / 30.0)
+    assert node.streaming_s(2.0) == 0.0
+    _px4(node, 2.0)
+    for k in range(15):
+        node.tick(2.0 + k / 30.0)
+    assert node.streaming_s(2.5) == pytest.approx(0.5)
+    assert node.on_operator(2.5, pb.VEHICLE_ACTION_ENGAGE) == []   # 0.5 s of stream only
 
 
 def test_nothing_is_armed_or_switched_without_an_operator_command():

@@ -13,7 +13,9 @@ Rules (docs/mavlink.md):
   i.e. received less than `command_timeout_s` (0.5 s) ago; else zero (still streamed: the
   vehicle stops and stays put). Vertical: the flight height held by a proportional law,
   vz_up = clamp(k (h_ref - h), +-`max_climb_mps`), h from LOCAL_POSITION_NED; 0 until a
-  position is known. The conversion to NED is frames.enu_ned.
+  position is known. On the ground (below `airborne_m`, 1 m) the setpoint is zero: the
+  bridge never lifts a vehicle off, only an operator TAKEOFF does, and it does not drag one
+  along the ground either. The conversion to NED is frames.enu_ned.
 - Nothing is armed, taken off or switched on the bridge's own initiative: only an operator
   VehicleCommand does. ENGAGE asks for the autopilot's engaged mode (PX4 OFFBOARD, ArduPilot
   GUIDED); PX4 is asked only once setpoints have streamed for `offboard_stream_s` (1 s), then
@@ -53,6 +55,7 @@ class BridgeConfig:
     engage_tries: int = 5
     heartbeat_timeout_s: float = 3.0
     setpoint_hz: float = 30.0
+    airborne_m: float = 1.0
 
     def __post_init__(self) -> None:
         if self.setpoint_hz < 20:
@@ -197,13 +200,14 @@ class BridgeNode:
         """The velocity to stream now, world ENU (see the module doc)."""
         c = self.config
         v = np.zeros(3)
+        if self.altitude_m is None or self.altitude_m < c.airborne_m:
+            return v
         if self._command is not None and self.command_age(t) < c.command_timeout_s:
             xy = self._command[0]
             speed = float(np.hypot(*xy))
             v[:2] = xy if speed <= c.max_speed_mps else xy * (c.max_speed_mps / speed)
-        if self.altitude_m is not None:
-            v[2] = float(np.clip(c.altitude_gain_per_s * (c.flight_height_m - self.altitude_m),
-                                 -c.max_climb_mps, c.max_climb_mps))
+        v[2] = float(np.clip(c.altitude_gain_per_s * (c.flight_height_m - self.altitude_m),
+                             -c.max_climb_mps, c.max_climb_mps))
         return v
 
     def _engage_step(self, t: float) -> list[ap.Command]:
@@ -222,12 +226,17 @@ class BridgeNode:
         return [ap.set_mode(flav, ap.ENGAGED_MODE[flav])]
 
     def tick(self, t: float) -> Tick:
-        """Call at setpoint_hz: the setpoint (NED) and the commands due."""
+        """Call at setpoint_hz: the setpoint (NED) and the commands due. The service streams
+        the setpoint once a vehicle is known (its first heartbeat); the stream is timed from
+        the first tick after that."""
         c = self.config
-        gap = math.inf if self._last_tick is None else t - self._last_tick
-        if gap > 3.0 / c.setpoint_hz:     # the stream paused (or starts): count again
-            self._stream_since = t
-        self._last_tick = t
+        if self.autopilot is None:        # no vehicle yet: the service sends nothing
+            self._stream_since = self._last_tick = None
+        else:
+            gap = math.inf if self._last_tick is None else t - self._last_tick
+            if gap > 3.0 / c.setpoint_hz:     # the stream paused (or starts): count again
+                self._stream_since = t
+            self._last_tick = t
         if (self.connected and self.last_heartbeat is not None
                 and t - self.last_heartbeat > c.heartbeat_timeout_s):
             self.connected = False

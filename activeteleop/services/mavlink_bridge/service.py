@@ -299,8 +299,8 @@ class Bridge:
         for msg_id, hz in ((MSG_LOCAL_POSITION_NED, self.s.telemetry_hz),
                            (MSG_GLOBAL_POSITION_INT, self.s.gps_hz), (MSG_ATTITUDE, 10.0)):
             self._send_command(ap.message_interval(msg_id, hz))
-        if self.origin is None:
-            self._send_command(ap.request_message(MSG_GPS_GLOBAL_ORIGIN))
+        # even with an origin taken from the first fix: the vehicle's own replaces it
+        self._send_command(ap.request_message(MSG_GPS_GLOBAL_ORIGIN))
 
     def _publish_status(self, t: float) -> None:
         with self.lock:
