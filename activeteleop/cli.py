@@ -23,6 +23,16 @@ def _unit_interval(text: str) -> float:
     return value
 
 
+def _delays(text: str) -> tuple[float, ...]:
+    try:
+        values = tuple(float(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"comma-separated delays in ms, got {text!r}") from None
+    if not values or any(not v >= 0 for v in values):
+        raise argparse.ArgumentTypeError(f"delays must be >= 0 ms, got {text!r}")
+    return values
+
+
 def _experiment(args: argparse.Namespace) -> int:
     from activeteleop.tools.experiments import runner
 
@@ -32,7 +42,7 @@ def _experiment(args: argparse.Namespace) -> int:
     for name in names:
         out = Path(args.out) / name if args.name == "all" else Path(args.out)
         summary = runner.run_experiment(name, seeds=args.seeds, out=out, progress=not args.quiet,
-                                        acceptance=args.acceptance)
+                                        acceptance=args.acceptance, delays_ms=args.delays)
         print(f"{name}: summary and plots in {out}/ (summary.json)")
         print(runner.summary_table(name, summary))
     return 0
@@ -155,8 +165,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="activeteleop", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
 
-    exp = sub.add_parser("experiment", help="run one of the paper's experiments")
-    exp.add_argument("name", choices=EXPERIMENTS + ("all",))
+    exp = sub.add_parser("experiment", help="run one of the paper's experiments, or delay")
+    exp.add_argument("name", choices=EXPERIMENTS + ("delay", "all"))
     exp.add_argument("--seeds", type=_positive_int, default=10, help="number of seeds (default 10)")
     exp.add_argument("--out", default="out", help="output folder")
     exp.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -165,6 +175,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="how far the simulated operator lets the cue turn their heading, 0..1 "
              "(fig4, explore; default 0.5)",
     )
+    exp.add_argument(
+        "--delays", type=_delays, default=None, metavar="MS,MS,...",
+        help="delay: the round-trip delays in ms (default 0,50,200,500,1000)")
     exp.set_defaults(func=_experiment)
 
     stack = sub.add_parser("up", help="start, watch and stop a stack of services")

@@ -122,6 +122,14 @@ class MasterDevice:
     def r(self) -> np.ndarray:
         return precompensated_r(self.params, self.x, self.xd)
 
+    def r_after(self, external_force: np.ndarray) -> np.ndarray:
+        """The r a `step` with this force would give, without stepping (affine in the force)."""
+        P, G = self._Phi, self._Gamma
+        x, xd = self.x, self.xd
+        x1 = P[:, 0, 0] * x + P[:, 0, 1] * xd + G[:, 0] * external_force
+        xd1 = P[:, 1, 0] * x + P[:, 1, 1] * xd + G[:, 1] * external_force
+        return precompensated_r(self.params, x1, xd1)
+
     def step(self, external_force: np.ndarray) -> None:
         """Advance one step with F_m + F_h held constant (zero-order hold)."""
         P, G = self._Phi, self._Gamma

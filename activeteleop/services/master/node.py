@@ -13,6 +13,7 @@ import numpy as np
 from activeteleop.services.common import coupling
 from activeteleop.services.common.coupling import DOF
 from activeteleop.services.master.device import DeviceParams, MasterDevice, storage
+from activeteleop.services.master.tank import EnergyTank, TankConfig
 
 
 @dataclass(frozen=True)
@@ -24,6 +25,7 @@ class MasterConfig:
     max_speed: clamp of |v_s| (m/s); clamping keeps the direction, so F_a stays orthogonal.
     reproject: project the held F_a onto the null space of the current v_s at every haptic tick,
         so the 1 kHz coupling stays lossless while the estimator runs at the camera rate.
+    tank: an energy tank at the master port (tank.py), None for none.
     """
 
     device: DeviceParams = field(default_factory=DeviceParams)
@@ -32,6 +34,7 @@ class MasterConfig:
     force_timeout_s: float = 0.2
     max_speed: float = 5.0
     reproject: bool = True
+    tank: TankConfig | None = None
 
 
 @dataclass
@@ -63,6 +66,7 @@ class MasterNode:
         self._f_a = np.zeros(2)
         self._f_a_time = -np.inf
         self.feedback_enabled = True
+        self.tank = None if config.tank is None else EnergyTank(config.tank)
 
     def receive_force(self, f_a: np.ndarray, stamp_s: float) -> None:
         """Hold the latest assistive force F_a (2,) computed at time stamp_s."""
@@ -90,12 +94,27 @@ class MasterNode:
         """One haptic tick at time t with the operator force F_h (6,)."""
         f_m = self.coupling_force(t)
         r_before = self.device.r
+        if self.tank is not None and np.any(f_m):
+            f_m = f_m * self._tank_scale(f_m, f_h, r_before)
         self.device.step(f_m + f_h)
         r_after = self.device.r
         r_mean = 0.5 * (r_before + r_after)
         self.energy.human += float(f_h @ r_mean) * self.dt
-        self.energy.coupling += float(f_m @ r_mean) * self.dt
+        delta_e = float(f_m @ r_mean) * self.dt
+        self.energy.coupling += delta_e
+        if self.tank is not None:
+            p = self.config.device
+            dissipated = float(r_mean @ (np.asarray(p.damping) * r_mean)) / p.rho * self.dt
+            self.tank.update(delta_e, dissipated)
         return MasterOutput(v_s=self.slave_velocity(), r_m=r_after, f_m=f_m)
+
+    def _tank_scale(self, f_m: np.ndarray, f_h: np.ndarray, r_before: np.ndarray) -> float:
+        """alpha of the tank (tank.py): dE(alpha) = a alpha + b alpha^2 from the exact step."""
+        r0 = self.device.r_after(f_h)
+        dr = self.device.r_after(f_h + f_m) - r0
+        half_dt = 0.5 * self.dt
+        return self.tank.scale(float(f_m @ (r_before + r0)) * half_dt,
+                               float(f_m @ dr) * half_dt)
 
     def storage(self) -> float:
         """H_m of the precompensated master (N m s; see device.storage)."""

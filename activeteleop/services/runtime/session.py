@@ -1,8 +1,11 @@
 """One closed-loop teleoperation session (Alg. 1) in the lockstep runtime.
 
 Wires the nodes of Fig. 2: operator -> master (1 kHz) -> UAV (8) -> camera and sensors ->
-estimator (Alg. 1, 2) -> F_a -> master. The link is ideal (no delay), as in the paper. Instead of
-the master, an `autopilot` can fly the UAV with the law (4) as the fully autonomous reference.
+estimator (Alg. 1, 2) -> F_a -> master. The link is ideal (no delay), as in the paper, unless
+`link` impairs it (link.py): then the master's v_s reaches the UAV, and F_a the master, through
+two ImpairedLinks with that configuration (one per direction; `link.round_trip` splits a
+round-trip delay). Instead of the master, an `autopilot` can fly the UAV with the law (4) as the
+fully autonomous reference.
 The session records, at every image, what the experiments and plots need.
 """
 
@@ -18,6 +21,7 @@ from activeteleop.services.estimator.feature_map import Reinitialisation
 from activeteleop.services.estimator.node import EstimatorConfig, EstimatorNode, EstimatorOutput
 from activeteleop.services.master.node import MasterConfig, MasterNode
 from activeteleop.services.operator.arm import Operator
+from activeteleop.services.runtime.link import ImpairedLink, LinkConfig
 from activeteleop.services.runtime.lockstep import LockstepRuntime
 from activeteleop.services.uav_sim import camera as cam
 from activeteleop.services.uav_sim.kinematics import UAV, UAVConfig
@@ -42,6 +46,7 @@ class SessionConfig:
     feedback: bool = True
     autopilot: AutopilotConfig | None = None
     autopilot_initial_velocity: tuple[float, float] = (0.0, 0.0)
+    link: LinkConfig | None = None
 
 
 @dataclass(frozen=True)
@@ -70,6 +75,8 @@ class SessionRecord:
     energy_human: list[float] = field(default_factory=list)
     energy_coupling: list[float] = field(default_factory=list)
     storage: list[float] = field(default_factory=list)
+    tank_level: list[float] = field(default_factory=list)
+    tank_available: list[float] = field(default_factory=list)
     reentries: list[ReentryRecord] = field(default_factory=list)
 
     def arrays(self) -> dict[str, np.ndarray]:
@@ -96,7 +103,16 @@ class TeleopSession:
         self.features_w = np.asarray(features_w, dtype=float)
         self.operator = operator
         rng = np.random.default_rng(seed)
-        self._sensor_rng, self._camera_rng = rng.spawn(2)
+        self._sensor_rng, self._camera_rng, link_rng = rng.spawn(3)
+        self.command_link = self.force_link = None
+        if config.link is not None and not config.link.ideal:
+            up, down = link_rng.spawn(2)
+            self.command_link = ImpairedLink(config.link, up)
+            self.force_link = ImpairedLink(config.link, down)
+        #: the largest energy the coupling had delivered minus what was available, per tick
+        self.energy_violation = 0.0
+        #: the lowest tank level after any tick (inf without a tank)
+        self.tank_min_level = np.inf
         self.uav = UAV(config.uav, self._sensor_rng)
         self.master = MasterNode(config.master, x_m0)
         self.master.feedback_enabled = config.feedback
@@ -125,7 +141,10 @@ class TeleopSession:
         idx, bearings = cam.observe(self.config.camera, self.uav.position, self.features_w,
                                     self._camera_rng)
         out = self.estimator.on_frame(t, idx, bearings)
-        self.master.receive_force(out.f_a, t)
+        if self.force_link is None:
+            self.master.receive_force(out.f_a, t)
+        else:
+            self.force_link.send(t, (out.f_a, t))
         if self.autopilot is not None:
             self.autopilot.receive_gradient(out.j_bar)
         self._record(t, idx, out)
@@ -133,16 +152,34 @@ class TeleopSession:
     def _control_tick(self, t: float) -> None:
         dt = self.runtime.tick_s
         if self.autopilot is None:
+            if self.force_link is not None:
+                for f_a, stamp in self.force_link.receive(t):
+                    self.master.receive_force(f_a, stamp)
             dev = self.master.device
             f_h = self.operator.force(t, dev.x, dev.xd, self.uav.xy)
             out = self.master.step(t, f_h)
             self._f_m = out.f_m
             v_cmd = out.v_s
+            self._check_energy()
         else:
             v_cmd = self.autopilot.step(dt)
-        self.uav.command(v_cmd, t)
+        if self.command_link is None:
+            self.uav.command(v_cmd, t)
+        else:
+            self.command_link.send(t, v_cmd)
+            for v in self.command_link.receive(t):
+                self.uav.command(v, t)
         self.estimator.on_command(t, self.uav.velocity)
         self.uav.step(t, dt)
+
+    def _check_energy(self) -> None:
+        tank = self.master.tank
+        available = 0.0
+        if tank is not None:
+            available = tank.available
+            self.tank_min_level = min(self.tank_min_level, tank.level)
+        self.energy_violation = max(self.energy_violation,
+                                    self.master.energy.coupling - available)
 
     # ---- recording -------------------------------------------------------------------------
     def _chi_hat(self) -> np.ndarray:
@@ -170,6 +207,9 @@ class TeleopSession:
         rec.energy_human.append(self.master.energy.human)
         rec.energy_coupling.append(self.master.energy.coupling)
         rec.storage.append(self.master.storage())
+        tank = self.master.tank
+        rec.tank_level.append(np.nan if tank is None else tank.level)
+        rec.tank_available.append(0.0 if tank is None else tank.available)
         for ev in out.update.reinitialised:
             fid = ev.feature_id
             rec.reentries.append(ReentryRecord(t, ev, float(chi_hat[fid]), float(chi_true[fid])))

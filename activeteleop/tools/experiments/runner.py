@@ -8,11 +8,12 @@ from pathlib import Path
 from activeteleop.services.operator.arm import ArmParams
 
 #: Experiments in which the simulated operator holds the stylus (fig3 releases it).
-HELD_STYLUS = ("fig4", "explore")
+HELD_STYLUS = ("fig4", "explore", "delay")
 
 
 def run_experiment(
-    name: str, seeds: int, out: Path, progress: bool = True, acceptance: float | None = None
+    name: str, seeds: int, out: Path, progress: bool = True, acceptance: float | None = None,
+    delays_ms: tuple[float, ...] | None = None,
 ) -> dict:
     """Run one experiment; `acceptance` overrides the simulated operator's ArmParams.acceptance."""
     if seeds < 1:
@@ -22,6 +23,10 @@ def run_experiment(
     kwargs = {}
     if acceptance is not None and name in HELD_STYLUS:
         kwargs["arm"] = ArmParams(acceptance=acceptance)
+    if delays_ms is not None:
+        if name != "delay":
+            raise ValueError("--delays is for the delay experiment")
+        kwargs["delays_ms"] = delays_ms
     return module.run(seeds=seeds, out=out, progress=progress, **kwargs)
 
 
@@ -43,6 +48,13 @@ def summary_table(name: str, summary: dict) -> str:
         for c in ("feedback_on", "feedback_off"):
             lines.append(_row([c, summary[c]["median_ise_chi_tot"]]))
         lines.append(f"feedback on had the lower ISE in {summary['wins']}/{summary['seeds']} seeds")
+    elif name == "delay":
+        lines.append(_row(["delay ms", "condition", "violation", "median ISE", "speed-up"]))
+        for d in summary["delays_ms"]:
+            for c in ("no_tank", "tank", "reproject", "feedback_off"):
+                e = summary[str(d)][c]
+                lines.append(_row([str(d), c, e["energy_violation_j"], e["median_ise_chi_tot"],
+                                   e["speedup"]]))
     else:
         keys = ("reinit_neighbours", "reinit_gps", "reentry_error_neighbours", "reentry_error_gps",
                 "map_rmse_m", "gps_only_rmse_m")

@@ -1,0 +1,151 @@
+"""Issue 6: the impaired link, the master-side energy tank, and what they do in closed loop."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from activeteleop.services.master.node import MasterConfig, MasterNode
+from activeteleop.services.master.tank import EnergyTank, TankConfig, max_scale
+from activeteleop.services.operator.arm import ArmParams, HumanArm, ReleasedMaster, WanderIntention
+from activeteleop.services.runtime.link import ImpairedLink, LinkConfig, round_trip
+from activeteleop.services.runtime.session import TeleopSession
+from activeteleop.services.uav_sim import world
+from activeteleop.tools.experiments import delay, fig4
+
+DELAYS_MS = (0, 50, 200, 500, 1000)
+
+
+# ---- the link ---------------------------------------------------------------------------------
+
+def test_link_delay_loss_and_fifo_order():
+    link = ImpairedLink(LinkConfig(delay_s=0.1, jitter_s=0.05, loss=0.2),
+                        np.random.default_rng(0))
+    for k in range(2000):
+        link.send(k * 0.001, k)
+    got, times = [], []
+    for k in range(3000):
+        t = k * 0.001
+        for item in link.receive(t):
+            got.append(item)
+            times.append(t - item * 0.001)
+    assert got == sorted(got)                               # FIFO: never reordered
+    assert min(times) >= 0.1 - 1e-9 and max(times) <= 0.15 + 0.05
+    assert link.lost == 2000 - len(got) and 0.15 < link.lost / 2000 < 0.25
+    assert link.in_flight == 0
+
+
+def test_link_reorders_only_when_asked_and_is_seeded():
+    def run(reorder, seed):
+        link = ImpairedLink(LinkConfig(0.01, 0.05, reorder=reorder), np.random.default_rng(seed))
+        for k in range(500):
+            link.send(k * 0.001, k)
+        return link.receive(10.0)
+    assert run(True, 1) != sorted(run(True, 1)) and run(True, 1) == run(True, 1)
+    assert run(False, 1) == list(range(500))
+    with pytest.raises(ValueError, match="loss"):
+        LinkConfig(loss=1.0)
+    assert round_trip(0.2, 0.04, 0.05) == LinkConfig(0.1, 0.02, 0.05)
+
+
+# ---- the tank, alone --------------------------------------------------------------------------
+
+@given(a=st.floats(-1.0, 1.0), b=st.floats(0.0, 1.0), budget=st.floats(0.0, 1.0))
+def test_max_scale_is_the_largest_admissible_scale(a, b, budget):
+    alpha = max_scale(a, b, budget)
+    assert 0.0 <= alpha <= 1.0
+    assert a * alpha + b * alpha**2 <= budget + 1e-12
+    if alpha < 1.0:   # a little more would exceed the budget
+        more = min(1.0, alpha + 1e-6)
+        assert a * more + b * more**2 > budget - 1e-9
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.lists(st.tuples(st.floats(-1e-3, 1e-3), st.floats(0.0, 1e-3)), max_size=200))
+def test_tank_bookkeeping(steps):
+    tank = EnergyTank(TankConfig(initial=2e-3, maximum=4e-3, floor=1e-4))
+    for delta_e, dissipated in steps:
+        tank.update(delta_e, dissipated)
+        assert tank.level <= 4e-3 + 1e-15
+        assert tank.level == pytest.approx(tank.available - tank.delivered - tank.discarded,
+                                           abs=1e-12)
+
+
+def test_tank_config_is_checked():
+    with pytest.raises(ValueError, match="floor <= initial <= maximum"):
+        TankConfig(initial=1.0, maximum=0.5)
+    with pytest.raises(ValueError, match="harvest"):
+        TankConfig(harvest=2.0)
+
+
+def test_an_empty_tank_lets_no_energy_into_the_master_but_takes_energy_out():
+    cfg = MasterConfig(reproject=False, tank=TankConfig(initial=1e-4, floor=1e-4,
+                                                        maximum=1e-3, harvest=0.0))
+    node = MasterNode(cfg, x0=np.array([0.02, 0.0, 0, 0, 0, 0]))
+    node.receive_force(np.array([1.0, 0.0]), 0.0)         # along r_m: would inject
+    for k in range(100):
+        node.step(k * 1e-3, np.zeros(6))
+    assert node.energy.coupling <= 1e-15 and node.tank.last_scale == 0.0
+    node.receive_force(np.array([-1.0, 0.0]), 0.1)        # against r_m: extracts, stored
+    for k in range(100, 200):
+        node.step(k * 1e-3, np.zeros(6))
+    assert node.energy.coupling < 0 and node.tank.level > 1e-4
+
+
+# ---- closed loop ------------------------------------------------------------------------------
+
+def _fig4_world(seed: int):
+    rng = np.random.default_rng([4, seed])
+    angle = rng.uniform(0.0, 2.0 * np.pi)
+    centre = (fig4.CLUSTER_OFFSET_M * np.cos(angle), fig4.CLUSTER_OFFSET_M * np.sin(angle))
+    features = world.feature_cluster(rng, fig4.N_FEATURES, fig4.CLUSTER_HALF_WIDTH_M, centre)
+    return features, int(rng.integers(2**31))
+
+
+def _session(condition: str, delay_ms: float, duration_s: float, seed: int = 0):
+    features, intention_seed = _fig4_world(seed)
+    config = delay.session_config(condition, delay_ms, duration_s)
+    operator = HumanArm(ArmParams(), WanderIntention(np.random.default_rng(intention_seed)),
+                        config.master.velocity_scale)
+    session = TeleopSession(config, features, operator, seed)
+    session.run()
+    return session
+
+
+@pytest.mark.parametrize("delay_ms", DELAYS_MS)
+def test_with_the_tank_the_coupling_never_delivers_more_than_was_available(delay_ms):
+    """Checked after every 1 kHz tick (TeleopSession._check_energy), jitter 20 %, 5 % loss."""
+    session = _session("tank", delay_ms, 10.0)
+    tank = session.master.tank
+    print(f"{delay_ms} ms: delivered {tank.delivered:.3e}, available {tank.available:.3e}, "
+          f"lowest level {session.tank_min_level:.3e}")
+    assert session.energy_violation == 0.0
+    assert session.tank_min_level >= tank.config.floor - 1e-15
+
+
+@pytest.mark.parametrize("delay_ms", (200, 500, 1000))
+def test_without_the_tank_a_delay_of_200_ms_or_more_injects_energy(delay_ms):
+    session = _session("no_tank", delay_ms, 10.0)
+    print(f"{delay_ms} ms without a tank: violation {session.energy_violation:.3e}")
+    assert session.energy_violation > 1e-3      # the tank's whole initial energy is 2e-3
+
+
+@pytest.mark.parametrize("delay_ms", DELAYS_MS)
+def test_a_released_master_with_the_tank_comes_to_rest_and_the_uav_stops(delay_ms):
+    """Proposition 2 with the tank on a delayed link: F_h = 0, the master starts displaced."""
+    features, _ = _fig4_world(1)
+    config = delay.session_config("tank", delay_ms, 30.0)
+    x0 = np.array([0.03, -0.02, 0.01, 0.05, -0.05, 0.02])
+    session = TeleopSession(config, features, ReleasedMaster(), seed=1, x_m0=x0)
+    rec = session.run().arrays()
+    r_end = np.linalg.norm(session.master.device.r)
+    v_end = np.linalg.norm(session.uav.velocity)
+    print(f"{delay_ms} ms: |r_m| {r_end:.2e}, |v_uav| {v_end:.2e}, violation "
+          f"{session.energy_violation:.1e}")
+    assert r_end < 1e-3 and v_end < 0.05
+    assert session.energy_violation == 0.0
+    late = rec["t"] > 25.0
+    moved = np.linalg.norm(rec["uav_xy"][late][-1] - rec["uav_xy"][late][0])
+    assert moved < 0.25
