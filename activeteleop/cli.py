@@ -99,6 +99,7 @@ SERVICES = {
     "viz": "activeteleop.services.viz.service",
     "camera": "activeteleop.services.camera.service",
     "mavlink-bridge": "activeteleop.services.mavlink_bridge.service",
+    "link": "activeteleop.services.link.service",
 }
 
 

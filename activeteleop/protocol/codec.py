@@ -214,6 +214,8 @@ def _master_state(m: pb.MasterState) -> str | None:
         reason = _array(m, name, 6)
         if reason:
             return reason
+    if not _all_finite((m.tank_level, m.coupling_energy, m.tank_available)):
+        return "non-finite tank figures"
     return None
 
 

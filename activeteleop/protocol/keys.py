@@ -21,7 +21,7 @@ TOPICS: dict[str, tuple[str, ...]] = {
     "mavlink-bridge": ("vehicle",),
 }
 
-SERVICES = tuple(TOPICS) + ("recorder", "camera", "viz")
+SERVICES = tuple(TOPICS) + ("recorder", "camera", "viz", "link")
 
 #: Topic on which every service publishes its ServiceStatus (drop counters and health).
 STATUS_TOPIC = "status"

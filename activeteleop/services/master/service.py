@@ -3,7 +3,10 @@
 The 1 kHz device loop (sleep until each deadline) with the simulated operator (HumanArm with a
 seeded WanderIntention). Publishes the VelocityCommand every `command_every` ticks (200 Hz by
 default) and MasterState every `state_every` ticks (50 Hz); applies the received AssistiveForce
-(MasterNode drops a force whose stamp is older than 200 ms to zero).
+(MasterNode drops a force whose stamp is older than 200 ms to zero). Settings for delayed links:
+``force_timeout_s``, ``reproject`` (false: F_a applied as received) and ``tank`` with
+``tank_initial``, ``tank_maximum``, ``tank_floor``, ``tank_ramp``, ``tank_harvest`` (the
+energy tank of tank.py; its level is in MasterState).
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ import numpy as np
 from activeteleop.protocol import messages
 from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.master.node import MasterConfig, MasterNode
+from activeteleop.services.master.tank import TankConfig
 from activeteleop.services.operator.arm import ArmParams, HumanArm, ReleasedMaster, WanderIntention
 from activeteleop.services.runtime import zenoh_node
 from activeteleop.services.runtime.zenoh_node import Periodic, ZenohNode, now_ns
@@ -36,12 +40,30 @@ class MasterSettings:
     operator_speed: float = 1.0
     acceptance: float = 0.5
     feedback: bool = True
+    force_timeout_s: float = 0.2
+    reproject: bool = True
+    tank: bool = False
+    tank_initial: float = TankConfig.initial
+    tank_maximum: float = TankConfig.maximum
+    tank_floor: float = TankConfig.floor
+    tank_ramp: float = TankConfig.ramp
+    tank_harvest: float = TankConfig.harvest
+
+
+def master_config(s: MasterSettings) -> MasterConfig:
+    """The node's configuration of the settings (ValueError for bad tank figures)."""
+    tank = None
+    if s.tank:
+        tank = TankConfig(initial=s.tank_initial, maximum=s.tank_maximum, floor=s.tank_floor,
+                          ramp=s.tank_ramp, harvest=s.tank_harvest)
+    return MasterConfig(rate_hz=s.rate_hz, force_timeout_s=s.force_timeout_s,
+                        reproject=s.reproject, tank=tank)
 
 
 def main(config: str | None = None) -> int:
     zenoh_node.configure_logging(SERVICE)
     s = zenoh_node.load_settings(config, SERVICE, MasterSettings())
-    node = MasterNode(MasterConfig(rate_hz=s.rate_hz))
+    node = MasterNode(master_config(s))
     node.feedback_enabled = s.feedback
     if s.operator == "released":
         operator = ReleasedMaster()
@@ -92,12 +114,19 @@ def main(config: str | None = None) -> int:
                 cmd_pub.put(messages.velocity_command(cmd_pub.header(stamp), out.v_s))
             if tick % s.state_every == 0:
                 fresh = t - last_force_s[0] <= node.config.force_timeout_s
+                tank = node.tank
                 state_pub.put(messages.master_state(
                     state_pub.header(stamp), dev.x, dev.xd, out.r_m, out.f_m,
-                    feedback_enabled=node.feedback_enabled, force_fresh=bool(fresh)))
+                    feedback_enabled=node.feedback_enabled, force_fresh=bool(fresh),
+                    tank_level=None if tank is None else tank.level,
+                    coupling_energy=node.energy.coupling,
+                    tank_available=0.0 if tank is None else tank.available))
             tick += 1
             stamp = loop.wait()
-        _log.info("stopping after %d ticks (%d overruns)", loop.ticks, loop.overruns)
+        _log.info("stopping after %d ticks (%d overruns); coupling energy into the master %.3e"
+                  "%s", loop.ticks, loop.overruns, node.energy.coupling,
+                  "" if node.tank is None else
+                  f", tank {node.tank.level:.3e} of {node.tank.available:.3e} available")
     finally:
         zn.close()
     return 0

@@ -83,6 +83,10 @@ class ImpairedLink:
         self.delivered += len(out)
         return out
 
+    def next_due(self) -> float | None:
+        """When the next item is due, or None with nothing in flight."""
+        return self._queue[0][0] if self._queue else None
+
     @property
     def in_flight(self) -> int:
         return len(self._queue)
