@@ -39,6 +39,8 @@ def _experiment(args: argparse.Namespace) -> int:
     names = EXPERIMENTS if args.name == "all" else (args.name,)
     if args.acceptance is not None and args.name == "fig3":
         raise SystemExit("--acceptance: fig3 has no operator on the stylus (F_h = 0)")
+    if args.delays is not None and args.name != "delay":
+        raise SystemExit("--delays is for the delay experiment")
     for name in names:
         out = Path(args.out) / name if args.name == "all" else Path(args.out)
         summary = runner.run_experiment(name, seeds=args.seeds, out=out, progress=not args.quiet,

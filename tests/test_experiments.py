@@ -98,3 +98,34 @@ def test_cli_acceptance_is_refused_for_fig3_and_checked_for_range(tmp_path):
     done = subprocess.run(base + ["fig4", "--acceptance", "2", "--out", str(tmp_path)],
                           capture_output=True, text=True, timeout=60)
     assert done.returncode == 2 and "[0, 1]" in done.stderr
+
+
+def test_delay_writes_the_energy_balance_per_delay(tmp_path):
+    from activeteleop.tools.experiments import delay
+
+    summary = delay.run(seeds=1, out=tmp_path, progress=False, duration_s=4.0,
+                        delays_ms=(0, 300))
+    assert summary["delays_ms"] == [0, 300]
+    on_disk = json.loads((tmp_path / "summary.json").read_text())
+    for d in ("0", "300"):
+        for c in ("tank", "no_tank"):
+            entry = on_disk[d][c]
+            assert set(entry) >= {"energy_violation_j", "median_ise_chi_tot"}
+            assert entry["energy_violation_j"] >= 0.0 and entry["median_ise_chi_tot"] > 0.0
+        assert on_disk[d]["tank"]["energy_violation_j"] == 0.0
+    assert on_disk["300"]["no_tank"]["energy_violation_j"] > on_disk["300"]["tank"][
+        "energy_violation_j"]
+    assert (tmp_path / "delay_summary.png").exists()
+    assert (tmp_path / "delay_energy_seed0.png").exists()
+    header = (tmp_path / "delay_seed0.csv").read_text().splitlines()[0].split(",")
+    assert {"t", "chi_tot_tank_300ms", "energy_no_tank_300ms", "tank_tank_0ms"} <= set(header)
+
+
+def test_cli_delays_are_checked(tmp_path):
+    base = [sys.executable, "-m", "activeteleop", "experiment"]
+    done = subprocess.run(base + ["delay", "--delays", "0,-5", "--out", str(tmp_path)],
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2 and "delays" in done.stderr
+    done = subprocess.run(base + ["fig4", "--delays", "0,50", "--out", str(tmp_path)],
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode != 0 and "for the delay experiment" in done.stderr

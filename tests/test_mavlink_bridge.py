@@ -9,6 +9,7 @@ lines and what the bus sees from the bridge's UavState and VehicleStatus.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -82,16 +83,16 @@ class Bus:
             time.sleep(0.02)
 
 
-@pytest.fixture
-def bridge(tmp_path):
-    """(bus, bridge UDP port, bridge process), the bridge listening on udpin."""
+@contextlib.contextmanager
+def running_bridge(tmp_path, url: str):
+    """(bus, bridge process): the bridge on `url`, joined to this test's Zenoh session."""
     port = zenoh_config.free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     session = zenoh.open(zenoh_config.peer_config(listen=[endpoint]))
-    mav_port = zenoh_config.free_port()
     config = tmp_path / "bridge.toml"
-    config.write_text(f'[mavlink-bridge]\nurl = "udpin:127.0.0.1:{mav_port}"\n'
-                      f"flight_height_m = {HEIGHT}\nheartbeat_timeout_s = 1.5\n")
+    config.write_text(f'[mavlink-bridge]\nurl = "{url}"\n'
+                      f"flight_height_m = {HEIGHT}\nheartbeat_timeout_s = 1.5\n"
+                      "reconnect_s = 1.0\n")
     env = dict(os.environ, **{zenoh_config.ENV_CONNECT: endpoint,
                               zenoh_config.ENV_LISTEN: "tcp/127.0.0.1:0",
                               zenoh_config.ENV_VEHICLE: V, "ACTIVETELEOP_LOG": "info"})
@@ -103,7 +104,7 @@ def bridge(tmp_path):
     bus = Bus(session)
     try:
         bus.wait_status(lambda st: True, 20.0)
-        yield bus, mav_port, proc
+        yield bus, proc
     finally:
         if proc.poll() is None:
             proc.send_signal(signal.SIGINT)
@@ -117,6 +118,14 @@ def bridge(tmp_path):
         session.close()
         log.close()
         print((tmp_path / "bridge.log").read_text()[-3000:])
+
+
+@pytest.fixture
+def bridge(tmp_path):
+    """(bus, bridge UDP port, bridge process), the bridge listening on udpin."""
+    mav_port = zenoh_config.free_port()
+    with running_bridge(tmp_path, f"udpin:127.0.0.1:{mav_port}") as (bus, proc):
+        yield bus, mav_port, proc
 
 
 def _ned(state) -> np.ndarray:
@@ -207,3 +216,33 @@ def test_ardupilot_guided_takeoff_and_a_north_command(bridge):
         assert d[0] > 1.0 and abs(d[1]) < 0.2, d
         acks = {s.last_ack_result for _, s in bus.status}
         assert "ACCEPTED" in acks
+
+
+def test_a_reopenable_link_is_reopened_after_the_vehicle_restarts(tmp_path):
+    """The bridge sends first (udpout) to a vehicle that listens (udpin), like a companion
+    computer to a serial or TCP autopilot: after a loss it reopens its link."""
+    mav_port = zenoh_config.free_port()
+    with running_bridge(tmp_path, f"udpout:127.0.0.1:{mav_port}") as (bus, proc), \
+            EmulatorProcess("ardupilot", f"udpin:127.0.0.1:{mav_port}") as emu:
+        bus.wait_status(lambda s: s.connected and s.autopilot == "ardupilot", 10.0)
+        emu.kill()
+        bus.wait_status(lambda s: not s.connected, 6.0)
+        emu.restart()
+        st = bus.wait_status(lambda s: s.connected and s.reconnections >= 1, 15.0)
+        assert st.mode == "STABILIZE"
+    log = (tmp_path / "bridge.log").read_text()
+    assert "reopening udpout:" in log and proc.returncode == 0
+
+
+def test_a_bad_setting_names_the_field(tmp_path):
+    config = tmp_path / "bad.toml"
+    config.write_text('[mavlink-bridge]\nsetpoint_hz = 5.0\n')
+    done = subprocess.run([sys.executable, "-m", "activeteleop", "run", "mavlink-bridge",
+                           "--config", str(config)], cwd=ROOT, capture_output=True, text=True,
+                          timeout=60)
+    assert done.returncode == 2 and "setpoint_hz must be >= 20" in done.stdout
+    config.write_text('[mavlink-bridge]\nurl = 5\n')
+    done = subprocess.run([sys.executable, "-m", "activeteleop", "run", "mavlink-bridge",
+                           "--config", str(config)], cwd=ROOT, capture_output=True, text=True,
+                          timeout=60)
+    assert done.returncode == 2 and "mavlink-bridge.url must be a string" in done.stdout
