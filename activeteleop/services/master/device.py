@@ -115,6 +115,8 @@ class MasterDevice:
         self.params = params
         self.dt = dt
         self._Phi, self._Gamma = zoh_discretisation(params, dt)
+        #: r after one step per unit of force, per DOF: precompensated_r of Gamma's columns
+        self.r_per_force = precompensated_r(params, self._Gamma[:, 0], self._Gamma[:, 1])
         self.x = np.zeros(DOF) if x0 is None else np.asarray(x0, dtype=float).copy()
         self.xd = np.zeros(DOF)
 
@@ -122,13 +124,13 @@ class MasterDevice:
     def r(self) -> np.ndarray:
         return precompensated_r(self.params, self.x, self.xd)
 
-    def r_after(self, external_force: np.ndarray) -> np.ndarray:
-        """The r a `step` with this force would give, without stepping (affine in the force)."""
-        P, G = self._Phi, self._Gamma
+    def r_free(self) -> np.ndarray:
+        """The r after one step without any external force. r is linear in (x, xd), so a step
+        with force F gives r_free() + r_per_force * F (per DOF), what `step` computes."""
+        P = self._Phi
         x, xd = self.x, self.xd
-        x1 = P[:, 0, 0] * x + P[:, 0, 1] * xd + G[:, 0] * external_force
-        xd1 = P[:, 1, 0] * x + P[:, 1, 1] * xd + G[:, 1] * external_force
-        return precompensated_r(self.params, x1, xd1)
+        return precompensated_r(self.params, P[:, 0, 0] * x + P[:, 0, 1] * xd,
+                                P[:, 1, 0] * x + P[:, 1, 1] * xd)
 
     def step(self, external_force: np.ndarray) -> None:
         """Advance one step with F_m + F_h held constant (zero-order hold)."""

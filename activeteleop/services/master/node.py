@@ -67,6 +67,8 @@ class MasterNode:
         self._f_a_time = -np.inf
         self.feedback_enabled = True
         self.tank = None if config.tank is None else EnergyTank(config.tank)
+        #: r^T (D / rho dt) r: the damping's dissipation over a tick (tank.py's D_k)
+        self._dissipation = np.asarray(config.device.damping) / config.device.rho * self.dt
 
     def receive_force(self, f_a: np.ndarray, stamp_s: float) -> None:
         """Hold the latest assistive force F_a (2,) computed at time stamp_s."""
@@ -103,18 +105,18 @@ class MasterNode:
         delta_e = float(f_m @ r_mean) * self.dt
         self.energy.coupling += delta_e
         if self.tank is not None:
-            p = self.config.device
-            dissipated = float(r_mean @ (np.asarray(p.damping) * r_mean)) / p.rho * self.dt
-            self.tank.update(delta_e, dissipated)
+            self.tank.update(delta_e, float(r_mean @ (self._dissipation * r_mean)))
         return MasterOutput(v_s=self.slave_velocity(), r_m=r_after, f_m=f_m)
 
     def _tank_scale(self, f_m: np.ndarray, f_h: np.ndarray, r_before: np.ndarray) -> float:
-        """alpha of the tank (tank.py): dE(alpha) = a alpha + b alpha^2 from the exact step."""
-        r0 = self.device.r_after(f_h)
-        dr = self.device.r_after(f_h + f_m) - r0
+        """alpha of the tank (tank.py): the step's r_after = r_free + g (f_h + alpha f_m) is
+        affine in alpha, so dE(alpha) = a alpha + b alpha^2 exactly."""
+        dev = self.device
+        g = dev.r_per_force
+        r_unforced = dev.r_free() + g * f_h
         half_dt = 0.5 * self.dt
-        return self.tank.scale(float(f_m @ (r_before + r0)) * half_dt,
-                               float(f_m @ dr) * half_dt)
+        return self.tank.scale(float(f_m @ (r_before + r_unforced)) * half_dt,
+                               float(f_m @ (g * f_m)) * half_dt)
 
     def storage(self) -> float:
         """H_m of the precompensated master (N m s; see device.storage)."""
