@@ -74,8 +74,8 @@ class Relay:
         self.forwarded = 0
         base = f"{keys.PREFIX}/{keys.VERSION}/"
         self._from, self._to = f"{base}{src}/", f"{base}{dst}/"
-        self.subs = [zn.session.declare_subscriber(self._from + p, self._on_sample)
-                     for p in patterns]
+        for p in patterns:
+            zn.subscribe_raw(self._from + p, self._on_sample)
         self.thread = threading.Thread(target=self._deliver, name=f"link-{name}", daemon=True)
         self.thread.start()
 
@@ -106,12 +106,7 @@ class Relay:
                 pub.put(payload)
                 self.forwarded += 1
 
-    def close(self) -> None:
-        for sub in self.subs:
-            try:
-                sub.undeclare()
-            except Exception:
-                _log.debug("undeclare failed", exc_info=True)
+    def join(self) -> None:
         self.thread.join(timeout=1.0)
 
 
@@ -134,8 +129,9 @@ def main(config: str | None = None) -> int:
                   s.ground, zn.vehicle, s.delay_ms, s.jitter_ms, 100 * s.loss,
                   ", reordering" if s.reorder else "")
         zn.stop.wait()
+        zn.unsubscribe()
         for r in relays:
-            r.close()
+            r.join()
             _log.info("%s: %d sent, %d lost, %d forwarded", r.name, r.link.sent, r.link.lost,
                       r.forwarded)
     finally:

@@ -144,10 +144,9 @@ def record(s: RecorderSettings, stop: threading.Event | None = None) -> int:
                        max_duration_s=s.max_duration_s or None)
     writer = SampleWriter(rec, foxglove=s.foxglove, foxglove_image=s.foxglove_image)
     zn = ZenohNode(SERVICE)
-    subs = []
     try:
         for pattern in s.keys:
-            subs.append(zn.session.declare_subscriber(pattern, writer.on_sample))
+            zn.subscribe_raw(pattern, writer.on_sample)
         zn.ready()
         _log.info("recording %s into %s", ", ".join(s.keys), path)
         end = time.monotonic() + s.duration_s if s.duration_s > 0 else None
@@ -156,11 +155,7 @@ def record(s: RecorderSettings, stop: threading.Event | None = None) -> int:
             if end is not None and time.monotonic() >= end:
                 break
     finally:
-        for sub in subs:
-            try:
-                sub.undeclare()
-            except Exception:
-                _log.debug("undeclare failed", exc_info=True)
+        zn.unsubscribe()
         writer.close()
         zn.close()
     files = ", ".join(str(p) for p in rec.files) or "(no message, no file)"

@@ -211,6 +211,18 @@ class ZenohNode:
 
         self._subscribers.append(self.session.declare_subscriber(keyexpr, on_sample))
 
+    def subscribe_raw(self, key_expr: str, callback: Callable[[Any], None]) -> None:
+        """A subscriber of raw samples, not decoded (the recorder, viz and the link relay
+        forward bytes), undeclared by `unsubscribe` or `close` like every other."""
+        self._subscribers.append(self.session.declare_subscriber(key_expr, callback))
+
+    def unsubscribe(self) -> None:
+        """Undeclare every subscriber now (e.g. before draining what they queued)."""
+        subs, self._subscribers = self._subscribers, []
+        for sub in subs:
+            with contextlib.suppress(Exception):
+                sub.undeclare()
+
     def ready(self) -> None:
         """Declare the liveliness token and start the periodic ServiceStatus."""
         self._token = self.session.liveliness().declare_token(
@@ -235,10 +247,10 @@ class ZenohNode:
         self.stop.set()
         if self._status_thread is not None:
             self._status_thread.join(timeout=2.0)
-        for item in [self._token, *self._subscribers]:
-            if item is not None:
-                with contextlib.suppress(Exception):
-                    item.undeclare()
+        self.unsubscribe()
+        if self._token is not None:
+            with contextlib.suppress(Exception):
+                self._token.undeclare()
         for pub in self._publishers:
             pub.undeclare()
         with contextlib.suppress(Exception):

@@ -310,7 +310,6 @@ def serve(s: VizSettings, stop: threading.Event | None = None) -> int:
     bridge = VizBridge(context, zn.drops, raw=s.raw, scene=s.scene, image_format=s.image_format,
                        queue_messages=s.queue_messages, queue_bytes=s.queue_bytes)
     server = None
-    subs = []
     try:
         try:
             server = foxglove.start_server(name=SERVER_NAME, host=s.host, port=s.port,
@@ -324,7 +323,7 @@ def serve(s: VizSettings, stop: threading.Event | None = None) -> int:
         port = server.port
         bridge.start()
         for pattern in s.keys:
-            subs.append(zn.session.declare_subscriber(pattern, bridge.on_sample))
+            zn.subscribe_raw(pattern, bridge.on_sample)
         _log.info("serving %s to Foxglove on ws://%s:%d (raw %s, scene %s)",
                   ", ".join(s.keys), s.host, port, s.raw, s.scene)
         print(f"viz: Foxglove WebSocket server on ws://{s.host}:{port}", flush=True)
@@ -332,11 +331,7 @@ def serve(s: VizSettings, stop: threading.Event | None = None) -> int:
         while not zn.stop.is_set() and not (stop is not None and stop.is_set()):
             zn.stop.wait(0.2)
     finally:
-        for sub in subs:
-            try:
-                sub.undeclare()
-            except Exception:
-                _log.debug("undeclare failed", exc_info=True)
+        zn.unsubscribe()
         bridge.close()
         if server is not None:
             server.stop()
