@@ -67,6 +67,10 @@ def _bench(args: argparse.Namespace) -> int:
         from activeteleop.tools.bench import vision
 
         return vision.main(json_path=args.json)
+    if args.target == "replay-order":
+        from activeteleop.tools.bench import replay_order
+
+        return replay_order.main(json_path=args.json)
     if args.target == "recorder":
         from activeteleop.tools.bench import recorder
 
@@ -262,7 +266,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="benchmarks that print a table and JSON")
     bench.add_argument(
         "target",
-        choices=("estimator", "vision", "latency", "master-loop", "transport", "recorder"))
+        choices=("estimator", "vision", "latency", "master-loop", "transport", "recorder",
+                 "replay-order"))
     bench.add_argument("--json", default=None, help="write the rows to this JSON file")
     bench.add_argument("--duration", type=float, default=None,
                        help="recorder: seconds of publishing (default 10)")

@@ -14,9 +14,9 @@ import pytest
 
 from activeteleop.protocol import codec, keys, messages
 from activeteleop.protocol.generated import messages_pb2 as pb
-from activeteleop.services.estimator.node import EstimatorNode
 from activeteleop.services.recorder.recorder import McapRecorder
 from activeteleop.tools import mcap_io, replay
+from activeteleop.tools.lockstep_recording import record_lockstep_run
 
 ROOT = Path(__file__).resolve().parents[1]
 V = "uav1"
@@ -166,70 +166,9 @@ def test_replay_filters_keys_skips_the_start_and_remaps(tmp_path):
 
 # ---- offline: determinism of a recorded lockstep run ------------------------------------------
 
-class RecordingEstimator(EstimatorNode):
-    """An EstimatorNode that records each of its inputs (stamped with the simulated time) on
-    the bus keys the live estimator subscribes to, then runs it."""
-
-    def __init__(self, config, recorder: McapRecorder) -> None:
-        super().__init__(config)
-        self.recorder = recorder
-        self.stampers = {k: codec.HeaderStamper(k) for k in ("v", "gps", "cmd", "b")}
-        self.n = 0
-
-    def _rec(self, service: str, topic: str, msg, t: float) -> None:
-        ns = messages.nanoseconds(t)
-        self.recorder.write(keys.key(V, service, topic), codec.encode(msg), ns, ns, self.n)
-        self.n += 1
-
-    def on_velocity(self, t, v_world):
-        msg = messages.velocity_measurement(self.stampers["v"].header(messages.nanoseconds(t)),
-                                            v_world, self.config.velocity_cov)
-        self._rec("uav-sim", "velocity", msg, t)
-        return super().on_velocity(t, v_world)
-
-    def on_gps(self, t, position):
-        msg = messages.gps_fix(self.stampers["gps"].header(messages.nanoseconds(t)), position,
-                               self.config.gps_cov)
-        self._rec("uav-sim", "gps", msg, t)
-        return super().on_gps(t, position)
-
-    def on_command(self, t, v_s):
-        msg = messages.velocity_command(self.stampers["cmd"].header(messages.nanoseconds(t)),
-                                        v_s)
-        self._rec("master", "command", msg, t)
-        return super().on_command(t, v_s)
-
-    def on_frame(self, t, feature_ids, bearings):
-        msg = messages.bearings(self.stampers["b"].header(messages.nanoseconds(t)), feature_ids,
-                                bearings)
-        self._rec("vision", "bearings", msg, t)
-        return super().on_frame(t, feature_ids, bearings)
-
-
-def _lockstep_run(path: Path, seed: int = 3):
-    from activeteleop.services.operator.arm import ArmParams, HumanArm, WanderIntention
-    from activeteleop.services.runtime.session import SessionConfig, TeleopSession
-    from activeteleop.services.uav_sim import world
-    from activeteleop.services.uav_sim.camera import CameraConfig
-
-    rng = np.random.default_rng(seed)
-    features = world.feature_cluster(rng, 8, half_width=10.0)
-    config = SessionConfig(duration_s=5.0, camera=CameraConfig(always_in_view=True))
-    operator = HumanArm(ArmParams(), WanderIntention(np.random.default_rng(seed), ramp_s=0.0),
-                        config.master.velocity_scale)
-    session = TeleopSession(config, features, operator, seed)
-    recorder = McapRecorder(path, chunk_size=64 * 1024)
-    session.estimator = RecordingEstimator(config.estimator, recorder)
-    try:
-        record = session.run()
-    finally:
-        recorder.close()
-    return session, record
-
-
 def test_recorded_lockstep_run_replayed_offline_reproduces_the_estimates_exactly(tmp_path):
     rec_path, est_path = tmp_path / "inputs.mcap", tmp_path / "est.mcap"
-    session, record = _lockstep_run(rec_path)
+    session, record = record_lockstep_run(rec_path)
     live = session.estimator
     assert len(live.map) == 8
 
@@ -344,7 +283,7 @@ def test_replay_into_a_fresh_estimator_at_2x_reproduces_the_offline_estimates(tm
     from activeteleop.tools import replay_into
 
     lockstep = tmp_path / "lockstep.mcap"
-    _, record = _lockstep_run(lockstep)
+    _, record = record_lockstep_run(lockstep)
     flight = tmp_path / "flight.mcap"
     got, _ = mcap_io.read_messages(lockstep)
     old = codec.HeaderStamper("old-estimator")

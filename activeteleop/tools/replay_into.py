@@ -59,9 +59,10 @@ class IntoResult:
 def replay_into(
     path: str | Path, service: str, out_dir: str | Path, *, rate: float = 1.0,
     start_offset_s: float = 0.0, ready_timeout_s: float = 60.0, settle_s: float = 1.5,
-    progress: bool = True, echo=None,
+    progress: bool = True, echo=None, stack: str | Path | None = None,
 ) -> IntoResult:
-    """Replay a recording into a fresh `service` (see the module doc); returns what happened."""
+    """Replay a recording into a fresh `service` (see the module doc); returns what happened.
+    `stack`: another stack file than deploy/replay-<service>.toml (a benchmark's variant)."""
     import zenoh
 
     from activeteleop.launcher.stack import load_stack
@@ -71,7 +72,7 @@ def replay_into(
     replay.mcap_io.recording_files(path)  # FileNotFoundError before anything starts
     out = Path(out_dir).resolve()
     out.mkdir(parents=True, exist_ok=True)
-    stack = load_stack(stack_file(service))
+    stack = load_stack(stack_file(service) if stack is None else stack)
     sup = Supervisor(stack, out_dir=out, echo=echo)
     codes: list[int] = []
     runner = threading.Thread(target=lambda: codes.append(sup.run(None)), daemon=True)
