@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+from support import RAW_KEY, bus_messages, embedded_message_class
 
 from activeteleop.protocol import codec, keys, messages
 from activeteleop.protocol.generated import messages_pb2 as pb
@@ -20,38 +20,6 @@ from activeteleop.tools import mcap_io
 
 ROOT = Path(__file__).resolve().parents[1]
 V = "uav1"
-RAW_KEY = "someone/else/blob"
-
-
-def _bus_messages(n: int) -> list[tuple[str, bytes]]:
-    """n (key, payload) of several types, cycling through them."""
-    st = {name: codec.HeaderStamper(name) for name in ("master", "uav-sim", "estimator", "vision")}
-    out = []
-    for i in range(n):
-        t = 1_700_000_000_000_000_000 + i * 1_000_000
-        kind = i % 6
-        if kind == 0:
-            msg = messages.velocity_command(st["master"].header(t), [0.1 * i, -0.2])
-            key = keys.key(V, "master", "command")
-        elif kind == 1:
-            msg = messages.uav_state(st["uav-sim"].header(t), [i, 2.0], [0.5, 0.0], 1.5,
-                                     hovering=bool(i % 2))
-            key = keys.key(V, "uav-sim", "state")
-        elif kind == 2:
-            msg = messages.assistive_force(st["estimator"].header(t), [1.0, -1.0], [0.2, 0.1], 3)
-            key = keys.key(V, "estimator", "force")
-        elif kind == 3:
-            s = np.array([[0.0, 0.0, 1.0], [0.6, 0.0, 0.8]])
-            msg = messages.bearings(st["vision"].header(t), [3, 7], s, image_seq=i)
-            key = keys.key(V, "vision", "bearings")
-        elif kind == 4:
-            msg = messages.gps_fix(st["uav-sim"].header(t), [1.0, 2.0, 3.0], 0.25)
-            key = keys.key(V, "uav-sim", "gps")
-        else:
-            out.append((RAW_KEY, bytes([i % 256]) * (1 + i % 17)))
-            continue
-        out.append((key, codec.encode(msg)))
-    return out
 
 
 def _write(path: Path, msgs, **kwargs) -> McapRecorder:
@@ -62,16 +30,8 @@ def _write(path: Path, msgs, **kwargs) -> McapRecorder:
     return rec
 
 
-def _message_class(schema_name: str, data: bytes):
-    fds = descriptor_pb2.FileDescriptorSet.FromString(data)
-    pool = descriptor_pool.DescriptorPool()
-    for f in fds.file:
-        pool.Add(f)
-    return message_factory.GetMessageClass(pool.FindMessageTypeByName(schema_name))
-
-
 def test_round_trip_keeps_bytes_keys_order_and_embeds_decodable_schemas(tmp_path):
-    msgs = _bus_messages(120)
+    msgs = bus_messages(120)
     path = tmp_path / "run.mcap"
     rec = _write(path, msgs, chunk_size=4096)
     assert rec.files == [path] and rec.messages == 120
@@ -95,7 +55,7 @@ def test_round_trip_keeps_bytes_keys_order_and_embeds_decodable_schemas(tmp_path
         mtype = codec.message_type_for_key(m.key)
         assert (name, encoding, m.message_encoding) == (
             mtype.DESCRIPTOR.full_name, "protobuf", "protobuf")
-        decoded = _message_class(name, data).FromString(m.payload)
+        decoded = embedded_message_class(name, data).FromString(m.payload)
         assert decoded.SerializeToString(deterministic=True) == m.payload
         assert decoded.header.source  # a real message, not an empty parse
 
@@ -103,7 +63,7 @@ def test_round_trip_keeps_bytes_keys_order_and_embeds_decodable_schemas(tmp_path
 def test_mcap_library_reads_it_with_its_own_reader(tmp_path):
     from mcap.reader import make_reader
 
-    msgs = _bus_messages(30)
+    msgs = bus_messages(30)
     path = tmp_path / "lib.mcap"
     _write(path, msgs)
     with open(path, "rb") as fh:
@@ -153,7 +113,7 @@ def _chunk_offsets(path: Path) -> list[tuple[int, int]]:
 
 
 def test_truncated_file_is_read_up_to_its_last_complete_chunk(tmp_path):
-    msgs = _bus_messages(300)
+    msgs = bus_messages(300)
     path = tmp_path / "whole.mcap"
     _write(path, msgs, chunk_size=2048)
     chunks = _chunk_offsets(path)
@@ -271,7 +231,7 @@ def test_recorder_process_records_the_bus_and_finishes_on_sigint(tmp_path):
     assert not [m for m in got if "master" in m.key]
     schemas = mcap_io.channel_schemas(out)
     name, _, data = schemas[force_key]
-    assert _message_class(name, data).FromString(forces[0].payload).header.source == "test"
+    assert embedded_message_class(name, data).FromString(forces[0].payload).header.source == "test"
 
 
 def test_an_existing_recording_is_never_overwritten(tmp_path):

@@ -9,9 +9,10 @@ import threading
 
 import numpy as np
 import pytest
-from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+from google.protobuf import descriptor_pb2
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from support import embedded_message_class
 
 from activeteleop.protocol import codec, messages
 from activeteleop.protocol.codec import Decoder, DropCounters, HeaderStamper, encode, validate
@@ -528,9 +529,7 @@ def test_file_descriptor_set_rebuilds_the_message_in_a_fresh_pool():
     names = [f.name for f in fds.file]
     assert names[-1] == "activeteleop/v1/messages.proto"
     assert "foxglove/RawImage.proto" in names and "google/protobuf/timestamp.proto" in names
-    pool = descriptor_pool.DescriptorPool()
-    for f in fds.file:
-        pool.Add(f)
-    cls = message_factory.GetMessageClass(pool.FindMessageTypeByName("activeteleop.v1.CameraImage"))
+    cls = embedded_message_class("activeteleop.v1.CameraImage",
+                                 codec.file_descriptor_set(pb.CameraImage))
     msg = _valid("CameraImage")
     assert cls.FromString(encode(msg)).image.width == 6

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from support import RAW_KEY, bus_messages
 
 from activeteleop.protocol import codec, keys, messages
 from activeteleop.protocol.generated import messages_pb2 as pb
@@ -20,37 +21,6 @@ from activeteleop.tools.lockstep_recording import record_lockstep_run
 
 ROOT = Path(__file__).resolve().parents[1]
 V = "uav1"
-RAW_KEY = "someone/else/blob"
-
-
-def _bus_messages(n: int) -> list[tuple[str, bytes]]:
-    """n (key, payload) on six keys (five typed, one raw), cycling through them."""
-    st = {name: codec.HeaderStamper(name) for name in ("master", "uav-sim", "estimator", "vision")}
-    out = []
-    for i in range(n):
-        t = 1_700_000_000_000_000_000 + i * 1_000_000
-        kind = i % 6
-        if kind == 0:
-            key, msg = keys.key(V, "master", "command"), messages.velocity_command(
-                st["master"].header(t), [0.1 * i, -0.2])
-        elif kind == 1:
-            key, msg = keys.key(V, "uav-sim", "velocity"), messages.velocity_measurement(
-                st["uav-sim"].header(t), [0.01 * i, 0.5, 0.0], 0.01)
-        elif kind == 2:
-            key, msg = keys.key(V, "estimator", "force"), messages.assistive_force(
-                st["estimator"].header(t), [1.0, -1.0], [0.2, 0.1], 3)
-        elif kind == 3:
-            s = np.array([[0.0, 0.0, 1.0], [0.6, 0.0, 0.8]])
-            key, msg = keys.key(V, "vision", "bearings"), messages.bearings(
-                st["vision"].header(t), [3, 7], s, image_seq=i)
-        elif kind == 4:
-            key, msg = keys.key(V, "uav-sim", "gps"), messages.gps_fix(
-                st["uav-sim"].header(t), [1.0, 2.0, 3.0 + i], 0.25)
-        else:
-            out.append((RAW_KEY, bytes([i % 256]) * (1 + i % 17)))
-            continue
-        out.append((key, codec.encode(msg)))
-    return out
 
 
 def _write(path: Path, msgs, step_ns: int = 1_000_000, **kwargs) -> None:
@@ -138,7 +108,7 @@ def _replay_into_subscriber(path: Path, extra: list[str], expect: int,
 
 
 def test_record_then_replay_gives_back_every_message_same_bytes_key_and_order(tmp_path):
-    msgs = _bus_messages(300)
+    msgs = bus_messages(300)
     path = tmp_path / "run.mcap"
     _write(path, msgs, step_ns=5_000_000, chunk_size=4096)  # 1.5 s of recording
     got, stdout = _replay_into_subscriber(path, ["--rate", "5"], expect=len(msgs))
@@ -151,7 +121,7 @@ def test_record_then_replay_gives_back_every_message_same_bytes_key_and_order(tm
 
 
 def test_replay_filters_keys_skips_the_start_and_remaps(tmp_path):
-    msgs = _bus_messages(120)
+    msgs = bus_messages(120)
     path = tmp_path / "run.mcap"
     _write(path, msgs, step_ns=1_000_000)
     prefix = f"activeteleop/v1/{V}"

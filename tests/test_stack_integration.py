@@ -28,9 +28,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
-from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from google.protobuf.message import DecodeError
 from mcap.reader import make_reader
+from support import embedded_message_class
 
 from activeteleop.launcher.stack import load_stack
 from activeteleop.launcher.supervisor import Supervisor
@@ -259,16 +259,6 @@ def test_garbage_on_every_key_is_dropped(stack):
     assert sup.stop_reason is None
 
 
-def _embedded_class(schema):
-    """The message class of a protobuf channel, built from its embedded FileDescriptorSet only
-    (not from this package's generated code)."""
-    fds = descriptor_pb2.FileDescriptorSet.FromString(schema.data)
-    pool = descriptor_pool.DescriptorPool()
-    for f in fds.file:
-        pool.Add(f)
-    return message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name))
-
-
 def test_the_recording_reads_back_and_every_channel_decodes_with_its_schema(stack):
     sup, _, lines, stop, out = stack
     stop()
@@ -291,7 +281,7 @@ def test_the_recording_reads_back_and_every_channel_decodes_with_its_schema(stac
                 assert channel.message_encoding == "protobuf" and schema.encoding == "protobuf"
                 cls = classes.get(schema.id)
                 if cls is None:
-                    cls = classes[schema.id] = _embedded_class(schema)
+                    cls = classes[schema.id] = embedded_message_class(schema.name, schema.data)
                 try:
                     msg = cls.FromString(message.data)
                     ok = not channel.topic.startswith(keys.PREFIX) or msg.header.source != ""

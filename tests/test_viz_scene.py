@@ -11,8 +11,8 @@ from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
-from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from scipy.spatial.transform import Rotation
+from support import embedded_message_class
 
 from activeteleop.protocol import codec, frames, keys, messages
 from activeteleop.services.uav_sim.camera import CameraConfig, true_bearings, visible
@@ -25,12 +25,7 @@ V = "uav1"
 
 def decode_with_embedded_schema(m: scene.FoxgloveMessage):
     """Parse a payload with a class built from the channel's own FileDescriptorSet only."""
-    fds = descriptor_pb2.FileDescriptorSet.FromString(m.schema_data)
-    pool = descriptor_pool.DescriptorPool()
-    for f in fds.file:
-        pool.Add(f)
-    cls = message_factory.GetMessageClass(pool.FindMessageTypeByName(m.schema_name))
-    return cls.FromString(m.payload)
+    return embedded_message_class(m.schema_name, m.schema_data).FromString(m.payload)
 
 
 def _payload(msg) -> bytes:

@@ -1,0 +1,51 @@
+"""Helpers shared by several test modules (imported as ``support``: pytest puts tests/ on the
+path)."""
+
+from __future__ import annotations
+
+import numpy as np
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+from activeteleop.protocol import codec, keys, messages
+
+RAW_KEY = "someone/else/blob"
+
+
+def embedded_message_class(schema_name: str, file_descriptor_set: bytes):
+    """The message class named schema_name, built from a serialized FileDescriptorSet alone
+    (an MCAP schema, a Foxglove channel's schema), not from this package's generated code."""
+    fds = descriptor_pb2.FileDescriptorSet.FromString(file_descriptor_set)
+    pool = descriptor_pool.DescriptorPool()
+    for f in fds.file:
+        pool.Add(f)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(schema_name))
+
+
+def bus_messages(n: int, vehicle: str = "uav1") -> list[tuple[str, bytes]]:
+    """n (key, payload) on six keys (five typed, one raw: RAW_KEY), cycling through them."""
+    st = {name: codec.HeaderStamper(name) for name in ("master", "uav-sim", "estimator", "vision")}
+    out = []
+    for i in range(n):
+        t = 1_700_000_000_000_000_000 + i * 1_000_000
+        kind = i % 6
+        if kind == 0:
+            key, msg = keys.key(vehicle, "master", "command"), messages.velocity_command(
+                st["master"].header(t), [0.1 * i, -0.2])
+        elif kind == 1:
+            key, msg = keys.key(vehicle, "uav-sim", "velocity"), messages.velocity_measurement(
+                st["uav-sim"].header(t), [0.01 * i, 0.5, 0.0], 0.01)
+        elif kind == 2:
+            key, msg = keys.key(vehicle, "estimator", "force"), messages.assistive_force(
+                st["estimator"].header(t), [1.0, -1.0], [0.2, 0.1], 3)
+        elif kind == 3:
+            s = np.array([[0.0, 0.0, 1.0], [0.6, 0.0, 0.8]])
+            key, msg = keys.key(vehicle, "vision", "bearings"), messages.bearings(
+                st["vision"].header(t), [3, 7], s, image_seq=i)
+        elif kind == 4:
+            key, msg = keys.key(vehicle, "uav-sim", "gps"), messages.gps_fix(
+                st["uav-sim"].header(t), [1.0, 2.0, 3.0 + i], 0.25)
+        else:
+            out.append((RAW_KEY, bytes([i % 256]) * (1 + i % 17)))
+            continue
+        out.append((key, codec.encode(msg)))
+    return out
