@@ -60,7 +60,7 @@ from __future__ import annotations
 import logging
 import math
 import sys
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -113,7 +113,7 @@ _log = logging.getLogger(__name__)
 class CameraSettings:
     """The service's settings (module doc); `check_settings` validates a loaded instance."""
 
-    source: str = ""
+    source: str = field(default="", metadata={"types": (str, int)})   # a device index too
     calibration: str = ""
     scale_calibration: bool = False
     rate_hz: float = 0.0
@@ -130,32 +130,13 @@ class CameraSettings:
 
 
 def check_settings(s: CameraSettings) -> CameraSettings:
-    """s with numbers as float where floats are meant, or ValueError naming the first bad
-    field (load_settings copies TOML values as they are, so ``rate_hz = "x"`` must be caught
-    here)."""
+    """s with a device index as a string, or ValueError naming the first bad field (the types
+    were checked by zenoh_node.load_settings; these are the ranges and formats)."""
 
     def fail(name: str, expected: str) -> None:
         raise ValueError(f"{SERVICE}.{name} must be {expected}, got {getattr(s, name)!r}")
 
     changes: dict[str, Any] = {}
-    for f in fields(s):
-        value = getattr(s, f.name)
-        if isinstance(f.default, bool):
-            if not isinstance(value, bool):
-                fail(f.name, "true or false")
-        elif isinstance(f.default, int):
-            if isinstance(value, bool) or not isinstance(value, int):
-                fail(f.name, "an integer")
-        elif isinstance(f.default, float):
-            if isinstance(value, bool) or not isinstance(value, int | float) \
-                    or not math.isfinite(value):
-                fail(f.name, "a number")
-            changes[f.name] = float(value)
-        elif isinstance(f.default, str) and f.name != "source" and not isinstance(value, str):
-            fail(f.name, "a string")
-    if isinstance(s.source, bool) or not isinstance(s.source, str | int):
-        fail("source", "a string (a video file, /dev/videoN, a device index, a URL or "
-                       "\"render\")")
     if isinstance(s.source, int):
         changes["source"] = str(s.source)
     for name in ("rate_hz", "publish_calibration_hz"):

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import logging
 import threading
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -46,22 +46,19 @@ class LinkSettings:
 
 
 def check_settings(s: LinkSettings, air: str) -> LinkSettings:
-    """s with tuples, or ValueError naming the field."""
+    """s, or ValueError naming the field (the types were checked by
+    zenoh_node.load_settings; these are the values)."""
     for name in ("up", "down"):
-        value = getattr(s, name)
-        if isinstance(value, str) or not all(isinstance(p, str) and p for p in value):
-            raise ValueError(f"{SERVICE}.{name} must be a list of topic patterns, got {value!r}")
-    if not isinstance(s.ground, str) or s.ground == air:
+        if not all(getattr(s, name)):
+            raise ValueError(f"{SERVICE}.{name}: empty topic pattern in {getattr(s, name)!r}")
+    if s.ground == air:
         raise ValueError(f"{SERVICE}.ground must be a vehicle id other than {air!r}, "
                          f"got {s.ground!r}")
-    for name in ("delay_ms", "jitter_ms", "loss"):
-        if isinstance(getattr(s, name), bool) or not isinstance(getattr(s, name), int | float):
-            raise ValueError(f"{SERVICE}.{name} must be a number, got {getattr(s, name)!r}")
     try:
         round_trip(s.delay_ms * 1e-3, s.jitter_ms * 1e-3, s.loss, s.reorder)
     except ValueError as exc:
         raise ValueError(f"{SERVICE}: {exc}") from None
-    return replace(s, up=tuple(s.up), down=tuple(s.down))
+    return s
 
 
 class Relay:
@@ -115,10 +112,13 @@ def main(config: str | None = None) -> int:
     zn = ZenohNode(SERVICE)
     try:
         try:
-            s = check_settings(zenoh_node.load_settings(config, SERVICE, LinkSettings()),
-                               zn.vehicle)
+            s = zenoh_node.load_settings(config, SERVICE, LinkSettings())  # names file, field
+            try:
+                s = check_settings(s, zn.vehicle)
+            except ValueError as exc:
+                raise ValueError(f"{config}: {exc}") from None
         except ValueError as exc:
-            print(f"activeteleop run {SERVICE}: {config}: {exc}", flush=True)
+            print(f"activeteleop run {SERVICE}: {exc}", flush=True)
             return 2
         cfg = round_trip(s.delay_ms * 1e-3, s.jitter_ms * 1e-3, s.loss, s.reorder)
         up_rng, down_rng = np.random.default_rng(s.seed).spawn(2)

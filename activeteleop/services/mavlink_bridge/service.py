@@ -88,16 +88,8 @@ class BridgeSettings:
 
 
 def check_settings(s: BridgeSettings) -> BridgeSettings:
-    """s, or ValueError naming the first bad field (TOML values arrive unchecked)."""
-    for f in fields(s):
-        value, default = getattr(s, f.name), f.default
-        if isinstance(default, str) and not isinstance(value, str):
-            raise ValueError(f"{SERVICE}.{f.name} must be a string, got {value!r}")
-        if isinstance(default, int | float) and (isinstance(value, bool)
-                                                 or not isinstance(value, int | float)):
-            raise ValueError(f"{SERVICE}.{f.name} must be a number, got {value!r}")
-        if isinstance(default, int) and not isinstance(default, bool) and isinstance(value, float):
-            raise ValueError(f"{SERVICE}.{f.name} must be an integer, got {value!r}")
+    """s, or ValueError naming the first bad field (the types were checked by
+    zenoh_node.load_settings; these are the ranges)."""
     if not s.url:
         raise ValueError(f"{SERVICE}.url must not be empty")
     if not 1 <= s.system_id <= 255:

@@ -16,20 +16,22 @@ stretch a time-out or the UAV's integration step.
 
 Service settings: `load_settings(path, service, defaults)` reads a TOML file; keys at the top
 level apply to every service, a table named after the service overrides them; a key that is not
-in `defaults` is an error (no silent typos).
+in `defaults` is an error (no silent typos), and so is a value of the wrong type (each is
+checked against its default's type by `typed_setting`; the error names the file and the field).
 """
 
 from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import os
 import signal
 import threading
 import time
 import tomllib
 from collections.abc import Callable
-from dataclasses import fields, is_dataclass, replace
+from dataclasses import Field, fields, is_dataclass, replace
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -91,7 +93,48 @@ def load_settings(path: str | Path | None, service: str, defaults: T) -> T:
     own_unknown = [k for k in unknown if k in table]
     if own_unknown:
         raise ValueError(f"{path}: {service}: unknown setting(s) {', '.join(own_unknown)}")
-    return replace(defaults, **{k: v for k, v in values.items() if k in names})
+    by_name = {f.name: f for f in fields(defaults)}
+    checked = {}
+    for k, v in values.items():
+        if k in names:
+            try:
+                checked[k] = typed_setting(by_name[k], getattr(defaults, k), v)
+            except ValueError as exc:
+                raise ValueError(f"{path}: {service}.{k} {exc}") from None
+    return replace(defaults, **checked)
+
+
+def typed_setting(f: Field, default: Any, value: Any) -> Any:
+    """value as the type of the setting's default, or ValueError saying what was expected
+    (TOML has no schema: ``port = "x"`` must not reach the service). bool, int, float (an int
+    is taken, made float; finite), str, and tuples of str (from a TOML list) are checked; a
+    field's ``metadata["types"]`` widens what it accepts (e.g. a camera source str | int)."""
+    accepted = f.metadata.get("types")
+    if accepted is not None:
+        if isinstance(value, bool) or not isinstance(value, accepted):
+            raise ValueError(f"must be one of {', '.join(t.__name__ for t in accepted)}, "
+                             f"got {value!r}")
+        return value
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ValueError(f"must be true or false, got {value!r}")
+    elif isinstance(default, int):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ValueError(f"must be an integer, got {value!r}")
+    elif isinstance(default, float):
+        if isinstance(value, bool) or not isinstance(value, int | float) \
+                or not math.isfinite(value):
+            raise ValueError(f"must be a number, got {value!r}")
+        return float(value)
+    elif isinstance(default, str):
+        if not isinstance(value, str):
+            raise ValueError(f"must be a string, got {value!r}")
+    elif isinstance(default, tuple):
+        if isinstance(value, str) or not isinstance(value, list | tuple) \
+                or not all(isinstance(v, str) for v in value):
+            raise ValueError(f"must be a list of strings, got {value!r}")
+        return tuple(value)
+    return value
 
 
 class Publisher:

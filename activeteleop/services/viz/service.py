@@ -47,7 +47,7 @@ import logging
 import sys
 import threading
 from collections.abc import Callable
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -82,26 +82,17 @@ class VizSettings:
 
 
 def check_settings(s: VizSettings) -> VizSettings:
-    """s with keys as a tuple, or ValueError naming the first bad field (load_settings copies
-    TOML values as they are, so ``port = "x"`` must be caught here, not deep in the SDK)."""
+    """s with keys as a tuple, or ValueError naming the first bad field (the types were
+    checked by zenoh_node.load_settings; these are the ranges)."""
 
     def fail(name: str, expected: str) -> None:
         raise ValueError(f"{SERVICE}.{name} must be {expected}, got {getattr(s, name)!r}")
 
-    for f in fields(s):
-        value = getattr(s, f.name)
-        if isinstance(f.default, bool):
-            if not isinstance(value, bool):
-                fail(f.name, "true or false")
-        elif isinstance(f.default, int) and (isinstance(value, bool)
-                                             or not isinstance(value, int)):
-            fail(f.name, "an integer")
-    if not isinstance(s.host, str) or not s.host:
+    if not s.host:
         fail("host", "a non-empty string")
     if not 0 <= s.port <= 65535:
         fail("port", "in 0..65535 (0: any free port)")
-    if (isinstance(s.keys, str) or not isinstance(s.keys, list | tuple) or not s.keys
-            or not all(isinstance(k, str) and k for k in s.keys)):
+    if not s.keys or not all(s.keys):
         fail("keys", "a non-empty list of key expressions")
     for name in ("queue_messages", "queue_bytes"):
         if getattr(s, name) < 1:
