@@ -43,9 +43,10 @@ def stamper():
 
 def test_camera_frame_is_the_optical_frame_of_frames_py():
     rot = Rotation.from_quat(scene.CAMERA_IN_UAV)
-    for axis in np.eye(3):
-        assert np.allclose(rot.apply(axis), frames.camera_to_world(axis))
-    assert np.allclose(rot.apply([0.0, 0.0, 1.0]), [0.0, 0.0, -1.0])   # optical axis down
+    assert np.allclose(rot.apply([1.0, 0.0, 0.0]), [1.0, 0.0, 0.0])    # image x: east
+    assert np.allclose(rot.apply([0.0, 1.0, 0.0]), [0.0, -1.0, 0.0])   # image y: south
+    assert np.allclose(rot.apply([0.0, 0.0, 1.0]), [0.0, 0.0, -1.0])   # optical axis: down
+    assert np.allclose(rot.as_matrix(), frames.R_WORLD_FROM_CAMERA)
 
 
 def test_footprint_corners_project_to_the_image_corners():
