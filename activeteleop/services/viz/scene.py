@@ -40,6 +40,7 @@ source message's log time.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 from collections import deque
@@ -138,20 +139,11 @@ class FoxgloveMessage:
     payload: bytes
 
 
-def _protobuf_channel(message_type: type[Message]) -> tuple[str, str, bytes, str]:
-    return (message_type.DESCRIPTOR.full_name, PROTOBUF,
-            descriptor_set([message_type.DESCRIPTOR.file]), PROTOBUF)
-
-
-_CHANNELS: dict[type[Message], tuple[str, str, bytes, str]] = {}
-
-
+@functools.cache
 def protobuf_channel(message_type: type[Message]) -> tuple[str, str, bytes, str]:
     """(schema name, schema encoding, FileDescriptorSet, message encoding) of a Foxglove type."""
-    spec = _CHANNELS.get(message_type)
-    if spec is None:
-        spec = _CHANNELS[message_type] = _protobuf_channel(message_type)
-    return spec
+    return (message_type.DESCRIPTOR.full_name, PROTOBUF,
+            descriptor_set([message_type.DESCRIPTOR.file]), PROTOBUF)
 
 
 def estimation_channel() -> tuple[str, str, bytes, str]:
@@ -264,7 +256,6 @@ class FoxgloveScene:
         self._truth: np.ndarray | None = None
         self._next_tf_ns = 0
         self._next_scene_ns = 0
-        self.frames_sent = False
 
     # ---- input -----------------------------------------------------------------------------
 
