@@ -75,12 +75,13 @@ class BridgeSettings:
     gps_cov_m2: float = 7.5
     velocity_cov_m2ps2: float = 0.5
     reconnect_s: float = 2.0
-    flight_height_m: float = 32.0
-    command_timeout_s: float = 0.5
-    max_speed_mps: float = 5.0
-    max_climb_mps: float = 1.5
-    setpoint_hz: float = 30.0
-    heartbeat_timeout_s: float = 3.0
+    # BridgeNode's, settable per stack (bridge_config maps them by name)
+    flight_height_m: float = BridgeConfig.flight_height_m
+    command_timeout_s: float = BridgeConfig.command_timeout_s
+    max_speed_mps: float = BridgeConfig.max_speed_mps
+    max_climb_mps: float = BridgeConfig.max_climb_mps
+    setpoint_hz: float = BridgeConfig.setpoint_hz
+    heartbeat_timeout_s: float = BridgeConfig.heartbeat_timeout_s
 
     def bridge_config(self) -> BridgeConfig:
         names = {f.name for f in fields(BridgeConfig)}
