@@ -137,10 +137,12 @@ def test_recorded_truth_is_indexed_by_feature_id(tmp_path):
         msg = messages.feature_truth(codec.HeaderStamper("sim").header(T0), [2, 5],
                                      [[1.0, 2.0, 0.0], [3.0, 4.0, 0.5]])
         rec.write(keys.key("uav1", "uav-sim", "truth"), codec.encode(msg), T0)
-    true = plot_mcap.recorded_truth(path)
+    _, _, _, recorded = plot_mcap.recording_tables(path, tmp_path / "record")
+    true = plot_mcap.truth_by_id(recorded)
     assert true.shape == (6, 3)
     assert true[5].tolist() == [3.0, 4.0, 0.5] and true[2].tolist() == [1.0, 2.0, 0.0]
     assert np.isnan(true[[0, 1, 3, 4]]).all()
+    assert plot_mcap.truth_by_id(None) is None
 
 
 def test_plot_without_truth(recording: Path, tmp_path: Path) -> None:

@@ -38,31 +38,25 @@ RECORD_DIR = report.RECORD_DIR
 SKIPPED_TABLES = ("image",)
 
 
-def recorded_truth(path: str | Path | Sequence[str | Path]) -> np.ndarray | None:
-    """The true features of the last valid FeatureTruth in a recording, as an array indexed by
-    feature id ((max id + 1, 3), NaN rows for ids it does not name), or None if it has none."""
-    counters = codec.DropCounters()
-    decoder = codec.Decoder(pb.FeatureTruth, counters=counters)
-    last = None
-    for m in mcap_io.iter_messages(path, mcap_io.ReadReport()):
-        if m.key.endswith("/uav-sim/truth"):
-            msg = decoder(m.payload, key=m.key)
-            last = msg if msg is not None else last
-    if last is None or not last.feature_ids:
+def truth_by_id(msg: pb.FeatureTruth | None) -> np.ndarray | None:
+    """The true features of a FeatureTruth as an array indexed by feature id ((max id + 1, 3),
+    NaN rows for ids it does not name), or None for no message or an empty one."""
+    if msg is None or not msg.feature_ids:
         return None
-    ids, positions = messages.feature_truth_arrays(last)
+    ids, positions = messages.feature_truth_arrays(msg)
     dense = np.full((int(ids.max()) + 1, 3), np.nan)
     dense[ids] = positions
     return dense
 
 
-def truth_features(choice: str, path: str | Path | Sequence[str | Path] | None = None
+def truth_features(choice: str, recorded: pb.FeatureTruth | None = None
                    ) -> tuple[np.ndarray | None, str]:
-    """(true features by id or None, a description for titles and the summary)."""
+    """(true features by id or None, a description for titles and the summary); recorded: the
+    recording's last FeatureTruth (recording_tables)."""
     if choice == "none":
         return None, "none"
     if choice == "recorded":
-        true = None if path is None else recorded_truth(path)
+        true = truth_by_id(recorded)
         if true is None:
             return None, ("none: the recording has no uav-sim/truth (--truth sim-default assumes "
                           "the simulator's default world)")
@@ -77,9 +71,10 @@ def truth_features(choice: str, path: str | Path | Sequence[str | Path] | None =
 
 def recording_tables(path: str | Path | Sequence[str | Path], record_dir: Path
                      ) -> tuple[dict[str, dict[str, np.ndarray]], mcap_io.ReadReport,
-                                dict[str, int]]:
+                                dict[str, int], pb.FeatureTruth | None]:
     """The report collector's tables of a recording (also written to record_dir as CSV), the
-    ReadReport, and drops by key (payloads that did not decode)."""
+    ReadReport, drops by key (payloads that did not decode) and the last valid FeatureTruth
+    (uav-sim/truth), all in one pass over the file."""
     from activeteleop.services.report.service import TABLES, Recorder
 
     by_topic = {(service, topic): name for name, (service, topic, _, _) in TABLES.items()
@@ -88,12 +83,15 @@ def recording_tables(path: str | Path | Sequence[str | Path], record_dir: Path
     counters = codec.DropCounters()
     decoders: dict[str, codec.Decoder] = {}
     read = mcap_io.ReadReport()
+    truth: pb.FeatureTruth | None = None
     for m in mcap_io.iter_messages(path, read):
         try:
             _, service, topic = keys.parse(m.key)
         except ValueError:
             continue
         table = "status" if topic == codec.STATUS_TOPIC else by_topic.get((service, topic))
+        if (service, topic) == ("uav-sim", "truth"):
+            table = "truth"
         if table is None:
             continue
         dec = decoders.get(m.key)
@@ -102,6 +100,9 @@ def recording_tables(path: str | Path | Sequence[str | Path], record_dir: Path
                                                           allow_unknown_fields=True)
         msg = dec(m.payload, key=m.key)
         if msg is None:
+            continue
+        if table == "truth":
+            truth = msg
             continue
         h = msg.header
         base = [m.log_time_ns, h.stamp_ns, h.seq, h.source]
@@ -115,7 +116,7 @@ def recording_tables(path: str | Path | Sequence[str | Path], record_dir: Path
     tables = report.read_record(Path(record_dir))
     for name in SKIPPED_TABLES:
         tables.pop(name, None)
-    return tables, read, counters.by_key()
+    return tables, read, counters.by_key(), truth
 
 
 def _mean(values: np.ndarray) -> float | None:
@@ -127,8 +128,8 @@ def plot_recording(path: str | Path | Sequence[str | Path], out_dir: str | Path,
     """Write the plots and summary.json of a recording into out_dir; returns the summary."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    true, truth_note = truth_features(truth, path)
-    rec, read, dropped = recording_tables(path, out / RECORD_DIR)
+    rec, read, dropped, recorded = recording_tables(path, out / RECORD_DIR)
+    true, truth_note = truth_features(truth, recorded)
     t0, t_end = report.time_span(rec)
     sec = report.seconds_since(t0)
 
