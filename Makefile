@@ -7,7 +7,7 @@ SEEDS ?= 3
 OUT ?= out
 DURATION ?= 60
 
-.PHONY: run test lint venv clean proto experiments
+.PHONY: run test test-deep lint venv clean proto experiments
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -26,6 +26,17 @@ experiments: $(STAMP)
 test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
+
+# The property tests only, searched harder: Hypothesis profile deep (20x the examples, a new
+# random seed each run, no database); RUNS=20 PROFILE=fresh repeats the fresh-clone check.
+PROFILE ?= deep
+RUNS ?= 1
+test-deep: $(STAMP)
+	@for run in $$(seq $(RUNS)); do \
+	  echo "property tests, profile $(PROFILE), run $$run of $(RUNS)"; \
+	  $(BIN)/python -m pytest -q -m hypothesis --hypothesis-profile=$(PROFILE) \
+	    -p no:cacheprovider || exit 1; \
+	done
 
 proto: $(STAMP)
 	$(BIN)/python -m activeteleop.protocol.regenerate

@@ -49,3 +49,11 @@ def bus_messages(n: int, vehicle: str = "uav1") -> list[tuple[str, bytes]]:
             continue
         out.append((key, codec.encode(msg)))
     return out
+
+
+def examples(n: int) -> int:
+    """A test's own max_examples, n at Hypothesis's default of 100 per test, scaled with the
+    active profile (conftest.py), so that ``make test-deep`` searches every property harder."""
+    from hypothesis import settings
+
+    return max(1, round(n * settings.default.max_examples / 100))

@@ -74,7 +74,6 @@ def test_cli_has_the_target():
 
 
 def test_short_run_end_to_end(tmp_path, capsys):
-    pytest.importorskip("zenoh")
     rates = dict(bench.RATES, **{"master/state": 200.0})   # every key, a lighter load
     out = tmp_path / "rows.json"
     assert bench.main(json_path=str(out), duration_s=2.0, width=160, height=120, rates=rates,

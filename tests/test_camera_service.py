@@ -592,7 +592,6 @@ def _vision_node(calibration: pb.CameraCalibration) -> VisionNode:
 
 
 def test_a_video_file_goes_on_the_bus_as_the_simulator_camera(tmp_path):
-    pytest.importorskip("zenoh")
     _write_video(tmp_path / "flight.avi")
     # calibrated at 320 x 240; the file is 160 x 120: scaled
     _json(tmp_path / "cal.json", width=320, height=240,
@@ -683,7 +682,6 @@ def test_a_file_ends_the_service_and_bad_sources_exit_with_code_2(tmp_path):
 
 
 def test_render_source_renders_the_world_at_the_vehicle_states(tmp_path):
-    pytest.importorskip("zenoh")
     from activeteleop.services.uav_sim.render import MarkerWorld
     from activeteleop.services.uav_sim.service import UavSimSettings, camera_config, features
 

@@ -21,6 +21,7 @@ import numpy as np
 import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
+from support import examples
 
 from activeteleop.services.common import coupling
 from activeteleop.services.common.coupling import DOF
@@ -220,7 +221,7 @@ def test_invalid_limit_is_rejected(limit):
 
 # ---- MasterNode with reproject=True: orthogonal at every tick ------------------------------
 
-@settings(derandomize=True, deadline=None, max_examples=60)
+@settings(deadline=None, max_examples=examples(60))
 @given(
     x0=st.lists(signed_magnitude(-14, -1), min_size=2, max_size=2),
     force_exp=st.integers(-6, 1),

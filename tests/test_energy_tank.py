@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
+from support import examples
 
 from activeteleop.services.master.node import MasterConfig, MasterNode
 from activeteleop.services.master.tank import EnergyTank, TankConfig, max_scale
@@ -52,17 +53,28 @@ def test_link_reorders_only_when_asked_and_is_seeded():
 
 # ---- the tank, alone --------------------------------------------------------------------------
 
-@given(a=st.floats(-1.0, 1.0), b=st.floats(0.0, 1.0), budget=st.floats(0.0, 1.0))
+def magnitudes(low: float, high: float):
+    """Floats spread over every decade between 10^low and 10^high, and 0."""
+    return st.one_of(st.just(0.0), st.integers(low, high).flatmap(
+        lambda e: st.floats(10.0**e, 10.0**(e + 1))))
+
+
+@example(a=1.0, b=1e-17, budget=0.5)          # (-a + sqrt(a^2 + 4 b budget)) / 2b cancels to 0
+@example(a=0.0, b=0.125, budget=5e-324)       # a^2 + 4 b budget underflows
+@example(a=-0.5, b=1.0, budget=0.0)           # extraction first: alpha up to -a / b
+@given(a=st.one_of(magnitudes(-20, 0), magnitudes(-20, 0).map(lambda x: -x)),
+       b=magnitudes(-20, 0), budget=magnitudes(-20, 0))
 def test_max_scale_is_the_largest_admissible_scale(a, b, budget):
     alpha = max_scale(a, b, budget)
     assert 0.0 <= alpha <= 1.0
-    assert a * alpha + b * alpha**2 <= budget + 1e-12
+    scale = abs(a) + b + budget                     # rounding of dE(alpha) is relative to this
+    assert a * alpha + b * alpha**2 <= budget + 1e-15 * scale
     if alpha < 1.0:   # a little more would exceed the budget
-        more = min(1.0, alpha + 1e-6)
-        assert a * more + b * more**2 > budget - 1e-9
+        more = min(1.0, alpha * (1 + 1e-9) + 1e-300)
+        assert a * more + b * more**2 > budget - 1e-15 * scale
 
 
-@settings(max_examples=50, deadline=None)
+@settings(max_examples=examples(50), deadline=None)
 @given(st.lists(st.tuples(st.floats(-1e-3, 1e-3), st.floats(0.0, 1e-3)), max_size=200))
 def test_tank_bookkeeping(steps):
     tank = EnergyTank(TankConfig(initial=2e-3, maximum=4e-3, floor=1e-4))

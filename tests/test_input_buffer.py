@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from support import examples
 
 from activeteleop.services.estimator.input_buffer import InputBuffer
 
@@ -88,7 +89,7 @@ def test_the_buffer_is_bounded():
     assert [s for s, _, _ in r.samples] == [3, 4] and buf.dropped_samples == 3
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=examples(60), deadline=None)
 @given(st.data())
 def test_any_arrival_order_within_the_gate_gives_the_stamp_order_result(data):
     """Shuffle the arrivals (a frame may overtake samples, samples may overtake each other),

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from support import examples
 
 from activeteleop.protocol import frames
 from activeteleop.services.estimator import active, dynamics
@@ -174,7 +175,7 @@ direction = st.tuples(*[st.floats(-1.0, 1.0, **finite)] * 3).filter(
 )
 
 
-@settings(max_examples=200, deadline=None, derandomize=True, database=None)
+@settings(max_examples=examples(200), deadline=None, database=None)
 @given(
     bearings=st.lists(direction, min_size=1, max_size=6),
     chis=st.lists(st.floats(0.01, 1.0, **finite), min_size=6, max_size=6),

@@ -15,6 +15,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
+from support import examples
 
 from activeteleop.services.master.device import (
     DOF,
@@ -139,7 +140,7 @@ def test_zoh_many_steps_track_integrated_model(params, dt):
         np.testing.assert_allclose(dev.xd, y[DOF:], rtol=0, atol=1e-11)
 
 
-@settings(derandomize=True, deadline=None, max_examples=40)
+@settings(deadline=None, max_examples=examples(40))
 @given(
     mass=st.floats(1e-4, 1.0),
     damping=st.floats(1e-5, 1.0),

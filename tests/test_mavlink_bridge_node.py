@@ -7,6 +7,7 @@ import os
 
 import numpy as np
 import pytest
+from pymavlink import mavutil
 
 from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.mavlink_bridge import autopilots as ap
@@ -18,7 +19,6 @@ from activeteleop.services.mavlink_bridge.node import (
 )
 
 os.environ.setdefault("MAVLINK20", "1")
-mavutil = pytest.importorskip("pymavlink.mavutil")
 mav = mavutil.mavlink
 
 OFFBOARD = ap.px4_custom_mode(6)

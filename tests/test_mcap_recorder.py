@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pytest
+import zenoh
 from support import RAW_KEY, bus_messages, embedded_message_class
 
 from activeteleop.protocol import codec, keys, messages
@@ -179,7 +179,6 @@ def _wait_alive(session, timeout_s: float) -> bool:
 
 
 def test_recorder_process_records_the_bus_and_finishes_on_sigint(tmp_path):
-    zenoh = pytest.importorskip("zenoh")
     from activeteleop.services.runtime import zenoh_config
 
     port = zenoh_config.free_port()

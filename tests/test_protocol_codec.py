@@ -9,10 +9,11 @@ import threading
 
 import numpy as np
 import pytest
+import zenoh
 from google.protobuf import descriptor_pb2
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from support import embedded_message_class
+from support import embedded_message_class, examples
 
 from activeteleop.protocol import codec, messages
 from activeteleop.protocol.codec import Decoder, DropCounters, HeaderStamper, encode, validate
@@ -185,7 +186,6 @@ def test_a_payload_of_another_type_is_dropped(name, data):
 
 
 def test_zenoh_zbytes_payloads_and_key_exprs():
-    zenoh = pytest.importorskip("zenoh")
     msg = messages.velocity_command(HeaderStamper("master").header(5), [1.0, -2.0])
     decoder = Decoder(pb.VelocityCommand)
     assert decoder(zenoh.ZBytes(encode(msg))) == msg
@@ -207,13 +207,13 @@ def _decode_never_raises(message_type, data):
     return out
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=examples(300), deadline=None)
 @given(message_type=st.sampled_from(codec.MESSAGE_TYPES), data=st.binary(max_size=300))
 def test_random_bytes_are_dropped_or_valid(message_type, data):
     _decode_never_raises(message_type, data)
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=examples(300), deadline=None)
 @given(data=st.binary(max_size=64))
 def test_random_bytes_never_become_a_nonfinite_command(data):
     out = _decode_never_raises(pb.VelocityCommand, data)
@@ -242,7 +242,7 @@ def test_corrupted_payloads_are_dropped_or_valid(name, data, position, flip):
     _decode_never_raises(type(msg), bytes(data))
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=examples(300), deadline=None)
 @given(message_type=st.sampled_from(codec.MESSAGE_TYPES), header=headers,
        tail=st.binary(max_size=200))
 def test_a_valid_header_then_random_bytes_are_dropped_or_valid(message_type, header, tail):
@@ -313,7 +313,7 @@ NONFINITE_CASES = [
 ]
 
 
-@settings(max_examples=100, deadline=None)
+@settings(max_examples=examples(100), deadline=None)
 @given(case=st.sampled_from(NONFINITE_CASES),
        value=st.sampled_from([math.nan, math.inf, -math.inf]))
 def test_non_finite_values_are_dropped(case, value):

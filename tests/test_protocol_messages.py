@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from support import examples
 
 from activeteleop.protocol import codec, messages
 from activeteleop.protocol.codec import Decoder, HeaderStamper, encode
@@ -14,7 +15,7 @@ from activeteleop.protocol.generated import messages_pb2 as pb
 H = HeaderStamper("test")
 
 
-@settings(max_examples=50, deadline=None)
+@settings(max_examples=examples(50), deadline=None)
 @given(st.integers(0, 2**62))
 def test_stamps_round_trip_through_seconds_within_float_precision(ns):
     assert abs(messages.nanoseconds(messages.seconds(ns)) - ns) <= 1 + ns * 4e-16

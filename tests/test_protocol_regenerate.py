@@ -13,8 +13,6 @@ import pytest
 from activeteleop.protocol import codec, keys, regenerate
 from activeteleop.protocol.generated import messages_pb2 as pb
 
-pytest.importorskip("grpc_tools")
-
 
 def test_regenerating_changes_nothing(tmp_path):
     written = regenerate.generate(tmp_path)

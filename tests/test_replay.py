@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import zenoh
 from support import RAW_KEY, bus_messages
 
 from activeteleop.protocol import codec, keys, messages
@@ -68,7 +69,6 @@ def _env(endpoint: str) -> dict[str, str]:
 
 def _replay_into_subscriber(path: Path, extra: list[str], expect: int,
                             timeout_s: float = 40.0):
-    zenoh = pytest.importorskip("zenoh")
     from activeteleop.services.runtime import zenoh_config
 
     endpoint = f"tcp/127.0.0.1:{zenoh_config.free_port()}"

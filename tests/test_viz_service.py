@@ -23,8 +23,10 @@ import threading
 import time
 from pathlib import Path
 
+import foxglove
 import numpy as np
 import pytest
+import zenoh
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from google.protobuf import descriptor_pb2
 
@@ -32,8 +34,6 @@ from activeteleop.protocol import codec, keys, messages
 from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.viz import service
 from activeteleop.services.viz.service import OVERFLOW, SampleQueue, VizBridge
-
-foxglove = pytest.importorskip("foxglove")
 
 ROOT = Path(__file__).resolve().parents[1]
 V = "uav1"
@@ -270,7 +270,6 @@ class _Publisher:
 def viz_process(tmp_path):
     """(process, WebSocket port, stdout lines, Zenoh session, stderr file) of `activeteleop run viz`
     joined to a session of this process on loopback; the process is killed at teardown."""
-    zenoh = pytest.importorskip("zenoh")
     from activeteleop.services.runtime import zenoh_config
 
     endpoint = f"tcp/127.0.0.1:{zenoh_config.free_port()}"
