@@ -85,6 +85,116 @@ def test_tank_bookkeeping(steps):
                                            abs=1e-12)
 
 
+def _tank(level: float, floor: float = 1e-4, ramp: float = 5e-4, harvest: float = 1.0):
+    tank = EnergyTank(TankConfig(initial=level, maximum=1.0, floor=floor, ramp=ramp,
+                                 harvest=harvest))
+    assert tank.level == level
+    return tank
+
+
+@example(budget=0.0078125, a=0.0078125, b=0.0)    # floor + budget - floor rounds below budget
+@given(budget=st.floats(1e-9, 1e-2), a=st.floats(1e-9, 1e-1), b=st.floats(0.0, 1e-1))
+def test_above_the_ramp_an_injecting_tick_takes_the_tank_exactly_to_its_floor(budget, a, b):
+    """alpha_max: a tick that would deliver more than the tank holds above its floor is scaled
+    so that it delivers exactly that (the tank then sits on its floor), and no less."""
+    floor = 1e-4
+    tank = _tank(floor + budget, floor=floor, ramp=budget / 2)     # ramp factor 1
+    budget = tank.level - floor                                     # as rounded in the tank
+    alpha = tank.scale(a, b)
+    delivered = a * alpha + b * alpha**2
+    if a + b <= budget:
+        assert alpha == 1.0
+    else:
+        assert 0.0 < alpha < 1.0
+        assert delivered == pytest.approx(budget, rel=1e-12)
+    tank.update(delivered, 0.0)
+    assert tank.level >= floor - 1e-15 * (a + b)
+
+
+def test_the_ramp_fades_an_injecting_force_near_the_floor():
+    """alpha_ramp = (T - floor) / ramp when the tick would inject, whatever it would inject:
+    half the ramp above the floor, half the force, even for a tick that injects almost nothing
+    and has no quadratic term."""
+    for a, b in ((1e-12, 0.0), (1e-12, 1e-12), (0.0, 1e-12)):
+        tank = _tank(1e-4 + 2.5e-4)
+        assert tank.scale(a, b) == pytest.approx(0.5, rel=1e-12)
+        assert tank.last_scale == tank.scale(a, b)
+    assert _tank(1e-4 + 5e-4).scale(1e-12, 0.0) == 1.0           # at the top of the ramp
+    assert _tank(1e-4).scale(1e-12, 0.0) == 0.0                  # on the floor
+
+
+@pytest.mark.parametrize("level", [1e-4, 2e-4, 1e-2])
+def test_extraction_is_never_scaled(level):
+    """A tick whose coupling takes energy out of the master (dE(1) <= 0) is never scaled, not
+    even from an empty tank; the energy it extracts is stored."""
+    tank = _tank(level)
+    for a, b in ((-1e-3, 0.0), (-1e-3, 5e-4), (0.0, 0.0)):
+        assert tank.scale(a, b) == 1.0
+    tank.update(-1e-3, 0.0)
+    assert tank.level == pytest.approx(level + 1e-3)
+
+
+@pytest.mark.parametrize("harvest", [1.0, 0.5, 0.0])
+def test_the_tank_harvests_its_share_of_the_damping(harvest):
+    tank = _tank(2e-3, harvest=harvest)
+    tank.update(0.0, 4e-4)
+    assert tank.level == pytest.approx(2e-3 + harvest * 4e-4, rel=1e-12)
+    assert tank.harvested == pytest.approx(harvest * 4e-4, rel=1e-12)
+    tank.update(0.0, -1.0)                     # a negative "dissipation" is no energy
+    assert tank.level == pytest.approx(2e-3 + harvest * 4e-4, rel=1e-12)
+
+
+def test_the_default_tank_harvests_all_of_the_damping():
+    tank = EnergyTank(TankConfig())
+    tank.update(0.0, 1e-4)
+    assert tank.level == pytest.approx(TankConfig().initial + 1e-4)
+
+
+def test_energy_above_the_maximum_is_discarded_and_counted():
+    tank = EnergyTank(TankConfig(initial=3e-3, maximum=4e-3))
+    tank.update(-2e-3, 0.0)
+    assert tank.level == 4e-3 and tank.discarded == pytest.approx(1e-3)
+
+
+def test_a_released_master_harvests_what_its_damping_dissipated():
+    """No force at all: the master's storage H_m drains through its damping, and the tank takes
+    in exactly that dissipation, never more (the squared trapezoid of r counted 3e-9 too much)."""
+    cfg = MasterConfig(tank=TankConfig(initial=0.0, maximum=1.0, floor=0.0))
+    node = MasterNode(cfg, x0=np.array([0.02, -0.01, 0.015, 0.1, 0.0, -0.1]))
+    h0 = node.storage()
+    for k in range(3000):
+        node.step(k * 1e-3, np.zeros(6))
+    drained = h0 - node.storage()
+    assert drained > 0.5 * h0                  # M / D = 5 s: most of it in 3 s
+    assert node.tank.harvested == pytest.approx(drained, rel=1e-9)
+    assert node.tank.harvested <= drained * (1 + 1e-12)
+    assert node.tank.level == pytest.approx(node.tank.harvested)
+
+
+@settings(max_examples=examples(60), deadline=None)
+@given(x0=st.lists(st.floats(-0.05, 0.05), min_size=6, max_size=6),
+       f_a=st.tuples(st.floats(-3.0, 3.0), st.floats(-3.0, 3.0)),
+       f_h=st.lists(st.floats(-2.0, 2.0), min_size=6, max_size=6),
+       budget=st.floats(1e-11, 1e-4))
+def test_the_masters_tank_limit_is_exact_for_its_device(x0, f_a, f_h, budget):
+    """The master's per-tick prediction dE(alpha) = a alpha + b alpha^2 is the ZOH device's
+    exact response (r_after = r_free + r_per_force (f_h + alpha f_m)): a limited tick ends on
+    the floor, never below it, and an unlimited one leaves the tank what it did not deliver.
+    The ramp (1e-12) is below every budget, so only alpha_max limits."""
+    floor = 1e-4
+    cfg = MasterConfig(reproject=False, tank=TankConfig(initial=floor + budget, maximum=1.0,
+                                                        floor=floor, ramp=1e-12, harvest=0.0))
+    node = MasterNode(cfg, x0=np.array(x0))
+    node.device.xd = np.array(x0[::-1]) * 10.0
+    node.receive_force(np.array(f_a), 0.0)
+    node.step(0.0, np.array(f_h))
+    tank = node.tank
+    assert tank.level >= floor - 1e-13
+    if 0.0 < tank.last_scale < 1.0:
+        assert tank.level == pytest.approx(floor, abs=1e-13)
+    assert tank.level == pytest.approx(floor + budget - tank.delivered, abs=1e-15)
+
+
 def test_tank_config_is_checked():
     with pytest.raises(ValueError, match="floor <= initial <= maximum"):
         TankConfig(initial=1.0, maximum=0.5)

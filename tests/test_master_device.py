@@ -251,6 +251,56 @@ def test_storage_rate_is_port_power_minus_dissipation():
     np.testing.assert_allclose(h_dot, expected, rtol=1e-6, atol=1e-9)
 
 
+def integrated_dissipation(params: DeviceParams, y0: np.ndarray, force: np.ndarray, dt: float):
+    """The integral of r^T D r / rho over one step of (7) with the torque, by DOP853 on the
+    original model with the integral as an extra state."""
+    m, d = np.asarray(params.mass), np.asarray(params.damping)
+
+    def rhs(_t, y):
+        x, xd = y[:DOF], y[DOF:2 * DOF]
+        r = precompensated_r(params, x, xd)
+        tau = precompensation_torque(params, x, xd)
+        return np.concatenate([xd, (force + tau - d * xd) / m, [r @ (d * r) / params.rho]])
+
+    sol = solve_ivp(rhs, (0.0, dt), np.concatenate([y0, [0.0]]), method="DOP853",
+                    rtol=1e-13, atol=1e-20)
+    assert sol.success
+    return sol.y[-1, -1]
+
+
+@pytest.mark.parametrize("params,dt", CASES, ids=CASE_IDS)
+def test_dissipation_is_the_integral_of_r_d_r_over_the_step(params, dt):
+    """MasterDevice.dissipation against the integrated model, with and without a force, and
+    against the energy balance H_m(0) - H_m(dt) = dissipation when no force acts."""
+    rng = np.random.default_rng(11)
+    for force_scale in (0.0, 1.0, 30.0):
+        dev = random_device(params, dt, rng)
+        force = rng.normal(size=DOF) * FORCE_SCALE * force_scale
+        y0 = np.concatenate([dev.x, dev.xd])
+        expected = integrated_dissipation(params, y0, force, dt)
+        assert dev.dissipation(force) == pytest.approx(expected, rel=1e-9)
+        if force_scale == 0.0:
+            h0 = storage(params, dev.r)
+            got = dev.dissipation(force)
+            dev.step(force)
+            assert got == pytest.approx(h0 - storage(params, dev.r), rel=1e-9)
+
+
+@pytest.mark.parametrize("params,dt", CASES, ids=CASE_IDS)
+def test_a_step_is_the_free_response_plus_r_per_force_times_the_force(params, dt):
+    """What the tank's exact limit rests on (node._tank_scale): r after a step with force F is
+    r_free() + r_per_force * F, DOF by DOF."""
+    rng = np.random.default_rng(12)
+    dev = random_device(params, dt, rng)
+    force = rng.normal(size=DOF) * FORCE_SCALE
+    predicted = dev.r_free() + dev.r_per_force * force
+    y = original_model_step(params, np.concatenate([dev.x, dev.xd]), force, dt)
+    dev.step(force)
+    np.testing.assert_allclose(dev.r, predicted, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(dev.r, precompensated_r(params, y[:DOF], y[DOF:]),
+                               rtol=1e-9, atol=1e-13)
+
+
 # ---- DeviceParams validation --------------------------------------------------------------
 
 

@@ -117,6 +117,12 @@ class MasterDevice:
         self._Phi, self._Gamma = zoh_discretisation(params, dt)
         #: r after one step per unit of force, per DOF: precompensated_r of Gamma's columns
         self.r_per_force = precompensated_r(params, self._Gamma[:, 0], self._Gamma[:, 1])
+        damping = np.asarray(params.damping, dtype=float)
+        rate = damping / np.asarray(params.mass, dtype=float)
+        #: int_0^dt e^{-rate t} dt and int_0^dt e^{-2 rate t} dt, per DOF (see dissipation)
+        self._decay_integral = -np.expm1(-rate * dt) / rate
+        self._decay_sq_integral = -np.expm1(-2.0 * rate * dt) / (2.0 * rate)
+        self._damping_over_rho = damping / params.rho
         self.x = np.zeros(DOF) if x0 is None else np.asarray(x0, dtype=float).copy()
         self.xd = np.zeros(DOF)
 
@@ -131,6 +137,22 @@ class MasterDevice:
         x, xd = self.x, self.xd
         return precompensated_r(self.params, P[:, 0, 0] * x + P[:, 0, 1] * xd,
                                 P[:, 1, 0] * x + P[:, 1, 1] * xd)
+
+    def dissipation(self, external_force: np.ndarray) -> float:
+        """What the damping dissipates over the next step with this force held: the integral
+        of r^T D r / rho over it (the dissipation term of H_m' = F^T r - r^T D r / rho).
+
+        Over the step each DOF of (10) is first order, M r' + D r = rho F, so
+        r(t) = c + (r_0 - c) e^{-t D/M} with c = rho F / D, and the integral is exact:
+        c^2 dt + 2 c (r_0 - c) int e^{-t D/M} + (r_0 - c)^2 int e^{-2 t D/M}.
+        (The square of the trapezoid (r_0 + r_dt) / 2 overestimates it, by about
+        (dt D/M)^2 / 12 relative.)
+        """
+        c = self.params.rho * np.asarray(external_force, dtype=float) / self.params.damping
+        a = self.r - c
+        integral = (c * c * self.dt + 2.0 * c * a * self._decay_integral
+                    + a * a * self._decay_sq_integral)
+        return float(self._damping_over_rho @ integral)
 
     def step(self, external_force: np.ndarray) -> None:
         """Advance one step with F_m + F_h held constant (zero-order hold)."""

@@ -67,8 +67,6 @@ class MasterNode:
         self._f_a_time = -np.inf
         self.feedback_enabled = True
         self.tank = None if config.tank is None else EnergyTank(config.tank)
-        #: r^T (D / rho dt) r: the damping's dissipation over a tick (tank.py's D_k)
-        self._dissipation = np.asarray(config.device.damping) / config.device.rho * self.dt
 
     def receive_force(self, f_a: np.ndarray, stamp_s: float) -> None:
         """Hold the latest assistive force F_a (2,) computed at time stamp_s."""
@@ -98,6 +96,7 @@ class MasterNode:
         r_before = self.device.r
         if self.tank is not None and np.any(f_m):
             f_m = f_m * self._tank_scale(f_m, f_h, r_before)
+        dissipated = None if self.tank is None else self.device.dissipation(f_m + f_h)
         self.device.step(f_m + f_h)
         r_after = self.device.r
         r_mean = 0.5 * (r_before + r_after)
@@ -105,7 +104,7 @@ class MasterNode:
         delta_e = float(f_m @ r_mean) * self.dt
         self.energy.coupling += delta_e
         if self.tank is not None:
-            self.tank.update(delta_e, float(r_mean @ (self._dissipation * r_mean)))
+            self.tank.update(delta_e, dissipated)
         return MasterOutput(v_s=self.slave_velocity(), r_m=r_after, f_m=f_m)
 
     def _tank_scale(self, f_m: np.ndarray, f_h: np.ndarray, r_before: np.ndarray) -> float:

@@ -12,10 +12,10 @@ energies are integrals of F^T r_m, N m s, as H_m and PortEnergy):
 where, over one haptic tick of length dt with r_b and r_a the r_m before and after it,
 dE_k = F_m^T (r_b + r_a) / 2 dt is the energy the coupling put into the master (the same
 trapezoid as MasterNode.energy; negative when the coupling takes energy out, which the tank
-then stores), and D_k = r^T D r / rho dt at r = (r_b + r_a) / 2 is what the precompensated
-master's damping dissipated (H_m' = (F_m + F_h)^T r - r^T D r / rho, device.py; the midpoint
-underestimates the tick's dissipation, so the tank never counts more than was dissipated),
-of which the fraction ``harvest`` is stored. Energy above ``maximum`` is discarded (so a long
+then stores), and D_k, the integral of r^T D r / rho over the tick, is what the
+precompensated master's damping dissipated (H_m' = (F_m + F_h)^T r - r^T D r / rho; computed
+exactly by MasterDevice.dissipation, so the tank never counts more than was dissipated), of
+which the fraction ``harvest`` is stored. Energy above ``maximum`` is discarded (so a long
 passive phase cannot bank an unbounded licence to inject later).
 
 Scaling. Before the tick the force is scaled by alpha in [0, 1]:
