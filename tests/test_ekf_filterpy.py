@@ -1,14 +1,19 @@
 """The batched EKF (ekf.predict / ekf.update on N features at once) against filterpy.
 
-filterpy's ExtendedKalmanFilter is run per feature on identical inputs: predict_x is the discrete
-transition (1), F = dynamics.state_jacobian and Q = ekf.process_cov evaluated at the prior state,
-then update with h(x) = s, H = [I3 0], R = bearing_std^2 I3 (filterpy uses the Joseph form, as the
-batched filter does). After predict and after update the bearing part of x is renormalised to
-the unit sphere, mirroring ekf.normalise_bearings.
+filterpy's ExtendedKalmanFilter is run per feature on the same measurements, with a model of
+its own written here from the paper: predict_x is the explicit Euler step of (1)-(2),
+s' = s x omega - chi (I - s s^T) v, chi' = chi^2 s^T v; F, and the input Jacobians G (velocity)
+and G_w (rate) of Q = G N_v G^T + G_w N_w G_w^T + diag(q_s^2 I3, q_chi^2) dt, are complex-step
+derivatives of that step (exact to rounding, and independent of dynamics.py's formulas); the
+prior is built here from its definition (Alg. 2 line 9: s measured with covariance R, chi = chi0
+with variance chi_std^2). Then update with h(x) = s, H = [I3 0], R = bearing_std^2 I3
+(filterpy uses the Joseph form, as the batched filter does). After predict and after update the
+bearing part of x is renormalised to the unit sphere, mirroring ekf.normalise_bearings.
 
 Scenario: 6 static points 15-35 m from a downward camera (z_C > 0, within a 90 deg x 74 deg
 field of view), 300 frames at 30 Hz, camera linear velocity of 1-2 m/s in a random, varying
-direction (with a small vertical part), measured with N(0, 0.5/33 I3) noise; bearings measured as
+direction (with a small vertical part), measured with N(0, N_v) noise (N_v anisotropic, of the
+paper's 0.5/33 per axis on average: VELOCITY_COV_MATRIX); bearings measured as
 normalise(s + N(0, (3e-3)^2 I3)). One scenario also rotates the camera (omega ~ 0.1 rad/s, with a
 non-zero rate covariance in the filter).
 
@@ -30,11 +35,41 @@ N_FEATURES = 6
 N_STEPS = 300
 BEARING_STD = 3e-3
 VELOCITY_COV = 0.5 / 33.0
+#: N_v of the scenarios: the paper's 0.5/33 I3 per axis on average, but anisotropic and
+#: correlated, so that no block of Q vanishes (with N_v = c I3 the s-chi block is c (s s^T s - s)
+#: = 0 and a sign error there could not show)
+VELOCITY_COV_MATRIX = VELOCITY_COV * np.array([[1.4, 0.3, 0.1], [0.3, 0.7, -0.2],
+                                               [0.1, -0.2, 0.9]])
 ATOL = 1e-9
 
 
+def paper_step(x: np.ndarray, v: np.ndarray, omega: np.ndarray, dt: float) -> np.ndarray:
+    """x + dt (s', chi') of (1)-(2) for one feature (4,); works on complex arguments."""
+    s, chi = x[:3], x[3]
+    s_dot = np.cross(s, omega) - chi * (v - s * (s @ v))
+    chi_dot = chi**2 * (s @ v)
+    return x + dt * np.append(s_dot, chi_dot)
+
+
+def complex_step_jacobian(f, at: np.ndarray, h: float = 1e-30) -> np.ndarray:
+    """df/d(at) by the complex step Im f(at + i h e_j) / h: no subtraction, so exact to
+    rounding for the polynomial model above."""
+    columns = []
+    for j in range(at.size):
+        step = at.astype(complex)
+        step[j] += 1j * h
+        columns.append(f(step).imag / h)
+    return np.column_stack(columns)
+
+
+def paper_prior(bearing: np.ndarray, chi0: float, chi_std: float) -> tuple[np.ndarray, np.ndarray]:
+    """Alg. 2 line 9: the measured unit bearing with covariance R, chi0 with variance chi_std^2."""
+    x0 = np.append(bearing / np.linalg.norm(bearing), chi0)
+    return x0, np.diag([BEARING_STD**2] * 3 + [chi_std**2])
+
+
 class BearingEKF(ExtendedKalmanFilter):
-    """filterpy EKF whose prediction is the discrete bearing/inverse-depth transition."""
+    """filterpy EKF on the paper's model (paper_step), with complex-step Jacobians."""
 
     def __init__(self, x0: np.ndarray, P0: np.ndarray) -> None:
         super().__init__(dim_x=dynamics.STATE_DIM, dim_z=dynamics.MEAS_DIM)
@@ -45,15 +80,20 @@ class BearingEKF(ExtendedKalmanFilter):
         self.dt = DT
 
     def predict_x(self, u=0):
-        self.x = dynamics.transition(self.x.T, self.v, self.omega, self.dt).T
+        self.x = paper_step(self.x[:, 0], self.v, self.omega, self.dt)[:, None]
 
     def renormalise(self) -> None:
         self.x[:3] /= np.linalg.norm(self.x[:3])
 
     def step_predict(self, v: np.ndarray, omega: np.ndarray, dt: float, noise: ekf.EKFNoise):
         self.v, self.omega, self.dt = v, omega, dt
-        self.F = dynamics.state_jacobian(self.x.T, v, omega, dt)[0]
-        self.Q = ekf.process_cov(self.x.T, noise, dt)[0]
+        x = self.x[:, 0]
+        self.F = complex_step_jacobian(lambda xx: paper_step(xx, v, omega, dt), x)
+        G = complex_step_jacobian(lambda vv: paper_step(x, vv, omega, dt), v)
+        G_w = complex_step_jacobian(lambda ww: paper_step(x, v, ww, dt), omega)
+        q_s, q_chi = noise.process_std
+        self.Q = (G @ noise.velocity_cov @ G.T + G_w @ noise.rate_cov @ G_w.T
+                  + np.diag([q_s**2] * 3 + [q_chi**2]) * dt)
         self.predict()
         self.renormalise()
 
@@ -69,7 +109,7 @@ class BearingEKF(ExtendedKalmanFilter):
 
 def make_noise(rate_cov: float = 0.0) -> ekf.EKFNoise:
     return ekf.EKFNoise(
-        velocity_cov=VELOCITY_COV * np.eye(3),
+        velocity_cov=VELOCITY_COV_MATRIX,
         rate_cov=rate_cov * np.eye(3),
         bearing_std=BEARING_STD,
     )
@@ -121,10 +161,11 @@ def run_both(seed: int, rotating: bool, update_probability: float = 1.0):
     rng = np.random.default_rng(seed)
     noise = make_noise(rate_cov=1e-4 if rotating else 0.0)
     p = initial_points(rng, N_FEATURES)
-    chi0 = np.full(N_FEATURES, 1.0 / 25.0)
-    chi_std = np.full(N_FEATURES, 0.01)
-    x, P = ekf.initial_state(noisy_bearings(rng, p), chi0, BEARING_STD, chi_std)
-    refs = [BearingEKF(x[i], P[i]) for i in range(N_FEATURES)]
+    chi0, chi_std = 1.0 / 25.0, 0.01
+    z0 = noisy_bearings(rng, p)
+    x, P = ekf.initial_state(z0, np.full(N_FEATURES, chi0), BEARING_STD,
+                             np.full(N_FEATURES, chi_std))
+    refs = [BearingEKF(*paper_prior(z0[i], chi0, chi_std)) for i in range(N_FEATURES)]
     assert_filters_agree(x, P, refs, "init")
 
     heading = rng.uniform(0.0, 2.0 * np.pi)
@@ -138,7 +179,7 @@ def run_both(seed: int, rotating: bool, update_probability: float = 1.0):
         if rotating:
             omega_true = 0.9 * omega_true + rng.normal(0.0, 0.05, 3)
         p = propagate_points(p, v_true, omega_true, DT)
-        v_meas = v_true + rng.normal(0.0, np.sqrt(VELOCITY_COV), 3)
+        v_meas = v_true + rng.multivariate_normal(np.zeros(3), VELOCITY_COV_MATRIX)
         omega_meas = omega_true + (rng.normal(0.0, 1e-2, 3) if rotating else 0.0)
 
         x, P = ekf.predict(x, P, v_meas, omega_meas, DT, noise)
