@@ -30,7 +30,7 @@ from activeteleop.services.master.node import MasterConfig, MasterNode
 EPS = np.finfo(float).eps
 K_ORTH = 16.0
 
-SETTINGS = settings(derandomize=True, deadline=None, max_examples=400)
+SETTINGS = settings(deadline=None, max_examples=examples(400))
 
 
 def signed_magnitude(min_exp: int, max_exp: int) -> st.SearchStrategy[float]:

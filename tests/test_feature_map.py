@@ -10,6 +10,7 @@ from activeteleop.services.estimator import dynamics, ekf
 from activeteleop.services.estimator.feature_map import (
     FeatureMap,
     MapConfig,
+    cartesian_estimate,
     initial_inverse_depth,
     neighbour_translation,
     state_estimate,
@@ -100,6 +101,83 @@ def test_reentry_with_enough_neighbours_uses_16_and_lands_on_the_truth():
     truth = camera_frame_points(p1, features[[0]])
     np.testing.assert_allclose(dynamics.cartesian_from_state(x), truth, atol=1e-3)
     assert fmap.reinit_counts == {"neighbours": 1, "gps": 0}
+
+
+def _lose_and_return(min_neighbours: int, n_shared: int, move=(6.0, 4.0, 0.0),
+                     lost_std: float = 1e-6):
+    """Feature 0 is lost after an image shared with features 1..n_shared, the camera moves by
+    `move`, and feature 0 comes back beside exactly those n_shared neighbours (all estimates
+    exact, but feature 0's inverse depth, of standard deviation lost_std). Returns the map, the
+    report of the image it comes back in, and its (x, P) just before it does."""
+    rng = np.random.default_rng(7)
+    features = np.column_stack([rng.uniform(-10, 10, (n_shared + 1, 2)),
+                                rng.uniform(0, 15, n_shared + 1)])
+    ids = list(range(n_shared + 1))
+    fmap = FeatureMap(MapConfig(min_neighbours=min_neighbours), NOISE)
+    p0 = np.array([0.0, 0.0, 32.0])
+    feed(fmap, ids, p0, features)
+    set_exact(fmap, ids, p0, features)
+    fmap.P[fmap.index_of(0), 3, 3] = lost_std**2
+    feed(fmap, ids, p0, features, dt=1e-9)      # the snapshot holds these estimates
+    p1 = p0 + np.asarray(move)
+    feed(fmap, ids[1:], p1, features, dt=1e-9)
+    set_exact(fmap, ids[1:], p1, features)
+    before = fmap.camera_estimate([0])
+    return fmap, feed(fmap, ids, p1, features, dt=1e-9), before, features, p1
+
+
+@pytest.mark.parametrize("n_shared,method", [(3, "neighbours"), (2, "gps")])
+def test_exactly_n_neighbours_are_enough(n_shared, method):
+    """Alg. 2: at least N neighbours tracked in the current image re-initialise by (16)."""
+    _, report, _, _, _ = _lose_and_return(min_neighbours=3, n_shared=n_shared)
+    (event,) = report.reinitialised
+    assert (event.method, event.neighbours_used) == (method, n_shared)
+
+
+def test_reinitialisation_by_16_is_the_old_estimate_moved_with_both_covariances():
+    """(16): p = p_old + new_T_old with covariance Sigma_old + new_Sigma_old, then the image's
+    bearing update (Alg. 2 line 13). The neighbours are exact at both images (std 1e-6 m), so
+    new_T_old is the camera's move and new_Sigma_old is negligible beside Sigma_old."""
+    fmap, report, (x_old, P_old), features, p1 = _lose_and_return(3, 4, lost_std=0.01)
+    assert report.reinitialised[0].method == "neighbours"
+    p_old, cov_old = cartesian_estimate(x_old, P_old)
+    T = frames.world_to_camera(np.array([0.0, 0.0, 32.0]) - p1)
+    x_exp, P_exp = state_estimate(p_old + T, cov_old)
+    x_exp, P_exp = ekf.update(x_exp, P_exp, cam.true_bearings(p1, features[[0]]), NOISE)
+    x_new, P_new = fmap.camera_estimate([0])
+    np.testing.assert_allclose(x_new, x_exp, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(P_new, P_exp, rtol=1e-3, atol=1e-12)
+
+
+def test_a_feature_back_in_the_same_view_keeps_its_depth_uncertainty():
+    """The camera did not move: (16) translates by nothing and the bearing says nothing about
+    depth, so a feature whose depth was uncertain comes back as uncertain, not with the
+    certainty of its (exact) neighbours."""
+    fmap, report, (x_old, P_old), _, _ = _lose_and_return(3, 4, move=(0.0, 0.0, 0.0),
+                                                         lost_std=0.01)
+    assert report.reinitialised[0].method == "neighbours"
+    _, P_new = fmap.camera_estimate([0])
+    assert P_old[0, 3, 3] == pytest.approx(1e-4, rel=0.01)
+    assert P_new[0, 3, 3] == pytest.approx(P_old[0, 3, 3], rel=0.01)
+
+
+def test_world_fusion_counts_the_gps_covariance():
+    """wnsUpdate: each image observes the feature at c_GPS + R p_c with covariance
+    R Sigma_c R^T + N_GPS; one image of an exactly known point leaves the GPS covariance."""
+    features = np.array([[3.0, -2.0, 6.0]])
+    fmap = FeatureMap(MapConfig(), NOISE)
+    pos = np.array([0.0, 0.0, 32.0])
+    feed(fmap, [0], pos, features)
+    fmap.world_info[:] = 0.0
+    fmap.world_eta[:] = 0.0
+    set_exact(fmap, [0], pos, features, std=1e-6)
+    feed(fmap, [0], pos, features, dt=1e-9)
+    _, p, cov = fmap.world_estimate()
+    np.testing.assert_allclose(cov[0], GPS_COV, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(p[0], features[0], atol=1e-3)
+    feed(fmap, [0], pos, features, dt=1e-9)          # a second, independent fix halves it
+    _, _, cov = fmap.world_estimate()
+    np.testing.assert_allclose(cov[0], GPS_COV / 2, rtol=1e-4, atol=1e-9)
 
 
 def test_reentry_without_enough_neighbours_falls_back_to_gps():

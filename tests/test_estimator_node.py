@@ -1,0 +1,122 @@
+"""The estimator node (Alg. 1, UAV side): velocity averaging, dead reckoning between GPS fixes,
+and the weights (6) of the assistive force."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from activeteleop.protocol import frames
+from activeteleop.services.estimator import active, ekf
+from activeteleop.services.estimator.feature_map import FeatureMap
+from activeteleop.services.estimator.node import EstimatorConfig, EstimatorNode
+from activeteleop.services.uav_sim import camera as cam
+
+FEATURES = np.array([[0.0, 0.0, 5.0], [5.0, 0.0, 3.0], [0.0, 5.0, 1.0], [-4.0, -3.0, 7.0]])
+IDS = np.arange(4)
+
+
+def test_dead_reckoning_moves_the_camera_with_the_measured_velocity():
+    """Between GPS fixes the camera position is the last fix plus the integral of the measured
+    velocity; its variance grows by N_v dt^2 per sample. A new fix restarts both."""
+    config = EstimatorConfig()
+    node = EstimatorNode(config)
+    gps = np.array([1.0, 2.0, 32.0])
+    node.on_gps(0.0, gps)
+    v = np.array([1.0, -0.5, 0.2])
+    times = np.arange(201) * 0.005
+    for t in times:
+        node.on_velocity(float(t), v)
+    position, cov = node.camera_position()
+    np.testing.assert_allclose(position, gps + v * 1.0, atol=1e-12)
+    expected_var = config.gps_cov + config.velocity_cov * 200 * 0.005**2
+    np.testing.assert_allclose(cov, np.eye(3) * expected_var, rtol=1e-12)
+    node.on_gps(1.0, gps + 3.0)
+    position, cov = node.camera_position()
+    np.testing.assert_allclose(position, gps + 3.0)
+    np.testing.assert_allclose(cov, np.eye(3) * config.gps_cov)
+
+
+def test_without_a_fix_the_position_is_unknown():
+    _, cov = EstimatorNode(EstimatorConfig()).camera_position()
+    assert np.all(np.diag(cov) >= 1e6)
+
+
+def _reference_map(config: EstimatorConfig) -> FeatureMap:
+    noise = ekf.EKFNoise(velocity_cov=config.velocity_cov * np.eye(3),
+                         rate_cov=np.zeros((3, 3)), bearing_std=config.bearing_std)
+    return FeatureMap(config.map, noise)
+
+
+@pytest.mark.parametrize("n_samples", [1, 10])
+def test_the_ekf_gets_the_mean_velocity_with_covariance_n_v_over_n(n_samples):
+    """Alg. 1: the velocity samples since the previous image are averaged, and the EKF input
+    covariance is N_v / n (n independent samples)."""
+    config = EstimatorConfig()
+    node = EstimatorNode(config)
+    reference = _reference_map(config)
+    p0 = np.array([0.0, 0.0, 32.0])
+    gps_cov = np.eye(3) * 1e6
+    s0 = cam.true_bearings(p0, FEATURES)
+    node.on_frame(0.0, IDS, s0)
+    reference.update(IDS, s0, np.zeros(3), np.zeros(3), 0.0, np.eye(3) * config.velocity_cov,
+                     np.zeros(3), gps_cov)
+    rng = np.random.default_rng(5)
+    samples = np.array([1.0, 0.5, 0.0]) + rng.normal(0.0, 0.3, (n_samples, 3))
+    for k, v in enumerate(samples):
+        node.on_velocity(0.01 * (k + 1), v)
+    p1 = p0 + samples.mean(axis=0) * 0.1
+    s1 = cam.true_bearings(p1, FEATURES)
+    node.on_frame(0.1, IDS, s1)
+    v_cov = np.eye(3) * config.velocity_cov / n_samples
+    reference.update(IDS, s1, frames.world_to_camera(samples.mean(axis=0)), np.zeros(3), 0.1,
+                     v_cov, np.zeros(3), gps_cov)
+    np.testing.assert_allclose(node.map.x[:4], reference.x[:4], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(node.map.P[:4], reference.P[:4], rtol=1e-9, atol=1e-15)
+
+
+def test_with_no_new_sample_the_last_velocity_is_used_at_full_covariance():
+    config = EstimatorConfig()
+    node = EstimatorNode(config)
+    reference = _reference_map(config)
+    p0 = np.array([0.0, 0.0, 32.0])
+    s0 = cam.true_bearings(p0, FEATURES)
+    v = np.array([0.8, -0.3, 0.0])
+    node.on_velocity(0.0, v)
+    node.on_frame(0.0, IDS, s0)
+    node.on_frame(0.1, IDS, s0)                     # no sample between the two images
+    for dt in (0.0, 0.1):
+        reference.update(IDS, s0, frames.world_to_camera(v), np.zeros(3), dt,
+                         np.eye(3) * config.velocity_cov, np.zeros(3), np.eye(3) * 1e6)
+    np.testing.assert_allclose(node.map.P[:4], reference.P[:4], rtol=1e-9, atol=1e-15)
+
+
+def test_the_gradient_weights_are_the_inverse_depth_variances_over_n():
+    """(6) with W_i = Var(chi_i) / (reference variance * n): a feature twice as uncertain pulls
+    twice as hard, and the weights of n equal features sum to Var / reference."""
+    config = EstimatorConfig(weight_reference_var=2e-5)
+    node = EstimatorNode(config)
+    p0 = np.array([0.0, 0.0, 32.0])
+    node.on_frame(0.0, IDS, cam.true_bearings(p0, FEATURES))
+    node.on_command(0.0, np.array([1.0, 0.5]))
+    node.map.P[:4, 3, 3] = [1e-5, 2e-5, 4e-5, 8e-5]
+    x, _ = node.map.camera_estimate(IDS)
+    expected = active.planar_gradient(x[:, :3], np.array([1.0, 0.5]),
+                                      np.array([1e-5, 2e-5, 4e-5, 8e-5]) / (2e-5 * 4))
+    np.testing.assert_allclose(node.gradient(IDS), expected, rtol=1e-12)
+    assert not np.allclose(node.gradient(IDS), active.planar_gradient(
+        x[:, :3], np.array([1.0, 0.5]), np.full(4, 0.25)))   # the weights matter here
+    assert np.array_equal(node.gradient(np.array([], dtype=np.int64)), np.zeros(2))
+
+
+def test_the_force_follows_the_gain_and_is_orthogonal_to_the_command():
+    """F_a = k force_scale A J_bar_v (12): orthogonal to v_s, its sign set by k."""
+    forces = {}
+    for gain in (1.0, -1.0):
+        node = EstimatorNode(EstimatorConfig(gain=gain, force_limit=1e9))
+        node.on_command(0.0, np.array([0.0, 1.0]))
+        out = node.on_frame(0.0, IDS, cam.true_bearings(np.array([0.0, 0.0, 32.0]), FEATURES))
+        forces[gain] = out.f_a
+        assert abs(out.f_a @ np.array([0.0, 1.0])) < 1e-12 * np.linalg.norm(out.f_a)
+        assert np.linalg.norm(out.f_a) > 0
+    np.testing.assert_allclose(forces[-1.0], -forces[1.0])
