@@ -38,23 +38,39 @@ def test_fig3_k_plus_beats_k_minus_and_writes_its_outputs(tmp_path):
     saved = json.loads((tmp_path / "summary.json").read_text())
     assert saved == json.loads(json.dumps(summary))
     for c in ("k_plus", "k_minus", "autopilot"):
-        assert 0.0 <= saved[c]["median_convergence_s"] <= 15.0
         assert saved[c]["median_ise"] > 0.0
-    assert saved["seeds"] == 1 and saved["wins"] in (0, 1)
+    # k = +1 and the autonomous law (4) converge within the run; k = -1 is slower (Fig. 3)
+    assert saved["k_plus"]["median_convergence_s"] < 15.0
+    assert saved["autopilot"]["median_convergence_s"] < 15.0
+    assert saved["k_plus"]["median_convergence_s"] < saved["k_minus"]["median_convergence_s"]
+    assert saved["seeds"] == 1 and saved["wins"] == 1
     assert saved["k_plus"]["median_ise"] < saved["k_minus"]["median_ise"]
     assert (tmp_path / "fig3_seed0.csv").stat().st_size > 0
     assert (tmp_path / "fig3_chi_error.png").stat().st_size > 0
 
 
-def test_fig4_writes_both_conditions(tmp_path):
-    summary = fig4.run(seeds=1, out=tmp_path, progress=False, duration_s=6.0)
-    for c in ("feedback_on", "feedback_off"):
-        assert summary[c]["median_ise_chi_tot"] > 0.0
-    assert summary["wins"] in (0, 1)
-    header = (tmp_path / "fig4_seed0.csv").read_text().splitlines()[0].split(",")
-    assert {"t", "chi_tot_feedback_on", "chi_tot_feedback_off", "force_x_feedback_on"} <= set(
-        header
-    )
+def test_fig4_feedback_turns_the_flight_toward_exciting_directions(tmp_path):
+    """The force (12) is orthogonal to v_s, so what it changes is the direction of flight: with
+    feedback the flight excites the features more per unit speed, (3) / ||v||^2, in every seed
+    (12 of 12 at 6 s here). Whether that lowers the integral of chi_tot within 6 s is not
+    asserted: the ramp from hover dominates it (docs/experiments.md)."""
+    summary = fig4.run(seeds=2, out=tmp_path, progress=False, duration_s=6.0)
+    on, off = summary["feedback_on"], summary["feedback_off"]
+    for c in (on, off):
+        assert c["median_ise_chi_tot"] > 0.0
+        assert all(0.0 < q < 1.0 for q in c["direction_quality"])
+    assert summary["direction_wins"] == 2
+    assert on["median_direction_quality"] > off["median_direction_quality"] + 0.05
+    assert summary["wins"] == sum(a < b for a, b in zip(on["ise_chi_tot"], off["ise_chi_tot"],
+                                                        strict=True))
+    columns = (tmp_path / "fig4_seed0.csv").read_text().splitlines()
+    header = columns[0].split(",")
+    assert {"t", "chi_tot_feedback_on", "chi_tot_feedback_off", "force_x_feedback_on",
+            "direction_quality_feedback_on"} <= set(header)
+    rows = np.array([[float(v) for v in line.split(",")] for line in columns[1:]])
+    force = {c: np.abs(rows[:, [header.index(f"force_x_{c}"), header.index(f"force_y_{c}")]])
+             for c in ("feedback_on", "feedback_off")}
+    assert force["feedback_off"].max() == 0.0 and force["feedback_on"].max() > 0.05
     assert (tmp_path / "fig4_chi_tot.png").exists() and (tmp_path / "fig5_force_seed0.png").exists()
 
 
@@ -66,7 +82,11 @@ def test_explore_reinitialises_from_neighbours_better_than_from_gps(tmp_path):
     assert summary["reinit_neighbours"] > 0
     assert summary["reinit_gps_only_baseline"] > 0
     assert summary["reentry_error_neighbours"] < summary["reentry_error_gps_only_baseline"]
-    assert 0.0 < summary["map_rmse_m"] < 5.0
+    # one GPS fix is sqrt(3 x 7.5) = 4.7 m RMS; fusing the images of a feature must average
+    # that down (0.65 m for this seed at 100 s; 0.38 m over 5 seeds of the full tour)
+    assert 0.0 < summary["map_rmse_m"] < 1.0 and 0.0 < summary["gps_only_rmse_m"] < 1.0
+    assert summary["reentry_error_neighbours"] < summary["reentry_error_gps"]
+    assert summary["mapped_features"][0] > 50
     assert (tmp_path / "explore_map_seed0.png").exists()
 
 

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import zenoh
 from google.protobuf import descriptor_pb2
+from google.protobuf.descriptor import FieldDescriptor
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from support import embedded_message_class, examples
@@ -280,6 +281,11 @@ def _valid(name):
         "CameraCalibration": lambda: messages.camera_calibration(h, 640, 480, 320, 320, 320,
                                                                  240),
         "CameraImage": lambda: messages.camera_image(h, np.zeros((4, 6), np.uint8), "mono8"),
+        "VehicleStatus": lambda: pb.VehicleStatus(
+            header=h, autopilot="px4", connected=True, armed=True, mode="OFFBOARD",
+            heartbeat_age_s=0.2, command_fresh=True, streaming_s=3.0, roll_rad=0.01,
+            pitch_rad=-0.02, yaw_rad=1.5),
+        "ServiceStatus": lambda: messages.service_status(h, {"a/b": 2}),
     }[name]()
 
 
@@ -326,6 +332,59 @@ def test_non_finite_values_are_dropped(case, value):
     decoder = Decoder(type(msg))
     assert decoder(encode(msg, check=False), key="k") is None
     assert decoder.drops.count("k") == 1 and decoder.drops.by_kind() == {"invalid": 1}
+
+
+def _float_fields(msg, prefix=""):
+    """(path, index) of every float and double in msg and its present sub-messages; index None
+    for a scalar, else the element of a repeated field."""
+    for f in msg.DESCRIPTOR.fields:
+        path = prefix + f.name
+        if f.type in (FieldDescriptor.TYPE_DOUBLE, FieldDescriptor.TYPE_FLOAT):
+            if f.is_repeated:
+                yield from ((path, i) for i in range(len(getattr(msg, f.name))))
+            else:
+                yield path, None
+        elif (f.type == FieldDescriptor.TYPE_MESSAGE and not f.is_repeated
+              and msg.HasField(f.name)):
+            yield from _float_fields(getattr(msg, f.name), path + ".")
+
+
+def _set_field(msg, path, index, value):
+    *parents, last = path.split(".")
+    for p in parents:
+        msg = getattr(msg, p)
+    if index is None:
+        setattr(msg, last, value)
+    else:
+        getattr(msg, last)[index] = value
+
+
+@pytest.mark.parametrize("message_type", codec.MESSAGE_TYPES, ids=lambda t: t.DESCRIPTOR.name)
+def test_every_float_of_every_message_must_be_finite(message_type):
+    """Walks the schema, not a list of cases: NaN and +-inf in any float field of any message
+    type (tank figures, attitudes, covariances, ...) make it invalid."""
+    name = message_type.DESCRIPTOR.name
+    assert validate(_valid(name)) is None
+    fields = list(_float_fields(_valid(name)))
+    for path, index in fields:
+        for value in (math.nan, math.inf, -math.inf):
+            msg = _valid(name)
+            _set_field(msg, path, index, value)
+            assert validate(msg) is not None, f"{name}.{path}[{index}] = {value} accepted"
+    if name in ("MasterState", "VehicleStatus"):
+        assert len(fields) >= 5
+
+
+@pytest.mark.parametrize("off,valid", [(1e-7, True), (-9e-7, True), (2e-6, False),
+                                       (-2e-6, False), (1e-3, False)])
+def test_a_bearing_must_be_a_unit_vector_to_within_1e_6(off, valid):
+    """Bearings are normalised by the vision node (rounding about 1e-16); a norm off by more
+    than codec.UNIT_NORM_TOL = 1e-6 is a bug or garbage."""
+    msg = _valid("Bearings")
+    s = np.array([0.6, 0.0, 0.8]) * (1.0 + off)
+    for i, value in enumerate(s):
+        msg.bearings[3 + i] = value
+    assert (validate(msg) is None) is valid
 
 
 def _mutated(name, mutate):

@@ -6,6 +6,11 @@ Per seed the features and the operator's intended path (a smooth wander from hov
 features lie in a 20 m square whose centre is 25 m from the start in a random direction (a
 cluster of interest beside the UAV, heights in [0, 15.5] m), and are all in view (the paper's
 assumption). The operator holds the stylus with the compliant arm of `ArmParams`.
+
+Besides the integral of chi_tot (`wins`: seeds where feedback lowers it), the summary has the
+mean direction quality of the flight (metrics.direction_quality, (3) per unit speed) and
+`direction_wins`, the seeds where the feedback raised it: what the force, orthogonal to v_s,
+acts on directly.
 """
 
 from __future__ import annotations
@@ -60,17 +65,26 @@ def run_seed(
         columns[f"x_{condition}"] = a["uav_xy"][:, 0]
         columns[f"y_{condition}"] = a["uav_xy"][:, 1]
         columns[f"speed_{condition}"] = np.linalg.norm(a["v_s"], axis=1)
+        columns[f"direction_quality_{condition}"] = metrics.direction_quality(
+            features, a["uav_xy"], a["v_s"], config.uav.altitude)
     return columns
 
 
 def summarise(per_seed: list[dict[str, np.ndarray]]) -> dict:
     ise = {c: [metrics.integral(cols["t"], cols[f"chi_tot_{c}"]) for cols in per_seed]
            for c in CONDITIONS}
+    quality = {c: [float(np.nanmean(cols[f"direction_quality_{c}"])) for cols in per_seed]
+               for c in CONDITIONS}
     summary: dict = {"seeds": len(per_seed)}
     for c in CONDITIONS:
-        summary[c] = {"median_ise_chi_tot": float(np.median(ise[c])), "ise_chi_tot": ise[c]}
+        summary[c] = {"median_ise_chi_tot": float(np.median(ise[c])), "ise_chi_tot": ise[c],
+                      "median_direction_quality": float(np.median(quality[c])),
+                      "direction_quality": quality[c]}
     summary["wins"] = int(sum(on < off for on, off in
                               zip(ise["feedback_on"], ise["feedback_off"], strict=True)))
+    summary["direction_wins"] = int(sum(
+        on > off for on, off in zip(quality["feedback_on"], quality["feedback_off"],
+                                    strict=True)))
     return summary
 
 

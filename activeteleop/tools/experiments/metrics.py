@@ -40,3 +40,21 @@ def chi_tot(chi_hat: np.ndarray, chi_true: np.ndarray) -> np.ndarray:
 def rmse(estimate: np.ndarray, truth: np.ndarray) -> float:
     """Root mean square of the Euclidean errors between rows."""
     return float(np.sqrt(np.mean(np.sum((estimate - truth) ** 2, axis=1))))
+
+
+def direction_quality(
+    features_w: np.ndarray, uav_xy: np.ndarray, v_plane: np.ndarray, altitude: float
+) -> np.ndarray:
+    """Per image, the mean over the features of ||Omega_i|| / ||v||^2 = 1 - (s_i^T v / ||v||)^2,
+    eq. (3) per unit speed: how well the direction of flight excites the features (1 when it is
+    orthogonal to every bearing, 0 along them). A force orthogonal to v_s can change only this,
+    not the speed. NaN where the UAV is still (||v|| < 1 mm/s). Rows are images."""
+    position = np.column_stack([uav_xy, np.full(len(uav_xy), altitude)])
+    to_feature = features_w[None, :, :] - position[:, None, :]
+    s = to_feature / np.linalg.norm(to_feature, axis=2, keepdims=True)
+    speed = np.linalg.norm(v_plane, axis=1)
+    moving = speed > 1e-3
+    heading = np.zeros((len(v_plane), 3))
+    heading[moving, :2] = v_plane[moving] / speed[moving, None]
+    quality = 1.0 - np.mean(np.einsum("tfi,ti->tf", s, heading) ** 2, axis=1)
+    return np.where(moving, quality, np.nan)
