@@ -240,6 +240,34 @@ def test_on_failure_restarts_with_backoff_up_to_max_restarts(tmp_path):
     assert len(sup.pids["steady"]) == 1
 
 
+@pytest.mark.parametrize("reset_after_s", [0.3, 30.0])
+def test_a_run_longer_than_reset_after_s_resets_the_restart_count(tmp_path, reset_after_s):
+    """max_restarts counts consecutive quick failures: a service that ran for reset_after_s
+    before failing starts again from restart 1, so with runs of 0.6 s it is restarted past
+    max_restarts = 1 when reset_after_s = 0.3 s, and given up on after one restart when it is
+    30 s."""
+    path = write_stack(tmp_path, service("crasher", "--no-token", "--exit", "3", "--after",
+                                         "0.6", extra=f"""
+        restart = "on-failure"
+        ready = "started"
+        max_restarts = 1
+        backoff = {{ initial_s = 0.1, factor = 4.0, max_s = 2.0, reset_after_s = {reset_after_s} }}
+    """))
+    assert load_stack(path).services["crasher"].backoff.reset_after_s == reset_after_s
+    with supervised(path, duration_s=4.0) as (sup, _lines, result):
+        code = finish(result, 15)
+    attempts = [e.detail["attempt"] for e in sup.events_of("crasher", "restart-scheduled")]
+    if reset_after_s < 0.6:
+        assert code == 0                                  # the duration ended the stack
+        assert len(attempts) >= 3 and set(attempts) == {1}
+        assert not sup.events_of("crasher", "gave-up")
+        delays = [e.detail["delay_s"] for e in sup.events_of("crasher", "restart-scheduled")]
+        assert delays == pytest.approx([0.1] * len(delays))  # never backed off further
+    else:
+        assert code == 1 and attempts == [1]
+        assert only(sup, "crasher", "gave-up").detail["restarts"] == 1
+
+
 def test_never_restart_failure_stops_the_stack_and_exit_0_is_final(tmp_path):
     path = write_stack(
         tmp_path,
