@@ -141,15 +141,69 @@ def test_px4_engage_completes_when_the_heartbeat_shows_offboard_and_is_not_redon
     assert any("not re-engaged" in e for e in node.take_events())
 
 
-def test_a_refused_mode_change_ends_the_engage():
+def _engaging_px4() -> BridgeNode:
+    """A PX4 vehicle with 1.3 s of setpoints streamed and an ENGAGE just sent."""
     node = BridgeNode()
     _px4(node)
     for k in range(40):
         node.tick(k / 30.0)
-    node.on_operator(1.4, pb.VEHICLE_ACTION_ENGAGE)
-    node.on_ack(ap.MAV_CMD_DO_SET_MODE, 2)                      # DENIED
-    assert node.last_ack == (ap.MAV_CMD_DO_SET_MODE, "DENIED")
-    assert all(not node.tick(1.5 + k / 30.0).commands for k in range(100))
+    (cmd,) = node.on_operator(1.4, pb.VEHICLE_ACTION_ENGAGE)
+    assert cmd.command == ap.MAV_CMD_DO_SET_MODE
+    return node
+
+
+def _commands_after(node: BridgeNode, start: float, ticks: int = 100) -> list:
+    return [c for k in range(ticks) for c in node.tick(start + k / 30.0).commands]
+
+
+@pytest.mark.parametrize("result,name", [(2, "DENIED"), (3, "UNSUPPORTED"), (4, "FAILED")])
+def test_a_refused_mode_change_ends_the_engage(result, name):
+    """DENIED, UNSUPPORTED and FAILED are final: the bridge does not ask again."""
+    node = _engaging_px4()
+    node.on_ack(ap.MAV_CMD_DO_SET_MODE, result)
+    assert node.last_ack == (ap.MAV_CMD_DO_SET_MODE, name)
+    assert _commands_after(node, 1.5) == []
+    assert any(f"engage refused ({name})" in e for e in node.take_events())
+
+
+@pytest.mark.parametrize("result", [0, 1, 5])       # ACCEPTED, TEMPORARILY_REJECTED, IN_PROGRESS
+def test_a_mode_change_not_refused_keeps_the_engage_going(result):
+    node = _engaging_px4()
+    node.on_ack(ap.MAV_CMD_DO_SET_MODE, result)
+    retries = _commands_after(node, 1.5, ticks=40)
+    assert [c.command for c in retries] == [ap.MAV_CMD_DO_SET_MODE]   # the retry 1 s later
+
+
+def test_an_ack_of_another_command_does_not_end_the_engage():
+    node = _engaging_px4()
+    node.on_ack(ap.MAV_CMD_COMPONENT_ARM_DISARM, 2)
+    assert [c.command for c in _commands_after(node, 1.5, ticks=40)] == [ap.MAV_CMD_DO_SET_MODE]
+
+
+@pytest.mark.parametrize("action", [pb.VEHICLE_ACTION_HOLD, pb.VEHICLE_ACTION_LAND])
+def test_hold_or_land_cancels_a_pending_engage(action):
+    """The pilot's HOLD or LAND wins over an ENGAGE still being retried: no OFFBOARD request
+    follows it."""
+    node = _engaging_px4()
+    (cmd,) = node.on_operator(1.45, action)
+    assert cmd.command != ap.MAV_CMD_DO_SET_MODE or cmd.params[1] != 6.0
+    assert _commands_after(node, 1.5, ticks=200) == []
+
+
+def test_a_pause_in_the_stream_restarts_its_clock():
+    """PX4 needs an unbroken stream: a gap of more than three setpoint periods counts the
+    stream again from its end, so an ENGAGE after the gap waits another second."""
+    node = BridgeNode(BridgeConfig(setpoint_hz=30.0))
+    _px4(node)
+    for k in range(60):                                         # 2 s unbroken
+        node.tick(k / 30.0)
+    assert node.streaming_s(59 / 30.0) == pytest.approx(59 / 30.0)
+    node.tick(59 / 30.0 + 2.5 / 30.0)                           # a gap of 2.5 periods: kept
+    assert node.streaming_s(2.1) > 2.0
+    node.tick(3.0)                                              # a gap of about 27 periods
+    assert node.streaming_s(3.0) == 0.0
+    assert node.on_operator(3.0, pb.VEHICLE_ACTION_ENGAGE) == []
+    assert node.streaming_s(3.5) == pytest.approx(0.5)
 
 
 def test_ardupilot_engage_is_guided_at_once():
