@@ -128,6 +128,7 @@ def report(label: str, mean_nees: np.ndarray, band: tuple[float, float], checkpo
             f"band [{band[0]:.3f}, {band[1]:.3f}]; {cps}")
 
 
+@pytest.mark.slow
 def test_inverse_depth_nees_independent_runs():
     """M = 100 fully independent runs (observed: time-averaged mean NEES 0.962 in the 95% band
     [0.742, 1.296]; per step 1.236, 1.142, 0.816, 0.911 at k = 1, 30, 100, 300)."""

@@ -62,6 +62,7 @@ def magnitudes(low: float, high: float):
 @example(a=1.0, b=1e-17, budget=0.5)          # (-a + sqrt(a^2 + 4 b budget)) / 2b cancels to 0
 @example(a=0.0, b=0.125, budget=5e-324)       # a^2 + 4 b budget underflows
 @example(a=-0.5, b=1.0, budget=0.0)           # extraction first: alpha up to -a / b
+@example(a=0.0, b=1.0, budget=0.0)            # an empty budget and no linear term: 0
 @given(a=st.one_of(magnitudes(-20, 0), magnitudes(-20, 0).map(lambda x: -x)),
        b=magnitudes(-20, 0), budget=magnitudes(-20, 0))
 def test_max_scale_is_the_largest_admissible_scale(a, b, budget):
@@ -195,11 +196,34 @@ def test_the_masters_tank_limit_is_exact_for_its_device(x0, f_a, f_h, budget):
     assert tank.level == pytest.approx(floor + budget - tank.delivered, abs=1e-15)
 
 
-def test_tank_config_is_checked():
-    with pytest.raises(ValueError, match="floor <= initial <= maximum"):
-        TankConfig(initial=1.0, maximum=0.5)
-    with pytest.raises(ValueError, match="harvest"):
-        TankConfig(harvest=2.0)
+@pytest.mark.parametrize("kwargs,field", [
+    ({"initial": 1.0, "maximum": 0.5}, "floor <= initial <= maximum"),
+    ({"floor": 3e-3, "initial": 2e-3}, "floor <= initial <= maximum"),
+    ({"floor": -1e-4}, "floor <= initial <= maximum"),
+    ({"ramp": 0.0}, "ramp must be > 0"),
+    ({"ramp": -1.0}, "ramp must be > 0"),
+    ({"harvest": 2.0}, "harvest must be in"),
+    ({"harvest": -0.1}, "harvest must be in"),
+])
+def test_tank_config_is_checked_and_names_the_field(kwargs, field):
+    with pytest.raises(ValueError, match=field):
+        TankConfig(**kwargs)
+
+
+def test_tank_config_bounds_are_inclusive():
+    """A tank may start full, or empty on its floor, and may harvest all or none."""
+    for kwargs in ({"initial": 4e-3, "maximum": 4e-3}, {"floor": 2e-3, "initial": 2e-3},
+                   {"floor": 0.0}, {"harvest": 0.0}, {"harvest": 1.0}):
+        TankConfig(**kwargs)
+
+
+def test_a_tank_reports_its_last_scale():
+    tank = _tank(2e-3)
+    assert tank.last_scale == 1.0                               # nothing scaled yet
+    tank.scale(1.0, 0.0)
+    assert 0.0 < tank.last_scale < 1.0
+    tank.scale(-1.0, 0.0)                                       # extraction: unscaled
+    assert tank.last_scale == 1.0
 
 
 def test_an_empty_tank_lets_no_energy_into_the_master_but_takes_energy_out():
@@ -236,6 +260,7 @@ def _session(condition: str, delay_ms: float, duration_s: float, seed: int = 0):
     return session
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("delay_ms", DELAYS_MS)
 def test_with_the_tank_the_coupling_never_delivers_more_than_was_available(delay_ms):
     """Checked after every 1 kHz tick (TeleopSession._check_energy), jitter 20 %, 5 % loss."""
@@ -247,6 +272,7 @@ def test_with_the_tank_the_coupling_never_delivers_more_than_was_available(delay
     assert session.tank_min_level >= tank.config.floor - 1e-15
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("delay_ms", (200, 500, 1000))
 def test_without_the_tank_a_delay_of_200_ms_or_more_injects_energy(delay_ms):
     session = _session("no_tank", delay_ms, 10.0)
@@ -254,6 +280,7 @@ def test_without_the_tank_a_delay_of_200_ms_or_more_injects_energy(delay_ms):
     assert session.energy_violation > 1e-3      # the tank's whole initial energy is 2e-3
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("delay_ms", DELAYS_MS)
 def test_a_released_master_with_the_tank_comes_to_rest_and_the_uav_stops(delay_ms):
     """Proposition 2 with the tank on a delayed link: F_h = 0, the master starts displaced."""

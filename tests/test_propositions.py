@@ -274,6 +274,7 @@ def released_session(request):
     return session, record
 
 
+@pytest.mark.slow
 def test_proposition2_r_m_vanishes_and_uav_stops(released_session):
     session, rec = released_session
     kappa = session.config.master.velocity_scale
@@ -291,6 +292,7 @@ def test_proposition2_r_m_vanishes_and_uav_stops(released_session):
     assert kappa * TAU * np.linalg.norm(r_end[:2]) < 0.01
 
 
+@pytest.mark.slow
 def test_proposition2_feedback_adds_no_dynamics(released_session):
     """The assistive force acted (non-zero, it bent the path), yet |Q r_m| decays at exactly
     the rate of the released precompensated master, exp(-t D/M): F_a only rotates r_m."""
@@ -311,6 +313,7 @@ def test_proposition2_feedback_adds_no_dynamics(released_session):
     assert np.linalg.norm(rec["uav_xy"][-1] - straight_end) > 0.1
 
 
+@pytest.mark.slow
 def test_proposition2_energy_bounded(released_session):
     """F_h = 0: the operator port does nothing and H_m decays at the dissipation rate,
     H(t) <= H(0) exp(-2 t/tau) + (bound on the coupling's ZOH work up to t). The bound uses the

@@ -61,13 +61,12 @@ def max_scale(a: float, b: float, budget: float) -> float:
     The positive root of b alpha^2 + a alpha - budget, in the form that does not cancel:
     (-a + sqrt(a^2 + 4 b budget)) / (2 b) loses every digit when a > 0 and b budget << a^2
     (max_scale(1, 1e-17, 0.5) gave 0.0 instead of 0.5), so for a >= 0 it is computed as
-    2 budget / (a + sqrt(a^2 + 4 b budget)), the same number times its conjugate. The square
-    root is taken as hypot(a, 2 sqrt(b) sqrt(budget)), which neither underflows nor overflows.
+    2 budget / (a + sqrt(a^2 + 4 b budget)), the same number times its conjugate; with b = 0
+    that is budget / a. The square root is taken as hypot(a, 2 sqrt(b) sqrt(budget)), which
+    neither underflows nor overflows.
     """
     if a + b <= budget:
         return 1.0
-    if b <= 0.0:
-        return max(0.0, min(1.0, budget / a)) if a > 0 else 1.0
     discriminant = math.hypot(a, 2.0 * math.sqrt(b) * math.sqrt(budget))
     if a < 0.0:
         root = (discriminant - a) / (2.0 * b)
