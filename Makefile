@@ -7,7 +7,7 @@ SEEDS ?= 3
 OUT ?= out
 DURATION ?= 60
 
-.PHONY: run test test-deep lint venv clean proto experiments
+.PHONY: run test test-deep mutants lint venv clean proto experiments
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -38,6 +38,14 @@ test-deep: $(STAMP)
 	    -p no:cacheprovider || exit 1; \
 	done
 
+# Mutation testing of the core modules against their fast unit tests (pyproject's
+# [tool.mutmut]); incremental: only functions changed since the last run are tried again.
+# Prints the table of docs/testing.md; fails on a survivor tests/mutation_survivors.toml does
+# not explain. Slow (about an hour on two cores from scratch); not part of `make test`.
+mutants: $(STAMP)
+	$(BIN)/mutmut run
+	$(BIN)/python -m activeteleop.tools.mutation_report --json $(OUT)/mutants.json
+
 proto: $(STAMP)
 	$(BIN)/python -m activeteleop.protocol.regenerate
 
@@ -45,4 +53,4 @@ lint: $(STAMP)
 	$(BIN)/ruff check .
 
 clean:
-	rm -rf $(VENV) $(OUT)
+	rm -rf $(VENV) $(OUT) mutants

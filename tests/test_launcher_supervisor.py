@@ -147,7 +147,13 @@ def assert_all_dead(pids: list[int]) -> None:
 @contextmanager
 def supervised(path: Path, duration_s: float | None = None) -> Iterator[tuple[Supervisor, Lines,
                                                                            dict]]:
-    """Run a Supervisor in a thread; on leaving, stop it, join it and check nothing survives."""
+    """Run a Supervisor in a thread; on leaving, stop it, join it and check nothing survives.
+
+    Services inherit an ignored SIGINT from the process that starts them (mutmut's workers
+    ignore it), and would then not stop on the launcher's SIGINT. `activeteleop up` installs
+    its own handler, so its services always start with the default; here the test does."""
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     lines = Lines()
     sup = Supervisor(load_stack(path), echo=lines)
     result: dict = {}
