@@ -258,3 +258,12 @@ def test_process_cov_matches_per_feature_formula():
         Gw = DT * np.vstack([dynamics.skew(s), np.zeros((1, 3))])
         expected = G @ N_v @ G.T + Gw @ N_w @ Gw.T + np.diag([4e-10, 4e-10, 4e-10, 9e-10]) * DT
         np.testing.assert_allclose(Q[i], expected, rtol=1e-12, atol=1e-22)
+
+
+def test_the_papers_noise_model():
+    """Sec. VI: N_v = 0.5 I3 (m/s)^2, a camera of constant orientation (no rate noise)."""
+    noise = ekf.EKFNoise.paper(3e-3)
+    np.testing.assert_array_equal(noise.velocity_cov, 0.5 * np.eye(3))
+    np.testing.assert_array_equal(noise.rate_cov, np.zeros((3, 3)))
+    assert noise.bearing_std == 3e-3
+    np.testing.assert_allclose(noise.measurement_cov(), 9e-6 * np.eye(3))

@@ -58,19 +58,19 @@ def test_the_ekf_gets_the_mean_velocity_with_covariance_n_v_over_n(n_samples):
     p0 = np.array([0.0, 0.0, 32.0])
     gps_cov = np.eye(3) * 1e6
     s0 = cam.true_bearings(p0, FEATURES)
-    node.on_frame(0.0, IDS, s0)
+    node.on_frame(5.0, IDS, s0)
     reference.update(IDS, s0, np.zeros(3), np.zeros(3), 0.0, np.eye(3) * config.velocity_cov,
                      np.zeros(3), gps_cov)
     rng = np.random.default_rng(5)
     samples = np.array([1.0, 0.5, 0.0]) + rng.normal(0.0, 0.3, (n_samples, 3))
     for k, v in enumerate(samples):
-        node.on_velocity(0.01 * (k + 1), v)
+        node.on_velocity(5.0 + 0.01 * (k + 1), v)
     p1 = p0 + samples.mean(axis=0) * 0.1
     s1 = cam.true_bearings(p1, FEATURES)
-    node.on_frame(0.1, IDS, s1)
+    node.on_frame(5.1, IDS, s1)
     v_cov = np.eye(3) * config.velocity_cov / n_samples
-    reference.update(IDS, s1, frames.world_to_camera(samples.mean(axis=0)), np.zeros(3), 0.1,
-                     v_cov, np.zeros(3), gps_cov)
+    reference.update(IDS, s1, frames.world_to_camera(samples.mean(axis=0)), np.zeros(3),
+                     5.1 - 5.0, v_cov, np.zeros(3), gps_cov)
     np.testing.assert_allclose(node.map.x[:4], reference.x[:4], rtol=0, atol=1e-12)
     np.testing.assert_allclose(node.map.P[:4], reference.P[:4], rtol=1e-9, atol=1e-15)
 
@@ -109,14 +109,51 @@ def test_the_gradient_weights_are_the_inverse_depth_variances_over_n():
     assert np.array_equal(node.gradient(np.array([], dtype=np.int64)), np.zeros(2))
 
 
-def test_the_force_follows_the_gain_and_is_orthogonal_to_the_command():
-    """F_a = k force_scale A J_bar_v (12): orthogonal to v_s, its sign set by k."""
+def test_the_force_is_k_force_scale_times_the_projected_gradient():
+    """F_a = k force_scale A J_bar_v (12): orthogonal to v_s, its sign set by k, its size by
+    force_scale; the output carries J_bar_v, the map's report and the ids in view."""
     forces = {}
     for gain in (1.0, -1.0):
-        node = EstimatorNode(EstimatorConfig(gain=gain, force_limit=1e9))
+        node = EstimatorNode(EstimatorConfig(gain=gain, force_scale=75.0, force_limit=1e9))
         node.on_command(0.0, np.array([0.0, 1.0]))
         out = node.on_frame(0.0, IDS, cam.true_bearings(np.array([0.0, 0.0, 32.0]), FEATURES))
         forces[gain] = out.f_a
-        assert abs(out.f_a @ np.array([0.0, 1.0])) < 1e-12 * np.linalg.norm(out.f_a)
-        assert np.linalg.norm(out.f_a) > 0
+        np.testing.assert_allclose(out.j_bar, node.gradient(IDS))
+        assert out.j_bar[0] != 0.0
+        np.testing.assert_allclose(out.f_a, [gain * 75.0 * out.j_bar[0], 0.0], rtol=1e-12)
+        assert out.update.new == IDS.tolist()
+        assert np.array_equal(out.visible_ids, IDS)
     np.testing.assert_allclose(forces[-1.0], -forces[1.0])
+
+
+def test_the_force_is_clamped_to_the_device_limit():
+    node = EstimatorNode(EstimatorConfig(force_scale=1e6, force_limit=3.3))
+    node.on_command(0.0, np.array([0.0, 1.0]))
+    out = node.on_frame(0.0, IDS, cam.true_bearings(np.array([0.0, 0.0, 32.0]), FEATURES))
+    assert np.linalg.norm(out.f_a) == pytest.approx(3.3)
+
+
+def test_one_feature_in_view_has_a_gradient():
+    node = EstimatorNode(EstimatorConfig())
+    node.on_command(0.0, np.array([1.0, 0.0]))
+    node.on_frame(0.0, IDS[:1], cam.true_bearings(np.array([3.0, 4.0, 32.0]), FEATURES[:1]))
+    assert np.linalg.norm(node.gradient(IDS[:1])) > 0
+
+
+@pytest.mark.parametrize("bad3,bad2", [([np.nan, 0.0, 0.0], [np.nan, 0.0]),
+                                       ([0.0, np.inf, 0.0], [0.0, -np.inf]),
+                                       ([1.0, 2.0], [1.0, 2.0, 3.0])])
+def test_bad_telemetry_and_commands_are_dropped(bad3, bad2):
+    """A non-finite or wrongly shaped sample changes nothing (DESIGN.md: NaN never enters)."""
+    node = EstimatorNode(EstimatorConfig())
+    node.on_gps(0.0, np.array([1.0, 2.0, 32.0]))
+    node.on_velocity(0.0, np.array([1.0, 0.0, 0.0]))
+    node.on_command(0.0, np.array([0.5, 0.5]))
+    before = node.camera_position()
+    node.on_gps(0.5, np.array(bad3))
+    node.on_velocity(0.5, np.array(bad3))
+    node.on_command(0.5, np.array(bad2))
+    after = node.camera_position()
+    np.testing.assert_array_equal(before[0], after[0])
+    np.testing.assert_array_equal(before[1], after[1])
+    np.testing.assert_array_equal(node.v_s, [0.5, 0.5])

@@ -13,6 +13,7 @@ from activeteleop.services.estimator.feature_map import (
     cartesian_estimate,
     initial_inverse_depth,
     neighbour_translation,
+    reference_chi_variance,
     state_estimate,
 )
 from activeteleop.services.uav_sim import camera as cam
@@ -64,6 +65,53 @@ def test_initial_inverse_depth_brackets_the_height_range():
         chi_top = b[2] / (32.0 - 15.5)
         assert chi_ground < c < chi_top
         assert c - 2 * s < chi_ground and chi_top < c + 2 * s
+
+
+def test_initial_inverse_depth_is_the_mean_height_and_half_the_height_range():
+    """Alg. 2 line 9: chi_0 puts the point at the mean feature height on the measured ray; its
+    standard deviation is half the spread of chi between the top of the height range and the
+    ground: 0.5 (s_z / (h - h_max) - s_z / h)."""
+    config = MapConfig(altitude=32.0, mean_feature_height=7.75, max_feature_height=15.5)
+    bearings = np.array([[0.0, 0.0, 1.0], [0.6, 0.0, 0.8]])
+    chi0, std = initial_inverse_depth(config, bearings)
+    np.testing.assert_allclose(chi0, [1 / 24.25, 0.8 / 24.25], rtol=1e-12)
+    np.testing.assert_allclose(std, [0.5 * (1 / 16.5 - 1 / 32), 0.4 * (1 / 16.5 - 1 / 32)],
+                               rtol=1e-12)
+    assert reference_chi_variance(config) == pytest.approx((0.5 * (1 / 16.5 - 1 / 32)) ** 2,
+                                                           rel=1e-12)
+
+
+def test_initial_inverse_depth_of_a_grazing_ray_and_of_a_low_flight_stays_finite():
+    """A bearing at the horizon counts as 1e-3 downward; a flight below the tallest feature
+    height counts as 1 mm above it."""
+    chi0, std = initial_inverse_depth(MapConfig(), np.array([[1.0, 0.0, 0.0]]))
+    assert chi0[0] == pytest.approx(1e-3 / (32.0 - 7.75))
+    low = MapConfig(altitude=10.0, mean_feature_height=5.0, max_feature_height=15.5)
+    _, std = initial_inverse_depth(low, np.array([[0.0, 0.0, 1.0]]))
+    assert std[0] == pytest.approx(0.5 * (1 / 1e-3 - 1 / 10.0))
+
+
+def test_membership_rows_and_ids_are_integers():
+    """Ids are marker ids (integers >= 0) kept in order of arrival; the first one has row 0."""
+    rng = np.random.default_rng(9)
+    features = np.column_stack([rng.uniform(-10, 10, (80, 2)), rng.uniform(0, 15, 80)])
+    fmap = FeatureMap(MapConfig(), NOISE, capacity=2)
+    pos = np.array([0.0, 0.0, 32.0])
+    report = feed(fmap, [7, 0, 3], pos, features)
+    assert 7 in fmap and 0 in fmap and 3 in fmap and 1 not in fmap and 500 not in fmap
+    assert fmap.rows(np.array([7, 0, 3, 1, 500])).tolist() == [0, 1, 2, -1, -1]
+    assert report.new == [7, 0, 3] and all(type(i) is int for i in report.new)
+    report = feed(fmap, [79, 0], pos, features)           # a larger id grows the lookup
+    assert fmap.index_of(79) == 3 and report.lost == [7, 3]
+    assert all(type(i) is int for i in report.lost)
+    ids, _, _ = fmap.world_estimate()
+    assert ids.dtype.kind == "i" and ids.tolist() == [7, 0, 3, 79]
+    with pytest.raises(KeyError):
+        fmap.index_of(1)
+    with pytest.raises(KeyError, match=r"\[1, 2\]"):
+        fmap.camera_estimate([0, 1, 2])
+    with pytest.raises(ValueError, match="feature ids must be integers >= 0"):
+        fmap.rows(np.array([-1]))
 
 
 def test_status_follows_the_image_and_neighbours_are_the_shared_image():

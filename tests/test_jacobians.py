@@ -228,17 +228,24 @@ def test_excitation_gradient_is_tangent_to_bearing():
                                    atol=1e-13)
 
 
-def test_weighted_gradient():
-    """Eq. (6) is the gradient of sum_i W_i ||Omega_i||."""
+@pytest.mark.parametrize("n", [1, 2, 7])
+def test_weighted_gradient(n):
+    """Eq. (6) is the gradient of sum_i W_i ||Omega_i||, for one feature or many."""
     rng = np.random.default_rng(10)
-    s = realistic_states(rng)[:, :3]
-    w = rng.uniform(0.0, 2.0, s.shape[0])
+    s = realistic_states(rng)[:n, :3]
+    w = rng.uniform(0.5, 2.0, s.shape[0])
     v = rng.normal(0.0, 1.5, 3)
     J = active.weighted_gradient(s, v, w)
     J_fd = numerical_jacobian_single(
         lambda vv: np.atleast_2d(w @ active.excitation_norm(s, vv)), v
     )
     assert_jacobian_close(J[None, None, :], J_fd)
+    assert np.linalg.norm(J) > 0
+
+
+def test_weighted_gradient_of_no_feature_is_zero():
+    J = active.weighted_gradient(np.zeros((0, 3)), np.array([1.0, -0.5, 0.0]), np.zeros(0))
+    assert J.shape == (3,) and not J.any()
 
 
 def test_planar_gradient():

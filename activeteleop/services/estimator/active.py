@@ -23,9 +23,8 @@ def excitation_gradient(s: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 
 def weighted_gradient(s: np.ndarray, v: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """J_v = sum_i W_i J_v,i, eq. (6); returns the camera-frame row vector (3,)."""
-    if s.shape[0] == 0:
-        return np.zeros(3)
+    """J_v = sum_i W_i J_v,i, eq. (6); returns the camera-frame row vector (3,) (zero for no
+    features)."""
     return weights @ excitation_gradient(s, v)
 
 

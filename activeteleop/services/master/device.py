@@ -148,7 +148,7 @@ class MasterDevice:
         (The square of the trapezoid (r_0 + r_dt) / 2 overestimates it, by about
         (dt D/M)^2 / 12 relative.)
         """
-        c = self.params.rho * np.asarray(external_force, dtype=float) / self.params.damping
+        c = self.params.rho * external_force / self.params.damping
         a = self.r - c
         integral = (c * c * self.dt + 2.0 * c * a * self._decay_integral
                     + a * a * self._decay_sq_integral)
