@@ -242,3 +242,171 @@ def test_geodetic_projection_round_trip_and_scale():
     assert (o.lat_deg, o.lon_deg, o.alt_m) == pytest.approx((44.6, 10.9, 50.0))
     pos, vel = telemetry.local_position_enu(4.0, 3.0, -32.0, 1.0, 0.0, 0.0)
     assert np.array_equal(pos, [3.0, 4.0, 32.0]) and np.array_equal(vel, [0.0, 1.0, 0.0])
+
+
+# ---- status, operator commands, config ------------------------------------------------------
+
+def test_a_new_bridge_reports_nothing_known():
+    status = BridgeNode().status(5.0)
+    assert status == dict(
+        autopilot="", connected=False, armed=False, mode="", heartbeat_age_s=-1.0,
+        command_fresh=False, streaming_s=0.0, last_ack_command=0, last_ack_result="", event="",
+        roll_rad=0.0, pitch_rad=0.0, yaw_rad=0.0, reconnections=0)
+
+
+def test_the_status_reports_what_the_vehicle_and_the_master_said():
+    node = BridgeNode(BridgeConfig(command_timeout_s=0.5))
+    _px4(node, 10.0, OFFBOARD, armed=True)
+    node.on_attitude(0.1, -0.2, 1.5)
+    node.on_ack(ap.MAV_CMD_COMPONENT_ARM_DISARM, 0)
+    node.on_master_command(10.2, np.array([1.0, 2.0, 99.0]))   # only the plane is taken
+    node.tick(10.0)
+    node.tick(10.1)
+    status = node.status(10.5)
+    assert status["autopilot"] == "px4" and status["connected"] and status["armed"]
+    assert status["mode"] == "OFFBOARD"
+    assert status["heartbeat_age_s"] == pytest.approx(0.5)
+    assert status["command_fresh"] and not node.status(10.7)["command_fresh"]
+    assert status["streaming_s"] == pytest.approx(0.5)
+    assert (status["last_ack_command"], status["last_ack_result"]) == (
+        ap.MAV_CMD_COMPONENT_ARM_DISARM, "ACCEPTED")
+    assert status["event"] == "COMMAND_ACK COMPONENT_ARM_DISARM: ACCEPTED"
+    assert (status["roll_rad"], status["pitch_rad"], status["yaw_rad"]) == (0.1, -0.2, 1.5)
+    node.on_local_position(np.array([0.0, 0.0, -32.0]))
+    np.testing.assert_allclose(node.tick(10.6).velocity_ned, [2.0, 1.0, 0.0])
+
+
+def test_a_long_event_is_cut_to_200_characters_in_the_status():
+    node = BridgeNode()
+    node.on_ack(9999, 77)                                       # unknown command and result
+    assert node.event == "COMMAND_ACK 9999: 77"
+    node._say("x" * 300)
+    assert node.status(0.0)["event"] == "x" * 200
+
+
+def test_heartbeats_report_arming_and_mode_changes():
+    node = BridgeNode()
+    _px4(node, 0.0, POSCTL, armed=False)
+    assert node.take_events() == ["vehicle is px4", "mode ? -> POSCTL"]
+    assert not node.armed
+    _px4(node, 1.0, POSCTL, armed=True)
+    assert node.take_events() == ["armed"] and node.armed
+    _px4(node, 2.0, LOITER, armed=True)
+    assert node.take_events() == ["mode POSCTL -> AUTO.LOITER"]
+    _px4(node, 3.0, LOITER, armed=False)
+    assert node.take_events() == ["disarmed"] and not node.armed
+    node.on_heartbeat(4.0, 99, ARMED, 0)                        # not an autopilot we fly
+    assert node.take_events() == [] and node.last_heartbeat == 3.0
+
+
+def test_reconnections_are_counted():
+    node = BridgeNode(BridgeConfig(heartbeat_timeout_s=1.0))
+    for k in range(3):
+        _px4(node, 10.0 * k)
+        node.tick(10.0 * k + 0.99)
+        assert node.connected
+        node.tick(10.0 * k + 1.01)
+        assert not node.connected
+    _px4(node, 40.0)
+    assert node.reconnections == 3
+    assert any(e.startswith("vehicle heartbeat lost (1.0 s)") for e in node.take_events())
+
+
+def test_leaving_the_engaged_mode_is_reported_once_and_only_from_it():
+    node = BridgeNode()
+    _px4(node, 0.0, POSCTL)
+    _px4(node, 1.0, LOITER)
+    assert not any("not re-engaged" in e for e in node.take_events())
+    _px4(node, 2.0, OFFBOARD)
+    _px4(node, 3.0, POSCTL)
+    assert "left OFFBOARD: not re-engaged (a new ENGAGE is needed)" in node.take_events()
+
+
+def test_an_engage_pending_when_another_mode_shows_stays_pending():
+    node = _engaging_px4()
+    _px4(node, 1.5, LOITER)                                     # not the engaged mode
+    assert [c.command for c in _commands_after(node, 1.6, ticks=40)] == [ap.MAV_CMD_DO_SET_MODE]
+
+
+def test_operator_arm_disarm_takeoff_and_land_become_their_commands():
+    node = BridgeNode(BridgeConfig(flight_height_m=32.0))
+    _px4(node)
+    (arm,) = node.on_operator(0.0, pb.VEHICLE_ACTION_ARM)
+    (disarm,) = node.on_operator(0.0, pb.VEHICLE_ACTION_DISARM)
+    assert arm.command == disarm.command == ap.MAV_CMD_COMPONENT_ARM_DISARM
+    assert (arm.params[0], disarm.params[0]) == (1.0, 0.0)
+    node.on_global_position(alt_amsl_m=150.0, relative_alt_m=10.0)   # home at 140 m AMSL
+    (takeoff,) = node.on_operator(0.0, pb.VEHICLE_ACTION_TAKEOFF, 25.0)
+    assert takeoff.command == ap.MAV_CMD_NAV_TAKEOFF and takeoff.params[6] == 165.0
+    (default,) = node.on_operator(0.0, pb.VEHICLE_ACTION_TAKEOFF)    # the flight height
+    assert default.params[6] == 172.0
+    (land,) = node.on_operator(0.0, pb.VEHICLE_ACTION_LAND)
+    assert land.command == ap.MAV_CMD_NAV_LAND
+    (hold,) = node.on_operator(0.0, pb.VEHICLE_ACTION_HOLD)
+    assert hold.params[1:3] == (4.0, 3.0)                            # AUTO.LOITER
+    assert node.on_operator(0.0, 99) == []
+    events = node.take_events()
+    assert events[-1] == "operator: 99" and "operator: TAKEOFF" in events
+
+
+def test_ardupilot_takeoff_is_above_home_and_land_is_the_land_mode():
+    node = BridgeNode()
+    node.on_heartbeat(0.0, ap.MAV_AUTOPILOT_ARDUPILOTMEGA, ARMED, 4)
+    node.on_global_position(alt_amsl_m=150.0, relative_alt_m=10.0)
+    (takeoff,) = node.on_operator(0.0, pb.VEHICLE_ACTION_TAKEOFF, 20.0)
+    assert takeoff.params[6] == 20.0
+    (land,) = node.on_operator(0.0, pb.VEHICLE_ACTION_LAND)
+    assert (land.command, land.params[1]) == (ap.MAV_CMD_DO_SET_MODE, 9.0)
+
+
+def test_engage_waits_exactly_for_the_stream_time():
+    node = BridgeNode(BridgeConfig(setpoint_hz=20.0, offboard_stream_s=1.0))
+    _px4(node)
+    for k in range(21):                                         # 0.0 .. 1.0 s at 20 Hz
+        node.tick(k / 20.0)
+    assert node.on_operator(1.0, pb.VEHICLE_ACTION_ENGAGE) != []   # 1.0 s streamed: enough
+    node = BridgeNode(BridgeConfig(setpoint_hz=20.0, offboard_stream_s=1.0))
+    _px4(node)
+    for k in range(20):
+        node.tick(k / 20.0)
+    assert node.on_operator(0.96, pb.VEHICLE_ACTION_ENGAGE) == []
+    assert node.event == "engage: waiting for 1 s of setpoints"
+
+
+def test_the_stream_survives_a_gap_of_exactly_three_periods():
+    node = BridgeNode(BridgeConfig(setpoint_hz=25.0))
+    _px4(node)
+    node.tick(0.0)
+    node.tick(0.12)                                             # 3 periods of 40 ms
+    assert node.streaming_s(0.12) == pytest.approx(0.12)
+    node.tick(0.2801)                                           # just over 4 periods
+    assert node.streaming_s(0.2801) == 0.0
+
+
+def test_the_heartbeat_is_lost_only_after_the_timeout():
+    node = BridgeNode(BridgeConfig(heartbeat_timeout_s=3.0))
+    _px4(node, 100.0)
+    node.tick(103.0)
+    assert node.connected
+    node.tick(103.01)
+    assert not node.connected
+
+
+def test_speed_at_the_limit_is_kept_and_a_vehicle_at_the_airborne_height_flies():
+    node = BridgeNode(BridgeConfig(max_speed_mps=5.0, airborne_m=1.0, flight_height_m=1.0))
+    node.on_local_position(np.array([0.0, 0.0, -1.0]))          # exactly airborne
+    node.on_master_command(0.0, np.array([3.0, 4.0]))
+    np.testing.assert_allclose(node.tick(0.0).velocity_ned, [4.0, 3.0, 0.0])
+
+
+@pytest.mark.parametrize("field,value", [
+    ("setpoint_hz", 19.9), ("command_timeout_s", 0.0), ("heartbeat_timeout_s", -1.0),
+    ("max_speed_mps", 0.0), ("max_climb_mps", 0.0), ("altitude_gain_per_s", 0.0),
+    ("engage_retry_s", 0.0)])
+def test_bridge_config_names_the_bad_field(field, value):
+    with pytest.raises(ValueError, match=f"^{field} must be >=? ?[0-9]+.*got {value}"):
+        BridgeConfig(**{field: value})
+
+
+def test_bridge_config_accepts_20_hz():
+    assert BridgeConfig(setpoint_hz=20.0).setpoint_hz == 20.0

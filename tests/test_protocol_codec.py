@@ -393,53 +393,186 @@ def _mutated(name, mutate):
     return msg
 
 
+def _setter(path, value):
+    """A mutation that sets msg.<path> (dots for sub-messages, [i] for an element)."""
+    return _set_nan(path, value)
+
+
+#: case: (message, mutation, the reason validate gives, which names what is wrong)
 INVALID_CASES = {
-    "missing header": ("VelocityCommand", lambda m: m.ClearField("header")),
-    "empty source": ("VelocityCommand", lambda m: setattr(m.header, "source", "")),
-    "negative stamp": ("AssistiveForce", lambda m: setattr(m.header, "stamp_ns", -1)),
-    "missing command": ("VelocityCommand", lambda m: m.ClearField("v_s_mps")),
-    "missing force": ("AssistiveForce", lambda m: m.ClearField("f_a_n")),
-    "bearings not 3 per id": ("Bearings", lambda m: m.bearings.append(0.0)),
-    "bearing not unit": ("Bearings", lambda m: m.bearings.__setitem__(0, 0.5)),
-    "duplicate ids": ("Bearings", lambda m: m.feature_ids.__setitem__(1, 3)),
-    "id too large": ("Bearings", lambda m: m.feature_ids.__setitem__(0, 70000)),
-    "5-vector": ("MasterState", lambda m: m.r_m.pop()),
-    "8 covariance values": ("GpsFix", lambda m: m.position_covariance_m2.pop()),
-    "asymmetric covariance": ("GpsFix", lambda m: m.position_covariance_m2.__setitem__(1, 1)),
+    "missing header": ("VelocityCommand", lambda m: m.ClearField("header"), "missing header"),
+    "empty source": ("VelocityCommand", _setter("header.source", ""), "empty header.source"),
+    "long source": ("VelocityCommand", _setter("header.source", "s" * 129),
+                    "header.source too long"),
+    "negative stamp": ("AssistiveForce", _setter("header.stamp_ns", -1),
+                       "negative header.stamp_ns"),
+    "missing command": ("VelocityCommand", lambda m: m.ClearField("v_s_mps"), "missing v_s_mps"),
+    "missing force": ("AssistiveForce", lambda m: m.ClearField("f_a_n"), "missing f_a_n"),
+    "bearings not 3 per id": ("Bearings", lambda m: m.bearings.append(0.0),
+                              "7 bearing values for 2 ids, expected 3 per id"),
+    "bearing not unit": ("Bearings", lambda m: m.bearings.__setitem__(0, 0.5),
+                         "bearing not a unit vector"),
+    "bearing non-finite": ("Bearings", lambda m: m.bearings.__setitem__(4, math.nan),
+                           "non-finite bearings"),
+    "duplicate ids": ("Bearings", lambda m: m.feature_ids.__setitem__(1, 3),
+                      "duplicate feature ids"),
+    "id too large": ("Bearings", lambda m: m.feature_ids.__setitem__(0, 65536),
+                     "feature id above 65535"),
+    "5-vector": ("MasterState", lambda m: m.r_m.pop(), "r_m has 5 values, expected 6"),
+    "non-finite tank": ("MasterState", _setter("tank_level", math.inf),
+                        "non-finite tank figures"),
+    "8 covariance values": ("GpsFix", lambda m: m.position_covariance_m2.pop(),
+                            "position_covariance_m2 has 8 values, expected 9"),
+    "asymmetric covariance": ("GpsFix", lambda m: m.position_covariance_m2.__setitem__(1, 1),
+                              "asymmetric position_covariance_m2"),
+    "barely asymmetric covariance": ("GpsFix",
+                                     lambda m: m.position_covariance_m2.__setitem__(1, 2e-8),
+                                     "asymmetric position_covariance_m2"),
     "negative variance": ("VelocityMeasurement",
-                          lambda m: m.velocity_covariance_m2ps2.__setitem__(0, -1)),
-    "unspecified mode": ("UavState", lambda m: setattr(m, "mode", 0)),
-    "unknown mode": ("UavState", lambda m: setattr(m, "mode", 7)),
-    "map status length": ("FeatureMap", lambda m: m.status.pop()),
-    "map unknown status": ("FeatureMap", lambda m: m.status.__setitem__(0, 9)),
+                          lambda m: m.velocity_covariance_m2ps2.__setitem__(8, -1e-12),
+                          "negative variance in velocity_covariance_m2ps2"),
+    "unspecified mode": ("UavState", _setter("mode", 0), "bad mode 0"),
+    "unknown mode": ("UavState", _setter("mode", 7), "bad mode 7"),
+    "uav altitude": ("UavState", _setter("altitude_m", math.nan), "non-finite altitude_m"),
+    "map status length": ("FeatureMap", lambda m: m.status.pop(),
+                          "status has 1 values, expected 1 per id (2 ids)"),
+    "map unknown status": ("FeatureMap", lambda m: m.status.__setitem__(0, 9),
+                           "bad feature status"),
     "map negative variance": ("FeatureMap",
-                              lambda m: m.inverse_depth_var_per_m2.__setitem__(0, -1)),
-    "no vehicle action": ("VehicleCommand", lambda m: setattr(m, "action", 0)),
-    "unknown vehicle action": ("VehicleCommand", lambda m: setattr(m, "action", 99)),
-    "negative takeoff altitude": ("VehicleCommand",
-                                  lambda m: setattr(m, "takeoff_altitude_m", -1.0)),
-    "truth not 3 per id": ("FeatureTruth", lambda m: m.positions_m.pop()),
-    "truth duplicate ids": ("FeatureTruth", lambda m: m.feature_ids.__setitem__(1, 3)),
-    "image data length": ("CameraImage", lambda m: setattr(m.image, "data", b"\0" * 23)),
-    "image encoding": ("CameraImage", lambda m: setattr(m.image, "encoding", "jpeg")),
-    "image step": ("CameraImage", lambda m: setattr(m.image, "step", 5)),
-    "image stamp": ("CameraImage", lambda m: setattr(m.image.timestamp, "nanos", 5)),
-    "missing image": ("CameraImage", lambda m: m.ClearField("image")),
-    "zero width": ("CameraCalibration", lambda m: setattr(m.calibration, "width", 0)),
-    "bad K": ("CameraCalibration", lambda m: m.calibration.K.__setitem__(8, 2.0)),
-    "bad D": ("CameraCalibration", lambda m: m.calibration.D.append(0.1)),
+                              lambda m: m.inverse_depth_var_per_m2.__setitem__(1, -1),
+                              "negative inverse_depth_var_per_m2"),
+    "map asymmetric covariance": ("FeatureMap",
+                                  lambda m: m.covariances_m2.__setitem__(9 + 5, 0.5),
+                                  "asymmetric covariances_m2"),
+    "map duplicate ids": ("FeatureMap", lambda m: m.feature_ids.__setitem__(0, 7),
+                          "duplicate feature ids"),
+    "no vehicle action": ("VehicleCommand", _setter("action", 0),
+                          "unspecified or unknown action"),
+    "unknown vehicle action": ("VehicleCommand", _setter("action", 99),
+                               "unspecified or unknown action"),
+    "negative takeoff altitude": ("VehicleCommand", _setter("takeoff_altitude_m", -1.0),
+                                  "takeoff_altitude_m must be finite and >= 0"),
+    "truth not 3 per id": ("FeatureTruth", lambda m: m.positions_m.pop(),
+                           "positions_m has 5 values, expected 3 per id (2 ids)"),
+    "truth duplicate ids": ("FeatureTruth", lambda m: m.feature_ids.__setitem__(1, 3),
+                            "duplicate feature ids"),
+    "truth non-finite": ("FeatureTruth", lambda m: m.positions_m.__setitem__(5, math.inf),
+                         "non-finite positions_m"),
+    "image data length": ("CameraImage", _setter("image.data", b"\0" * 23),
+                          "image.data has 23 bytes, expected 24"),
+    "image encoding": ("CameraImage", _setter("image.encoding", "jpeg"),
+                       "unknown image encoding 'jpeg'"),
+    "image step": ("CameraImage", _setter("image.step", 5), "image.step shorter than a row"),
+    "image stamp": ("CameraImage", _setter("image.timestamp.nanos", 5),
+                    "image.timestamp differs from header.stamp_ns"),
+    "image nanos": ("CameraImage", _setter("image.timestamp.nanos", 1_000_000_000),
+                    "image.timestamp.nanos out of range"),
+    "missing image": ("CameraImage", lambda m: m.ClearField("image"), "missing image"),
+    "zero image width": ("CameraImage", _setter("image.width", 0), "bad image width/height"),
+    "zero image height": ("CameraImage", _setter("image.height", 0), "bad image width/height"),
+    "huge image": ("CameraImage", _setter("image.height", 16385), "bad image width/height"),
+    "odd nv12": ("CameraImage", lambda m: (setattr(m.image, "encoding", "nv12"),
+                                           setattr(m.image, "height", 5),
+                                           setattr(m.image, "data", b"\0" * 42)),
+                 "nv12 image with odd width/height"),
+    "odd-width nv12": ("CameraImage", lambda m: (setattr(m.image, "encoding", "nv12"),
+                                                 setattr(m.image, "width", 5),
+                                                 setattr(m.image, "step", 5),
+                                                 setattr(m.image, "data", b"\0" * 30)),
+                       "nv12 image with odd width/height"),
+    "short nv12": ("CameraImage", _setter("image.encoding", "nv12"),
+                   "image.data has 24 bytes, expected 36"),
+    "missing calibration": ("CameraCalibration", lambda m: m.ClearField("calibration"),
+                            "missing calibration"),
+    "zero width": ("CameraCalibration", _setter("calibration.width", 0),
+                   "bad calibration width/height"),
+    "zero height": ("CameraCalibration", _setter("calibration.height", 0),
+                    "bad calibration width/height"),
+    "huge calibration": ("CameraCalibration", _setter("calibration.width", 16385),
+                         "bad calibration width/height"),
+    "8 K": ("CameraCalibration", lambda m: m.calibration.K.pop(),
+            "calibration.K must hold 9 finite values"),
+    "bad K": ("CameraCalibration", lambda m: m.calibration.K.__setitem__(8, 2.0),
+              "calibration.K is not an intrinsic matrix"),
+    "zero fx": ("CameraCalibration", lambda m: m.calibration.K.__setitem__(0, 0.0),
+                "calibration.K is not an intrinsic matrix"),
+    "zero fy": ("CameraCalibration", lambda m: m.calibration.K.__setitem__(4, 0.0),
+                "calibration.K is not an intrinsic matrix"),
+    "K[3]": ("CameraCalibration", lambda m: m.calibration.K.__setitem__(3, 1.0),
+             "calibration.K is not an intrinsic matrix"),
+    "K[6]": ("CameraCalibration", lambda m: m.calibration.K.__setitem__(6, 1.0),
+             "calibration.K is not an intrinsic matrix"),
+    "K[7]": ("CameraCalibration", lambda m: m.calibration.K.__setitem__(7, 1.0),
+             "calibration.K is not an intrinsic matrix"),
+    "bad D": ("CameraCalibration", lambda m: m.calibration.D.append(0.1),
+              "calibration.D does not match the distortion model"),
+    "unknown model": ("CameraCalibration", _setter("calibration.distortion_model", "fisheye9"),
+                      "unknown distortion model 'fisheye9'"),
+    "one R": ("CameraCalibration", lambda m: m.calibration.R.append(1.0),
+              "calibration.R must be empty or 9 finite values"),
+    "calibration nanos": ("CameraCalibration",
+                          lambda m: m.calibration.timestamp.CopyFrom(
+                              messages.timestamp(1_000)) or setattr(
+                              m.calibration.timestamp, "nanos", -1),
+                          "calibration.timestamp.nanos out of range"),
+    "calibration stamp": ("CameraCalibration",
+                          lambda m: m.calibration.timestamp.CopyFrom(messages.timestamp(999)),
+                          "calibration.timestamp differs from header.stamp_ns"),
+    "heartbeat age": ("VehicleStatus", _setter("heartbeat_age_s", -1.5),
+                      "negative heartbeat_age_s or streaming_s"),
+    "streaming": ("VehicleStatus", _setter("streaming_s", -0.1),
+                  "negative heartbeat_age_s or streaming_s"),
+    "autopilot": ("VehicleStatus", _setter("autopilot", "x" * 30),
+                  "unknown autopilot '" + "x" * 20 + "'"),
+    "status key": ("ServiceStatus", lambda m: m.drops_by_key.__setitem__("", 1),
+                   "empty key in drops_by_key"),
+}
+
+#: case: (message, mutation) at the edge of what is valid
+VALID_EDGE_CASES = {
+    "source of 128": ("VelocityCommand", _setter("header.source", "s" * 128)),
+    "id 65535": ("Bearings", lambda m: m.feature_ids.__setitem__(0, 65535)),
+    "image 16384 high": ("CameraImage", lambda m: (setattr(m.image, "height", 16384),
+                                                   setattr(m.image, "data",
+                                                           b"\0" * 6 * 16384))),
+    "nv12": ("CameraImage", lambda m: (setattr(m.image, "encoding", "nv12"),
+                                       setattr(m.image, "data", b"\0" * 36))),
+    "image stamp": ("CameraImage", lambda m: m.image.timestamp.CopyFrom(
+        messages.timestamp(1_000))),
+    "calibration 16384 wide": ("CameraCalibration", _setter("calibration.width", 16384)),
+    "calibration without R and P": ("CameraCalibration", lambda m: (
+        m.calibration.ClearField("R"), m.calibration.ClearField("P"))),
+    "plumb_bob": ("CameraCalibration", lambda m: (
+        setattr(m.calibration, "distortion_model", "plumb_bob"),
+        m.calibration.D.extend([0.1, 0.0, 0.0, 0.0, 0.0]))),
+    "no heartbeat yet": ("VehicleStatus", _setter("heartbeat_age_s", -1.0)),
+    "tiny asymmetry": ("GpsFix", lambda m: m.position_covariance_m2.__setitem__(1, 5e-9)),
+    "zero variance": ("VelocityMeasurement",
+                      lambda m: m.velocity_covariance_m2ps2.__setitem__(8, 0.0)),
+    "no features": ("FeatureMap", lambda m: m.CopyFrom(messages.feature_map(
+        m.header, [], np.zeros((0, 3)), np.zeros((0, 3, 3)), [], [], [], 0, 0))),
 }
 
 
 @pytest.mark.parametrize("case", sorted(INVALID_CASES))
-def test_invalid_messages_are_dropped(case):
-    name, mutate = INVALID_CASES[case]
+def test_invalid_messages_are_dropped_with_their_reason(case):
+    name, mutate, reason = INVALID_CASES[case]
     assert validate(_valid(name)) is None
     msg = _mutated(name, mutate)
-    assert validate(msg) is not None
+    assert validate(msg) == reason
     decoder = Decoder(type(msg))
     assert decoder(encode(msg, check=False), key="k") is None
     assert decoder.drops.count("k") == 1
+    with pytest.raises(codec.InvalidMessageError, match=f"{msg.DESCRIPTOR.full_name}: "):
+        encode(msg)
+
+
+@pytest.mark.parametrize("case", sorted(VALID_EDGE_CASES))
+def test_messages_at_the_edge_of_the_limits_are_valid(case):
+    name, mutate = VALID_EDGE_CASES[case]
+    msg = _mutated(name, mutate)
+    assert validate(msg) is None
+    assert Decoder(type(msg))(encode(msg), key="k") == msg
 
 
 def test_unknown_fields_are_dropped_unless_allowed():
