@@ -7,6 +7,7 @@ ignore SIGINT and SIGTERM (with a grandchild in its process group that does the 
 
 from __future__ import annotations
 
+import ctypes
 import json
 import os
 import re
@@ -22,9 +23,10 @@ from pathlib import Path
 
 import pytest
 
+from activeteleop.launcher import supervisor as supervisor_module
 from activeteleop.launcher import up
 from activeteleop.launcher.stack import StackError, load_stack
-from activeteleop.launcher.supervisor import Supervisor, pid_alive
+from activeteleop.launcher.supervisor import Supervisor, become_subreaper, pid_alive
 
 SERVICE = r'''
 import argparse, os, signal, subprocess, sys, time
@@ -38,6 +40,7 @@ p.add_argument("--stubborn", action="store_true")
 p.add_argument("--spawn", action="store_true")  # a grandchild that sleeps
 p.add_argument("--pub", default=None)
 p.add_argument("--sub", default=None)
+p.add_argument("--orphan", type=float, default=None)  # a grandchild in its own session
 a = p.parse_args()
 name = os.environ["ACTIVETELEOP_SERVICE"]
 print(f"hello from {name} pid {os.getpid()} "
@@ -52,6 +55,10 @@ if a.stubborn:
 if a.spawn:
     child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
     print(f"grandchild pid {child.pid}", flush=True)
+if a.orphan is not None:
+    child = subprocess.Popen([sys.executable, "-c", f"import time; time.sleep({a.orphan})"],
+                             start_new_session=True)
+    print(f"orphan pid {child.pid}", flush=True)
 time.sleep(a.delay)
 session = None
 if not a.no_token or a.pub or a.sub:
@@ -437,3 +444,69 @@ def test_up_refuses_bad_files_and_durations(tmp_path):
         up(good, 0.0, tmp_path)
     with pytest.raises(StackError, match="output folder"):
         up(good, 1.0, None)
+
+
+PR_SET_CHILD_SUBREAPER, PR_GET_CHILD_SUBREAPER = 36, 37
+
+
+def _is_subreaper() -> bool:
+    value = ctypes.c_int(-1)
+    assert ctypes.CDLL(None).prctl(PR_GET_CHILD_SUBREAPER, ctypes.byref(value), 0, 0, 0) == 0
+    return value.value == 1
+
+
+@pytest.fixture
+def not_a_subreaper_after():
+    yield
+    ctypes.CDLL(None).prctl(PR_SET_CHILD_SUBREAPER, 0, 0, 0, 0)
+
+
+def _zombie_children() -> list[int]:
+    me = os.getpid()
+    return [pid for pid, state, ppid, _ in supervisor_module._proc_table()
+            if ppid == me and state == "Z"]
+
+
+def test_become_subreaper_makes_this_process_the_reaper(not_a_subreaper_after):
+    assert not _is_subreaper()
+    assert become_subreaper() is True
+    assert _is_subreaper()
+
+
+def test_up_in_this_process_stops_on_sigint_reaps_orphans_and_restores_the_handlers(
+        tmp_path, capsys, not_a_subreaper_after):
+    """`activeteleop up` in-process: its services' orphans are re-parented to it and reaped, a
+    SIGINT stops the stack with 128 + 2, and the previous handlers come back."""
+    path = write_stack(tmp_path, service("parent", "--no-token", "--orphan", "0.5", "--exit",
+                                         "0", extra='ready = "started"'),
+                       service("steady", "--no-token", extra='ready = "started"'))
+    before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    timer = threading.Timer(2.5, os.kill, (os.getpid(), signal.SIGINT))
+    timer.start()
+    try:
+        code = up(path, duration_s=20.0, out_dir=tmp_path / "out")
+    finally:
+        timer.cancel()
+    assert code == 128 + signal.SIGINT
+    assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
+    printed = capsys.readouterr().out
+    orphan = int(re.search(r"orphan pid (\d+)", printed).group(1))
+    assert "received SIGINT" in printed and "[steady]" in printed
+    assert not pid_alive(orphan) and orphan not in _zombie_children()
+    assert (tmp_path / "out" / "logs" / "parent.log").read_text().count("orphan pid") == 1
+    events = [json.loads(ln) for ln in (tmp_path / "out" / "events.jsonl").read_text().splitlines()]
+    assert any(e.get("kind") == "stop" for e in events)
+
+
+def test_up_refuses_a_duration_that_is_not_positive(tmp_path):
+    path = write_stack(tmp_path, service("a", "--no-token", extra='ready = "started"'))
+    for bad in (0.0, -1.0):
+        with pytest.raises(ValueError, match=f"the duration must be positive, got {bad}"):
+            up(path, duration_s=bad)
+
+
+def test_up_takes_the_stacks_own_duration(tmp_path, capsys):
+    path = write_stack(tmp_path, service("a", "--no-token", extra='ready = "started"'),
+                       header="duration_s = 1.0\n" + HEADER)
+    assert up(path) == 0
+    assert "running for 1 s" in capsys.readouterr().out
