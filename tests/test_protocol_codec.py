@@ -6,6 +6,7 @@ from __future__ import annotations
 import logging
 import math
 import threading
+import warnings
 
 import numpy as np
 import pytest
@@ -375,8 +376,9 @@ def test_every_float_of_every_message_must_be_finite(message_type):
         assert len(fields) >= 5
 
 
-@pytest.mark.parametrize("off,valid", [(1e-7, True), (-9e-7, True), (2e-6, False),
-                                       (-2e-6, False), (1e-3, False)])
+@pytest.mark.parametrize("off,valid", [(1e-7, True), (-9e-7, True), (9e-7, True),
+                                       (1.2e-6, False), (2e-6, False), (-2e-6, False),
+                                       (1e-3, False)])
 def test_a_bearing_must_be_a_unit_vector_to_within_1e_6(off, valid):
     """Bearings are normalised by the vision node (rounding about 1e-16); a norm off by more
     than codec.UNIT_NORM_TOL = 1e-6 is a bug or garbage."""
@@ -476,10 +478,27 @@ INVALID_CASES = {
                                            setattr(m.image, "data", b"\0" * 42)),
                  "nv12 image with odd width/height"),
     "odd-width nv12": ("CameraImage", lambda m: (setattr(m.image, "encoding", "nv12"),
-                                                 setattr(m.image, "width", 5),
-                                                 setattr(m.image, "step", 5),
-                                                 setattr(m.image, "data", b"\0" * 30)),
+                                                 setattr(m.image, "width", 9),
+                                                 setattr(m.image, "step", 9),
+                                                 setattr(m.image, "data", b"\0" * 54)),
                        "nv12 image with odd width/height"),
+    "rgb8 step": ("CameraImage", lambda m: (setattr(m.image, "encoding", "rgb8"),
+                                            setattr(m.image, "step", 10),
+                                            setattr(m.image, "data", b"\0" * 40)),
+                  "image.step shorter than a row"),
+    "duplicate, not the smallest": ("Bearings", lambda m: m.CopyFrom(messages.bearings(
+        m.header, [3, 7, 7], [[0, 0, 1], [0.6, 0, 0.8], [0, 0.6, 0.8]])),
+        "duplicate feature ids"),
+    "small covariance, asymmetric": ("GpsFix", lambda m: m.position_covariance_m2.__setitem__(
+        slice(None), [0.5, 1.5e-9, 0, 0, 0.5, 0, 0, 0, 0.5]),
+        "asymmetric position_covariance_m2"),
+    "mixed scales, the small one asymmetric": ("FeatureMap", lambda m: m.CopyFrom(
+        messages.feature_map(m.header, [3, 7], np.ones((2, 3)),
+                             np.array([1e6 * np.eye(3), 0.5 * np.eye(3)
+                                       + 1e-5 * np.triu(np.ones((3, 3)), 1)]),
+                             [True, False], [0.05, 0.04], [1e-4, 2e-4], 4, 1)),
+        "asymmetric covariances_m2"),
+    "status non-finite": ("VehicleStatus", _setter("roll_rad", math.nan), "non-finite number"),
     "short nv12": ("CameraImage", _setter("image.encoding", "nv12"),
                    "image.data has 24 bytes, expected 36"),
     "missing calibration": ("CameraCalibration", lambda m: m.ClearField("calibration"),
@@ -540,6 +559,19 @@ VALID_EDGE_CASES = {
     "image stamp": ("CameraImage", lambda m: m.image.timestamp.CopyFrom(
         messages.timestamp(1_000))),
     "calibration 16384 wide": ("CameraCalibration", _setter("calibration.width", 16384)),
+    "calibration 16384 high": ("CameraCalibration", _setter("calibration.height", 16384)),
+    "image 16384 wide": ("CameraImage", lambda m: (setattr(m.image, "width", 16384),
+                                                   setattr(m.image, "step", 16384),
+                                                   setattr(m.image, "data", b"\0" * 16384 * 4))),
+    "rgb8 row": ("CameraImage", lambda m: (setattr(m.image, "encoding", "rgb8"),
+                                           setattr(m.image, "step", 18),
+                                           setattr(m.image, "data", b"\0" * 72))),
+    "three ids": ("Bearings", lambda m: m.CopyFrom(messages.bearings(
+        m.header, [9, 3, 7], [[0, 0, 1], [0.6, 0, 0.8], [0, 0.6, 0.8]]))),
+    "mixed scales": ("FeatureMap", lambda m: m.CopyFrom(messages.feature_map(
+        m.header, [3, 7], np.ones((2, 3)),
+        np.array([1e6 * np.eye(3) + 1e-4 * np.triu(np.ones((3, 3)), 1), 0.5 * np.eye(3)]),
+        [True, False], [0.05, 0.04], [1e-4, 2e-4], 4, 1))),
     "calibration without R and P": ("CameraCalibration", lambda m: (
         m.calibration.ClearField("R"), m.calibration.ClearField("P"))),
     "plumb_bob": ("CameraCalibration", lambda m: (
@@ -609,6 +641,130 @@ def test_a_broken_clock_does_not_raise():
 
     decoder = Decoder(pb.VelocityCommand, clock=clock)
     assert decoder(b"\xff\xff", key="k") is None
+
+
+def test_huge_garbage_is_rejected_without_numpy_warnings():
+    """Values that overflow when squared are rejected quietly: a flood of such payloads must
+    not become a flood of RuntimeWarnings in a service's log."""
+    bearings = _valid("Bearings")
+    for i in range(6):
+        bearings.bearings[i] = 1e300
+    fix = _valid("GpsFix")
+    fix.position_covariance_m2[1] = 1e308
+    fix.position_covariance_m2[3] = -1e308
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert validate(bearings) == "bearing not a unit vector"
+        assert validate(fix) == "asymmetric position_covariance_m2"
+
+
+def test_validate_finds_unknown_fields_at_any_depth():
+    """validate (what encode checks) refuses fields this build does not know, in the message
+    and in its sub-messages, also with a cold cache of the schema walk."""
+    codec._SUB_FIELDS.clear()
+    cmd = _valid("VelocityCommand")
+    assert validate(cmd) is None
+    top = pb.VelocityCommand.FromString(encode(cmd) + b"\xa8\x1f\x01")        # field 501
+    assert validate(top) == "unknown fields in activeteleop.v1.VelocityCommand"
+    codec._SUB_FIELDS.clear()
+    v3 = pb.Vector3(x=1.0, y=2.0, z=3.0).SerializeToString()
+    inner = pb.VelocityCommand.FromString(
+        pb.VelocityCommand(header=cmd.header).SerializeToString() + bytes([0x52, len(v3)]) + v3)
+    assert validate(inner) == "unknown fields in activeteleop.v1.Vector2"
+    header = pb.AssistiveForce.FromString(encode(_valid("AssistiveForce")))
+    header.header.MergeFromString(b"\xa8\x1f\x01")
+    assert validate(header) == "unknown fields in activeteleop.v1.Header"
+    status = _valid("ServiceStatus")                  # a map field is not one of our messages
+    assert validate(status) is None
+    assert codec._sub_fields(pb.VelocityCommand.DESCRIPTOR) == (("header", "v_s_mps"), ())
+    assert codec._sub_fields(pb.ServiceStatus.DESCRIPTOR) == (("header",), ())
+
+
+def test_a_validator_that_raises_gives_a_reason_instead(monkeypatch):
+    """validate never raises: a validator's own error becomes the reason."""
+    def broken(_msg):
+        raise RuntimeError("boom")
+
+    monkeypatch.setitem(codec._VALIDATORS, pb.Bearings.DESCRIPTOR.full_name, broken)
+    assert validate(_valid("Bearings")) == "validation error: RuntimeError: boom"
+    assert validate(pb.Vector2()) == "not a bus message type: activeteleop.v1.Vector2"
+
+
+def test_encoding_is_deterministic_for_maps():
+    h = HeaderStamper("s").header(5)
+    a = pb.ServiceStatus(header=h)
+    b = pb.ServiceStatus(header=h)
+    for key in ("k1", "k2", "k3", "k4"):
+        a.drops_by_key[key] = 1
+    for key in ("k4", "k2", "k3", "k1"):
+        b.drops_by_key[key] = 1
+    assert encode(a) == encode(b) == a.SerializeToString(deterministic=True)
+
+
+def test_decoder_for_a_key_shares_the_counters_and_names_bad_keys():
+    counters = DropCounters()
+    decoder = codec.decoder_for_key("activeteleop/v1/uav1/estimator/force", counters,
+                                    max_bytes=10)
+    assert decoder.message_type is pb.AssistiveForce and decoder.drops is counters
+    assert decoder.max_bytes == 10
+    assert codec.message_type_for_key("activeteleop/v1/uav1/vision/status") is pb.ServiceStatus
+    assert codec.message_type_for_key("activeteleop/v1/uav1/vision/bearings") is pb.Bearings
+    with pytest.raises(ValueError, match="no message type for 'activeteleop/v1/uav1/x/y'"):
+        codec.message_type_for_key("activeteleop/v1/uav1/x/y")
+    with pytest.raises(ValueError, match="not a bus message type: activeteleop.v1.Vector2"):
+        Decoder(pb.Vector2)
+
+
+def test_every_drop_is_logged_with_its_kind_and_detail():
+    handler = ListHandler()
+    logger = logging.Logger("drops")
+    logger.addHandler(handler)
+    clock = FakeClock()
+    decoder = Decoder(pb.VelocityCommand, clock=clock, logger=logger, max_bytes=64)
+    cmd = encode(_valid("VelocityCommand"))
+    payloads = [(b"\xff", None, "k1"), (cmd, "zenoh/bytes", "k2"), (b"\0" * 65, None, "k3"),
+                (encode(pb.VelocityCommand(header=_valid("VelocityCommand").header),
+                        check=False), None, "k4"), (object(), None, "k5")]
+    for payload, encoding, key in payloads:
+        assert decoder(payload, key=key, encoding=encoding) is None
+    assert decoder(cmd, key="k6") == _valid("VelocityCommand") and decoder.accepted == 1
+    assert decoder(cmd, key="k6") is not None and decoder.accepted == 2
+    lines = [r.getMessage() for r in handler.records]
+    assert lines[0].startswith("dropped 1 payload(s) on k1 since the last report; last: decode "
+                               "(not a VelocityCommand: ")
+    assert lines[1] == ("dropped 1 payload(s) on k2 since the last report; last: type "
+                        "(encoding 'zenoh/bytes', expected VelocityCommand)")
+    assert lines[2] == "dropped 1 payload(s) on k3 since the last report; last: size (65 bytes)"
+    assert lines[3] == ("dropped 1 payload(s) on k4 since the last report; last: invalid "
+                        "(VelocityCommand: missing v_s_mps)")
+    assert lines[4].startswith("dropped 1 payload(s) on k5 since the last report; last: error (")
+    assert decoder.drops.by_kind() == {"decode": 1, "type": 1, "size": 1, "invalid": 1,
+                                       "error": 1}
+    counters = DropCounters(logger=logger, clock=clock)
+    counters.drop("", "decode")
+    assert handler.records[-1].getMessage() == (
+        "dropped 1 payload(s) on <no key> since the last report; last: decode")
+
+
+def test_a_payload_of_exactly_max_bytes_is_parsed():
+    cmd = encode(_valid("VelocityCommand"))
+    assert Decoder(pb.VelocityCommand, max_bytes=len(cmd))(cmd, key="k") is not None
+
+
+def test_drop_logs_are_rate_limited_for_10_s_by_default():
+    handler = ListHandler()
+    logger = logging.Logger("drops10")
+    logger.addHandler(handler)
+    clock = FakeClock()
+    decoder = Decoder(pb.VelocityCommand, clock=clock, logger=logger)
+    for t in (0.0, 9.9, 10.0):
+        clock.t = t
+        decoder(b"\xff", key="k")
+    assert len(handler.records) == 2 and decoder.drops.interval_s == 10.0
+    assert DropCounters().interval_s == 10.0
+    assert DropCounters(interval_s=0).interval_s == 0.0
+    with pytest.raises(ValueError, match="^interval_s must be >= 0$"):
+        DropCounters(interval_s=-1)
 
 
 # ---- drop counters and rate-limited logging ------------------------------------------------
@@ -693,9 +849,14 @@ def test_header_stamper_counts_per_publisher():
     msg = b.stamp(pb.AssistiveForce(), 42)
     assert (msg.header.seq, msg.header.source, msg.header.stamp_ns) == (10, "estimator", 42)
     assert b.next_seq == 11
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="^a header source must have 1 to 128 characters$"):
         HeaderStamper("")
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="^a header source must have 1 to 128 characters$"):
+        HeaderStamper("s" * 129)
+    assert HeaderStamper("s" * 128).header(0).source == "s" * 128
+    with pytest.raises(ValueError, match="^first_seq must be >= 0$"):
+        HeaderStamper("s", first_seq=-1)
+    with pytest.raises(ValueError, match="^stamp_ns must be >= 0, got -1$"):
         a.header(-1)
 
 
