@@ -106,11 +106,13 @@ def test_membership_rows_and_ids_are_integers():
     assert all(type(i) is int for i in report.lost)
     ids, _, _ = fmap.world_estimate()
     assert ids.dtype.kind == "i" and ids.tolist() == [7, 0, 3, 79]
-    with pytest.raises(KeyError):
+    with pytest.raises(KeyError) as missing:
         fmap.index_of(1)
-    with pytest.raises(KeyError, match=r"\[1, 2\]"):
-        fmap.camera_estimate([0, 1, 2])
-    with pytest.raises(ValueError, match="feature ids must be integers >= 0"):
+    assert missing.value.args == (1,)
+    with pytest.raises(KeyError) as missing:
+        fmap.camera_estimate([7, 1, 0, 2])                 # 7 is row 0: it is there
+    assert missing.value.args == ([1, 2],)
+    with pytest.raises(ValueError, match="^feature ids must be integers >= 0$"):
         fmap.rows(np.array([-1]))
 
 
@@ -128,6 +130,10 @@ def test_status_follows_the_image_and_neighbours_are_the_shared_image():
     assert sorted(fmap.neighbours(1).tolist()) == [2, 3]
     # the lost feature keeps the neighbours of the last image in which it was tracked
     assert sorted(fmap.neighbours(0).tolist()) == [1, 2, 3]
+    feed(fmap, [2, 3], pos, features)
+    assert sorted(fmap.neighbours(0).tolist()) == [1, 2, 3]     # still, two images later
+    assert sorted(fmap.neighbours(1).tolist()) == [2, 3]
+    assert sorted(fmap.neighbours(2).tolist()) == [3]
 
 
 def test_reentry_with_enough_neighbours_uses_16_and_lands_on_the_truth():
@@ -318,3 +324,101 @@ def test_common_rows_matches_a_plain_lookup():
         where = {int(f): k for k, f in enumerate(now)}
         expected = [(where[int(f)], j) for j, f in enumerate(snap) if int(f) in where]
         assert list(zip(rows_now.tolist(), rows_then.tolist(), strict=True)) == expected
+
+
+def test_gps_reinitialisation_maps_the_world_estimate_into_the_camera():
+    """updateGPS (Alg. 2 line 22): p_c = R (p_W - c_GPS) with covariance R Sigma_W R^T +
+    Sigma_GPS; a point the GPS puts behind the camera is kept 1 m in front of it."""
+    features = np.array([[3.0, -2.0, 6.0]])
+    fmap = FeatureMap(MapConfig(), NOISE)
+    pos = np.array([1.0, 1.0, 32.0])
+    feed(fmap, [0], pos, features)
+    _, p_w, cov_w = fmap.world_estimate()
+    camera = np.array([-4.0, 2.0, 30.0])
+    gps_cov = np.diag([7.5, 6.0, 9.0])
+    p_c, cov_c = fmap._from_world(0, camera, gps_cov)
+    np.testing.assert_allclose(p_c, frames.world_to_camera(p_w[0] - camera), atol=1e-12)
+    R = frames.R_CAMERA_FROM_WORLD
+    np.testing.assert_allclose(cov_c, R @ cov_w[0] @ R.T + gps_cov, rtol=1e-12)
+    below = np.array([p_w[0][0], p_w[0][1], p_w[0][2] - 0.3])     # 0.3 m under the point
+    p_c, _ = fmap._from_world(0, below, gps_cov)
+    assert p_c[2] == 1.0
+
+
+def test_features_added_after_the_storage_grew_start_from_no_world_information():
+    """A feature's first image gives it exactly one world observation, (R Sigma_c R^T +
+    N_GPS), also in rows the storage grew for."""
+    fmap = FeatureMap(MapConfig(), NOISE, capacity=1)
+    rng = np.random.default_rng(6)
+    features = np.column_stack([rng.uniform(-10, 10, (9, 2)), rng.uniform(0, 15, 9)])
+    pos = np.array([0.0, 0.0, 32.0])
+    feed(fmap, [0], pos, features)
+    feed(fmap, range(9), pos, features)                     # rows 1..8 are new storage
+    x, P = fmap.camera_estimate(range(1, 9))
+    _, cov_c = cartesian_estimate(x, P)
+    R = frames.R_WORLD_FROM_CAMERA
+    _, _, cov = fmap.world_estimate()
+    np.testing.assert_allclose(cov[1:], R @ cov_c @ R.T + GPS_COV, rtol=1e-9)
+
+
+def test_reinitialisation_by_16_adds_the_translations_covariance():
+    """With uncertain neighbours (std 0.3 m) Sigma_old + new_Sigma_old differs from either
+    alone; the map's re-initialised estimate is (16) followed by the image's bearing update."""
+    rng = np.random.default_rng(7)
+    features = np.column_stack([rng.uniform(-10, 10, (5, 2)), rng.uniform(0, 15, 5)])
+    fmap = FeatureMap(MapConfig(min_neighbours=3), NOISE)
+    p0 = np.array([0.0, 0.0, 32.0])
+    feed(fmap, range(5), p0, features)
+    set_exact(fmap, range(5), p0, features, std=0.3)
+    feed(fmap, range(5), p0, features, dt=1e-9)
+    snapshot = fmap.snapshots[int(fmap.snapshot_of[fmap.index_of(0)])]
+    p1 = p0 + np.array([6.0, 4.0, 0.0])
+    feed(fmap, [1, 2, 3, 4], p1, features, dt=1e-9)
+    set_exact(fmap, [1, 2, 3, 4], p1, features, std=0.3)
+    x_old, P_old = fmap.camera_estimate([0])
+    report = feed(fmap, range(5), p1, features, dt=1e-9)
+    assert report.reinitialised[0].method == "neighbours"
+    x_now, P_now = fmap.camera_estimate([1, 2, 3, 4])   # (16) uses them after their update
+    p_now, cov_now = cartesian_estimate(x_now, P_now)
+    rows = [snapshot.ids.tolist().index(i) for i in (1, 2, 3, 4)]
+    T, cov_T = neighbour_translation(p_now, cov_now, snapshot.p[rows], snapshot.cov[rows])
+    p_old, cov_old = cartesian_estimate(x_old, P_old)
+    assert np.abs(cov_T).max() > 0.01 * np.abs(cov_old).max()       # not negligible
+    x_exp, P_exp = state_estimate(p_old + T, cov_old + cov_T)
+    x_exp, P_exp = ekf.update(x_exp, P_exp, cam.true_bearings(p1, features[[0]]), NOISE)
+    x_new, P_new = fmap.camera_estimate([0])
+    np.testing.assert_allclose(x_new, x_exp, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(P_new, P_exp, rtol=1e-6, atol=1e-15)
+
+
+def test_reinitialisations_are_counted_per_method():
+    features = np.array([[0, 0, 5.0], [5, 0, 3.0], [0, 5, 1.0]])
+    fmap = FeatureMap(MapConfig(min_neighbours=3), NOISE)
+    p0 = np.array([0.0, 0.0, 32.0])
+    for _ in range(3):
+        feed(fmap, [0, 1, 2], p0, features)
+        feed(fmap, [1, 2], p0, features)
+    feed(fmap, [0, 1, 2], p0, features)
+    assert fmap.reinit_counts == {"neighbours": 0, "gps": 3}
+
+
+def test_the_ekf_step_of_a_tracked_feature_uses_the_velocity_covariance_given():
+    """Alg. 2 line 13 with the image's velocity covariance (N_v / n from the node), not the
+    map's own noise model."""
+    features = np.array([[0, 0, 5.0], [5, 0, 3.0]])
+    fmap = FeatureMap(MapConfig(), NOISE)
+    pos = np.array([0.0, 0.0, 32.0])
+    feed(fmap, [0, 1], pos, features)
+    x0, P0 = fmap.camera_estimate([0, 1])
+    v = np.array([1.0, 0.5, 0.0])
+    v_cov = np.diag([0.02, 0.03, 0.01])
+    s = cam.true_bearings(pos + v * 0.1, features)
+    fmap.update(np.array([0, 1]), s, frames.world_to_camera(v), np.zeros(3), 0.1, v_cov, pos,
+                GPS_COV)
+    noise = ekf.EKFNoise(velocity_cov=v_cov, rate_cov=np.zeros((3, 3)),
+                         bearing_std=NOISE.bearing_std)
+    x, P = ekf.predict(x0, P0, frames.world_to_camera(v), np.zeros(3), 0.1, noise)
+    x, P = ekf.update(x, P, s, noise)
+    x_map, P_map = fmap.camera_estimate([0, 1])
+    np.testing.assert_allclose(x_map, x, atol=1e-12)
+    np.testing.assert_allclose(P_map, P, rtol=1e-9, atol=1e-18)

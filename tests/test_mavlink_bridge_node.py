@@ -309,7 +309,8 @@ def test_reconnections_are_counted():
         assert not node.connected
     _px4(node, 40.0)
     assert node.reconnections == 3
-    assert any(e.startswith("vehicle heartbeat lost (1.0 s)") for e in node.take_events())
+    lost = [e for e in node.take_events() if e.startswith("vehicle heartbeat lost")]
+    assert lost == ["vehicle heartbeat lost (1.0 s)"] * 3
 
 
 def test_leaving_the_engaged_mode_is_reported_once_and_only_from_it():
@@ -379,8 +380,8 @@ def test_the_stream_survives_a_gap_of_exactly_three_periods():
     node.tick(0.0)
     node.tick(0.12)                                             # 3 periods of 40 ms
     assert node.streaming_s(0.12) == pytest.approx(0.12)
-    node.tick(0.2801)                                           # just over 4 periods
-    assert node.streaming_s(0.2801) == 0.0
+    node.tick(0.26)                                             # 3.5 periods
+    assert node.streaming_s(0.26) == 0.0
 
 
 def test_the_heartbeat_is_lost_only_after_the_timeout():
@@ -389,7 +390,7 @@ def test_the_heartbeat_is_lost_only_after_the_timeout():
     node.tick(103.0)
     assert node.connected
     node.tick(103.01)
-    assert not node.connected
+    assert node.connected is False and node.status(103.01)["connected"] is False
 
 
 def test_speed_at_the_limit_is_kept_and_a_vehicle_at_the_airborne_height_flies():
@@ -410,3 +411,10 @@ def test_bridge_config_names_the_bad_field(field, value):
 
 def test_bridge_config_accepts_20_hz():
     assert BridgeConfig(setpoint_hz=20.0).setpoint_hz == 20.0
+
+
+def test_a_px4_takeoff_before_any_global_position_leaves_the_altitude_to_px4():
+    node = BridgeNode()
+    _px4(node)
+    (takeoff,) = node.on_operator(0.0, pb.VEHICLE_ACTION_TAKEOFF, 10.0)
+    assert math.isnan(takeoff.params[6])

@@ -27,6 +27,9 @@ from activeteleop.services.estimator import dynamics, ekf
 Status = Literal["tracked", "lost"]
 Method = Literal["neighbours", "gps"]
 
+#: The row of an id that is not in the map, and the snapshot of a row that has none yet.
+NONE = -1
+
 
 @dataclass(frozen=True)
 class MapConfig:
@@ -126,14 +129,14 @@ class FeatureMap:
         self.config = config
         self.noise = noise
         self._count = 0
-        self._row_of_id = np.full(capacity, -1, dtype=np.int64)
+        self._row_of_id = np.full(capacity, NONE)
         self.ids = np.zeros(capacity, dtype=np.int64)
         self.x = np.zeros((capacity, 4))
         self.P = np.zeros((capacity, 4, 4))
         self.tracked = np.zeros(capacity, dtype=bool)
         self.world_info = np.zeros((capacity, 3, 3))
         self.world_eta = np.zeros((capacity, 3))
-        self.snapshot_of = np.full(capacity, -1, dtype=np.int64)
+        self.snapshot_of = np.full(capacity, NONE)
         self.snapshots: dict[int, FrameSnapshot] = {}
         self._frame = 0
         self.reinit_counts: dict[Method, int] = {"neighbours": 0, "gps": 0}
@@ -142,12 +145,12 @@ class FeatureMap:
         return self._count
 
     def rows(self, feature_ids: np.ndarray) -> np.ndarray:
-        """Storage rows of the given ids (-1 for ids not in the map). Ids are integers >= 0
+        """Storage rows of the given ids (NONE for ids not in the map). Ids are integers >= 0
         (marker ids); they index a lookup table, so no Python loop runs over features."""
         feature_ids = np.asarray(feature_ids, dtype=np.int64)
         if feature_ids.size and feature_ids.min() < 0:
             raise ValueError("feature ids must be integers >= 0")
-        rows = np.full(feature_ids.shape, -1, dtype=np.int64)
+        rows = np.full(feature_ids.shape, NONE)
         inside = feature_ids < self._row_of_id.size
         rows[inside] = self._row_of_id[feature_ids[inside]]
         return rows
@@ -179,14 +182,14 @@ class FeatureMap:
         self.tracked = extend(self.tracked, False)
         self.world_info = extend(self.world_info)
         self.world_eta = extend(self.world_eta)
-        self.snapshot_of = extend(self.snapshot_of, -1)
+        self.snapshot_of = extend(self.snapshot_of, NONE)
 
     def _add(self, feature_ids: np.ndarray) -> np.ndarray:
         start = self._count
         self._grow(start + feature_ids.size)
         top = int(feature_ids.max()) + 1
         if top > self._row_of_id.size:
-            table = np.full(max(top, 2 * self._row_of_id.size), -1, dtype=np.int64)
+            table = np.full(max(top, 2 * self._row_of_id.size), NONE)
             table[: self._row_of_id.size] = self._row_of_id
             self._row_of_id = table
         idx = np.arange(start, start + feature_ids.size)
