@@ -176,6 +176,41 @@ def test_wrong_types_name_field_and_line(line, field, expect):
     assert expect in msg
 
 
+@pytest.mark.parametrize(("line", "message"), [
+    ('command = 2.5', "services.a.command: must be an array of strings, got float 2.5"),
+    ('command = [["x"]]', "services.a.command: must be an array of strings, item 0 is array "
+                          "['x']"),
+    ('command = { x = 1 }', "services.a.command: must be an array of strings, got table "
+                            "{'x': 1}"),
+    ('command = false', "services.a.command: must be an array of strings, got boolean false"),
+    ('command = 1979-05-27', "services.a.command: must be an array of strings, got date "
+                             "datetime.date(1979, 5, 27)"),
+    ('command = "x"\nmax_restarts = 1.5', "services.a.max_restarts: must be an integer, got "
+                                          "float 1.5"),
+    ('command = "x"\nready_timeout_s = "1"', 'services.a.ready_timeout_s: must be a number, '
+                                             'got string "1"'),
+    ('command = "x"\nready_timeout_s = inf', "services.a.ready_timeout_s: must be a finite "
+                                             "number greater than 0, got inf"),
+    ('command = "x"\nbackoff = { factor = 0.5 }', "services.a.backoff.factor: must be a finite "
+                                                  "number at least 1, got 0.5"),
+    ('command = "x"\nenv = { X = true }', "services.a.env.X: an environment value must be a "
+                                          "string or a number, got boolean true"),
+])
+def test_type_errors_give_the_whole_message(line, message):
+    text = "[services.a]\n" + line + "\n"
+    lineno = 1 + line.count("\n") + 1
+    assert refuse(text) == f"bad.toml, line {lineno}: {message}"
+
+
+def test_a_problem_without_a_line_names_the_file_and_sorts_first():
+    checker = st._Checker(Path("f.toml"), st.LineIndex("a = 1\n[b]\nc = 2\n"))
+    checker.error(("b", "c"), "second")
+    checker.error(("nowhere",), "first")
+    checker.error(("a",), "on line 1")
+    assert checker.problems == ["f.toml: nowhere: first", "f.toml, line 1: a: on line 1",
+                                "f.toml, line 3: b.c: second"]
+
+
 def test_nested_tables_inline_tables_and_dotted_keys_are_located():
     msg = refuse("""
         [services]
