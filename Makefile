@@ -42,8 +42,8 @@ test-deep: $(STAMP)
 # [tool.mutmut]); incremental: only functions changed since the last run are tried again.
 # Prints the table of docs/testing.md; fails on a survivor tests/mutation_survivors.toml does
 # not explain. Slow (about an hour on two cores from scratch); not part of `make test`.
-# Six workers on two cores: the launcher's tests spend most of their time waiting on processes.
-MUTANT_CHILDREN ?= 6
+# Twelve workers on two cores: the launcher's tests spend most of their time waiting on processes.
+MUTANT_CHILDREN ?= 12
 mutants: $(STAMP)
 	$(BIN)/mutmut run --max-children $(MUTANT_CHILDREN)
 	$(BIN)/python -m activeteleop.tools.mutation_report --json $(OUT)/mutants.json

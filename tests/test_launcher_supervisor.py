@@ -457,6 +457,9 @@ def _is_subreaper() -> bool:
 
 @pytest.fixture
 def not_a_subreaper_after():
+    """This process is no subreaper before and after the test (an `up` in an earlier test in
+    this process may have made it one)."""
+    ctypes.CDLL(None).prctl(PR_SET_CHILD_SUBREAPER, 0, 0, 0, 0)
     yield
     ctypes.CDLL(None).prctl(PR_SET_CHILD_SUBREAPER, 0, 0, 0, 0)
 
