@@ -94,6 +94,7 @@ def _tank(level: float, floor: float = 1e-4, ramp: float = 5e-4, harvest: float 
 
 
 @example(budget=0.0078125, a=0.0078125, b=0.0)    # floor + budget - floor rounds below budget
+@example(budget=2e-05, a=1e-05, b=1e-05)         # and then the root rounds to 1
 @given(budget=st.floats(1e-9, 1e-2), a=st.floats(1e-9, 1e-1), b=st.floats(0.0, 1e-1))
 def test_above_the_ramp_an_injecting_tick_takes_the_tank_exactly_to_its_floor(budget, a, b):
     """alpha_max: a tick that would deliver more than the tank holds above its floor is scaled
@@ -105,8 +106,8 @@ def test_above_the_ramp_an_injecting_tick_takes_the_tank_exactly_to_its_floor(bu
     delivered = a * alpha + b * alpha**2
     if a + b <= budget:
         assert alpha == 1.0
-    else:
-        assert 0.0 < alpha < 1.0
+    else:                              # the root may round to 1 when a + b exceeds by an ulp
+        assert 0.0 < alpha <= 1.0
         assert delivered == pytest.approx(budget, rel=1e-12)
     tank.update(delivered, 0.0)
     assert tank.level >= floor - 1e-15 * (a + b)
