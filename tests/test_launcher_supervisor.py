@@ -455,10 +455,11 @@ def _is_subreaper() -> bool:
     return value.value == 1
 
 
-@pytest.fixture
+@pytest.fixture(autouse=True)
 def not_a_subreaper_after():
-    """This process is no subreaper before and after the test (an `up` in an earlier test in
-    this process may have made it one)."""
+    """This process is no subreaper before and after each test: `up` in this process makes it
+    one, and orphans of later tests (or of a test runner's other children) must not be
+    re-parented to it."""
     ctypes.CDLL(None).prctl(PR_SET_CHILD_SUBREAPER, 0, 0, 0, 0)
     yield
     ctypes.CDLL(None).prctl(PR_SET_CHILD_SUBREAPER, 0, 0, 0, 0)
@@ -470,14 +471,14 @@ def _zombie_children() -> list[int]:
             if ppid == me and state == "Z"]
 
 
-def test_become_subreaper_makes_this_process_the_reaper(not_a_subreaper_after):
+def test_become_subreaper_makes_this_process_the_reaper():
     assert not _is_subreaper()
     assert become_subreaper() is True
     assert _is_subreaper()
 
 
 def test_up_in_this_process_stops_on_sigint_reaps_orphans_and_restores_the_handlers(
-        tmp_path, capsys, not_a_subreaper_after):
+        tmp_path, capsys):
     """`activeteleop up` in-process: its services' orphans are re-parented to it and reaped, a
     SIGINT stops the stack with 128 + 2, and the previous handlers come back."""
     path = write_stack(tmp_path, service("parent", "--no-token", "--orphan", "0.5", "--exit",
