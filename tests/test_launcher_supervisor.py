@@ -41,7 +41,12 @@ p.add_argument("--spawn", action="store_true")  # a grandchild that sleeps
 p.add_argument("--pub", default=None)
 p.add_argument("--sub", default=None)
 p.add_argument("--orphan", type=float, default=None)  # a grandchild in its own session
+p.add_argument("--odd", action="store_true")  # CRLF and invalid UTF-8 on stdout
+p.add_argument("--kill-self", type=float, default=None)  # SIGKILL itself after this delay
 a = p.parse_args()
+if a.odd:
+    sys.stdout.buffer.write(b"crlf line\r\nbad \xff byte\n\nafter\n")
+    sys.stdout.flush()
 name = os.environ["ACTIVETELEOP_SERVICE"]
 print(f"hello from {name} pid {os.getpid()} "
       f"connect {os.environ['ACTIVETELEOP_ZENOH_CONNECT']}", flush=True)
@@ -73,6 +78,9 @@ if not a.no_token or a.pub or a.sub:
         vehicle = os.environ["ACTIVETELEOP_VEHICLE"]
         token = session.liveliness().declare_token(keys.liveliness_key(vehicle, name))
         print("token declared", file=sys.stderr, flush=True)
+if a.kill_self is not None:
+    time.sleep(a.kill_self)
+    os.kill(os.getpid(), signal.SIGKILL)
 if a.exit is not None:
     time.sleep(a.after)
     print(f"exiting with {a.exit}", flush=True)
@@ -514,3 +522,50 @@ def test_up_takes_the_stacks_own_duration(tmp_path, capsys):
                        header="duration_s = 1.0\n" + HEADER)
     assert up(path) == 0
     assert "running for 1 s" in capsys.readouterr().out
+
+
+def test_output_is_decoded_line_by_line_and_logged_as_written(tmp_path):
+    """CRLF endings are cut, bytes that are not UTF-8 become U+FFFD (the lines after them still
+    come), and the service's log file holds exactly its lines."""
+    path = write_stack(tmp_path, service("talker", "--no-token", "--odd", "--exit", "0",
+                                         extra='ready = "started"'))
+    lines = Lines()
+    sup = Supervisor(load_stack(path), echo=lines, out_dir=tmp_path / "out")
+    assert sup.run(15.0) == 0
+    said = lines.of("talker")
+    start = said.index("crlf line")
+    assert said[start:start + 4] == ["crlf line", "bad \ufffd byte", "", "after"]
+    log = (tmp_path / "out" / "logs" / "talker.log").read_text(encoding="utf-8")
+    assert "\ncrlf line\nbad \ufffd byte\n\nafter\nhello from talker" in log
+    launcher_log = (tmp_path / "out" / "launcher.log").read_text(encoding="utf-8")
+    assert launcher_log.splitlines() == lines.all
+
+
+def test_events_record_readiness_tokens_and_exits(tmp_path):
+    """The events name what happened with its measure: how long a service took to be ready,
+    the key of its token (and its loss when it exits), its exit code or signal and run time."""
+    path = write_stack(tmp_path,
+                       service("a", "--exit", "0", "--after", "1.0"),
+                       service("k", "--no-token", "--kill-self", "1.5",
+                               extra='ready = "started"'))
+    lines = Lines()
+    sup = Supervisor(load_stack(path), echo=lines)
+    assert sup.run(20.0) == 1
+    start, ready = only(sup, "a", "start"), only(sup, "a", "ready")
+    assert ready.detail["after_s"] == pytest.approx(ready.t - start.t, abs=0.02)
+    assert ready.detail["after_s"] > 0
+    token = only(sup, "a", "token")
+    assert token.detail["key"] == "activeteleop/v1/uav9/a/alive"
+    exit_a = only(sup, "a", "exit")
+    assert exit_a.detail["code"] == 0
+    assert exit_a.detail["ran_s"] == pytest.approx(exit_a.t - start.t, abs=0.1)
+    assert 1.0 <= exit_a.detail["ran_s"] < 5.0
+    lost = sup.events_of("a", "token-lost")
+    assert lost and lost[0].detail["key"] == token.detail["key"]
+    killed = sup.events_of("k", "exit")
+    assert killed and killed[0].detail["code"] == -signal.SIGKILL
+    said = " ".join(lines.of("launcher"))
+    after_k = re.search(r"k \(pid \d+\) exited with signal SIGKILL after (\d+\.\d\d) s", said)
+    after_a = re.search(r"a \(pid \d+\) exited with code 0 after (\d+\.\d\d) s", said)
+    assert after_k and 1.5 <= float(after_k.group(1)) < 10.0
+    assert after_a and float(after_a.group(1)) == pytest.approx(exit_a.detail["ran_s"], abs=0.01)

@@ -111,13 +111,15 @@ def pid_alive(pid: int) -> bool:
     return stat[stat.rfind(")") + 2:].split()[0] not in "ZX"
 
 
+PR_SET_CHILD_SUBREAPER = 36   # linux/prctl.h
+
+
 def become_subreaper() -> bool:
     """Linux: orphaned descendants are re-parented to this process (which then reaps them)."""
     if not sys.platform.startswith("linux"):
         return False
     try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        return libc.prctl(36, 1, 0, 0, 0) == 0  # PR_SET_CHILD_SUBREAPER
+        return ctypes.CDLL(None).prctl(PR_SET_CHILD_SUBREAPER, 1) == 0
     except (OSError, AttributeError):
         return False
 
