@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 from hypothesis import example, given, settings
@@ -198,16 +200,16 @@ def test_the_masters_tank_limit_is_exact_for_its_device(x0, f_a, f_h, budget):
 
 
 @pytest.mark.parametrize("kwargs,field", [
-    ({"initial": 1.0, "maximum": 0.5}, "floor <= initial <= maximum"),
-    ({"floor": 3e-3, "initial": 2e-3}, "floor <= initial <= maximum"),
-    ({"floor": -1e-4}, "floor <= initial <= maximum"),
+    ({"initial": 1.0, "maximum": 0.5}, "the tank needs 0 <= floor <= initial <= maximum"),
+    ({"floor": 3e-3, "initial": 2e-3}, "the tank needs 0 <= floor <= initial <= maximum"),
+    ({"floor": -1e-4}, "the tank needs 0 <= floor <= initial <= maximum"),
     ({"ramp": 0.0}, "ramp must be > 0"),
     ({"ramp": -1.0}, "ramp must be > 0"),
     ({"harvest": 2.0}, "harvest must be in"),
     ({"harvest": -0.1}, "harvest must be in"),
 ])
 def test_tank_config_is_checked_and_names_the_field(kwargs, field):
-    with pytest.raises(ValueError, match=field):
+    with pytest.raises(ValueError, match="^" + re.escape(field)):
         TankConfig(**kwargs)
 
 
