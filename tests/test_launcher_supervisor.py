@@ -27,6 +27,7 @@ from activeteleop.launcher import supervisor as supervisor_module
 from activeteleop.launcher import up
 from activeteleop.launcher.stack import StackError, load_stack
 from activeteleop.launcher.supervisor import Supervisor, become_subreaper, pid_alive
+from activeteleop.services.runtime import zenoh_config
 
 SERVICE = r'''
 import argparse, os, signal, subprocess, sys, time
@@ -314,6 +315,9 @@ def test_what_an_exited_service_leaves_in_its_process_group_is_killed(tmp_path):
         wait_for(lambda: not pid_alive(grandchild[0]), 2, "the grandchild to die")
         assert "code" not in result  # the stack goes on
     assert [e.detail["code"] for e in sup.events_of("parent", "exit")] == [0]
+    (start,) = sup.events_of("parent", "start")
+    assert only(sup, "parent", "leftovers-killed").detail == {"pgid": start.detail["pid"]}
+    assert sup.events_of("parent", "exit")[0].detail["pid"] == start.detail["pid"]
 
 
 def test_a_stack_whose_services_all_exit_0_is_done(tmp_path):
@@ -569,3 +573,77 @@ def test_events_record_readiness_tokens_and_exits(tmp_path):
     after_a = re.search(r"a \(pid \d+\) exited with code 0 after (\d+\.\d\d) s", said)
     assert after_k and 1.5 <= float(after_k.group(1)) < 10.0
     assert after_a and float(after_a.group(1)) == pytest.approx(exit_a.detail["ran_s"], abs=0.01)
+
+
+ENV_STACK = """
+name = "envs"
+vehicle = "uav4"
+[env]
+COMMON = "{vehicle}-{service}"
+[zenoh]
+listen = ["tcp/0.0.0.0:7447", "tcp/[::]:7448", "tcp/10.1.2.3:7449"]
+connect = ["tcp/10.9.9.9:7000"]
+service_listen = ["tcp/127.0.0.1:0", "udp/127.0.0.1:0"]
+[services.a]
+command = ["{python}", "-c", "pass", "--out={out}"]
+env = { OWN = "{out}/a", PYTHONUNBUFFERED = "0" }
+cwd = "work/{service}"
+[services.b]
+command = ["x"]
+cwd = "/abs/{vehicle}"
+"""
+
+
+def test_what_a_service_is_started_with(tmp_path, monkeypatch):
+    """Its environment (identity, where to connect and listen, the output folder, the stack's
+    and its own variables with placeholders expanded; PYTHONUNBUFFERED unless it sets its
+    own), its argv and its working folder (relative to the stack file)."""
+    path = tmp_path / "envs.toml"
+    path.write_text(ENV_STACK)
+    monkeypatch.setenv(zenoh_config.ENV_CONFIG, "stale.json5")
+    monkeypatch.setenv(zenoh_config.ENV_OUT, "stale")
+    monkeypatch.delenv("PYTHONUNBUFFERED", raising=False)
+    sup = Supervisor(load_stack(path), out_dir=tmp_path / "out", echo=Lines())
+    sup.endpoints = ("tcp/0.0.0.0:7447", "tcp/[::]:7448", "tcp/10.1.2.3:7449")
+    assert sup.connect_endpoints() == ["tcp/127.0.0.1:7447", "tcp/[::1]:7448",
+                                       "tcp/10.1.2.3:7449", "tcp/10.9.9.9:7000"]
+    a, b = sup.stack.services["a"], sup.stack.services["b"]
+    env_a, env_b = sup._env(a), sup._env(b)
+    out = str((tmp_path / "out").resolve())
+    assert env_a[zenoh_config.ENV_VEHICLE] == "uav4"
+    assert (env_a[zenoh_config.ENV_SERVICE], env_b[zenoh_config.ENV_SERVICE]) == ("a", "b")
+    assert env_a[zenoh_config.ENV_STACK] == "envs"
+    assert env_a[zenoh_config.ENV_CONNECT] == ("tcp/127.0.0.1:7447,tcp/[::1]:7448,"
+                                               "tcp/10.1.2.3:7449,tcp/10.9.9.9:7000")
+    assert env_a[zenoh_config.ENV_LISTEN] == "tcp/127.0.0.1:0,udp/127.0.0.1:0"
+    assert zenoh_config.ENV_CONFIG not in env_a                 # no config: not inherited
+    assert env_a[zenoh_config.ENV_OUT] == out
+    assert (env_a["COMMON"], env_b["COMMON"]) == ("uav4-a", "uav4-b")
+    assert env_a["OWN"] == out + "/a"
+    assert (env_a["PYTHONUNBUFFERED"], env_b["PYTHONUNBUFFERED"]) == ("0", "1")
+    assert sup._argv(a) == [sys.executable, "-c", "pass", f"--out={out}"]
+    assert sup._cwd(a) == tmp_path / "work" / "a"
+    assert sup._cwd(b) == Path("/abs/uav4")
+    config = tmp_path / "peer.json5"
+    config.write_text("{}")
+    path.write_text(ENV_STACK.replace("[services.a]", f'config = "{config}"\n[services.a]')
+                    .replace("--out={out}", "plain").replace("{out}/a", "a"))
+    no_out = Supervisor(load_stack(path), echo=Lines())
+    env = no_out._env(no_out.stack.services["a"])
+    assert env[zenoh_config.ENV_CONFIG] == str(config)
+    assert zenoh_config.ENV_OUT not in env
+
+
+def test_a_broken_output_does_not_stop_the_launcher(tmp_path):
+    """A closed or broken stdout (OSError, ValueError from the echo) loses lines, not the
+    stack."""
+    for error in (BrokenPipeError("closed"), ValueError("I/O operation on closed file")):
+        def echo(_line, error=error):
+            raise error
+
+        path = write_stack(tmp_path, service("a", "--no-token", "--exit", "0",
+                                             extra='ready = "started"'))
+        sup = Supervisor(load_stack(path), echo=echo)
+        assert sup.run(10.0) == 0
+        assert only(sup, "launcher", "stop").detail == {
+            "reason": "every service has exited with code 0", "code": 0}

@@ -47,11 +47,16 @@ def test_counts_per_module_and_unexplained_survivors(tmp_path, capsys):
     assert "| pkg/a.py | 4 | 1 | 1 | 1 | 1 | 50.0 % |" in printed
 
 
-def test_a_reason_must_say_equivalent_or_kept(tmp_path):
+def test_a_reason_must_say_equivalent_or_kept(tmp_path, capsys):
     survivors = tmp_path / "s.toml"
     survivors.write_text('[survivors]\n"m" = "because"\n')
     with pytest.raises(ValueError, match="must start with equivalent: or kept:"):
         mutation_report.load_explanations(survivors)
+    _meta(tmp_path / "mutants", "pkg/a.py", {"pkg.a.x_f__mutmut_1": 1})
+    with pytest.raises(SystemExit):
+        mutation_report.main(["--mutants", str(tmp_path / "mutants"), "--survivors",
+                              str(survivors)])
+    assert "survivors.'m': the reason must start with" in capsys.readouterr().err
 
 
 def test_no_results_is_an_error_not_an_empty_table(tmp_path, capsys):

@@ -737,13 +737,27 @@ def test_every_drop_is_logged_with_its_kind_and_detail():
     assert lines[2] == "dropped 1 payload(s) on k3 since the last report; last: size (65 bytes)"
     assert lines[3] == ("dropped 1 payload(s) on k4 since the last report; last: invalid "
                         "(VelocityCommand: missing v_s_mps)")
-    assert lines[4].startswith("dropped 1 payload(s) on k5 since the last report; last: error (")
+    assert lines[4].startswith("dropped 1 payload(s) on k5 since the last report; last: error "
+                               "(TypeError: ")
     assert decoder.drops.by_kind() == {"decode": 1, "type": 1, "size": 1, "invalid": 1,
                                        "error": 1}
     counters = DropCounters(logger=logger, clock=clock)
     counters.drop("", "decode")
     assert handler.records[-1].getMessage() == (
         "dropped 1 payload(s) on <no key> since the last report; last: decode")
+
+
+def test_a_long_encoding_is_cut_to_80_characters_in_the_log_and_no_key_is_counted_as_empty():
+    handler = ListHandler()
+    logger = logging.Logger("drops-enc")
+    logger.addHandler(handler)
+    decoder = Decoder(pb.VelocityCommand, logger=logger, interval_s=0.5)
+    assert decoder.drops.interval_s == 0.5
+    assert decoder(encode(_valid("VelocityCommand")), encoding="e" * 200) is None
+    assert decoder.drops.count("") == 1
+    assert handler.records[0].getMessage() == (
+        "dropped 1 payload(s) on <no key> since the last report; last: type (encoding '"
+        + "e" * 80 + "', expected VelocityCommand)")
 
 
 def test_a_payload_of_exactly_max_bytes_is_parsed():

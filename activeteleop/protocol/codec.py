@@ -172,7 +172,7 @@ def _covariances(values: np.ndarray, name: str) -> str | None:
     if (np.diagonal(c, axis1=1, axis2=2) < 0).any():
         return f"negative variance in {name}"
     scale = np.maximum(1.0, np.abs(c).max(axis=(1, 2), initial=0.0))
-    with np.errstate(over="ignore", invalid="ignore"):  # huge garbage: inf, then asymmetric
+    with np.errstate(over="ignore"):  # huge (finite) garbage: inf, then asymmetric
         asymmetry = np.abs(c - c.transpose(0, 2, 1)).max(axis=(1, 2), initial=0.0)
     if not (asymmetry <= SYMMETRY_TOL * scale).all():
         return f"asymmetric {name}"
@@ -251,9 +251,9 @@ def _bearings(m: pb.Bearings) -> str | None:
     s = _floats(m.bearings).reshape(-1, 3)
     if not np.isfinite(s).all():
         return "non-finite bearings"
-    # | |s|^2 - 1 | <= 2 tol  <=>  | |s| - 1 | <= tol, to first order
-    with np.errstate(over="ignore", invalid="ignore"):  # huge garbage: inf, then rejected
-        off = np.abs(np.einsum("ij,ij->i", s, s) - 1.0)
+    # | |s|^2 - 1 | <= 2 tol  <=>  | |s| - 1 | <= tol, to first order (einsum overflows huge
+    # garbage to inf without a warning, and inf is rejected)
+    off = np.abs(np.einsum("ij,ij->i", s, s) - 1.0)
     if not (off <= 2 * UNIT_NORM_TOL).all():
         return "bearing not a unit vector"
     return None

@@ -124,7 +124,10 @@ def main(argv: list[str] | None = None) -> int:
     results = collect(args.mutants)
     if not results:
         parser.error(f"no mutmut results (*.py.meta) under {args.mutants}")
-    explanations = load_explanations(args.survivors)
+    try:
+        explanations = load_explanations(args.survivors)
+    except (ValueError, tomllib.TOMLDecodeError) as exc:
+        parser.error(str(exc))
     survivors = {name for r in results for name in r.survivors}
     unexplained = sorted(survivors - set(explanations))
     stale = sorted(set(explanations) - survivors)
