@@ -44,10 +44,14 @@ def summary_table(name: str, summary: dict) -> str:
         wins, seeds = summary["wins"], summary["seeds"]
         lines.append(f"k=+1 converged sooner than k=-1 in {wins}/{seeds} seeds")
     elif name == "fig4":
-        lines.append(_row(["condition", "median ISE chi_tot"]))
+        lines.append(_row(["condition", "median ISE chi_tot", "median direction quality"]))
         for c in ("feedback_on", "feedback_off"):
-            lines.append(_row([c, summary[c]["median_ise_chi_tot"]]))
-        lines.append(f"feedback on had the lower ISE in {summary['wins']}/{summary['seeds']} seeds")
+            lines.append(_row([c, summary[c]["median_ise_chi_tot"],
+                               summary[c]["median_direction_quality"]]))
+        seeds = summary["seeds"]
+        lines.append(f"feedback on had the lower ISE in {summary['wins']}/{seeds} seeds")
+        lines.append(f"feedback on flew the more exciting directions in "
+                     f"{summary['direction_wins']}/{seeds} seeds")
     elif name == "delay":
         lines.append(_row(["delay ms", "condition", "violation", "median ISE", "speed-up"]))
         for d in summary["delays_ms"]:
