@@ -205,8 +205,8 @@ def test_type_errors_give_the_whole_message(line, message):
 def test_a_problem_without_a_line_names_the_file_and_sorts_first():
     checker = st._Checker(Path("f.toml"), st.LineIndex("a = 1\n[b]\nc = 2\n"))
     checker.error(("b", "c"), "second")
-    checker.error(("nowhere",), "first")
     checker.error(("a",), "on line 1")
+    checker.error(("nowhere",), "first")
     assert checker.problems == ["f.toml: nowhere: first", "f.toml, line 1: a: on line 1",
                                 "f.toml, line 3: b.c: second"]
 
@@ -303,3 +303,13 @@ def test_backoff_delay_is_capped_without_overflow():
     assert b.delay(2) == pytest.approx(2.0)
     assert b.delay(3) == 5.0
     assert b.delay(10_000) == 5.0
+
+
+@pytest.mark.parametrize("where", ['command = ["rec", "{out}/x"]', 'env = { D = "{out}" }',
+                                   'cwd = "{out}"'])
+def test_out_is_found_wherever_a_service_uses_it(where):
+    text = "[services.a]\n" + ('command = "x"\n' if "command" not in where else "") + where + "\n"
+    assert parse_stack(text, "s.toml").uses_out()
+    top = '[env]\nD = "{out}"\n[services.a]\ncommand = "x"\n'
+    assert parse_stack(top, "s.toml").uses_out()
+    assert not parse_stack('[services.a]\ncommand = "x"\ncwd = "w"\n', "s.toml").uses_out()

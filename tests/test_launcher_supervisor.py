@@ -647,3 +647,75 @@ def test_a_broken_output_does_not_stop_the_launcher(tmp_path):
         assert sup.run(10.0) == 0
         assert only(sup, "launcher", "stop").detail == {
             "reason": "every service has exited with code 0", "code": 0}
+
+
+def _wait_for_name(pid: int, name: bytes) -> None:
+    wait_for(lambda: Path(f"/proc/{pid}/comm").read_bytes().rstrip(b"\n") == name, 5,
+             "the process to rename itself")
+
+
+def test_the_process_table_reads_odd_names_and_skips_processes_that_vanish(monkeypatch):
+    """/proc/<pid>/stat holds the process name in parentheses: a name with ') (' or bytes
+    that are not ASCII must not shift the fields; a process that is gone is skipped."""
+    name = "é) Z (".encode()
+    child = subprocess.Popen([sys.executable, "-c", "import ctypes, time; ctypes.CDLL(None)"
+                              f".prctl(15, {name!r}, 0, 0, 0); time.sleep(30)"],
+                             start_new_session=True)
+    try:
+        _wait_for_name(child.pid, name)
+        rows = {pid: rest for pid, *rest in supervisor_module._proc_table()}
+        state, ppid, pgrp = rows[child.pid]
+        assert state in "SR" and ppid == os.getpid() and pgrp == child.pid
+        listing = ["999999999", "self", str(child.pid)]
+        monkeypatch.setattr(supervisor_module.os, "listdir", lambda _path: listing)
+        assert [row[0] for row in supervisor_module._proc_table()] == [child.pid]
+    finally:
+        child.kill()
+        child.wait()
+
+
+def test_without_proc_a_group_is_alive_while_a_signal_reaches_it(monkeypatch):
+    monkeypatch.setattr(supervisor_module, "_proc_table", lambda: None)
+    child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"],
+                             start_new_session=True)
+    try:
+        assert supervisor_module.group_alive(child.pid) is True
+    finally:
+        child.kill()
+        child.wait()
+    assert supervisor_module.group_alive(child.pid) is False
+
+
+def test_the_launchers_session_is_opened_from_the_stacks_zenoh_table(tmp_path, monkeypatch):
+    """listen, connect and the base config file go to the session; a session that cannot be
+    opened fails the stack with the reason."""
+    config = tmp_path / "peer.json5"
+    config.write_text("{}")
+    header = HEADER.replace('listen = ["tcp/127.0.0.1:0"]',
+                            'listen = ["tcp/127.0.0.1:0"]\nconnect = ["tcp/127.0.0.1:9"]\n'
+                            f'config = "{config}"')
+    path = write_stack(tmp_path, service("a", "--no-token", extra='ready = "started"'),
+                       header=header)
+    seen = {}
+
+    def refuse(**kwargs):
+        seen.update(kwargs)
+        raise RuntimeError("no network here")
+
+    monkeypatch.setattr(zenoh_config, "peer_config", refuse)
+    lines = Lines()
+    sup = Supervisor(load_stack(path), echo=lines)
+    assert sup.run(5.0) == 1
+    assert seen["connect"] == ("tcp/127.0.0.1:9",) and seen["base_file"] == config
+    assert re.fullmatch(r"tcp/127\.0\.0\.1:\d+", seen["listen"][0])
+    assert "cannot open the Zenoh session: no network here" in lines.of("launcher")
+    assert sup.stop_reason == "no Zenoh session"
+
+
+def test_a_stop_request_without_reason_is_a_clean_stop(tmp_path):
+    path = write_stack(tmp_path, service("a", "--no-token", extra='ready = "started"'))
+    with supervised(path) as (sup, lines, result):
+        wait_for(lambda: sup.events_of("a", "ready"), 10, "a to start")
+        sup.request_stop()
+        assert finish(result, 10) == 0
+    assert only(sup, "launcher", "stop").detail == {"reason": "stop requested", "code": 0}
