@@ -313,3 +313,111 @@ def test_out_is_found_wherever_a_service_uses_it(where):
     top = '[env]\nD = "{out}"\n[services.a]\ncommand = "x"\n'
     assert parse_stack(top, "s.toml").uses_out()
     assert not parse_stack('[services.a]\ncommand = "x"\ncwd = "w"\n', "s.toml").uses_out()
+
+
+def test_a_minimal_stack_takes_every_default():
+    stack = parse_stack('[services.a]\ncommand = "x"\n', "/somewhere/mystack.toml")
+    assert (stack.name, stack.vehicle, stack.duration_s) == ("mystack", "uav1", None)
+    assert stack.shutdown == st.ShutdownSpec(sigint_s=5.0, sigterm_s=3.0, sigkill_s=2.0)
+    assert stack.zenoh == st.ZenohSpec(listen=("tcp/127.0.0.1:0",), connect=(),
+                                       service_listen=("tcp/127.0.0.1:0",), config=None)
+    a = stack.services["a"]
+    assert (a.ready, a.ready_timeout_s, a.restart, a.max_restarts, a.cwd) == (
+        "liveliness", 15.0, "never", 5, None)
+    assert a.backoff == st.Backoff(initial_s=0.5, factor=2.0, max_s=10.0, reset_after_s=30.0)
+    assert a.env == {} and a.depends_on == ()
+
+
+def test_zenoh_shutdown_and_backoff_tables_are_read_with_their_limits(tmp_path):
+    config = tmp_path / "z.json5"
+    config.write_text("{}")
+    stack = parse_stack(textwrap.dedent("""
+        [zenoh]
+        listen = ["tcp/127.0.0.1:7447"]
+        connect = ["tcp/10.0.0.2:7447"]
+        service_listen = ["tcp/127.0.0.1:0", "udp/127.0.0.1:0"]
+        config = "z.json5"
+        [shutdown]
+        sigint_s = 0
+        sigterm_s = 0
+        sigkill_s = 0.5
+        [services.a]
+        command = "x"
+        backoff = { initial_s = 0, factor = 1, max_s = 0, reset_after_s = 0 }
+        [services.b]
+        command = "x"
+        backoff = { initial_s = 2, max_s = 2 }
+    """), tmp_path / "s.toml")
+    assert stack.zenoh == st.ZenohSpec(listen=("tcp/127.0.0.1:7447",),
+                                       connect=("tcp/10.0.0.2:7447",),
+                                       service_listen=("tcp/127.0.0.1:0", "udp/127.0.0.1:0"),
+                                       config=config)
+    assert stack.shutdown == st.ShutdownSpec(0.0, 0.0, 0.5)
+    assert stack.services["a"].backoff == st.Backoff(0.0, 1.0, 0.0, 0.0)
+    assert stack.services["b"].backoff == st.Backoff(2.0, 2.0, 2.0, 30.0)   # max_s may = initial
+
+
+@pytest.mark.parametrize(("text", "message"), [
+    ('[zenoh]\nlisten = []\n', "bad.toml, line 2: zenoh.listen: the launcher needs at least "
+                               "one endpoint to listen on"),
+    ('[zenoh]\nconnect = ["nowhere"]\n', "bad.toml, line 2: zenoh.connect: "),
+    ('[zenoh]\nservice_listen = ["nowhere"]\n', "bad.toml, line 2: zenoh.service_listen: "),
+    ('[zenoh]\nconfig = 3\n', "bad.toml, line 2: zenoh.config: must be a string, got integer 3"),
+    ('[zenoh]\nlisen = 1\n', "bad.toml, line 2: zenoh.lisen: unknown field (known fields: "
+                             "listen, connect, service_listen, config)"),
+    ('[shutdown]\nsigint = 1\n', "bad.toml, line 2: shutdown.sigint: unknown field (known "
+                                 "fields: sigint_s, sigterm_s, sigkill_s)"),
+    ('[shutdown]\nsigint_s = -1\n', "bad.toml, line 2: shutdown.sigint_s: must be a finite "
+                                    "number at least 0, got -1"),
+    ('[shutdown]\nsigterm_s = -1\n', "bad.toml, line 2: shutdown.sigterm_s: must be a finite "
+                                     "number at least 0, got -1"),
+    ('[shutdown]\nsigkill_s = 0\n', "bad.toml, line 2: shutdown.sigkill_s: must be a finite "
+                                    "number greater than 0, got 0"),
+    ('name = 5\n', "bad.toml, line 1: name: must be a string, got integer 5"),
+    ('ready_timeout_s = 0\n', "bad.toml, line 1: ready_timeout_s: must be a finite number "
+                              "greater than 0, got 0"),
+])
+def test_top_level_tables_name_their_field(text, message):
+    msg = refuse(text + '[services.a]\ncommand = "x"\n')
+    assert msg.startswith(message), msg
+    assert len(msg.splitlines()) == 1
+
+
+KNOWN = " (known: {python}, {stack_dir}, {out}, {vehicle}, {service})"
+
+
+@pytest.mark.parametrize(("service", "message"), [
+    ('command = "x"\ncwd = "{nope}"', "services.a.cwd: unknown placeholder {nope}" + KNOWN),
+    ('command = ["{nope}"]', "services.a.command: unknown placeholder {nope}" + KNOWN),
+    ('command = "x"\nbackoff = { initial_s = -1 }', "services.a.backoff.initial_s: must be a "
+                                                    "finite number at least 0, got -1"),
+    ('command = "x"\nbackoff = { max_s = -1 }', "services.a.backoff.max_s: must be a finite "
+                                                "number at least 0, got -1"),
+    ('command = "x"\nbackoff = { reset_after_s = -1 }', "services.a.backoff.reset_after_s: "
+                                                        "must be a finite number at least 0, "
+                                                        "got -1"),
+    ('command = "x"\ndepends_on = "b"', 'services.a.depends_on: must be an array of strings, '
+                                        'got string "b"'),
+    ('command = "x"\ndepends_on = ["ghost"]', 'services.a.depends_on: unknown service "ghost" '
+                                              '(services in this file: a, b)'),
+])
+def test_service_fields_give_the_whole_message(service, message):
+    msg = refuse("[services.a]\n" + service + '\n[services.b]\ncommand = "x"\n')
+    assert msg.split(": ", 1)[1] == message, msg
+    assert len(msg.splitlines()) == 1
+
+
+def test_a_cycle_is_reported_once_whatever_the_repeated_dependencies():
+    msg = refuse('[services.a]\ncommand = "x"\ndepends_on = ["b"]\n'
+                 '[services.b]\ncommand = "x"\ndepends_on = ["a", "a"]\n')
+    assert msg == "bad.toml, line 3: services.a.depends_on: dependency cycle: a -> b -> a"
+
+
+def test_errors_at_the_end_of_the_document_and_no_services():
+    """tomllib gives no line for an error at the end of the document: the file is named."""
+    assert refuse('[services.a]\ncommand = "x"\nx = [1,\n') == (
+        "bad.toml: not valid TOML: Invalid value (at end of document)")
+    assert refuse("[services]\n") == ("bad.toml, line 1: services: no services: add at least "
+                                      "one [services.<name>] table")
+    assert refuse('name = "t"\n') == ("bad.toml: services: missing: a stack needs at least one "
+                                      "[services.<name>] table")

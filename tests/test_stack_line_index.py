@@ -59,7 +59,8 @@ def documents(draw):
         tables_used.add(table)
         if draw(st.booleans()):
             lines.append("# a comment line, = and [ ] inside")
-        lines.append("[" + ".".join(w for w, _ in header) + "]" + draw(
+        indent = draw(st.sampled_from(["", "  ", "\t"]))
+        lines.append(indent + "[" + ".".join(w for w, _ in header) + "]" + draw(
             st.sampled_from(["", "   # trailing comment"])))
         for k in range(1, len(table) + 1):           # [a.b] also writes the table a
             expected.setdefault(table[:k], len(lines))
@@ -81,7 +82,8 @@ def documents(draw):
                 lines.append('middle = "not a key" [not a table]')
                 lines.append('last"""')
             else:
-                lines.append(f"{written} = {draw(scalars)}")
+                space = draw(st.sampled_from(["", " ", "  "]))
+                lines.append(f"{indent}{written}{space}={space}{draw(scalars)}")
                 expected[path] = len(lines)
     return "\n".join(lines) + "\n", expected
 
@@ -120,3 +122,13 @@ def test_broken_strings_and_escapes_do_not_break_the_scan():
     index = LineIndex(text)
     assert index.line_of(("a", "z")) == 4 and index.line_of(("a", "x")) == 2
     assert index.line_of(("a", "w")) == 5
+
+
+def test_arrays_of_tables_and_indented_headers_are_located():
+    text = "[[runs]]\nx = 1\n  [stack]\n  y = '''one\n  z = 1\n  '''\n  w = 2\n"
+    index = LineIndex(text)
+    assert tomllib.loads(text)["stack"] == {"y": "one\n  z = 1\n  ", "w": 2}
+    assert index.line_of(("runs",)) == 1 and index.line_of(("runs", "x")) == 2
+    assert index.line_of(("stack",)) == 3 and index.line_of(("stack", "y")) == 4
+    assert index.line_of(("stack", "z")) == 3           # inside the string: not a key
+    assert index.line_of(("stack", "w")) == 7
