@@ -301,3 +301,18 @@ def test_a_released_master_with_the_tank_comes_to_rest_and_the_uav_stops(delay_m
     late = rec["t"] > 25.0
     moved = np.linalg.norm(rec["uav_xy"][late][-1] - rec["uav_xy"][late][0])
     assert moved < 0.25
+
+
+def test_the_tank_harvests_the_dissipation_of_the_operators_own_push():
+    """The damping dissipates what the operator's force drives through it too: with no coupling
+    force, what the tank takes in is the operator's port work minus the master's storage gain
+    (F_h^T r integrated, H_m' = F^T r - r^T D r / rho)."""
+    cfg = MasterConfig(tank=TankConfig(initial=0.0, maximum=10.0, floor=0.0))
+    node = MasterNode(cfg)
+    node.feedback_enabled = False
+    f_h = np.array([0.5, -0.3, 0.2, 1e-3, 0.0, -2e-3])
+    for k in range(2000):
+        node.step(k * 1e-3, f_h)
+    dissipated = node.energy.human - node.storage()
+    assert dissipated > 0.1 * node.energy.human
+    assert node.tank.harvested == pytest.approx(dissipated, rel=1e-6)

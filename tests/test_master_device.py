@@ -319,7 +319,8 @@ def test_a_step_is_the_free_response_plus_r_per_force_times_the_force(params, dt
     ids=["rho0", "rho<0", "lam0", "lam<0", "mass0", "mass<0", "damping0", "damping<0"],
 )
 def test_device_params_rejects_invalid(kwargs):
-    with pytest.raises(ValueError):
+    (name,) = kwargs
+    with pytest.raises(ValueError, match=f"^DeviceParams.{name} must "):
         DeviceParams(**kwargs)
 
 
@@ -350,5 +351,17 @@ def test_device_params_defaults_are_valid_and_paper_values():
          "max_force<0", "max_force-nan", "workspace<0"],
 )
 def test_device_params_rejects_non_finite_and_unchecked_fields(kwargs):
-    with pytest.raises(ValueError):
+    (name,) = kwargs
+    with pytest.raises(ValueError, match=f"^DeviceParams.{name} must "):
         DeviceParams(**kwargs)
+
+
+def test_device_params_errors_say_what_is_wrong():
+    with pytest.raises(ValueError, match=r"^DeviceParams.rho must be finite and > 0, got 0.0$"):
+        DeviceParams(rho=0.0)
+    with pytest.raises(ValueError, match=r"^DeviceParams.mass must hold 6 diagonal entries, "
+                                         r"got shape \(3,\)$"):
+        DeviceParams(mass=np.ones(3))
+    with pytest.raises(ValueError, match=r"^DeviceParams.damping must be finite and > 0 "
+                                         r"\(positive definite diagonal\), got \["):
+        DeviceParams(damping=np.zeros(DOF))

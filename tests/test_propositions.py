@@ -357,6 +357,14 @@ def test_master_drops_force_after_200_ms():
     assert np.all(applied[201:] == 0.0)  # no force newer than 200 ms: zero
 
 
+def test_master_force_holds_until_exactly_the_timeout_and_the_latest_of_a_stamp_wins():
+    node = held_node()
+    node.receive_force(np.array([0.0, 1.0]), 0.0)
+    node.receive_force(np.array([0.0, 2.0]), 0.0)      # same stamp: the later one is held
+    assert node.coupling_force(0.2)[:2] @ np.array([0.0, 1.0]) > 1.5   # 200 ms old: kept
+    assert not node.coupling_force(0.2 + 1e-9).any()
+
+
 def test_master_new_force_refreshes_timeout_but_older_stamp_does_not():
     node = held_node()
     node.receive_force(np.array([0.0, 1.0]), 1.0)
