@@ -7,11 +7,13 @@ ignore SIGINT and SIGTERM (with a grandchild in its process group that does the 
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import json
 import os
 import re
 import signal
+import socket
 import subprocess
 import sys
 import textwrap
@@ -29,6 +31,9 @@ from activeteleop.launcher.stack import StackError, load_stack
 from activeteleop.launcher.supervisor import Supervisor, become_subreaper, pid_alive
 from activeteleop.services.runtime import zenoh_config
 
+# an exception in one of the launcher's threads (a log reader, a Zenoh callback) is a failure
+pytestmark = pytest.mark.filterwarnings("error::pytest.PytestUnhandledThreadExceptionWarning")
+
 SERVICE = r'''
 import argparse, os, signal, subprocess, sys, time
 
@@ -38,6 +43,8 @@ p.add_argument("--no-token", action="store_true")
 p.add_argument("--exit", type=int, default=None)
 p.add_argument("--after", type=float, default=0.0)  # before the exit
 p.add_argument("--stubborn", action="store_true")
+p.add_argument("--stubborn-child", action="store_true")  # only its grandchild ignores signals
+p.add_argument("--where", action="store_true")  # print the working folder and stdin
 p.add_argument("--spawn", action="store_true")  # a grandchild that sleeps
 p.add_argument("--pub", default=None)
 p.add_argument("--sub", default=None)
@@ -46,11 +53,19 @@ p.add_argument("--odd", action="store_true")  # CRLF and invalid UTF-8 on stdout
 p.add_argument("--kill-self", type=float, default=None)  # SIGKILL itself after this delay
 a = p.parse_args()
 if a.odd:
-    sys.stdout.buffer.write(b"crlf line\r\nbad \xff byte\n\nafter\n")
+    sys.stdout.buffer.write(b"crlf line\r\nbad \xff byte\n\nafter\nspaces \t \n"
+                            + b"x" * 70000 + b"\n")
     sys.stdout.flush()
+if a.where:
+    print(f"cwd {os.getcwd()} stdin {sys.stdin.read()!r}", flush=True)
 name = os.environ["ACTIVETELEOP_SERVICE"]
 print(f"hello from {name} pid {os.getpid()} "
       f"connect {os.environ['ACTIVETELEOP_ZENOH_CONNECT']}", flush=True)
+if a.stubborn_child:
+    child = subprocess.Popen([sys.executable, "-c",
+        "import signal, time; signal.signal(signal.SIGINT, signal.SIG_IGN); "
+        "signal.signal(signal.SIGTERM, signal.SIG_IGN); time.sleep(60)"])
+    print(f"grandchild pid {child.pid}", flush=True)
 if a.stubborn:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
@@ -141,7 +156,7 @@ class Lines:
 
     def of(self, service: str) -> list[str]:
         prefix = f"[{service}]"
-        return [ln[len(prefix):].strip() for ln in self.all if ln.startswith(prefix + " ")]
+        return [ln[len(prefix):].lstrip(" ") for ln in self.all if ln.startswith(prefix + " ")]
 
 
 def wait_for(predicate, timeout: float, what: str) -> None:
@@ -229,6 +244,23 @@ def test_dependency_order_readiness_log_prefixes_and_the_mesh(tmp_path):
     assert all(ln.startswith("[") for ln in lines.all)
     assert sup.restart_counts == {"a": 0, "b": 0, "c": 0}
     assert only(sup, "launcher", "stop").detail["reason"] == "enough"
+    assert lines.of("launcher")[0] == (f"stack test (vehicle uav9): zenoh on {sup.endpoints[0]}; "
+                                       "services in order: a, b, c")
+    svc = str(tmp_path / "svc.py")
+    assert start_c.detail["argv"] == [sys.executable, svc, "--no-token"]
+    for name, start in (("a", start_a), ("b", start_b), ("c", start_c)):
+        assert only(sup, name, "signal").detail == {"signal": "SIGINT", "pid": start.detail["pid"]}
+    # they stopped on SIGINT: nothing was left in their groups to kill, all of them exited
+    assert not sup.events_of(kind="leftovers-killed")
+    states = {"a": "exited", "b": "exited", "c": "exited"}
+    assert sup.states == states
+    assert only(sup, "launcher", "stopped").detail == {"code": 0, "stuck": [], "states": states}
+    # the launcher's session is closed: its port is free again
+    port = int(sup.endpoints[0].rsplit(":", 1)[1])
+    with socket.socket() as probe:
+        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        probe.bind(("127.0.0.1", port))
+        probe.listen()
 
 
 def test_on_failure_restarts_with_backoff_up_to_max_restarts(tmp_path):
@@ -257,6 +289,11 @@ def test_on_failure_restarts_with_backoff_up_to_max_restarts(tmp_path):
     assert only(sup, "crasher", "gave-up").detail["restarts"] == 3
     assert "after 3 restarts" in sup.stop_reason
     assert lines.of("crasher").count("exiting with 3") == 4
+    said = [ln for ln in lines.of("launcher") if ln.startswith("started crasher")]
+    assert [re.sub(r"pid \d+", "pid N", ln) for ln in said] == [
+        "started crasher: pid N", "started crasher (restart 1): pid N",
+        "started crasher (restart 2): pid N", "started crasher (restart 3): pid N"]
+    assert sup.states == {"steady": "exited", "crasher": "failed"}
     # the rest of the stack was shut down, not restarted
     assert only(sup, "steady", "signal").detail["signal"] == "SIGINT"
     assert len(sup.pids["steady"]) == 1
@@ -302,6 +339,7 @@ def test_never_restart_failure_stops_the_stack_and_exit_0_is_final(tmp_path):
     assert not sup.events_of(kind="restart-scheduled")
     assert [e.detail["code"] for e in sup.events_of("once", "exit")] == [0]
     assert "fragile failed (exit 4) and its restart policy is never" in sup.stop_reason
+    assert sup.states == {"once": "exited", "fragile": "failed"}
 
 
 def test_what_an_exited_service_leaves_in_its_process_group_is_killed(tmp_path):
@@ -318,6 +356,10 @@ def test_what_an_exited_service_leaves_in_its_process_group_is_killed(tmp_path):
     (start,) = sup.events_of("parent", "start")
     assert only(sup, "parent", "leftovers-killed").detail == {"pgid": start.detail["pid"]}
     assert sup.events_of("parent", "exit")[0].detail["pid"] == start.detail["pid"]
+    said = [ln for ln in lines.of("launcher") if ln.startswith("parent (pid")]
+    assert len(said) == 1 and re.fullmatch(
+        rf"parent \(pid {start.detail['pid']}\) exited with code 0 after \d+\.\d\d s; "
+        "killed the rest of its process group", said[0])
 
 
 def test_a_stack_whose_services_all_exit_0_is_done(tmp_path):
@@ -328,6 +370,8 @@ def test_a_stack_whose_services_all_exit_0_is_done(tmp_path):
         assert finish(result, 10) == 0
     assert sup.stop_reason == "every service has exited with code 0"
     assert not sup.events_of(kind="signal")
+    assert only(sup, "launcher", "stopped").detail == {
+        "code": 0, "stuck": [], "states": {"a": "exited", "b": "exited"}}
 
 
 def test_a_dependency_that_is_never_ready_stops_the_stack(tmp_path):
@@ -337,18 +381,127 @@ def test_a_dependency_that_is_never_ready_stops_the_stack(tmp_path):
         assert finish(result, 10) == 1
     assert not sup.pids["waiter"]
     timeout = only(sup, "mute", "ready-timeout")
-    assert 0.8 <= timeout.t < 1.5
+    assert 0.8 <= timeout.t < 1.5 and timeout.detail == {"timeout_s": 0.8}
+    assert sup.states == {"mute": "exited", "waiter": "not started"}
     assert sup.stop_reason == "mute was not ready within 0.8 s and waiter depends on it"
     assert any("token activeteleop/v1/uav9/mute/alive not seen" in ln
                for ln in lines.of("launcher"))
 
 
 def test_a_command_that_cannot_start(tmp_path):
+    """A command that cannot be run fails like a service that exits with 127, restarts
+    included, and says why."""
     path = write_stack(tmp_path, '[services.ghost]\ncommand = ["/nonexistent/ghost"]\n')
     with supervised(path, duration_s=20) as (sup, lines, result):
         assert finish(result, 10) == 1
-    assert only(sup, "ghost", "spawn-error")
+    error = only(sup, "ghost", "spawn-error").detail
+    assert error["argv"] == ["/nonexistent/ghost"] and "No such file" in error["error"]
     assert "ghost failed (exit 127)" in sup.stop_reason
+    assert sup.states == {"ghost": "failed"} and sup.pids == {"ghost": []}
+    assert any(ln.startswith("cannot start ghost: ") for ln in lines.of("launcher"))
+    path.write_text(path.read_text() + 'restart = "on-failure"\nmax_restarts = 2\n'
+                    'backoff = { initial_s = 0.05 }\n')
+    with supervised(path, duration_s=20) as (sup, lines, result):
+        assert finish(result, 10) == 1
+    assert len(sup.events_of("ghost", "spawn-error")) == 3
+    assert only(sup, "ghost", "gave-up").detail == {"restarts": 2}
+    assert sup.states == {"ghost": "failed"}
+
+
+def test_a_dependency_that_exits_before_it_was_ready_stops_its_dependents(tmp_path):
+    """A dependency that exits with code 0 without ever being ready will never be: whoever
+    waits for it cannot start, even when its other dependencies are ready."""
+    path = write_stack(tmp_path, service("steady", "--no-token", extra='ready = "started"'),
+                       service("quitter", "--no-token", "--exit", "0"),
+                       service("waiter", extra='depends_on = ["steady", "quitter"]'))
+    with supervised(path, duration_s=20) as (sup, lines, result):
+        assert finish(result, 10) == 1
+    assert sup.stop_reason == ("waiter cannot start: its dependency quitter exited before it "
+                               "was ready")
+    assert only(sup, "launcher", "stop").detail["code"] == 1
+    assert sup.states == {"steady": "exited", "quitter": "exited", "waiter": "not started"}
+
+
+def test_a_dependency_that_was_ready_and_exited_0_is_still_satisfied(tmp_path):
+    """A one-shot dependency (ready, then done with code 0) lets its dependents start later,
+    once their other dependencies are ready."""
+    path = write_stack(tmp_path, service("setup", "--no-token", "--exit", "0",
+                                         extra='ready = "started"'),
+                       service("slow", "--delay", "2.0"),
+                       service("user", extra='depends_on = ["setup", "slow"]'))
+    with supervised(path) as (sup, lines, result):
+        wait_for(lambda: sup.events_of("user", "ready"), 15, "user to be ready")
+        assert sup.states == {"setup": "exited", "slow": "running", "user": "running"}
+    assert only(sup, "setup", "exit").t < only(sup, "user", "start").t
+    assert only(sup, "slow", "ready").t <= only(sup, "user", "start").t
+
+
+def test_a_dependency_in_backoff_holds_its_dependents_and_a_stop_does_not_wait_for_it(
+        tmp_path):
+    """While a dependency waits for its restart it is not ready, even if it was before: its
+    dependents wait. A stop meanwhile ends the stack at once; the one that failed is "failed"
+    and the one that never started "not started"."""
+    path = write_stack(tmp_path,
+                       service("crasher", "--no-token", "--exit", "3", extra="""
+                           ready = "started"
+                           restart = "on-failure"
+                           backoff = { initial_s = 30.0 }
+                       """),
+                       service("slow", "--delay", "0.5"),
+                       service("user", extra='depends_on = ["crasher", "slow"]'))
+    with supervised(path) as (sup, lines, result):
+        wait_for(lambda: sup.events_of("slow", "ready") and
+                 sup.events_of("crasher", "restart-scheduled"), 15, "slow and a restart")
+        time.sleep(0.3)
+        assert sup.states == {"crasher": "backoff", "slow": "running", "user": "waiting"}
+        t_stop = time.monotonic()
+        sup.request_stop("enough")
+        assert finish(result, 10) == 0
+        assert time.monotonic() - t_stop < 5
+    assert sup.states == {"crasher": "failed", "slow": "exited", "user": "not started"}
+    assert not sup.pids["user"] and len(sup.pids["crasher"]) == 1
+
+
+def test_a_group_whose_leader_exits_on_sigint_is_escalated_until_it_is_empty(tmp_path):
+    """The leader stops on SIGINT, but its grandchild ignores SIGINT and SIGTERM: the group
+    still lives, so it gets SIGTERM and then SIGKILL."""
+    header = HEADER.replace("sigint_s = 3.0", "sigint_s = 0.3").replace("sigterm_s = 2.0",
+                                                                         "sigterm_s = 0.3")
+    path = write_stack(tmp_path, service("parent", "--stubborn-child"), header=header)
+    with supervised(path) as (sup, lines, result):
+        wait_for(lambda: sup.events_of("parent", "ready") and
+                 any("grandchild pid" in ln for ln in lines.of("parent")), 15, "the grandchild")
+        sup.request_stop("enough")
+        assert finish(result, 10) == 0
+    assert [e.detail["signal"] for e in sup.events_of("parent", "signal")] == [
+        "SIGINT", "SIGTERM", "SIGKILL"]
+    assert [e.detail["code"] for e in sup.events_of("parent", "exit")] == [0]
+    assert sup.states == {"parent": "exited"}
+    grandchild = [int(m) for ln in lines.of("parent")
+                  for m in re.findall(r"grandchild pid (\d+)", ln)]
+    assert_all_dead(grandchild)
+
+
+def test_a_service_runs_in_its_folder_and_never_reads_the_launchers_stdin(tmp_path):
+    """cwd is relative to the stack file; stdin is /dev/null, whatever the launcher's is."""
+    (tmp_path / "work").mkdir()
+    path = write_stack(tmp_path, service("a", "--no-token", "--where", "--exit", "0", extra="""
+        ready = "started"
+        cwd = "work"
+    """))
+    read_end, write_end = os.pipe()
+    os.write(write_end, b"typed at the launcher\n")
+    os.close(write_end)
+    saved_stdin = os.dup(0)
+    os.dup2(read_end, 0)
+    try:
+        lines = Lines()
+        assert Supervisor(load_stack(path), echo=lines).run(10.0) == 0
+    finally:
+        os.dup2(saved_stdin, 0)
+        os.close(saved_stdin)
+        os.close(read_end)
+    assert f"cwd {tmp_path / 'work'} stdin ''" in lines.of("a")
 
 
 def test_shutdown_escalates_sigint_sigterm_sigkill_to_the_process_group(tmp_path):
@@ -366,6 +519,8 @@ def test_shutdown_escalates_sigint_sigterm_sigkill_to_the_process_group(tmp_path
     assert [e.detail["code"] for e in sup.events_of("polite", "exit")] == [0]
     assert [e.detail["code"] for e in sup.events_of("stubborn", "exit")] == [-signal.SIGKILL]
     assert only(sup, "launcher", "stopped").t - t_int < 0.5 + 0.5 + 1.0
+    assert sup.stop_reason == "duration of 1.5 s elapsed"
+    assert sup.states == {"stubborn": "failed", "polite": "exited"}  # killed: not a clean exit
     grandchild = [int(m) for ln in lines.of("stubborn")
                   for m in re.findall(r"grandchild pid (\d+)", ln)]
     assert len(grandchild) == 1
@@ -489,6 +644,53 @@ def test_become_subreaper_makes_this_process_the_reaper():
     assert _is_subreaper()
 
 
+def test_become_subreaper_says_no_where_it_cannot(monkeypatch):
+    monkeypatch.setattr(supervisor_module.sys, "platform", "darwin")
+    assert become_subreaper() is False
+    monkeypatch.undo()
+
+    def no_libc(_name):
+        raise OSError("no C library")
+
+    monkeypatch.setattr(supervisor_module.ctypes, "CDLL", no_libc)
+    assert become_subreaper() is False
+    monkeypatch.undo()
+    assert not _is_subreaper()
+
+
+def _wait_until_zombie(pid: int) -> None:
+    wait_for(lambda: any(p == pid and state == "Z"
+                         for p, state, _, _ in supervisor_module._proc_table()), 5,
+             f"{pid} to exit")
+
+
+def test_orphan_reaping_leaves_the_services_exit_status_to_them(tmp_path):
+    """A subreaper reaps the zombies re-parented to it, never a service's own: its exit code
+    must still reach the supervisor."""
+    path = write_stack(tmp_path, service("a", "--no-token", extra='ready = "started"'))
+    sup = Supervisor(load_stack(path), echo=Lines())
+    service_proc = subprocess.Popen([sys.executable, "-c", "raise SystemExit(3)"])
+    orphan = subprocess.Popen([sys.executable, "-c", "pass"])
+    _wait_until_zombie(service_proc.pid)
+    _wait_until_zombie(orphan.pid)
+    sup._services["a"].proc = service_proc
+    sup._reap_orphans()
+    assert orphan.pid not in _zombie_children()
+    assert service_proc.pid in _zombie_children()
+    assert service_proc.wait(timeout=5) == 3
+
+
+def test_a_supervisor_that_is_no_subreaper_leaves_other_children_alone(tmp_path):
+    """Embedded in a program (as here), the supervisor never waits for that program's other
+    children: their exit codes stay theirs."""
+    other = subprocess.Popen([sys.executable, "-c", "raise SystemExit(7)"])
+    _wait_until_zombie(other.pid)
+    path = write_stack(tmp_path, service("a", "--no-token", "--exit", "0", "--after", "1.2",
+                                         extra='ready = "started"'))
+    assert Supervisor(load_stack(path), echo=Lines()).run(10.0) == 0
+    assert other.wait(timeout=5) == 7
+
+
 def test_up_in_this_process_stops_on_sigint_reaps_orphans_and_restores_the_handlers(
         tmp_path, capsys):
     """`activeteleop up` in-process: its services' orphans are re-parented to it and reaped, a
@@ -497,17 +699,23 @@ def test_up_in_this_process_stops_on_sigint_reaps_orphans_and_restores_the_handl
                                          "0", extra='ready = "started"'),
                        service("steady", "--no-token", extra='ready = "started"'))
     before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    during = {}
+    looker = threading.Timer(1.0, lambda: during.setdefault("subreaper", _is_subreaper()))
     timer = threading.Timer(2.5, os.kill, (os.getpid(), signal.SIGINT))
+    looker.start()
     timer.start()
     try:
         code = up(path, duration_s=20.0, out_dir=tmp_path / "out")
     finally:
+        looker.cancel()
         timer.cancel()
     assert code == 128 + signal.SIGINT
+    assert during == {"subreaper": True}
     assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
     printed = capsys.readouterr().out
     orphan = int(re.search(r"orphan pid (\d+)", printed).group(1))
     assert "received SIGINT" in printed and "[steady]" in printed
+    assert all(re.match(r"\[(launcher|parent|steady)\] ", ln) for ln in printed.splitlines())
     assert not pid_alive(orphan) and orphan not in _zombie_children()
     assert (tmp_path / "out" / "logs" / "parent.log").read_text().count("orphan pid") == 1
     events = [json.loads(ln) for ln in (tmp_path / "out" / "events.jsonl").read_text().splitlines()]
@@ -529,8 +737,9 @@ def test_up_takes_the_stacks_own_duration(tmp_path, capsys):
 
 
 def test_output_is_decoded_line_by_line_and_logged_as_written(tmp_path):
-    """CRLF endings are cut, bytes that are not UTF-8 become U+FFFD (the lines after them still
-    come), and the service's log file holds exactly its lines."""
+    """CRLF endings are cut (other trailing white space is kept), bytes that are not UTF-8
+    become U+FFFD (the lines after them still come), and the service's log file holds a line
+    saying what was started, then exactly its lines."""
     path = write_stack(tmp_path, service("talker", "--no-token", "--odd", "--exit", "0",
                                          extra='ready = "started"'))
     lines = Lines()
@@ -538,9 +747,13 @@ def test_output_is_decoded_line_by_line_and_logged_as_written(tmp_path):
     assert sup.run(15.0) == 0
     said = lines.of("talker")
     start = said.index("crlf line")
-    assert said[start:start + 4] == ["crlf line", "bad \ufffd byte", "", "after"]
+    odd = ["crlf line", "bad \ufffd byte", "", "after", "spaces \t ",
+           "x" * 65536, "x" * (70000 - 65536)]  # a long line comes in pieces of 64 KiB
+    assert said[start:start + 7] == odd
     log = (tmp_path / "out" / "logs" / "talker.log").read_text(encoding="utf-8")
-    assert "\ncrlf line\nbad \ufffd byte\n\nafter\nhello from talker" in log
+    (start_event,) = sup.events_of("talker", "start")
+    header = f"--- pid {start_event.detail['pid']}: {' '.join(start_event.detail['argv'])}\n"
+    assert log.startswith(header + "\n".join(odd) + "\nhello from talker")
     launcher_log = (tmp_path / "out" / "launcher.log").read_text(encoding="utf-8")
     assert launcher_log.splitlines() == lines.all
 
@@ -680,10 +893,18 @@ def test_without_proc_a_group_is_alive_while_a_signal_reaches_it(monkeypatch):
                              start_new_session=True)
     try:
         assert supervisor_module.group_alive(child.pid) is True
+        time.sleep(0.2)
+        assert child.poll() is None  # the probe is signal 0: it reaches the group, harmless
     finally:
         child.kill()
         child.wait()
     assert supervisor_module.group_alive(child.pid) is False
+
+    def not_allowed(_pgid, _sig):
+        raise PermissionError("another user's group")
+
+    monkeypatch.setattr(supervisor_module.os, "killpg", not_allowed)
+    assert supervisor_module.group_alive(12345) is True  # it exists, we may not signal it
 
 
 def test_the_launchers_session_is_opened_from_the_stacks_zenoh_table(tmp_path, monkeypatch):
@@ -719,3 +940,94 @@ def test_a_stop_request_without_reason_is_a_clean_stop(tmp_path):
         sup.request_stop()
         assert finish(result, 10) == 0
     assert only(sup, "launcher", "stop").detail == {"reason": "stop requested", "code": 0}
+
+
+def test_the_launcher_exits_though_an_escaped_orphan_holds_its_output(tmp_path):
+    """A grandchild in a session of its own is out of reach of the process-group signals and
+    keeps the service's output pipe open: the launcher still stops, after waiting at most 2 s
+    for that output."""
+    path = write_stack(tmp_path, service("parent", "--no-token", "--orphan", "60",
+                                         extra='ready = "started"'))
+    out = tmp_path / "out"
+    orphans: list[int] = []
+    try:
+        with launcher_process(path, out) as launcher:
+            wait_for(lambda: "orphan pid" in (out / "launcher.log").read_text()
+                     if (out / "launcher.log").exists() else False, 15, "the orphan")
+            orphans = [int(m) for m in re.findall(r"orphan pid (\d+)",
+                                                  (out / "launcher.log").read_text())]
+            t0 = time.monotonic()
+            launcher.send_signal(signal.SIGINT)
+            assert launcher.wait(timeout=15) == 128 + signal.SIGINT
+            assert time.monotonic() - t0 < 8
+        assert len(orphans) == 1 and pid_alive(orphans[0])  # it escaped, as it meant to
+        assert has_event(out, "launcher", "stopped", code=128 + signal.SIGINT, stuck=[])
+    finally:
+        for pid in orphans:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+
+
+def test_a_second_run_into_the_same_folder_starts_its_files_afresh(tmp_path):
+    path = write_stack(tmp_path, service("a", "--no-token", "--exit", "0",
+                                         extra='ready = "started"'))
+    out = tmp_path / "out"
+    for _ in range(2):
+        sup = Supervisor(load_stack(path), echo=Lines(), out_dir=out)
+        assert sup.run(10.0) == 0
+    (pid,) = sup.pids["a"]
+    assert (out / "logs" / "a.log").read_text().startswith(f"--- pid {pid}: ")
+    assert (out / "logs" / "a.log").read_text().count("--- pid") == 1
+    assert [e["detail"]["pid"] for e in read_events(out) if e["kind"] == "start"] == [pid]
+    assert (out / "launcher.log").read_text().count("] stack test") == 1
+
+
+def test_an_exception_in_the_loop_stops_the_stack_as_interrupted(tmp_path):
+    """A KeyboardInterrupt (or any exception) inside the loop still shuts the stack down, with
+    the reason "interrupted" and code 1, and then goes on up."""
+    path = write_stack(tmp_path, service("a", "--no-token", extra='ready = "started"'))
+    lines = Lines()
+    sup = Supervisor(load_stack(path), echo=lines)
+    tick = sup._tick
+
+    def tick_then_interrupt() -> None:
+        tick()
+        if any(ln.startswith("hello from a") for ln in lines.of("a")):
+            raise KeyboardInterrupt
+
+    sup._tick = tick_then_interrupt
+    with pytest.raises(KeyboardInterrupt):
+        sup.run(20.0)
+    assert only(sup, "launcher", "stop").detail == {"reason": "interrupted", "code": 1}
+    assert only(sup, "launcher", "stopped").detail["code"] == 1
+    assert sup.states == {"a": "exited"}
+    assert_all_dead(sup.pids["a"])
+
+
+def test_a_group_that_outlives_sigkill_is_named(tmp_path, monkeypatch):
+    """A process group that survives every stage (a process in uninterruptible sleep, or one
+    of another user, simulated here) is reported, and the launcher still returns."""
+    header = (HEADER.replace("sigint_s = 3.0", "sigint_s = 0.2")
+              .replace("sigterm_s = 2.0", "sigterm_s = 0.2").replace("sigkill_s = 3.0",
+                                                                     "sigkill_s = 0.2"))
+    path = write_stack(tmp_path, service("a", "--no-token", extra='ready = "started"'),
+                       header=header)
+    lines = Lines()
+    sup = Supervisor(load_stack(path), echo=lines)
+    monkeypatch.setattr(supervisor_module, "group_alive", lambda _pgid: True)
+    assert sup.run(1.0) == 0
+    assert [e.detail["signal"] for e in sup.events_of("a", "signal")] == [
+        "SIGINT", "SIGTERM", "SIGKILL"]
+    assert only(sup, "launcher", "stopped").detail["stuck"] == ["a"]
+    assert "could not stop: a" in lines.of("launcher")
+    assert_all_dead(sup.pids["a"])
+
+
+def test_event_times_are_stamped_to_a_tenth_of_a_millisecond(tmp_path):
+    path = write_stack(tmp_path, service("a", "--exit", "0", "--after", "1.0"))
+    sup = Supervisor(load_stack(path), echo=Lines())
+    assert sup.run(10.0) == 0
+    measured = [e.t for e in sup.events] + [only(sup, "a", "ready").detail["after_s"],
+                                            only(sup, "a", "exit").detail["ran_s"]]
+    assert all(t == round(t, 4) for t in measured)
+    assert sum(t != round(t, 3) for t in measured) >= len(measured) // 2  # not coarser

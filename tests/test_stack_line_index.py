@@ -17,6 +17,7 @@ KEY_FORMS = [
     ("'literal \\n'", "literal \\n"), ('"tab\\there"', "tab\there"),
     ('"q\\"uote"', 'q"uote'), ('"back\\\\slash"', "back\\slash"),
     ('"\\u00e9t\\u00E9"', "\u00e9t\u00e9"), ('"\\U0001F600x"', "\U0001F600x"),
+    ('"\\u4e2d"', "\u4e2d"),
     ('"dot.inside"', "dot.inside"), ("'{brace}'", "{brace}"), ('"=eq"', "=eq"),
 ]
 

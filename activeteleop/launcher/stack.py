@@ -248,10 +248,11 @@ def _parse_key(text: str, i: int) -> tuple[list[str], int] | None:
 class LineIndex:
     """Where each key path of a TOML document is first written (1-based lines).
 
-    tomllib keeps no positions, so this scans the text: table headers, ``key = value`` lines
-    (dotted keys included) and the keys of inline tables. Multi-line strings are skipped. For a
-    path that is not written anywhere (a missing field, an implicit table) :meth:`line_of` gives
-    the line of its nearest written parent.
+    tomllib keeps no positions, so this scans the text: table headers and ``key = value`` lines
+    (dotted keys included). Multi-line strings are skipped. For a path that is not written
+    anywhere (a missing field, an implicit table) :meth:`line_of` gives the line of its nearest
+    written parent; that is also the line of a key inside an inline table, which TOML writes on
+    one line with its own key.
     """
 
     def __init__(self, text: str) -> None:
@@ -284,50 +285,9 @@ class LineIndex:
             path = table + tuple(parsed[0])
             self._record(path, lineno)
             value = stripped[parsed[1] + 1:].lstrip()
-            if value.startswith("{"):
-                self._scan_inline(value, path, lineno)
             for delim in ('"""', "'''"):
                 if value.startswith(delim) and value.count(delim) == 1:
                     closing = delim
-
-    def _scan_inline(self, value: str, path: KeyPath, lineno: int) -> None:
-        """Keys of an inline table (nested ones too) written on one line."""
-        stack: list[tuple[str, KeyPath]] = []  # open brackets with the path they belong to
-        last_key: KeyPath = path
-        i = 0
-        expect_key = False
-        while i < len(value):
-            ch = value[i]
-            if ch in "\"'":
-                parsed = _parse_string(value, i)
-                if parsed is None:
-                    return
-                if not expect_key:
-                    i = parsed[1]
-                    continue
-            if expect_key:
-                expect_key = False
-                key = _parse_key(value, i)
-                if key is not None and key[1] < len(value) and value[key[1]] == "=":
-                    last_key = stack[-1][1] + tuple(key[0])
-                    self._record(last_key, lineno)
-                    i = key[1] + 1
-                    continue
-            if ch == "{":
-                stack.append(("{", last_key))
-                expect_key = True
-            elif ch == "[":
-                stack.append(("[", last_key))
-            elif ch in "}]":
-                if stack:
-                    stack.pop()
-                if not stack:
-                    return
-            elif ch == "," and stack and stack[-1][0] == "{":
-                expect_key = True
-            elif ch == "#":
-                return
-            i += 1
 
     def line_of(self, path: KeyPath) -> int | None:
         for k in range(len(path), 0, -1):

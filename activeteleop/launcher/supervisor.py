@@ -21,7 +21,9 @@
 `events` is the timeline of what happened (for tests and for ``events.jsonl`` in the output
 folder): kinds ``start``, ``spawn-error``, ``token``, ``token-lost``, ``ready``, ``ready-timeout``,
 ``exit``, ``restart-scheduled``, ``gave-up``, ``leftovers-killed``, ``stop``, ``signal``,
-``stopped``.
+``stopped`` (whose detail holds every service's final state). `states` says where each service
+is: ``waiting``, ``running``, ``backoff``, ``exited`` (code 0, or stopped by the launcher),
+``failed`` (a failure, or a code other than 0 when stopped), ``not started``.
 """
 
 from __future__ import annotations
@@ -53,7 +55,7 @@ EXIT_FAILED = 1
 
 @dataclass(frozen=True)
 class Event:
-    t: float  # seconds since the supervisor started
+    t: float  # seconds since the supervisor started, to 0.1 ms
     service: str  # "launcher" for the launcher's own events
     kind: str
     detail: dict[str, Any] = field(default_factory=dict)
@@ -136,7 +138,7 @@ class _Service:
 
     def __init__(self, spec: ServiceSpec) -> None:
         self.spec = spec
-        self.state = "waiting"  # waiting | running | backoff | exited | failed
+        self.state = "waiting"  # waiting | running | backoff | exited | failed | not started
         self.proc: subprocess.Popen[bytes] | None = None
         self.started_at = 0.0
         self.ready = False
@@ -177,7 +179,7 @@ class Supervisor:
         self._width = max(len(n) for n in [*self._services, LAUNCHER]) + 2
         self._lock = threading.Lock()
         self._events: list[Event] = []
-        self._tokens: dict[str, tuple[bool, float]] = {}  # service -> (alive, last PUT time)
+        self._tokens: dict[str, float] = {}  # service -> when its live token was put
         self._stop = threading.Event()
         self._hurry = threading.Event()
         self._signals: list[int] = []  # appended by signal handlers (no locks there)
@@ -204,6 +206,11 @@ class Supervisor:
     def events_of(self, service: str | None = None, kind: str | None = None) -> list[Event]:
         return [e for e in self.events
                 if (service is None or e.service == service) and (kind is None or e.kind == kind)]
+
+    @property
+    def states(self) -> dict[str, str]:
+        """Each service's state (see the module's docstring)."""
+        return {name: s.state for name, s in self._services.items()}
 
     @property
     def restart_counts(self) -> dict[str, int]:
@@ -305,10 +312,11 @@ class Supervisor:
         except ValueError:
             return
         alive = sample.kind == zenoh.SampleKind.PUT
-        now = time.monotonic()
         with self._lock:
-            previous = self._tokens.get(service, (False, 0.0))
-            self._tokens[service] = (alive, now if alive else previous[1])
+            if alive:
+                self._tokens[service] = time.monotonic()
+            else:
+                self._tokens.pop(service, None)
         self._event(service, "token" if alive else "token-lost", key=str(sample.key_expr))
 
     def _close_zenoh(self) -> None:
@@ -425,8 +433,8 @@ class Supervisor:
                 if self._stop.is_set():
                     return
             if s.state == "running" and not s.ready:
-                alive, put_at = tokens.get(s.spec.name, (False, 0.0))
-                if alive and put_at >= s.started_at:
+                put_at = tokens.get(s.spec.name)
+                if put_at is not None and put_at >= s.started_at:
                     self._mark_ready(s, f"token {s.spec.liveliness_key(self.stack.vehicle)} seen")
                 elif now - s.started_at > s.spec.ready_timeout_s and not s.timeout_reported:
                     s.timeout_reported = True
@@ -442,7 +450,7 @@ class Supervisor:
             for dep in deps:
                 if self._satisfied(dep):
                     continue
-                if dep.state in ("exited", "failed"):
+                if dep.state == "exited":  # a failed one has already stopped the stack
                     self.request_stop(f"{s.spec.name} cannot start: its dependency {dep.spec.name}"
                                       " exited before it was ready", EXIT_FAILED)
                     return
@@ -456,7 +464,7 @@ class Supervisor:
                 if self._stop.is_set():
                     return
         if all(s.state == "exited" for s in self._services.values()):
-            self.request_stop("every service has exited with code 0", EXIT_OK)
+            self.request_stop("every service has exited with code 0")
         if self._subreaper and now - self._orphans_checked > 1.0:
             self._orphans_checked = now
             self._reap_orphans()
@@ -535,8 +543,8 @@ class Supervisor:
     def _shutdown(self) -> None:
         sd = self.stack.shutdown
         for s in self._services.values():
-            if s.state in ("waiting", "backoff"):
-                s.state = "exited" if s.returncode in (None, 0) else "failed"
+            if s.state in ("waiting", "backoff"):  # those that ran have failed before
+                s.state = "not started" if s.returncode is None else "failed"
         stages = ((signal.SIGINT, sd.sigint_s), (signal.SIGTERM, sd.sigterm_s),
                   (signal.SIGKILL, sd.sigkill_s))
         for sig, wait_s in stages:
@@ -570,7 +578,7 @@ class Supervisor:
         for s in self._services.values():
             for reader in s.readers:
                 reader.join(timeout=2.0)
-        self._event(LAUNCHER, "stopped", code=self._exit_code, stuck=stuck)
+        self._event(LAUNCHER, "stopped", code=self._exit_code, stuck=stuck, states=self.states)
         self._say(f"all services stopped ({self._stop_reason}); exit code {self._exit_code}")
 
     # ---- running ----------------------------------------------------------------------------
@@ -603,7 +611,7 @@ class Supervisor:
                     if self._stop.is_set():
                         break
                     if duration_s is not None and self._now() >= duration_s:
-                        self.request_stop(f"duration of {duration_s:g} s elapsed", EXIT_OK)
+                        self.request_stop(f"duration of {duration_s:g} s elapsed")
                         break
                     self._tick()
                     self._stop.wait(self.poll_s)
