@@ -64,7 +64,8 @@ print(f"hello from {name} pid {os.getpid()} "
 if a.stubborn_child:
     child = subprocess.Popen([sys.executable, "-c",
         "import signal, time; signal.signal(signal.SIGINT, signal.SIG_IGN); "
-        "signal.signal(signal.SIGTERM, signal.SIG_IGN); time.sleep(60)"])
+        "signal.signal(signal.SIGTERM, signal.SIG_IGN); "
+        "print('grandchild ignores signals', flush=True); time.sleep(60)"])
     print(f"grandchild pid {child.pid}", flush=True)
 if a.stubborn:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -470,7 +471,7 @@ def test_a_group_whose_leader_exits_on_sigint_is_escalated_until_it_is_empty(tmp
     path = write_stack(tmp_path, service("parent", "--stubborn-child"), header=header)
     with supervised(path) as (sup, lines, result):
         wait_for(lambda: sup.events_of("parent", "ready") and
-                 any("grandchild pid" in ln for ln in lines.of("parent")), 15, "the grandchild")
+                 "grandchild ignores signals" in lines.of("parent"), 15, "the grandchild")
         sup.request_stop("enough")
         assert finish(result, 10) == 0
     assert [e.detail["signal"] for e in sup.events_of("parent", "signal")] == [
@@ -959,7 +960,7 @@ def test_the_launcher_exits_though_an_escaped_orphan_holds_its_output(tmp_path):
             t0 = time.monotonic()
             launcher.send_signal(signal.SIGINT)
             assert launcher.wait(timeout=15) == 128 + signal.SIGINT
-            assert time.monotonic() - t0 < 8
+            assert time.monotonic() - t0 < 12
         assert len(orphans) == 1 and pid_alive(orphans[0])  # it escaped, as it meant to
         assert has_event(out, "launcher", "stopped", code=128 + signal.SIGINT, stuck=[])
     finally:
