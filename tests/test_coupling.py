@@ -209,7 +209,15 @@ def test_non_finite_input_gives_zero_force(bad, where):
 
 @pytest.mark.parametrize("bad", NON_FINITE)
 def test_clamp_norm_non_finite_is_zero(bad):
-    np.testing.assert_array_equal(coupling.clamp_norm(np.array([bad, 1.0]), 3.3), np.zeros(2))
+    out = coupling.clamp_norm(np.array([bad, 1.0]), 3.3)
+    assert out.shape == (2,) and out.dtype == np.float64
+    np.testing.assert_array_equal(out, np.zeros(2))
+
+
+def test_a_zero_limit_clamps_every_force_to_zero():
+    """limit 0 is allowed (a device told to render no force)."""
+    out = coupling.clamp_norm(np.array([3.0, -4.0]), 0.0)
+    np.testing.assert_array_equal(out, np.zeros(2))
 
 
 @pytest.mark.parametrize("limit", [np.nan, -1.0, np.inf])

@@ -421,3 +421,62 @@ def test_errors_at_the_end_of_the_document_and_no_services():
                                       "one [services.<name>] table")
     assert refuse('name = "t"\n') == ("bad.toml: services: missing: a stack needs at least one "
                                       "[services.<name>] table")
+
+
+@pytest.mark.parametrize(("text", "message"), [
+    ('[services]\na = 3\n', "bad.toml, line 2: services.a: must be a table, got integer 3"),
+    ('zenoh = 3\n[services.a]\ncommand = "x"\n',
+     "bad.toml, line 1: zenoh: must be a table, got integer 3"),
+    ('[services.a]\nargs = ["y"]\n', "bad.toml, line 1: services.a.command: missing: every "
+                                     'service needs a command (a list of strings, or a string '
+                                     'such as "python -m x")'),
+    ('[zenoh]\nlisten = ["tcp/127.0.0.1"]\n[services.a]\ncommand = "x"\n',
+     "bad.toml, line 2: zenoh.listen: endpoint 'tcp/127.0.0.1' is not of the form "
+     "<proto>/<host>:<port>"),
+    ('[services.a]\ncommand = "x"\nenv = { A = true, B = "{nope}", C = [1] }\n',
+     "bad.toml, line 3: services.a.env.A: an environment value must be a string or a number, "
+     "got boolean true\n"
+     "bad.toml, line 3: services.a.env.B: unknown placeholder {nope}" + KNOWN + "\n"
+     "bad.toml, line 3: services.a.env.C: an environment value must be a string or a number, "
+     "got array [1]"),
+])
+def test_more_whole_messages(text, message):
+    assert refuse(text) == message
+
+
+def test_a_bad_vehicle_name_says_why():
+    msg = refuse('vehicle = "UAV 1"\n[services.a]\ncommand = "x"\n')
+    problem = st._vehicle_problem("UAV 1")
+    assert problem and msg == f"bad.toml, line 1: vehicle: {problem}"
+
+
+def test_a_text_without_a_path_is_named_stack():
+    with pytest.raises(StackError) as info:
+        parse_stack('[services.a]\nrestart = "x"\n')
+    assert str(info.value).startswith("<stack>, line 1: services.a.command: missing")
+
+
+def test_zero_restarts_is_allowed():
+    stack = parse_stack('[services.a]\ncommand = "x"\nmax_restarts = 0\n')
+    assert stack.services["a"].max_restarts == 0
+
+
+def test_lines_of_arrays_and_strings_across_lines_are_not_keys():
+    """An item of a multi-line array, or a line of a multi-line string (also after an `=`
+    without spaces), that reads like a key is not taken for one."""
+    text = textwrap.dedent('''\
+        [t]
+        command = [
+          "env",
+          "name"
+        ]
+        doc="""
+        name = "inside"
+        """
+        env = 1
+        name = 2
+    ''')
+    index = st.LineIndex(text)
+    assert index.line_of(("t", "command")) == 2
+    assert index.line_of(("t", "env")) == 9
+    assert index.line_of(("t", "name")) == 10

@@ -24,11 +24,13 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
+import zenoh
 
 from activeteleop.launcher import supervisor as supervisor_module
 from activeteleop.launcher import up
 from activeteleop.launcher.stack import StackError, load_stack
-from activeteleop.launcher.supervisor import Supervisor, become_subreaper, pid_alive
+from activeteleop.launcher.supervisor import Supervisor, become_subreaper
+from activeteleop.protocol import keys
 from activeteleop.services.runtime import zenoh_config
 
 # an exception in one of the launcher's threads (a log reader, a Zenoh callback) is a failure
@@ -53,7 +55,7 @@ p.add_argument("--odd", action="store_true")  # CRLF and invalid UTF-8 on stdout
 p.add_argument("--kill-self", type=float, default=None)  # SIGKILL itself after this delay
 a = p.parse_args()
 if a.odd:
-    sys.stdout.buffer.write(b"crlf line\r\nbad \xff byte\n\nafter\nspaces \t \n"
+    sys.stdout.buffer.write(b"crlf line\r\nbad \xff byte\n\nafter\nspaces \t \nends in X\n"
                             + b"x" * 70000 + b"\n")
     sys.stdout.flush()
 if a.where:
@@ -169,6 +171,16 @@ def wait_for(predicate, timeout: float, what: str) -> None:
     raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
 
+def pid_alive(pid: int) -> bool:
+    """Whether `pid` is a process that is not a zombie."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            stat = f.read().decode("ascii", "replace")
+    except FileNotFoundError:
+        return False
+    return stat[stat.rfind(")") + 2:].split()[0] not in "ZX"
+
+
 def assert_all_dead(pids: list[int]) -> None:
     alive = [pid for pid in pids if pid_alive(pid)]
     for pid in alive:  # never leave anything behind, even when the test fails
@@ -243,6 +255,8 @@ def test_dependency_order_readiness_log_prefixes_and_the_mesh(tmp_path):
     assert "token declared" in lines.of("a") and "token declared" in lines.of("b")
     assert "interrupted, bye" in lines.of("b")
     assert all(ln.startswith("[") for ln in lines.all)
+    width = len("[launcher]")  # the longest name: every text starts one space after it
+    assert any(ln.startswith("[a]" + " " * (width - 3) + " hello from a") for ln in lines.all)
     assert sup.restart_counts == {"a": 0, "b": 0, "c": 0}
     assert only(sup, "launcher", "stop").detail["reason"] == "enough"
     assert lines.of("launcher")[0] == (f"stack test (vehicle uav9): zenoh on {sup.endpoints[0]}; "
@@ -610,8 +624,10 @@ def test_up_refuses_bad_files_and_durations(tmp_path):
     good = write_stack(tmp_path, service("a", extra='env = { X = "{out}" }'))
     with pytest.raises(ValueError, match="positive"):
         up(good, 0.0, tmp_path)
-    with pytest.raises(StackError, match="output folder"):
+    with pytest.raises(StackError) as info:
         up(good, 1.0, None)
+    assert str(info.value) == (f"{good}: a service uses {{out}}, which needs an output folder "
+                               "(--out DIR)")
 
 
 PR_SET_CHILD_SUBREAPER, PR_GET_CHILD_SUBREAPER = 36, 37
@@ -748,9 +764,9 @@ def test_output_is_decoded_line_by_line_and_logged_as_written(tmp_path):
     assert sup.run(15.0) == 0
     said = lines.of("talker")
     start = said.index("crlf line")
-    odd = ["crlf line", "bad \ufffd byte", "", "after", "spaces \t ",
+    odd = ["crlf line", "bad \ufffd byte", "", "after", "spaces \t ", "ends in X",
            "x" * 65536, "x" * (70000 - 65536)]  # a long line comes in pieces of 64 KiB
-    assert said[start:start + 7] == odd
+    assert said[start:start + 8] == odd
     log = (tmp_path / "out" / "logs" / "talker.log").read_text(encoding="utf-8")
     (start_event,) = sup.events_of("talker", "start")
     header = f"--- pid {start_event.detail['pid']}: {' '.join(start_event.detail['argv'])}\n"
@@ -782,11 +798,14 @@ def test_events_record_readiness_tokens_and_exits(tmp_path):
     assert lost and lost[0].detail["key"] == token.detail["key"]
     killed = sup.events_of("k", "exit")
     assert killed and killed[0].detail["code"] == -signal.SIGKILL
-    said = " ".join(lines.of("launcher"))
-    after_k = re.search(r"k \(pid \d+\) exited with signal SIGKILL after (\d+\.\d\d) s", said)
-    after_a = re.search(r"a \(pid \d+\) exited with code 0 after (\d+\.\d\d) s", said)
-    assert after_k and 1.5 <= float(after_k.group(1)) < 10.0
-    assert after_a and float(after_a.group(1)) == pytest.approx(exit_a.detail["ran_s"], abs=0.01)
+    said = lines.of("launcher")
+    after_k = [m for ln in said if (m := re.fullmatch(
+        r"k \(pid \d+\) exited with signal SIGKILL after (\d+\.\d\d) s", ln))]
+    after_a = [m for ln in said if (m := re.fullmatch(
+        r"a \(pid \d+\) exited with code 0 after (\d+\.\d\d) s", ln))]
+    assert len(after_k) == 1 and 1.5 <= float(after_k[0].group(1)) < 10.0
+    assert len(after_a) == 1
+    assert float(after_a[0].group(1)) == pytest.approx(exit_a.detail["ran_s"], abs=0.01)
 
 
 ENV_STACK = """
@@ -805,6 +824,9 @@ cwd = "work/{service}"
 [services.b]
 command = ["x"]
 cwd = "/abs/{vehicle}"
+[services.c]
+command = ["x"]
+cwd = "{out}/{service}"
 """
 
 
@@ -838,10 +860,12 @@ def test_what_a_service_is_started_with(tmp_path, monkeypatch):
     assert sup._argv(a) == [sys.executable, "-c", "pass", f"--out={out}"]
     assert sup._cwd(a) == tmp_path / "work" / "a"
     assert sup._cwd(b) == Path("/abs/uav4")
+    assert sup._cwd(sup.stack.services["c"]) == Path(out) / "c"
     config = tmp_path / "peer.json5"
     config.write_text("{}")
     path.write_text(ENV_STACK.replace("[services.a]", f'config = "{config}"\n[services.a]')
-                    .replace("--out={out}", "plain").replace("{out}/a", "a"))
+                    .replace("--out={out}", "plain").replace("{out}/a", "a")
+                    .replace('cwd = "{out}/{service}"', ""))
     no_out = Supervisor(load_stack(path), echo=Lines())
     env = no_out._env(no_out.stack.services["a"])
     assert env[zenoh_config.ENV_CONFIG] == str(config)
@@ -880,6 +904,14 @@ def test_the_process_table_reads_odd_names_and_skips_processes_that_vanish(monke
         rows = {pid: rest for pid, *rest in supervisor_module._proc_table()}
         state, ppid, pgrp = rows[child.pid]
         assert state in "SR" and ppid == os.getpid() and pgrp == child.pid
+        grouped = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"],
+                                   process_group=0)  # its own group, in our session
+        try:
+            rows = {pid: rest for pid, *rest in supervisor_module._proc_table()}
+            assert rows[grouped.pid][2] == grouped.pid != os.getsid(0)
+        finally:
+            grouped.kill()
+            grouped.wait()
         listing = ["999999999", "self", str(child.pid)]
         monkeypatch.setattr(supervisor_module.os, "listdir", lambda _path: listing)
         assert [row[0] for row in supervisor_module._proc_table()] == [child.pid]
@@ -935,12 +967,18 @@ def test_the_launchers_session_is_opened_from_the_stacks_zenoh_table(tmp_path, m
 
 
 def test_a_stop_request_without_reason_is_a_clean_stop(tmp_path):
-    path = write_stack(tmp_path, service("a", "--no-token", extra='ready = "started"'))
+    header = HEADER.replace('listen = ["tcp/127.0.0.1:0"]',
+                            'listen = ["tcp/127.0.0.1:0", "tcp/127.0.0.1:0"]')
+    path = write_stack(tmp_path, service("a", "--no-token", extra='ready = "started"'),
+                       header=header)
     with supervised(path) as (sup, lines, result):
         wait_for(lambda: sup.events_of("a", "ready"), 10, "a to start")
         sup.request_stop()
         assert finish(result, 10) == 0
     assert only(sup, "launcher", "stop").detail == {"reason": "stop requested", "code": 0}
+    assert len(set(sup.endpoints)) == 2
+    assert lines.of("launcher")[0] == (f"stack test (vehicle uav9): zenoh on {sup.endpoints[0]}, "
+                                       f"{sup.endpoints[1]}; services in order: a")
 
 
 def test_the_launcher_exits_though_an_escaped_orphan_holds_its_output(tmp_path):
@@ -1012,16 +1050,16 @@ def test_a_group_that_outlives_sigkill_is_named(tmp_path, monkeypatch):
               .replace("sigterm_s = 2.0", "sigterm_s = 0.2").replace("sigkill_s = 3.0",
                                                                      "sigkill_s = 0.2"))
     path = write_stack(tmp_path, service("a", "--no-token", extra='ready = "started"'),
-                       header=header)
+                       service("b", "--no-token", extra='ready = "started"'), header=header)
     lines = Lines()
     sup = Supervisor(load_stack(path), echo=lines)
     monkeypatch.setattr(supervisor_module, "group_alive", lambda _pgid: True)
     assert sup.run(1.0) == 0
     assert [e.detail["signal"] for e in sup.events_of("a", "signal")] == [
         "SIGINT", "SIGTERM", "SIGKILL"]
-    assert only(sup, "launcher", "stopped").detail["stuck"] == ["a"]
-    assert "could not stop: a" in lines.of("launcher")
-    assert_all_dead(sup.pids["a"])
+    assert only(sup, "launcher", "stopped").detail["stuck"] == ["a", "b"]
+    assert "could not stop: a, b" in lines.of("launcher")
+    assert_all_dead(sup.pids["a"] + sup.pids["b"])
 
 
 def test_event_times_are_stamped_to_a_tenth_of_a_millisecond(tmp_path):
@@ -1032,3 +1070,47 @@ def test_event_times_are_stamped_to_a_tenth_of_a_millisecond(tmp_path):
                                             only(sup, "a", "exit").detail["ran_s"]]
     assert all(t == round(t, 4) for t in measured)
     assert sum(t != round(t, 3) for t in measured) >= len(measured) // 2  # not coarser
+
+
+def test_an_escaped_orphan_holding_the_output_delays_the_stop_by_2_s_at_most(tmp_path):
+    """In-process: the stop waits for each service's output reader at most 2 s, even while a
+    grandchild out of reach (another session) keeps the pipe open."""
+    path = write_stack(tmp_path, service("parent", "--no-token", "--orphan", "60",
+                                         extra='ready = "started"'))
+    orphans: list[int] = []
+    try:
+        with supervised(path) as (sup, lines, result):
+            wait_for(lambda: any("orphan pid" in ln for ln in lines.of("parent")), 15,
+                     "the orphan")
+            orphans = [int(m) for ln in lines.of("parent")
+                       for m in re.findall(r"orphan pid (\d+)", ln)]
+            t0 = time.monotonic()
+            sup.request_stop("enough")
+            assert finish(result, 10) == 0
+            assert time.monotonic() - t0 < 8
+        assert only(sup, "launcher", "stopped").detail["stuck"] == []
+    finally:
+        for pid in orphans:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+
+
+def test_tokens_declared_before_the_launcher_started_are_seen(tmp_path):
+    """A service started elsewhere (another host of the stack) may have declared its token
+    before this launcher joined: the launcher asks for the tokens that already exist."""
+    port = zenoh_config.free_port()
+    other = zenoh.open(zenoh_config.peer_config(listen=(f"tcp/127.0.0.1:{port}",)))
+    try:
+        token = other.liveliness().declare_token(keys.liveliness_key("uav9", "elsewhere"))
+        header = HEADER.replace('listen = ["tcp/127.0.0.1:0"]',
+                                'listen = ["tcp/127.0.0.1:0"]\n'
+                                f'connect = ["tcp/127.0.0.1:{port}"]')
+        path = write_stack(tmp_path, service("a", "--no-token", extra='ready = "started"'),
+                           header=header)
+        with supervised(path) as (sup, lines, result):
+            wait_for(lambda: sup.events_of("elsewhere", "token"), 10, "the earlier token")
+        assert only(sup, "elsewhere", "token").detail == {
+            "key": "activeteleop/v1/uav9/elsewhere/alive"}
+        token.undeclare()
+    finally:
+        other.close()

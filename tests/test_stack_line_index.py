@@ -13,7 +13,7 @@ from activeteleop.launcher.stack import LineIndex
 
 #: a key's text as written and the key tomllib decodes from it
 KEY_FORMS = [
-    ("alpha", "alpha"), ("b_2-c", "b_2-c"), ('"quoted key"', "quoted key"),
+    ("alpha", "alpha"), ("b_2-c", "b_2-c"), ("Xray", "Xray"), ('"quoted key"', "quoted key"),
     ("'literal \\n'", "literal \\n"), ('"tab\\there"', "tab\there"),
     ('"q\\"uote"', 'q"uote'), ('"back\\\\slash"', "back\\slash"),
     ('"\\u00e9t\\u00E9"', "\u00e9t\u00e9"), ('"\\U0001F600x"', "\U0001F600x"),
@@ -82,6 +82,12 @@ def documents(draw):
                 expected[path] = len(lines)
                 lines.append('middle = "not a key" [not a table]')
                 lines.append('last"""')
+            elif draw(st.integers(0, 4)) == 0:             # an array across lines
+                lines.append(f"{written} = [")
+                expected[path] = len(lines)
+                items = draw(st.lists(st.sampled_from(['"item"', "1", "'lit'", "[2]"]),
+                                      min_size=1, max_size=3))
+                lines += [f"  {item}," for item in items[:-1]] + [f"  {items[-1]}", "]"]
             else:
                 space = draw(st.sampled_from(["", " ", "  "]))
                 lines.append(f"{indent}{written}{space}={space}{draw(scalars)}")

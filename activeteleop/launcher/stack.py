@@ -245,14 +245,32 @@ def _parse_key(text: str, i: int) -> tuple[list[str], int] | None:
         return parts, i
 
 
+def _open_brackets(text: str) -> int:
+    """How many more ``[`` than ``]`` a line has, outside strings and comments."""
+    depth, i = 0, 0
+    while i < len(text):
+        ch = text[i]
+        if ch in "\"'":
+            parsed = _parse_string(text, i)
+            if parsed is None:
+                return depth
+            i = parsed[1]
+            continue
+        if ch == "#":
+            break
+        depth += (ch == "[") - (ch == "]")
+        i += 1
+    return depth
+
+
 class LineIndex:
     """Where each key path of a TOML document is first written (1-based lines).
 
     tomllib keeps no positions, so this scans the text: table headers and ``key = value`` lines
-    (dotted keys included). Multi-line strings are skipped. For a path that is not written
-    anywhere (a missing field, an implicit table) :meth:`line_of` gives the line of its nearest
-    written parent; that is also the line of a key inside an inline table, which TOML writes on
-    one line with its own key.
+    (dotted keys included). Multi-line strings and the items of arrays across lines are
+    skipped. For a path that is not written anywhere (a missing field, an implicit table)
+    :meth:`line_of` gives the line of its nearest written parent; that is also the line of a key
+    inside an inline table, which TOML writes on one line with its own key.
     """
 
     def __init__(self, text: str) -> None:
@@ -266,10 +284,14 @@ class LineIndex:
     def _scan(self, text: str) -> None:
         table: KeyPath = ()
         closing: str | None = None  # delimiter of the multi-line string we are in
+        depth = 0  # brackets still open of the array we are in
         for lineno, raw in enumerate(text.splitlines(), start=1):
             if closing is not None:
                 if closing in raw:
                     closing = None
+                continue
+            if depth > 0:
+                depth += _open_brackets(raw)
                 continue
             stripped = raw.lstrip()
             if stripped.startswith("["):
@@ -285,6 +307,8 @@ class LineIndex:
             path = table + tuple(parsed[0])
             self._record(path, lineno)
             value = stripped[parsed[1] + 1:].lstrip()
+            if value.startswith("["):
+                depth = _open_brackets(value)
             for delim in ('"""', "'''"):
                 if value.startswith(delim) and value.count(delim) == 1:
                     closing = delim
@@ -549,7 +573,7 @@ def _order(c: _Checker, deps_of: Mapping[str, tuple[str, ...]]) -> tuple[str, ..
         where = ("services", name, "depends_on")
         for dep in deps:
             if dep not in deps_of:
-                known = ", ".join(deps_of) or "none"
+                known = ", ".join(deps_of)  # never empty: the service itself is in it
                 c.error(where, f"unknown service {_show(dep)} (services in this file: {known})")
             elif dep == name:
                 c.error(where, "a service cannot depend on itself")

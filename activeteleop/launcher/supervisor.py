@@ -97,22 +97,6 @@ def group_alive(pgid: int) -> bool:
     return any(pgrp == pgid and state not in "ZX" for _, state, _, pgrp in table)
 
 
-def pid_alive(pid: int) -> bool:
-    """Whether `pid` is a process that is not a zombie."""
-    try:
-        with open(f"/proc/{pid}/stat", "rb") as f:
-            stat = f.read().decode("ascii", "replace")
-    except FileNotFoundError:
-        return False
-    except OSError:
-        try:
-            os.kill(pid, 0)
-        except ProcessLookupError:
-            return False
-        return True
-    return stat[stat.rfind(")") + 2:].split()[0] not in "ZX"
-
-
 PR_SET_CHILD_SUBREAPER = 36   # linux/prctl.h
 
 
@@ -330,7 +314,7 @@ class Supervisor:
         shown = []
         for endpoint in self.endpoints:
             proto, host, port = zenoh_config.endpoint_host_port(endpoint)
-            if host in ("0.0.0.0", ""):
+            if host == "0.0.0.0":
                 host = zenoh_config.LOOPBACK
             elif host == "::":
                 host = "::1"
@@ -366,8 +350,7 @@ class Supervisor:
     def _cwd(self, spec: ServiceSpec) -> Path | None:
         if spec.cwd is None:
             return None
-        cwd = Path(self.stack.expand(spec, spec.cwd, self.out_dir))
-        return cwd if cwd.is_absolute() else self.stack.stack_dir / cwd
+        return self.stack.stack_dir / self.stack.expand(spec, spec.cwd, self.out_dir)  # or absolute
 
     def _start(self, s: _Service) -> None:
         spec = s.spec
