@@ -41,7 +41,7 @@ test-deep: $(STAMP)
 # Mutation testing of the core modules against their fast unit tests (pyproject's
 # [tool.mutmut]); incremental: only functions changed since the last run are tried again.
 # Prints the table of docs/testing.md; fails on a survivor tests/mutation_survivors.toml does
-# not explain. Slow (about an hour on two cores from scratch); not part of `make test`.
+# not explain. Slow (about 1.5 hours on two cores from scratch); not part of `make test`.
 # Twelve workers on two cores: the launcher's tests spend most of their time waiting on processes.
 MUTANT_CHILDREN ?= 12
 mutants: $(STAMP)

@@ -183,6 +183,7 @@ def test_wrong_types_name_field_and_line(line, field, expect):
     ('command = { x = 1 }', "services.a.command: must be an array of strings, got table "
                             "{'x': 1}"),
     ('command = false', "services.a.command: must be an array of strings, got boolean false"),
+    ('command = []', "services.a.command: must not be empty"),
     ('command = 1979-05-27', "services.a.command: must be an array of strings, got date "
                              "datetime.date(1979, 5, 27)"),
     ('command = "x"\nmax_restarts = 1.5', "services.a.max_restarts: must be an integer, got "
@@ -396,8 +397,8 @@ KNOWN = " (known: {python}, {stack_dir}, {out}, {vehicle}, {service})"
     ('command = "x"\nbackoff = { reset_after_s = -1 }', "services.a.backoff.reset_after_s: "
                                                         "must be a finite number at least 0, "
                                                         "got -1"),
-    ('command = "x"\ndepends_on = "b"', 'services.a.depends_on: must be an array of strings, '
-                                        'got string "b"'),
+    ('command = "x"\ndepends_on = "x"', 'services.a.depends_on: must be an array of strings, '
+                                        'got string "x"'),
     ('command = "x"\ndepends_on = ["ghost"]', 'services.a.depends_on: unknown service "ghost" '
                                               '(services in this file: a, b)'),
 ])
@@ -446,8 +447,8 @@ def test_more_whole_messages(text, message):
 
 def test_a_bad_vehicle_name_says_why():
     msg = refuse('vehicle = "UAV 1"\n[services.a]\ncommand = "x"\n')
-    problem = st._vehicle_problem("UAV 1")
-    assert problem and msg == f"bad.toml, line 1: vehicle: {problem}"
+    assert msg == ("bad.toml, line 1: vehicle: vehicle id 'UAV 1' must match "
+                   "^[a-z0-9][a-z0-9_-]*$ (no '/', '*', '$', '#')")
 
 
 def test_a_text_without_a_path_is_named_stack():
@@ -467,10 +468,12 @@ def test_lines_of_arrays_and_strings_across_lines_are_not_keys():
     text = textwrap.dedent('''\
         [t]
         command = [
-          "env",
+          "env",  # a [ in a comment
+          [2],
           "name"
         ]
         doc="""
+        first line
         name = "inside"
         """
         env = 1
@@ -478,5 +481,5 @@ def test_lines_of_arrays_and_strings_across_lines_are_not_keys():
     ''')
     index = st.LineIndex(text)
     assert index.line_of(("t", "command")) == 2
-    assert index.line_of(("t", "env")) == 9
-    assert index.line_of(("t", "name")) == 10
+    assert index.line_of(("t", "env")) == 11
+    assert index.line_of(("t", "name")) == 12

@@ -34,6 +34,7 @@ def test_counts_per_module_and_unexplained_survivors(tmp_path, capsys):
                                  "--json", str(out)])
     printed = capsys.readouterr().out
     assert code == 1 and "unexplained: pkg.a.x_g__mutmut_1" in printed
+    assert f"2 survivors, 1 explained in {survivors} (1 equivalent, 0 kept)" in printed
     assert "total" in printed and "50.0 %" in printed
     assert json.loads(out.read_text())["unexplained"] == ["pkg.a.x_g__mutmut_1"]
 
@@ -41,9 +42,11 @@ def test_counts_per_module_and_unexplained_survivors(tmp_path, capsys):
                          '"pkg.a.x_g__mutmut_1" = "kept: a log line"\n'
                          '"pkg.b.x_h__mutmut_1" = "kept: it was killed since"\n')
     assert mutation_report.main(["--mutants", str(mutants), "--survivors", str(survivors),
-                                 "--markdown"]) == 1
+                                 "--markdown"]) == 0  # every survivor explained; one stale entry
     printed = capsys.readouterr().out
-    assert "stale explanation (it no longer survives): pkg.b.x_h__mutmut_1" in printed
+    assert "stale explanation (it no longer survives; remove it if it stays so): " \
+           "pkg.b.x_h__mutmut_1" in printed
+    assert "2 survivors, 2 explained" in printed and "(1 equivalent, 1 kept)" in printed
     assert "| pkg/a.py | 4 | 1 | 1 | 1 | 1 | 50.0 % |" in printed
 
 

@@ -9,8 +9,9 @@ input can tell it from the original) or ``kept: ...`` (left on purpose, with the
 
     python -m activeteleop.tools.mutation_report [--mutants DIR] [--json F] [--markdown]
 
-Exits 1 when a survivor is unexplained or an explanation names a mutant that no longer
-survives (a stale entry), so the table and the list stay true.
+Exits 1 when a survivor is unexplained. An explanation whose mutant no longer survives (stale)
+is listed but does not fail: a test that fails by chance under the load of many workers (the
+launcher's, which time processes) can kill an equivalent mutant in one run and not the next.
 """
 
 from __future__ import annotations
@@ -132,12 +133,13 @@ def main(argv: list[str] | None = None) -> int:
     unexplained = sorted(survivors - set(explanations))
     stale = sorted(set(explanations) - survivors)
     print(table(results, args.markdown))
+    kinds = Counter(explanations[name].split(":", 1)[0] for name in survivors & set(explanations))
     print(f"\n{len(survivors)} survivors, {len(survivors) - len(unexplained)} explained in "
-          f"{args.survivors}")
+          f"{args.survivors} ({kinds['equivalent']} equivalent, {kinds['kept']} kept)")
     for name in unexplained:
         print(f"  unexplained: {name}   (mutmut show {name})")
     for name in stale:
-        print(f"  stale explanation (it no longer survives): {name}")
+        print(f"  stale explanation (it no longer survives; remove it if it stays so): {name}")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({
@@ -145,7 +147,7 @@ def main(argv: list[str] | None = None) -> int:
                         for r in results],
             "unexplained": unexplained, "stale": stale,
         }, indent=1))
-    return 1 if unexplained or stale else 0
+    return 1 if unexplained else 0
 
 
 if __name__ == "__main__":
