@@ -1114,3 +1114,45 @@ def test_tokens_declared_before_the_launcher_started_are_seen(tmp_path):
         token.undeclare()
     finally:
         other.close()
+
+
+def test_a_launcher_killed_with_sigkill_takes_its_stack_with_it(tmp_path):
+    """Its watchdog sees the pipe close: SIGTERM to every group, SIGKILL after sigterm_s to the
+    stubborn one (and its grandchild); a service that had already exited is not signalled."""
+    header = HEADER.replace("sigterm_s = 2.0", "sigterm_s = 0.5")
+    path = write_stack(tmp_path, service("a", "--spawn"), service("stubborn", "--stubborn"),
+                       service("brief", "--no-token", "--exit", "0", extra='ready = "started"'),
+                       header=header)
+    out = tmp_path / "out"
+    with launcher_process(path, out) as launcher:
+        wait_for(lambda: has_event(out, "stubborn", "ready") and has_event(out, "a", "ready")
+                 and has_event(out, "brief", "exit"), 15, "the stack to be ready")
+        time.sleep(0.3)  # the launcher tells the watchdog that brief's group has emptied
+        launcher.kill()
+        launcher.wait(timeout=5)
+        timeline = read_events(out)
+        pids = [e["detail"]["pid"] for e in timeline if e["kind"] == "start"]
+        log = (out / "launcher.log").read_text()
+        pids += [int(m) for m in re.findall(r"grandchild pid (\d+)", log)]
+        assert len(pids) == 5
+        try:
+            wait_for(lambda: not any(pid_alive(p) for p in pids), 10, "the stack to stop")
+        finally:
+            assert_all_dead(pids)
+    groups = {e["service"]: e["detail"]["pid"] for e in timeline if e["kind"] == "start"}
+    wait_for(lambda: "watchdog:" in (out / "launcher.log").read_text(), 5, "the watchdog's line")
+    said = (out / "launcher.log").read_text().splitlines()[-1]
+    assert said == (f"watchdog: the launcher is gone; SIGTERM to process groups "
+                    f"[{groups['a']}, {groups['stubborn']}], SIGKILL to [{groups['stubborn']}]")
+    (dog,) = [e["detail"]["pid"] for e in timeline if e["kind"] == "watchdog"]
+    wait_for(lambda: not pid_alive(dog), 5, "the watchdog to exit")
+
+
+def test_the_watchdog_leaves_when_the_launcher_stops_its_stack(tmp_path):
+    path = write_stack(tmp_path, service("a", "--no-token", "--exit", "0",
+                                         extra='ready = "started"'))
+    sup = Supervisor(load_stack(path), echo=Lines(), out_dir=tmp_path / "out")
+    assert sup.run(10.0) == 0
+    (dog,) = [e.detail["pid"] for e in sup.events_of("launcher", "watchdog")]
+    assert not pid_alive(dog)
+    assert "watchdog:" not in (tmp_path / "out" / "launcher.log").read_text()

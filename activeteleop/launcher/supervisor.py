@@ -17,13 +17,18 @@
   every child's process group, then SIGTERM to the groups still alive after ``sigint_s``, then
   SIGKILL after ``sigterm_s``, waiting at most ``sigkill_s`` more; children are always reaped.
   A second SIGINT/SIGTERM to the launcher skips to the next stage.
+- A watchdog process (:mod:`activeteleop.launcher.watchdog`, in a session of its own) learns
+  every service's process group over a pipe that only the launcher holds: if the launcher dies
+  without stopping its stack (SIGKILL, a crash), the pipe closes and the watchdog stops the
+  groups (SIGTERM, then SIGKILL after ``sigterm_s``).
 
 `events` is the timeline of what happened (for tests and for ``events.jsonl`` in the output
 folder): kinds ``start``, ``spawn-error``, ``token``, ``token-lost``, ``ready``, ``ready-timeout``,
 ``exit``, ``restart-scheduled``, ``gave-up``, ``leftovers-killed``, ``stop``, ``signal``,
-``stopped`` (whose detail holds every service's final state). `states` says where each service
-is: ``waiting``, ``running``, ``backoff``, ``exited`` (code 0, or stopped by the launcher),
-``failed`` (a failure, or a code other than 0 when stopped), ``not started``.
+``watchdog``, ``watchdog-lost``, ``stopped`` (whose detail holds every service's final state).
+`states` says where each service is: ``waiting``, ``running``, ``backoff``, ``exited`` (code 0,
+or stopped by the launcher), ``failed`` (a failure, or a code other than 0 when stopped),
+``not started``.
 """
 
 from __future__ import annotations
@@ -176,6 +181,8 @@ class Supervisor:
         self._launcher_log: IO[str] | None = None
         self._events_log: IO[str] | None = None
         self._orphans_checked = 0.0
+        self._watchdog: subprocess.Popen[bytes] | None = None
+        self._watched: set[int] = set()  # process groups the watchdog knows
         for spec in stack.services.values():  # expand once now: {out} problems show up early
             self._argv(spec)
             self._env(spec)
@@ -377,6 +384,8 @@ class Supervisor:
             log.flush()
         s.proc = proc
         s.pids.append(proc.pid)
+        self._tell_watchdog(f"+{proc.pid}")
+        self._watched.add(proc.pid)
         s.state = "running"
         s.started_at = time.monotonic()
         s.ready = s.ever_ready = False
@@ -448,6 +457,7 @@ class Supervisor:
                     return
         if all(s.state == "exited" for s in self._services.values()):
             self.request_stop("every service has exited with code 0")
+        self._forget_empty_groups()
         if self._subreaper and now - self._orphans_checked > 1.0:
             self._orphans_checked = now
             self._reap_orphans()
@@ -501,6 +511,56 @@ class Supervisor:
         self._say(f"restarting {name} in {delay:.2f} s "
                   f"(restart {s.consecutive}/{s.spec.max_restarts})")
 
+    # ---- the watchdog -----------------------------------------------------------------------
+    def _start_watchdog(self) -> None:
+        argv = [sys.executable, "-m", "activeteleop.launcher.watchdog",
+                "--grace", f"{self.stack.shutdown.sigterm_s:g}"]
+        if self.out_dir is not None:
+            argv += ["--log", str(self.out_dir / "launcher.log")]
+        try:
+            self._watchdog = subprocess.Popen(
+                argv, stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL, start_new_session=True)
+        except OSError as exc:
+            self._say(f"cannot start the watchdog: {exc}; a killed launcher would leave the "
+                      "stack running")
+            return
+        self._event(LAUNCHER, "watchdog", pid=self._watchdog.pid)
+
+    def _tell_watchdog(self, line: str) -> None:
+        dog = self._watchdog
+        if dog is None or dog.stdin is None:
+            return
+        try:
+            dog.stdin.write(line.encode() + b"\n")
+            dog.stdin.flush()
+        except (OSError, ValueError):
+            self._say("the watchdog is gone; a killed launcher would leave the stack running")
+            self._event(LAUNCHER, "watchdog-lost", code=dog.poll())
+            self._watchdog = None
+
+    def _forget_empty_groups(self) -> None:
+        """Tell the watchdog the groups that have emptied (their numbers may be reused)."""
+        leaders = {s.proc.pid for s in self._services.values() if s.running() and s.proc}
+        for pgid in sorted(self._watched - leaders):
+            if not group_alive(pgid):
+                self._tell_watchdog(f"-{pgid}")
+                self._watched.discard(pgid)
+
+    def _release_watchdog(self) -> None:
+        dog = self._watchdog
+        if dog is None:
+            return
+        self._tell_watchdog(".")
+        self._watchdog = None
+        with contextlib.suppress(OSError, ValueError):
+            dog.stdin.close()  # type: ignore[union-attr]
+        try:
+            dog.wait(timeout=2.0)
+        except subprocess.TimeoutExpired:
+            dog.kill()
+            dog.wait()
+
     # ---- stopping ---------------------------------------------------------------------------
     def _alive(self, s: _Service) -> bool:
         if s.proc is None:
@@ -513,6 +573,7 @@ class Supervisor:
                 self._record_exit(s)
         if self._subreaper:
             self._reap_orphans()
+        self._forget_empty_groups()
 
     def _reap_orphans(self) -> None:
         """Zombies re-parented to us (we are a subreaper) that subprocess does not know."""
@@ -576,6 +637,7 @@ class Supervisor:
                 (self.out_dir / "logs" / f"{name}.log").write_text("", encoding="utf-8")
             self._launcher_log = open(self.out_dir / "launcher.log", "w", encoding="utf-8")  # noqa: SIM115
             self._events_log = open(self.out_dir / "events.jsonl", "w", encoding="utf-8")  # noqa: SIM115
+        self._start_watchdog()
         try:
             try:
                 self._open_zenoh()
@@ -604,6 +666,7 @@ class Supervisor:
                 self._shutdown()
             return self._exit_code
         finally:
+            self._release_watchdog()
             self._close_zenoh()
             for f in (self._launcher_log, self._events_log):
                 if f is not None:
