@@ -1128,6 +1128,7 @@ def test_a_launcher_killed_with_sigkill_takes_its_stack_with_it(tmp_path):
         wait_for(lambda: has_event(out, "stubborn", "ready") and has_event(out, "a", "ready")
                  and has_event(out, "brief", "exit"), 15, "the stack to be ready")
         time.sleep(0.3)  # the launcher tells the watchdog that brief's group has emptied
+        t_kill = time.monotonic()
         launcher.kill()
         launcher.wait(timeout=5)
         timeline = read_events(out)
@@ -1137,6 +1138,8 @@ def test_a_launcher_killed_with_sigkill_takes_its_stack_with_it(tmp_path):
         assert len(pids) == 5
         try:
             wait_for(lambda: not any(pid_alive(p) for p in pids), 10, "the stack to stop")
+            print(f"\nkill -9 of the launcher: its stack was gone after "
+                  f"{time.monotonic() - t_kill:.2f} s (sigterm_s = 0.5 s, polled every 20 ms)")
         finally:
             assert_all_dead(pids)
     groups = {e["service"]: e["detail"]["pid"] for e in timeline if e["kind"] == "start"}

@@ -88,10 +88,18 @@ def _proc_table() -> list[tuple[int, str, int, int]] | None:
     return rows
 
 
-def group_alive(pgid: int) -> bool:
-    """Whether the process group has a member that is not a zombie."""
+def live_groups() -> set[int] | None:
+    """The process groups that have a member that is not a zombie; None without /proc."""
     table = _proc_table()
     if table is None:
+        return None
+    return {pgrp for _, state, _, pgrp in table if state not in "ZX"}
+
+
+def group_alive(pgid: int) -> bool:
+    """Whether the process group has a member that is not a zombie."""
+    live = live_groups()
+    if live is None:
         try:
             os.killpg(pgid, 0)
         except ProcessLookupError:
@@ -99,7 +107,7 @@ def group_alive(pgid: int) -> bool:
         except PermissionError:
             return True
         return True
-    return any(pgrp == pgid and state not in "ZX" for _, state, _, pgrp in table)
+    return pgid in live
 
 
 PR_SET_CHILD_SUBREAPER = 36   # linux/prctl.h
@@ -357,7 +365,8 @@ class Supervisor:
     def _cwd(self, spec: ServiceSpec) -> Path | None:
         if spec.cwd is None:
             return None
-        return self.stack.stack_dir / self.stack.expand(spec, spec.cwd, self.out_dir)  # or absolute
+        # an absolute cwd replaces stack_dir (pathlib's join)
+        return self.stack.stack_dir / self.stack.expand(spec, spec.cwd, self.out_dir)
 
     def _start(self, s: _Service) -> None:
         spec = s.spec
@@ -540,10 +549,17 @@ class Supervisor:
             self._watchdog = None
 
     def _forget_empty_groups(self) -> None:
-        """Tell the watchdog the groups that have emptied (their numbers may be reused)."""
+        """Tell the watchdog the groups that have emptied (their numbers may be reused).
+
+        One read of the process table for all of them; nothing to read while every group's
+        leader runs, which is the usual tick."""
         leaders = {s.proc.pid for s in self._services.values() if s.running() and s.proc}
-        for pgid in sorted(self._watched - leaders):
-            if not group_alive(pgid):
+        pending = self._watched - leaders
+        if not pending:
+            return
+        live = live_groups()
+        for pgid in sorted(pending):
+            if not (group_alive(pgid) if live is None else pgid in live):
                 self._tell_watchdog(f"-{pgid}")
                 self._watched.discard(pgid)
 
@@ -573,7 +589,6 @@ class Supervisor:
                 self._record_exit(s)
         if self._subreaper:
             self._reap_orphans()
-        self._forget_empty_groups()
 
     def _reap_orphans(self) -> None:
         """Zombies re-parented to us (we are a subreaper) that subprocess does not know."""
