@@ -43,10 +43,15 @@ test-deep: $(STAMP)
 # Prints the table of docs/testing.md; fails on a survivor tests/mutation_survivors.toml does
 # not explain. Slow (about 1.5 hours on two cores from scratch); not part of `make test`.
 # Twelve workers on two cores: the launcher's tests spend most of their time waiting on processes.
+# mutmut runs in $(MUTATION_DIR), a copy of the repository in the import layout
+# (activeteleop.tools.mutation_stage), where mutants are named as the tests import them.
 MUTANT_CHILDREN ?= 12
+MUTATION_DIR := build/mutation
 mutants: $(STAMP)
-	$(BIN)/mutmut run --max-children $(MUTANT_CHILDREN)
-	$(BIN)/python -m activeteleop.tools.mutation_report --json $(OUT)/mutants.json
+	$(BIN)/python -m activeteleop.tools.mutation_stage --to $(MUTATION_DIR)
+	cd $(MUTATION_DIR) && $(abspath $(BIN))/mutmut run --max-children $(MUTANT_CHILDREN)
+	$(BIN)/python -m activeteleop.tools.mutation_report --mutants $(MUTATION_DIR)/mutants \
+	  --json $(OUT)/mutants.json
 
 proto: $(STAMP)
 	$(BIN)/python -m activeteleop.protocol.regenerate
@@ -55,4 +60,4 @@ lint: $(STAMP)
 	$(BIN)/ruff check .
 
 clean:
-	rm -rf $(VENV) $(OUT) mutants
+	rm -rf $(VENV) $(OUT) build

@@ -81,16 +81,14 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 def _up(args: argparse.Namespace) -> int:
-    from activeteleop.launcher import up
-    from activeteleop.launcher.stack import StackError
+    from activeteleop import deploy
+    from activeteleop.tools.launcher import up
+    from activeteleop.tools.launcher.stack import StackError
 
-    if args.stack is None:
-        from activeteleop.tools.report import default_stack
-
-        args.stack = default_stack()
     try:
-        return up(Path(args.stack), args.duration, Path(args.out) if args.out else None)
-    except (StackError, ValueError) as exc:
+        stack = deploy.stack_path(args.stack or "sim")
+        return up(stack, args.duration, Path(args.out) if args.out else None)
+    except (StackError, ValueError, FileNotFoundError) as exc:
         print(f"activeteleop up: {exc}", file=sys.stderr)
         return 2
 
@@ -152,8 +150,8 @@ def _plot(args: argparse.Namespace) -> int:
 
 
 def _report(args: argparse.Namespace) -> int:
-    from activeteleop.launcher.stack import StackError
     from activeteleop.tools import report
+    from activeteleop.tools.launcher.stack import StackError
 
     if args.only:
         from activeteleop.services.uav_sim.service import UavSimSettings, features
@@ -189,7 +187,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     stack = sub.add_parser("up", help="start, watch and stop a stack of services")
     stack.add_argument("stack", nargs="?", default=None,
-                       help="stack file (TOML); default deploy/sim.toml")
+                       help="a stack file (TOML), or the name of a shipped stack "
+                            "(sim, px4-emulator, ...; default sim)")
     stack.add_argument("--duration", type=float, default=None, help="stop after S seconds")
     stack.add_argument("--out", default=None, help="folder for logs and the run's output")
     stack.set_defaults(func=_up)

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from activeteleop.launcher import stack as st
-from activeteleop.launcher.stack import StackError, load_stack, parse_stack
+from activeteleop.tools.launcher import stack as st
+from activeteleop.tools.launcher.stack import StackError, load_stack, parse_stack
 
 
 def refuse(text: str) -> str:
@@ -297,7 +297,7 @@ def test_unreadable_file(tmp_path):
 
 
 def test_backoff_delay_is_capped_without_overflow():
-    from activeteleop.launcher.stack import Backoff
+    from activeteleop.tools.launcher.stack import Backoff
 
     b = Backoff(initial_s=0.2, factor=10.0, max_s=5.0)
     assert b.delay(1) == 0.2

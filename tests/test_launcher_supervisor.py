@@ -26,12 +26,12 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from activeteleop.launcher import supervisor as supervisor_module
-from activeteleop.launcher import up
-from activeteleop.launcher.stack import StackError, load_stack
-from activeteleop.launcher.supervisor import Supervisor, become_subreaper
 from activeteleop.protocol import keys
 from activeteleop.services.runtime import zenoh_config
+from activeteleop.tools.launcher import supervisor as supervisor_module
+from activeteleop.tools.launcher import up
+from activeteleop.tools.launcher.stack import StackError, load_stack
+from activeteleop.tools.launcher.supervisor import Supervisor, become_subreaper
 
 # an exception in one of the launcher's threads (a log reader, a Zenoh callback) is a failure
 pytestmark = pytest.mark.filterwarnings("error::pytest.PytestUnhandledThreadExceptionWarning")
@@ -545,7 +545,7 @@ def test_shutdown_escalates_sigint_sigterm_sigkill_to_the_process_group(tmp_path
 @contextmanager
 def launcher_process(stack: Path, out: Path) -> Iterator[subprocess.Popen]:
     """`up(stack, None, out)` in a process of its own; killed if the test leaves it running."""
-    code = ("import sys; from pathlib import Path; from activeteleop.launcher import up; "
+    code = ("import sys; from pathlib import Path; from activeteleop.tools.launcher import up; "
             f"sys.exit(up(Path({str(stack)!r}), None, Path({str(out)!r})))")
     launcher = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.DEVNULL,
                                 stderr=subprocess.PIPE, start_new_session=True)

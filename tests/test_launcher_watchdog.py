@@ -5,7 +5,7 @@ from __future__ import annotations
 import io
 import signal
 
-from activeteleop.launcher.watchdog import Watchdog, watch
+from activeteleop.tools.launcher.watchdog import Watchdog, watch
 
 
 class FakeGroups:

@@ -14,11 +14,11 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from activeteleop.launcher.stack import load_stack
-from activeteleop.launcher.supervisor import Supervisor
 from activeteleop.protocol import codec, keys, messages
 from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.runtime import zenoh_config
+from activeteleop.tools.launcher.stack import load_stack
+from activeteleop.tools.launcher.supervisor import Supervisor
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -9,13 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from activeteleop.launcher.stack import load_stack
-from activeteleop.launcher.supervisor import Supervisor
 from activeteleop.protocol import messages
 from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.report.service import RECORD_DIR, TABLES, Recorder
 from activeteleop.services.uav_sim.service import UavSimSettings, features
 from activeteleop.tools import report
+from activeteleop.tools.launcher.stack import load_stack
+from activeteleop.tools.launcher.supervisor import Supervisor
 
 ROOT = Path(__file__).resolve().parents[1]
 FILES = ("chi_error.png", "chi_tot.png", "force.png", "path.png", "latency.png", "summary.json",

@@ -32,12 +32,12 @@ from google.protobuf.message import DecodeError
 from mcap.reader import make_reader
 from support import embedded_message_class
 
-from activeteleop.launcher.stack import load_stack
-from activeteleop.launcher.supervisor import Supervisor
 from activeteleop.protocol import codec, keys, messages
 from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.runtime import zenoh_config
 from activeteleop.services.uav_sim.service import UavSimSettings, features
+from activeteleop.tools.launcher.stack import load_stack
+from activeteleop.tools.launcher.supervisor import Supervisor
 
 ROOT = Path(__file__).resolve().parents[1]
 VEHICLE = "uav1"

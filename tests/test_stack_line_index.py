@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from support import examples
 
-from activeteleop.launcher.stack import LineIndex
+from activeteleop.tools.launcher.stack import LineIndex
 
 #: a key's text as written and the key tomllib decodes from it
 KEY_FORMS = [

@@ -1,6 +1,6 @@
 """Regenerate the committed Python code of the protocol schemas.
 
-    python -m activeteleop.protocol.regenerate           # rewrite activeteleop/protocol/generated
+    python -m activeteleop.protocol.regenerate           # rewrite protocol/generated
     python -m activeteleop.protocol.regenerate --check   # exit 1 if the committed code is stale
 
 The schemas live in ``proto/activeteleop/v1/*.proto`` (package ``activeteleop.v1``). They import

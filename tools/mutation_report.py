@@ -1,6 +1,7 @@
 """The table of `make mutants`: mutmut's results per module, with the survivors we explain.
 
-mutmut keeps one ``<module>.py.meta`` JSON file per mutated module under ``mutants/``, with an
+mutmut keeps one ``<module>.py.meta`` JSON file per mutated module under ``mutants/`` (of the
+staged copy, activeteleop.tools.mutation_stage; the table names the repository's files), with an
 exit code per mutant (0: survived, 1: killed, ...; mutmut.stats maps them). This reads them and
 prints, per module, the mutants tried, killed (a test failed, or it timed out), survived, and
 those no test reaches; then the survivors that ``tests/mutation_survivors.toml`` does not
@@ -23,6 +24,8 @@ import tomllib
 from collections import Counter
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+
+from activeteleop.tools.mutation_stage import repo_path
 
 SURVIVORS_FILE = Path("tests/mutation_survivors.toml")
 REASON_KINDS = ("equivalent:", "kept:")
@@ -60,7 +63,7 @@ def collect(mutants_dir: Path) -> list[ModuleResult]:
     status_of = _status_names()
     results = []
     for meta_path in sorted(mutants_dir.rglob("*.py.meta")):
-        module = meta_path.relative_to(mutants_dir).as_posix().removesuffix(".meta")
+        module = repo_path(meta_path.relative_to(mutants_dir).as_posix().removesuffix(".meta"))
         exit_codes = json.loads(meta_path.read_text())["exit_code_by_key"]
         result = ModuleResult(module)
         counts = Counter()
@@ -113,8 +116,8 @@ def table(results: list[ModuleResult], markdown: bool) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m activeteleop.tools.mutation_report",
                                      description=__doc__.splitlines()[0])
-    parser.add_argument("--mutants", type=Path, default=Path("mutants"),
-                        help="mutmut's folder (default: mutants)")
+    parser.add_argument("--mutants", type=Path, default=Path("build/mutation/mutants"),
+                        help="mutmut's folder (default: build/mutation/mutants)")
     parser.add_argument("--survivors", type=Path, default=SURVIVORS_FILE,
                         help=f"the explained survivors (default: {SURVIVORS_FILE})")
     parser.add_argument("--json", type=Path, help="also write the figures to this file")
@@ -137,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"\n{len(survivors)} survivors, {len(survivors) - len(unexplained)} explained in "
           f"{args.survivors} ({kinds['equivalent']} equivalent, {kinds['kept']} kept)")
     for name in unexplained:
-        print(f"  unexplained: {name}   (mutmut show {name})")
+        print(f"  unexplained: {name}   (cd {args.mutants.parent} && mutmut show {name})")
     for name in stale:
         print(f"  stale explanation (it no longer survives; remove it if it stays so): {name}")
     if args.json:

@@ -13,7 +13,7 @@ End of input without ``.`` means the launcher is gone (killed, crashed): the wat
 SIGTERM to every group it knows, waits up to ``--grace`` seconds for them to empty, then sends
 SIGKILL to those left, and exits.
 
-    python -m activeteleop.launcher.watchdog [--grace S] [--log FILE]
+    python -m activeteleop.tools.launcher.watchdog [--grace S] [--log FILE]
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ import time
 from collections.abc import Callable, Iterable
 from typing import IO
 
-from activeteleop.launcher.supervisor import group_alive
+from activeteleop.tools.launcher.supervisor import group_alive
 
 CLEAN_EXIT = "."
 

@@ -46,12 +46,12 @@ from typing import Any
 import foxglove.layouts as fl
 from google.protobuf.descriptor import Descriptor, FieldDescriptor
 
+from activeteleop import deploy
 from activeteleop.protocol import codec, keys
 from activeteleop.services.viz.scene import ESTIMATION_SCHEMA, WORLD_FRAME, FoxgloveScene
 
 VEHICLE = "uav1"
-ROOT = Path(__file__).resolve().parents[2]
-LAYOUT_FILE = ROOT / "deploy" / "foxglove" / "activeteleop-layout.json"
+LAYOUT_FILE = deploy.DIR / "foxglove" / "activeteleop-layout.json"
 
 #: Characters of a topic that every version of Foxglove's message-path grammar takes unquoted.
 _PLAIN_TOPIC = re.compile(r"^[A-Za-z0-9_/]+$")

@@ -1,7 +1,7 @@
 """The launcher: `activeteleop up STACK.toml` starts, watches and stops a stack of services.
 
-- :mod:`activeteleop.launcher.stack`: the stack file format, parsing and validation;
-- :mod:`activeteleop.launcher.supervisor`: process supervision and :func:`up`;
+- :mod:`activeteleop.tools.launcher.stack`: the stack file format, parsing and validation;
+- :mod:`activeteleop.tools.launcher.supervisor`: process supervision and :func:`up`;
 - :mod:`activeteleop.services.runtime.zenoh_config` (below the launcher, so services use it too):
   the loopback Zenoh peer configuration.
 
@@ -14,8 +14,8 @@ from pathlib import Path
 
 
 def up(stack_path: Path, duration_s: float | None = None, out_dir: Path | None = None) -> int:
-    """Run a stack file; see :func:`activeteleop.launcher.supervisor.up`."""
-    from activeteleop.launcher.supervisor import up as _up
+    """Run a stack file; see :func:`activeteleop.tools.launcher.supervisor.up`."""
+    from activeteleop.tools.launcher.supervisor import up as _up
 
     return _up(stack_path, duration_s, out_dir)
 

@@ -17,7 +17,7 @@
   every child's process group, then SIGTERM to the groups still alive after ``sigint_s``, then
   SIGKILL after ``sigterm_s``, waiting at most ``sigkill_s`` more; children are always reaped.
   A second SIGINT/SIGTERM to the launcher skips to the next stage.
-- A watchdog process (:mod:`activeteleop.launcher.watchdog`, in a session of its own) learns
+- A watchdog process (:mod:`activeteleop.tools.launcher.watchdog`, in a session of its own) learns
   every service's process group over a pipe that only the launcher holds: if the launcher dies
   without stopping its stack (SIGKILL, a crash), the pipe closes and the watchdog stops the
   groups (SIGTERM, then SIGKILL after ``sigterm_s``).
@@ -49,9 +49,9 @@ from typing import IO, Any
 
 import zenoh
 
-from activeteleop.launcher.stack import ServiceSpec, Stack, StackError, load_stack
 from activeteleop.protocol import keys
 from activeteleop.services.runtime import zenoh_config
+from activeteleop.tools.launcher.stack import ServiceSpec, Stack, StackError, load_stack
 
 LAUNCHER = "launcher"
 EXIT_OK = 0
@@ -522,7 +522,7 @@ class Supervisor:
 
     # ---- the watchdog -----------------------------------------------------------------------
     def _start_watchdog(self) -> None:
-        argv = [sys.executable, "-m", "activeteleop.launcher.watchdog",
+        argv = [sys.executable, "-m", "activeteleop.tools.launcher.watchdog",
                 "--grace", f"{self.stack.shutdown.sigterm_s:g}"]
         if self.out_dir is not None:
             argv += ["--log", str(self.out_dir / "launcher.log")]

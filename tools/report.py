@@ -38,7 +38,6 @@ from activeteleop.tools.experiments.output import plt, save_figure, write_json
 RECORD_DIR = "record"
 REPORT_DIR = "report"
 FORCE_TIMEOUT_NS = 200_000_000
-ROOT = Path(__file__).resolve().parents[2]
 
 
 # ---- reading ----------------------------------------------------------------------------------
@@ -405,17 +404,16 @@ def _markdown(s: dict[str, Any]) -> str:
 
 # ---- the main job -----------------------------------------------------------------------------
 def default_stack() -> Path:
-    for base in (ROOT, Path.cwd()):
-        path = base / "deploy" / "sim.toml"
-        if path.is_file():
-            return path
-    return ROOT / "deploy" / "sim.toml"
+    """The shipped stack deploy/sim.toml."""
+    from activeteleop import deploy
+
+    return deploy.stack_path("sim")
 
 
 def run_main_job(out_dir: Path, duration_s: float) -> int:
     """`make run`: deploy/sim.toml for duration_s with the launcher, then the report."""
-    from activeteleop.launcher import up
     from activeteleop.services.uav_sim.service import UavSimSettings, features
+    from activeteleop.tools.launcher import up
 
     out_dir = Path(out_dir).resolve()
     out_dir.mkdir(parents=True, exist_ok=True)

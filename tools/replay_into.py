@@ -23,23 +23,19 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from activeteleop import deploy
 from activeteleop.protocol import keys
 from activeteleop.tools import replay
 
-#: The services a recording can be replayed into, and the stack file (in deploy/) of each.
-STACKS = {"estimator": "replay-estimator.toml"}
-ROOT = Path(__file__).resolve().parents[2]
+#: The services a recording can be replayed into, and the shipped stack (in deploy/) of each.
+STACKS = {"estimator": "replay-estimator"}
 
 
 def stack_file(service: str) -> Path:
-    """deploy/replay-<service>.toml, from the source tree or the working directory."""
+    """The shipped stack deploy/replay-<service>.toml."""
     if service not in STACKS:
         raise ValueError(f"cannot replay into {service!r} (known: {', '.join(STACKS)})")
-    for base in (ROOT, Path.cwd()):
-        path = base / "deploy" / STACKS[service]
-        if path.is_file():
-            return path
-    raise FileNotFoundError(f"no deploy/{STACKS[service]} under {ROOT} or {Path.cwd()}")
+    return deploy.stack_path(STACKS[service])
 
 
 def excluded_keys(service: str) -> list[str]:
@@ -65,9 +61,9 @@ def replay_into(
     `stack`: another stack file than deploy/replay-<service>.toml (a benchmark's variant)."""
     import zenoh
 
-    from activeteleop.launcher.stack import load_stack
-    from activeteleop.launcher.supervisor import Supervisor
     from activeteleop.services.runtime import zenoh_config
+    from activeteleop.tools.launcher.stack import load_stack
+    from activeteleop.tools.launcher.supervisor import Supervisor
 
     replay.mcap_io.recording_files(path)  # FileNotFoundError before anything starts
     out = Path(out_dir).resolve()
