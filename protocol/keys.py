@@ -44,16 +44,32 @@ def key(vehicle: str, service: str, topic: str) -> str:
     return f"{PREFIX}/{VERSION}/{vehicle}/{service}/{topic}"
 
 
-def liveliness_key(vehicle: str, service: str) -> str:
-    """The key of a service's liveliness token."""
-    return key(vehicle, service, "alive")
+def liveliness_key(vehicle: str, service: str, instance: str | None = None) -> str:
+    """The key of a service's liveliness token: ``.../<service>/alive``, or with the instance
+    nonce the launcher gives each start (``ACTIVETELEOP_INSTANCE``) ``.../alive/<instance>``, so
+    that the token of an earlier instance, lost late, is not taken for the new one's."""
+    if instance is None:
+        return key(vehicle, service, "alive")
+    return key(vehicle, service, f"alive/{_check(instance, 'instance')}")
 
 
-def all_liveliness(vehicle: str = "*") -> str:
-    """Key expression matching the liveliness tokens of every service (of one vehicle)."""
+def all_liveliness(vehicle: str = "*", service: str = "*") -> str:
+    """Key expression matching the liveliness tokens (with or without an instance) of every
+    service, or one, of every vehicle, or one."""
     if vehicle != "*":
         _check(vehicle, "vehicle id")
-    return f"{PREFIX}/{VERSION}/{vehicle}/*/alive"
+    if service != "*":
+        _check(service, "service")
+    return f"{PREFIX}/{VERSION}/{vehicle}/{service}/alive/**"
+
+
+def parse_liveliness(key_expr: str) -> tuple[str, str, str | None]:
+    """(vehicle, service, instance or None) of a liveliness token's key; ValueError otherwise."""
+    vehicle, service, topic = parse(key_expr)
+    parts = topic.split("/")
+    if parts[0] != "alive" or len(parts) > 2:
+        raise ValueError(f"not a liveliness key: {key_expr!r}")
+    return vehicle, service, parts[1] if len(parts) == 2 else None
 
 
 def parse(key_expr: str) -> tuple[str, str, str]:

@@ -252,15 +252,21 @@ def test_comments_and_multiline_strings_do_not_confuse_the_lines():
     assert msg.startswith('bad.toml, line 9: services.b.restrat: unknown field')
 
 
-def test_quoted_service_names_and_bad_token_names():
-    msg = refuse("""
-        [services."Cam 1"]
-        command = "x"
-    """)
-    assert msg.startswith('bad.toml, line 1: services."Cam 1": a service announced by a '
-                          "liveliness token needs a key-safe name")
-    ok = parse_stack('[services."Cam 1"]\ncommand = "x"\nready = "started"\n', "ok.toml")
-    assert list(ok.services) == ["Cam 1"]
+@pytest.mark.parametrize("name", ["Cam 1", "../../etc/x", "cam_1", "a.b", "", "é"])
+def test_service_names_are_checked_whatever_their_readiness(name):
+    for ready in ("liveliness", "started"):
+        msg = refuse(f"""
+            [services."{name}"]
+            command = "x"
+            ready = "{ready}"
+        """)
+        shown = name if name == "cam_1" else f'"{name}"'
+        assert msg.startswith(f'bad.toml, line 1: services.{shown}: the service name '
+                              f"{name!r} must match [a-z0-9-]+ (it names the service's log "
+                              "file and its Zenoh keys)"), msg
+    ok = parse_stack('[services.cam-1]\ncommand = "x"\n[services.2nd]\ncommand = "y"\n',
+                     "ok.toml")
+    assert list(ok.services) == ["cam-1", "2nd"]
 
 
 def test_several_problems_are_reported_together_in_line_order():

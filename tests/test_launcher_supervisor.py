@@ -42,6 +42,7 @@ import argparse, os, signal, subprocess, sys, time
 p = argparse.ArgumentParser()
 p.add_argument("--delay", type=float, default=0.0)  # before the token
 p.add_argument("--no-token", action="store_true")
+p.add_argument("--plain-token", action="store_true")  # .../alive, without the instance nonce
 p.add_argument("--exit", type=int, default=None)
 p.add_argument("--after", type=float, default=0.0)  # before the exit
 p.add_argument("--stubborn", action="store_true")
@@ -95,7 +96,8 @@ if not a.no_token or a.pub or a.sub:
         sub = session.declare_subscriber(a.sub, got)
     if not a.no_token:
         vehicle = os.environ["ACTIVETELEOP_VEHICLE"]
-        token = session.liveliness().declare_token(keys.liveliness_key(vehicle, name))
+        instance = None if a.plain_token else os.environ["ACTIVETELEOP_INSTANCE"]
+        token = session.liveliness().declare_token(keys.liveliness_key(vehicle, name, instance))
         print("token declared", file=sys.stderr, flush=True)
 if a.kill_self is not None:
     time.sleep(a.kill_self)
@@ -244,7 +246,10 @@ def test_dependency_order_readiness_log_prefixes_and_the_mesh(tmp_path):
     assert start_b.t >= ready_a.t  # ... and b starts only once it is seen
     assert start_c.t >= ready_b.t
     assert ready_c.detail["how"] == "process started" and ready_c.t - start_c.t < 0.1
-    assert "token activeteleop/v1/uav9/a/alive seen" in ready_a.detail["how"]
+    instance = start_a.detail["instance"]
+    assert re.fullmatch("[0-9a-f]{8}", instance)
+    assert ready_a.detail["how"] == f"token activeteleop/v1/uav9/a/alive/{instance} seen"
+    assert len({only(sup, n, "start").detail["instance"] for n in "abc"}) == 3
     # every line of a child carries its prefix, stderr included
     for name in ("a", "b", "c"):
         hello = [ln for ln in lines.of(name) if ln.startswith(f"hello from {name}")]
@@ -399,7 +404,8 @@ def test_a_dependency_that_is_never_ready_stops_the_stack(tmp_path):
     assert 0.8 <= timeout.t < 1.5 and timeout.detail == {"timeout_s": 0.8}
     assert sup.states == {"mute": "exited", "waiter": "not started"}
     assert sup.stop_reason == "mute was not ready within 0.8 s and waiter depends on it"
-    assert any("token activeteleop/v1/uav9/mute/alive not seen" in ln
+    instance = only(sup, "mute", "start").detail["instance"]
+    assert any(f"token activeteleop/v1/uav9/mute/alive/{instance} not seen" in ln
                for ln in lines.of("launcher"))
 
 
@@ -789,7 +795,7 @@ def test_events_record_readiness_tokens_and_exits(tmp_path):
     assert ready.detail["after_s"] == pytest.approx(ready.t - start.t, abs=0.02)
     assert ready.detail["after_s"] > 0
     token = only(sup, "a", "token")
-    assert token.detail["key"] == "activeteleop/v1/uav9/a/alive"
+    assert token.detail["key"] == f"activeteleop/v1/uav9/a/alive/{start.detail['instance']}"
     exit_a = only(sup, "a", "exit")
     assert exit_a.detail["code"] == 0
     assert exit_a.detail["ran_s"] == pytest.approx(exit_a.t - start.t, abs=0.1)
@@ -844,8 +850,10 @@ def test_what_a_service_is_started_with(tmp_path, monkeypatch):
     assert sup.connect_endpoints() == ["tcp/127.0.0.1:7447", "tcp/[::1]:7448",
                                        "tcp/10.1.2.3:7449", "tcp/10.9.9.9:7000"]
     a, b = sup.stack.services["a"], sup.stack.services["b"]
-    env_a, env_b = sup._env(a), sup._env(b)
+    env_a, env_b = sup._env(a, "1a2b3c4d"), sup._env(b, "5e6f7a8b")
     out = str((tmp_path / "out").resolve())
+    assert (env_a[zenoh_config.ENV_INSTANCE], env_b[zenoh_config.ENV_INSTANCE]) == \
+        ("1a2b3c4d", "5e6f7a8b")
     assert env_a[zenoh_config.ENV_VEHICLE] == "uav4"
     assert (env_a[zenoh_config.ENV_SERVICE], env_b[zenoh_config.ENV_SERVICE]) == ("a", "b")
     assert env_a[zenoh_config.ENV_STACK] == "envs"
@@ -867,7 +875,7 @@ def test_what_a_service_is_started_with(tmp_path, monkeypatch):
                     .replace("--out={out}", "plain").replace("{out}/a", "a")
                     .replace('cwd = "{out}/{service}"', ""))
     no_out = Supervisor(load_stack(path), echo=Lines())
-    env = no_out._env(no_out.stack.services["a"])
+    env = no_out._env(no_out.stack.services["a"], "")
     assert env[zenoh_config.ENV_CONFIG] == str(config)
     assert zenoh_config.ENV_OUT not in env
 
@@ -1114,6 +1122,68 @@ def test_tokens_declared_before_the_launcher_started_are_seen(tmp_path):
         token.undeclare()
     finally:
         other.close()
+
+
+def test_tokens_of_an_earlier_instance_neither_make_a_new_one_ready_nor_hide_it(tmp_path):
+    """An earlier instance's tokens (with its nonce, or plain and put before this start) do
+    not count for a new start, and losing them later changes nothing for the new one."""
+    port = zenoh_config.free_port()
+    other = zenoh.open(zenoh_config.peer_config(listen=(f"tcp/127.0.0.1:{port}",)))
+    try:
+        stale = [other.liveliness().declare_token(keys.liveliness_key("uav9", "a", "0ld0ld00")),
+                 other.liveliness().declare_token(keys.liveliness_key("uav9", "a"))]
+        header = HEADER.replace('listen = ["tcp/127.0.0.1:0"]',
+                                'listen = ["tcp/127.0.0.1:0"]\n'
+                                f'connect = ["tcp/127.0.0.1:{port}"]')
+        path = write_stack(tmp_path, service("a", "--delay", "1.5"), header=header)
+        with supervised(path) as (sup, lines, result):
+            wait_for(lambda: len(sup.events_of("a", "token")) >= 2, 10, "the stale tokens")
+            assert not sup.events_of("a", "ready")
+            for token in stale:
+                token.undeclare()
+            wait_for(lambda: sup.events_of("a", "ready"), 10, "a ready")
+            start, ready = only(sup, "a", "start"), only(sup, "a", "ready")
+            assert ready.t - start.t >= 1.4
+            assert ready.detail["how"] == \
+                f"token activeteleop/v1/uav9/a/alive/{start.detail['instance']} seen"
+            assert {e.detail["key"] for e in sup.events_of("a", "token-lost")} == {
+                "activeteleop/v1/uav9/a/alive/0ld0ld00", "activeteleop/v1/uav9/a/alive"}
+    finally:
+        other.close()
+
+
+class _FakeSample:
+    def __init__(self, key: str, kind) -> None:
+        self.key_expr, self.kind = key, kind
+
+
+def test_a_late_loss_of_the_old_instances_token_leaves_the_new_ones(tmp_path):
+    """The order a restart can produce on the bus: the new instance's token arrives, then the
+    loss of the old one's. The new token stays and makes its start ready."""
+    sup = Supervisor(load_stack(write_stack(tmp_path, service("a"))), echo=lambda line: None)
+    s = sup._services["a"]
+    s.instance, s.started_at = "00000002", time.monotonic()
+    sup._on_token(_FakeSample(keys.liveliness_key("uav9", "a", "00000002"),
+                              zenoh.SampleKind.PUT))
+    sup._on_token(_FakeSample(keys.liveliness_key("uav9", "a", "00000001"),
+                              zenoh.SampleKind.DELETE))
+    assert sup._token_of(s, dict(sup._tokens)) == "activeteleop/v1/uav9/a/alive/00000002"
+    sup._on_token(_FakeSample(keys.liveliness_key("uav9", "a", "00000002"),
+                              zenoh.SampleKind.DELETE))
+    assert sup._token_of(s, dict(sup._tokens)) is None
+    sup._on_token(_FakeSample(keys.liveliness_key("uav9", "a"), zenoh.SampleKind.PUT))
+    assert sup._token_of(s, dict(sup._tokens)) == "activeteleop/v1/uav9/a/alive"
+    s.started_at = time.monotonic() + 1.0  # a plain token put before this start
+    assert sup._token_of(s, dict(sup._tokens)) is None
+    sup._on_token(_FakeSample("activeteleop/v1/uav9/a/force", zenoh.SampleKind.PUT))
+    assert set(sup._tokens) == {("a", None)}
+
+
+def test_a_service_that_ignores_the_nonce_is_ready_by_its_plain_token(tmp_path):
+    path = write_stack(tmp_path, service("a", "--plain-token", "--delay", "0.3"))
+    with supervised(path) as (sup, lines, result):
+        wait_for(lambda: sup.events_of("a", "ready"), 10, "a ready")
+    assert only(sup, "a", "ready").detail["how"] == "token activeteleop/v1/uav9/a/alive seen"
 
 
 def test_a_launcher_killed_with_sigkill_takes_its_stack_with_it(tmp_path):

@@ -47,6 +47,9 @@ ENV_VEHICLE = "ACTIVETELEOP_VEHICLE"
 ENV_SERVICE = "ACTIVETELEOP_SERVICE"
 ENV_STACK = "ACTIVETELEOP_STACK"
 ENV_OUT = "ACTIVETELEOP_OUT"
+#: Set by the launcher for each start of a service: a nonce its liveliness token carries
+#: (keys.liveliness_key), so a late loss of an earlier instance's token is not the new one's.
+ENV_INSTANCE = "ACTIVETELEOP_INSTANCE"
 
 LOOPBACK = "127.0.0.1"
 LOOPBACK_LISTEN: tuple[str, ...] = (f"tcp/{LOOPBACK}:0",)

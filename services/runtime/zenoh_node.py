@@ -268,8 +268,9 @@ class ZenohNode:
 
     def ready(self) -> None:
         """Declare the liveliness token and start the periodic ServiceStatus."""
+        instance = os.environ.get(zenoh_config.ENV_INSTANCE) or None
         self._token = self.session.liveliness().declare_token(
-            keys.liveliness_key(self.vehicle, self.service))
+            keys.liveliness_key(self.vehicle, self.service, instance))
         self._status_thread = threading.Thread(target=self._status_loop, daemon=True,
                                                name="status")
         self._status_thread.start()

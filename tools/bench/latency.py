@@ -110,7 +110,7 @@ def wait_alive(session, vehicle: str, services: Sequence[str], procs: Sequence[s
                timeout_s: float = STARTUP_TIMEOUT_S) -> None:
     """Block until the liveliness tokens of `services` are seen; RuntimeError on time-out or
     if a process exits."""
-    wanted = {keys.liveliness_key(vehicle, s) for s in services}
+    wanted = set(services)
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         for p in procs:
@@ -119,7 +119,7 @@ def wait_alive(session, vehicle: str, services: Sequence[str], procs: Sequence[s
         seen = set()
         for reply in session.liveliness().get(keys.all_liveliness(vehicle), timeout=1.0):
             if reply.ok is not None:
-                seen.add(str(reply.ok.key_expr))
+                seen.add(keys.parse_liveliness(str(reply.ok.key_expr))[1])
         if wanted <= seen:
             return
         time.sleep(0.2)

@@ -118,8 +118,8 @@ class ServiceSpec:
     cwd: str | None = None
     line: int | None = None  # of the service's table in the stack file
 
-    def liveliness_key(self, vehicle: str) -> str:
-        return keys.liveliness_key(vehicle, self.name)
+    def liveliness_key(self, vehicle: str, instance: str | None = None) -> str:
+        return keys.liveliness_key(vehicle, self.name, instance)
 
 
 @dataclass(frozen=True)
@@ -480,6 +480,8 @@ class _Checker:
 
 TOP_FIELDS = ("name", "vehicle", "duration_s", "ready_timeout_s", "env", "zenoh", "shutdown",
               "services")
+#: A service's name: its log file's name, a chunk of its Zenoh keys.
+SERVICE_NAME = re.compile(r"[a-z0-9-]+")
 ZENOH_FIELDS = ("listen", "connect", "service_listen", "config")
 SHUTDOWN_FIELDS = ("sigint_s", "sigterm_s", "sigkill_s")
 SERVICE_FIELDS = ("command", "args", "env", "depends_on", "ready", "ready_timeout_s", "restart",
@@ -502,6 +504,10 @@ def _service(c: _Checker, name: str, table: Any, default_timeout: float) -> Serv
         return None
     c.known(table, path, SERVICE_FIELDS)
     ok = True
+    if not SERVICE_NAME.fullmatch(name):
+        c.error(path, f"the service name {name!r} must match {SERVICE_NAME.pattern} (it names "
+                      "the service's log file and its Zenoh keys)")
+        ok = False
 
     command: list[str] | None = None
     raw = table.get("command", _MISSING)
@@ -530,11 +536,6 @@ def _service(c: _Checker, name: str, table: Any, default_timeout: float) -> Serv
     env = c.env(table, path + ("env",))
     depends = c.string_list(table, path + ("depends_on",))
     ready = c.string(table, path + ("ready",), "liveliness", READY_KINDS) or "liveliness"
-    if ready == "liveliness":
-        try:
-            keys.liveliness_key("uav1", name)
-        except ValueError as exc:
-            c.error(path, f"a service announced by a liveliness token needs a key-safe name: {exc}")
     timeout = c.number(table, path + ("ready_timeout_s",), default_timeout)
     restart = c.string(table, path + ("restart",), "never", RESTART_POLICIES) or "never"
     max_restarts = c.integer(table, path + ("max_restarts",), 5)

@@ -4,9 +4,10 @@
   stdin from /dev/null and stdout+stderr on one pipe; a thread per child copies its lines to the
   launcher's output prefixed ``[service]`` (and, with an output folder, to ``logs/<service>.log``).
 - A service starts once every service it depends on is **ready**: its liveliness token
-  ``keys.liveliness_key(vehicle, name)`` has been seen on Zenoh since that instance started (or,
-  with ``ready = "started"``, its process runs). A dependency not ready within its
-  ``ready_timeout_s`` while someone waits for it stops the stack.
+  ``keys.liveliness_key(vehicle, name, instance)`` has been seen on Zenoh, ``instance`` being the
+  nonce this start got in ``ACTIVETELEOP_INSTANCE`` (a plain ``.../alive`` token counts if it was
+  put since the start), or, with ``ready = "started"``, its process runs. A dependency not
+  ready within its ``ready_timeout_s`` while someone waits for it stops the stack.
 - An exit with code 0 is final. A failure (non-zero code or a signal the launcher did not send)
   of an ``on-failure`` service schedules a restart after an exponential backoff; after
   ``max_restarts`` consecutive restarts the launcher gives up and stops the stack, as it does at
@@ -37,6 +38,7 @@ import contextlib
 import ctypes
 import json
 import os
+import secrets
 import signal
 import subprocess
 import sys
@@ -148,6 +150,7 @@ class _Service:
         self.next_start = 0.0
         self.pids: list[int] = []
         self.readers: list[threading.Thread] = []
+        self.instance = ""  # the nonce of the current start (its token's last key chunk)
 
     def running(self) -> bool:
         return self.proc is not None and not self.exit_recorded
@@ -176,7 +179,8 @@ class Supervisor:
         self._width = max(len(n) for n in [*self._services, LAUNCHER]) + 2
         self._lock = threading.Lock()
         self._events: list[Event] = []
-        self._tokens: dict[str, float] = {}  # service -> when its live token was put
+        #: (service, instance or None) -> when its live token was put
+        self._tokens: dict[tuple[str, str | None], float] = {}
         self._stop = threading.Event()
         self._hurry = threading.Event()
         self._signals: list[int] = []  # appended by signal handlers (no locks there)
@@ -193,7 +197,7 @@ class Supervisor:
         self._watched: set[int] = set()  # process groups the watchdog knows
         for spec in stack.services.values():  # expand once now: {out} problems show up early
             self._argv(spec)
-            self._env(spec)
+            self._env(spec, "")
             self._cwd(spec)
 
     # ---- what tests and callers look at -----------------------------------------------------
@@ -307,15 +311,15 @@ class Supervisor:
 
     def _on_token(self, sample: zenoh.Sample) -> None:
         try:
-            _, service, _ = keys.parse(str(sample.key_expr))
+            _, service, instance = keys.parse_liveliness(str(sample.key_expr))
         except ValueError:
             return
         alive = sample.kind == zenoh.SampleKind.PUT
         with self._lock:
             if alive:
-                self._tokens[service] = time.monotonic()
+                self._tokens[(service, instance)] = time.monotonic()
             else:
-                self._tokens.pop(service, None)
+                self._tokens.pop((service, instance), None)
         self._event(service, "token" if alive else "token-lost", key=str(sample.key_expr))
 
     def _close_zenoh(self) -> None:
@@ -340,12 +344,13 @@ class Supervisor:
     def _argv(self, spec: ServiceSpec) -> list[str]:
         return [self.stack.expand(spec, part, self.out_dir) for part in spec.command]
 
-    def _env(self, spec: ServiceSpec) -> dict[str, str]:
+    def _env(self, spec: ServiceSpec, instance: str) -> dict[str, str]:
         env = dict(os.environ)
         env.setdefault("PYTHONUNBUFFERED", "1")
         z = self.stack.zenoh
         env[zenoh_config.ENV_VEHICLE] = self.stack.vehicle
         env[zenoh_config.ENV_SERVICE] = spec.name
+        env[zenoh_config.ENV_INSTANCE] = instance
         env[zenoh_config.ENV_STACK] = self.stack.name
         env[zenoh_config.ENV_CONNECT] = ",".join(self.connect_endpoints())
         env[zenoh_config.ENV_LISTEN] = ",".join(z.service_listen)
@@ -374,9 +379,11 @@ class Supervisor:
         log = None
         if self.out_dir is not None:
             log = open(self.out_dir / "logs" / f"{spec.name}.log", "a", encoding="utf-8")  # noqa: SIM115
+        s.instance = secrets.token_hex(4)
         try:
             proc = subprocess.Popen(
-                argv, env=self._env(spec), cwd=self._cwd(spec), stdin=subprocess.DEVNULL,
+                argv, env=self._env(spec, s.instance), cwd=self._cwd(spec),
+                stdin=subprocess.DEVNULL,
                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True,
             )
         except OSError as exc:
@@ -406,7 +413,8 @@ class Supervisor:
                                   name=f"launcher-log-{spec.name}", daemon=True)
         reader.start()
         s.readers = [t for t in s.readers if t.is_alive()] + [reader]
-        self._event(spec.name, "start", pid=proc.pid, attempt=s.restarts, argv=argv)
+        self._event(spec.name, "start", pid=proc.pid, attempt=s.restarts, argv=argv,
+                    instance=s.instance)
         again = f" (restart {s.restarts})" if s.restarts else ""
         self._say(f"started {spec.name}{again}: pid {proc.pid}")
         if spec.ready == "started":
@@ -424,6 +432,17 @@ class Supervisor:
             return dep.ready
         return dep.state == "exited" and dep.returncode == 0 and dep.ever_ready
 
+    def _token_of(self, s: _Service, tokens: dict[tuple[str, str | None], float]) -> str | None:
+        """The key of the live token that makes this start of s ready: the one with its instance
+        nonce, or a plain one put since it started (a service that ignores the nonce)."""
+        vehicle, name = self.stack.vehicle, s.spec.name
+        if (name, s.instance) in tokens:
+            return s.spec.liveliness_key(vehicle, s.instance)
+        put_at = tokens.get((name, None))
+        if put_at is not None and put_at >= s.started_at:
+            return s.spec.liveliness_key(vehicle)
+        return None
+
     def _tick(self) -> None:
         now = time.monotonic()
         with self._lock:
@@ -434,14 +453,15 @@ class Supervisor:
                 if self._stop.is_set():
                     return
             if s.state == "running" and not s.ready:
-                put_at = tokens.get(s.spec.name)
-                if put_at is not None and put_at >= s.started_at:
-                    self._mark_ready(s, f"token {s.spec.liveliness_key(self.stack.vehicle)} seen")
+                token = self._token_of(s, tokens)
+                if token is not None:
+                    self._mark_ready(s, f"token {token} seen")
                 elif now - s.started_at > s.spec.ready_timeout_s and not s.timeout_reported:
                     s.timeout_reported = True
                     self._event(s.spec.name, "ready-timeout", timeout_s=s.spec.ready_timeout_s)
                     self._say(f"{s.spec.name} not ready after {s.spec.ready_timeout_s:g} s: "
-                              f"token {s.spec.liveliness_key(self.stack.vehicle)} not seen")
+                              f"token {s.spec.liveliness_key(self.stack.vehicle, s.instance)} "
+                              "not seen")
             if s.state == "backoff" and now >= s.next_start:
                 s.state = "waiting"
         for s in self._services.values():
