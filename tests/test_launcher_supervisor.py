@@ -1015,18 +1015,28 @@ def test_the_launcher_exits_though_an_escaped_orphan_holds_its_output(tmp_path):
                 os.kill(pid, signal.SIGKILL)
 
 
-def test_a_second_run_into_the_same_folder_starts_its_files_afresh(tmp_path):
+def test_a_second_run_into_the_same_folder_keeps_the_first_runs_files(tmp_path):
     path = write_stack(tmp_path, service("a", "--no-token", "--exit", "0",
                                          extra='ready = "started"'))
     out = tmp_path / "out"
-    for _ in range(2):
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    pids = []
+    for _ in range(3):
         sup = Supervisor(load_stack(path), echo=Lines(), out_dir=out)
         assert sup.run(10.0) == 0
-    (pid,) = sup.pids["a"]
-    assert (out / "logs" / "a.log").read_text().startswith(f"--- pid {pid}: ")
-    assert (out / "logs" / "a.log").read_text().count("--- pid") == 1
-    assert [e["detail"]["pid"] for e in read_events(out) if e["kind"] == "start"] == [pid]
-    assert (out / "launcher.log").read_text().count("] stack test") == 1
+        pids.append(sup.pids["a"][0])
+    runs = [(out / "run-1", pids[0]), (out / "run-2", pids[1]), (out, pids[2])]
+    for folder, pid in runs:
+        assert (folder / "logs" / "a.log").read_text().startswith(f"--- pid {pid}: ")
+        assert (folder / "logs" / "a.log").read_text().count("--- pid") == 1
+        assert [e["detail"]["pid"] for e in read_events(folder) if e["kind"] == "start"] == [pid]
+        assert (folder / "launcher.log").read_text().count("] stack test") == 1
+    assert sorted(p.name for p in out.iterdir()) == [
+        "events.jsonl", "launcher.log", "logs", "notes.txt", "run-1", "run-2"]
+    assert f"the previous run's logs in {out} moved to {out / 'run-2'}" in \
+        (out / "launcher.log").read_text()
+    assert "moved to" not in (out / "run-1" / "launcher.log").read_text()
 
 
 def test_an_exception_in_the_loop_stops_the_stack_as_interrupted(tmp_path):

@@ -61,3 +61,37 @@ def test_load_settings_checks_every_value_against_its_default_type(tmp_path):
         with pytest.raises(ValueError, match=message) as err:
             load_settings(path, "svc", S())
         assert str(path) in str(err.value)
+
+
+def test_refused_messages_are_logged_at_a_limited_rate_with_their_count(caplog):
+    import logging
+
+    import numpy as np
+    import zenoh
+
+    from activeteleop.protocol import keys, messages
+    from activeteleop.services.runtime import zenoh_config
+    from activeteleop.services.runtime.zenoh_node import Publisher
+
+    now = [100.0]
+    session = zenoh.open(zenoh_config.peer_config(listen=zenoh_config.LOOPBACK_LISTEN))
+    try:
+        pub = Publisher(session, keys.key("uav1", "estimator", "force"), "estimator",
+                        log_interval_s=5.0, clock=lambda: now[0])
+
+        def put(f_a) -> bool:
+            return pub.put(messages.assistive_force(pub.header(1), f_a, np.zeros(2), 1))
+
+        caplog.set_level(logging.WARNING, logger="activeteleop.services.runtime.zenoh_node")
+        for t in (100.0, 101.0, 104.9, 105.0, 105.1, 120.0):
+            now[0] = t
+            assert not put([np.nan, 0.0])
+        assert put([0.1, 0.0])
+        lines = [r.getMessage() for r in caplog.records]
+        assert len(lines) == 3 and pub.refused == 6 and pub.sent == 1
+        counts = [int(line.split(": ")[1].split(" ")[0]) for line in lines]
+        assert counts == [1, 3, 2]  # at 100, 105 (101, 104.9, 105) and 120 (105.1, 120)
+        assert lines[0].startswith("not publishing on activeteleop/v1/uav1/estimator/force: 1 "
+                                   "message(s) refused since the last report; last: ")
+    finally:
+        session.close()

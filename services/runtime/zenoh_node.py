@@ -137,10 +137,20 @@ def typed_setting(f: Field, default: Any, value: Any) -> Any:
     return value
 
 
-class Publisher:
-    """A publisher of one key: stamps headers, validates (codec.encode) and puts."""
+#: A publisher logs the messages it refuses at most once per this many seconds.
+REFUSAL_LOG_INTERVAL_S = 5.0
 
-    def __init__(self, session: zenoh.Session, key: str, source: str) -> None:
+
+class Publisher:
+    """A publisher of one key: stamps headers, validates (codec.encode) and puts. A refused
+    message is logged at once, and later ones at most every `log_interval_s`, each line saying
+    how many it stands for (a node producing NaN at 1 kHz must not flood its log).
+
+    clock: monotonic seconds (inject a fake one in tests)."""
+
+    def __init__(self, session: zenoh.Session, key: str, source: str, *,
+                 log_interval_s: float = REFUSAL_LOG_INTERVAL_S,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         self.key = key
         self.message_type = codec.message_type_for_key(key)
         self.encoding = codec.encoding(self.message_type)
@@ -148,6 +158,10 @@ class Publisher:
         self._pub = session.declare_publisher(key)
         self.sent = 0
         self.refused = 0
+        self.log_interval_s = log_interval_s
+        self._clock = clock
+        self._logged_at: float | None = None
+        self._unlogged = 0
 
     def header(self, stamp_ns: int) -> pb.Header:
         return self.stamper.header(stamp_ns)
@@ -159,7 +173,12 @@ class Publisher:
             payload = codec.encode(msg)
         except codec.InvalidMessageError as exc:
             self.refused += 1
-            _log.warning("not publishing on %s: %s", self.key, exc)
+            self._unlogged += 1
+            now = self._clock()
+            if self._logged_at is None or now - self._logged_at >= self.log_interval_s:
+                _log.warning("not publishing on %s: %d message(s) refused since the last report; "
+                             "last: %s", self.key, self._unlogged, exc)
+                self._logged_at, self._unlogged = now, 0
             return False
         self._pub.put(payload, encoding=self.encoding)
         self.sent += 1

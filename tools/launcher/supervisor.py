@@ -132,6 +132,26 @@ def _signal_name(number: int) -> str:
         return f"signal {number}"
 
 
+#: What a run writes into its output folder besides what its services write.
+RUN_FILES = ("launcher.log", "events.jsonl", "logs")
+
+
+def set_aside_previous_run(out_dir: Path) -> Path | None:
+    """Move an earlier run's launcher files (RUN_FILES) in `out_dir` to ``run-<n>/`` (the first
+    free n), so that a new run into the same folder truncates nothing; returns that folder."""
+    present = [out_dir / name for name in RUN_FILES if (out_dir / name).exists()]
+    if not present:
+        return None
+    n = 1
+    while (out_dir / f"run-{n}").exists():
+        n += 1
+    kept = out_dir / f"run-{n}"
+    kept.mkdir()
+    for path in present:
+        path.rename(kept / path.name)
+    return kept
+
+
 class _Service:
     """The supervisor's state of one service."""
 
@@ -160,8 +180,9 @@ class Supervisor:
     """Runs one stack until its duration elapses, a stop is requested or a service fails.
 
     `echo` receives every output line (default: printed to stdout). `out_dir`, if given, receives
-    ``launcher.log`` (everything echoed), ``events.jsonl`` and ``logs/<service>.log``, rewritten
-    by each run.
+    ``launcher.log`` (everything echoed), ``events.jsonl`` and ``logs/<service>.log`` (restarts
+    append); a run into a folder that holds an earlier run's moves those to ``run-<n>/`` first
+    (set_aside_previous_run): nothing is truncated, and nothing is written outside the folder.
     """
 
     def __init__(self, stack: Stack, out_dir: Path | None = None,
@@ -666,12 +687,12 @@ class Supervisor:
         1 (a failure), or the code given to `request_stop` (128 + signal for signals)."""
         self._t0 = time.monotonic()
         if self.out_dir is not None:
-            # one run per folder: the files start empty (restarts append to a service's log)
+            kept = set_aside_previous_run(self.out_dir)
             (self.out_dir / "logs").mkdir(parents=True, exist_ok=True)
-            for name in self._services:
-                (self.out_dir / "logs" / f"{name}.log").write_text("", encoding="utf-8")
-            self._launcher_log = open(self.out_dir / "launcher.log", "w", encoding="utf-8")  # noqa: SIM115
-            self._events_log = open(self.out_dir / "events.jsonl", "w", encoding="utf-8")  # noqa: SIM115
+            self._launcher_log = open(self.out_dir / "launcher.log", "x", encoding="utf-8")  # noqa: SIM115
+            self._events_log = open(self.out_dir / "events.jsonl", "x", encoding="utf-8")  # noqa: SIM115
+            if kept is not None:
+                self._say(f"the previous run's logs in {self.out_dir} moved to {kept}")
         self._start_watchdog()
         try:
             try:
