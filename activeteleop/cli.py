@@ -16,6 +16,34 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _number(text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+
+
+def _positive_float(text: str) -> float:
+    value = _number(text)
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a number above 0, got {text}")
+    return value
+
+
+def _non_negative_float(text: str) -> float:
+    value = _number(text)
+    if not 0 <= value < float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a number of at least 0, got {text}")
+    return value
+
+
+class _Parser(argparse.ArgumentParser):
+    """A parser whose errors are one line (the usage is one --help away)."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def _unit_interval(text: str) -> float:
     value = float(text)
     if not 0.0 <= value <= 1.0:
@@ -167,7 +195,7 @@ def _report(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="activeteleop", description=__doc__)
+    parser = _Parser(prog="activeteleop", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
 
     exp = sub.add_parser("experiment", help="run one of the paper's experiments, or delay")
@@ -203,7 +231,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     veh = sub.add_parser("vehicle", help="an explicit operator command to the MAVLink bridge")
     veh.add_argument("action", choices=("arm", "disarm", "takeoff", "engage", "hold", "land"))
-    veh.add_argument("--altitude", type=float, default=0.0,
+    veh.add_argument("--altitude", type=_non_negative_float, default=0.0,
                      help="takeoff: metres above home (default: the bridge's flight height)")
     veh.add_argument("--wait", type=float, default=3.0, metavar="S",
                      help="print the bridge's vehicle status for S seconds (default 3)")
@@ -223,7 +251,8 @@ def build_parser() -> argparse.ArgumentParser:
     rpl = sub.add_parser("replay", help="replay an MCAP recording onto Zenoh, or offline into "
                          "a fresh estimator")
     rpl.add_argument("file", help="the MCAP file (or the base name of a rotated recording)")
-    rpl.add_argument("--rate", type=float, default=1.0, help="speed factor (default 1)")
+    rpl.add_argument("--rate", type=_positive_float, default=1.0,
+                     help="speed factor (default 1)")
     rpl.add_argument("--loop", action="store_true", help="repeat until interrupted")
     rpl.add_argument("--keys", nargs="+", default=None, metavar="PATTERN",
                      help="replay only keys intersecting these key expressions")
@@ -279,5 +308,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> None:
+    from activeteleop.services.runtime.settings import SettingsError
+
     args = build_parser().parse_args(argv)
-    sys.exit(args.func(args))
+    try:
+        code = args.func(args)
+    except SettingsError as exc:  # a file to fix: its message says where, no traceback
+        print(f"activeteleop {args.command}: {exc}", file=sys.stderr)
+        code = 2
+    except OSError as exc:
+        if exc.filename is None:  # not a path the user gave: a real failure, with its traceback
+            raise
+        print(f"activeteleop {args.command}: {exc.filename}: {exc.strerror}", file=sys.stderr)
+        code = 2
+    sys.exit(code)

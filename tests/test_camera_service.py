@@ -424,15 +424,15 @@ def test_settings_are_checked_field_by_field(tmp_path):
     _json(tmp_path / "cal.json")
     cases = [
         ('[camera]\nsource = "v.avi"\ncalibration = "cal.json"\nrate_hz = "x"\n',
-         "camera.rate_hz must be a number"),
+         "camera.rate_hz: expected a number, got a string ('x')"),
         ('[camera]\nsource = "v.avi"\ncalibration = "cal.json"\nloop = 1\n',
-         "camera.loop must be true or false"),
+         "camera.loop: expected true or false, got an integer (1)"),
         ('[camera]\nsource = "v.avi"\ncalibration = "cal.json"\nencoding = "bgr8"\n',
          "camera.encoding must be one of auto, rgb8, mono8"),
         ('[camera]\nsource = "v.avi"\ncalibration = "cal.json"\nfourcc = "MJPEG"\n',
          "camera.fourcc must be"),
         ('[camera]\nsource = "v.avi"\ncalibration = "cal.json"\nrate = 3\n',
-         "unknown setting(s) rate"),
+         "camera: unknown key 'rate' (the settings of camera: source, "),
         ('[camera]\nsource = "v.avi"\n', "camera.calibration: a calibration file is required"),
         ('[camera]\nsource = "render"\ncalibration = "cal.json"\n',
          "camera.calibration: not used with source = \"render\""),

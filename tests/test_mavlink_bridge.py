@@ -240,9 +240,11 @@ def test_a_bad_setting_names_the_field(tmp_path):
     done = subprocess.run([sys.executable, "-m", "activeteleop", "run", "mavlink-bridge",
                            "--config", str(config)], cwd=ROOT, capture_output=True, text=True,
                           timeout=60)
-    assert done.returncode == 2 and "setpoint_hz must be >= 20" in done.stdout
+    assert done.returncode == 2 and "setpoint_hz must be >= 20" in done.stderr
     config.write_text('[mavlink-bridge]\nurl = 5\n')
     done = subprocess.run([sys.executable, "-m", "activeteleop", "run", "mavlink-bridge",
                            "--config", str(config)], cwd=ROOT, capture_output=True, text=True,
                           timeout=60)
-    assert done.returncode == 2 and "mavlink-bridge.url must be a string" in done.stdout
+    assert done.returncode == 2, done.stderr
+    assert done.stderr == f"activeteleop run mavlink-bridge: {config}: mavlink-bridge.url: " \
+        "expected a string, got an integer (5)\n"

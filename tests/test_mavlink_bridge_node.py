@@ -3,46 +3,43 @@
 from __future__ import annotations
 
 import math
-import os
 
 import numpy as np
 import pytest
-from pymavlink import mavutil
 
 from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.mavlink_bridge import autopilots as ap
 from activeteleop.services.mavlink_bridge import telemetry
+from activeteleop.services.mavlink_bridge.mavlink import mav
 from activeteleop.services.mavlink_bridge.node import (
     VELOCITY_ONLY_TYPE_MASK,
     BridgeConfig,
     BridgeNode,
 )
 
-os.environ.setdefault("MAVLINK20", "1")
-mav = mavutil.mavlink
-
 OFFBOARD = ap.px4_custom_mode(6)
 LOITER = ap.px4_custom_mode(4, 3)
 POSCTL = ap.px4_custom_mode(3)
-ARMED = ap.MAV_MODE_FLAG_SAFETY_ARMED | ap.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+ARMED = mav.MAV_MODE_FLAG_SAFETY_ARMED | mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 
 
-def test_constants_match_pymavlink():
-    assert ap.MAV_AUTOPILOT_PX4 == mav.MAV_AUTOPILOT_PX4
-    assert ap.MAV_AUTOPILOT_ARDUPILOTMEGA == mav.MAV_AUTOPILOT_ARDUPILOTMEGA
-    assert ap.MAV_CMD_DO_SET_MODE == mav.MAV_CMD_DO_SET_MODE
-    assert ap.MAV_CMD_COMPONENT_ARM_DISARM == mav.MAV_CMD_COMPONENT_ARM_DISARM
-    assert ap.MAV_CMD_NAV_TAKEOFF == mav.MAV_CMD_NAV_TAKEOFF
-    assert ap.MAV_CMD_SET_MESSAGE_INTERVAL == mav.MAV_CMD_SET_MESSAGE_INTERVAL
-    assert ap.MAV_MODE_FLAG_SAFETY_ARMED == mav.MAV_MODE_FLAG_SAFETY_ARMED
-    ignore = (mav.POSITION_TARGET_TYPEMASK_X_IGNORE | mav.POSITION_TARGET_TYPEMASK_Y_IGNORE
-              | mav.POSITION_TARGET_TYPEMASK_Z_IGNORE | mav.POSITION_TARGET_TYPEMASK_AX_IGNORE
-              | mav.POSITION_TARGET_TYPEMASK_AY_IGNORE | mav.POSITION_TARGET_TYPEMASK_AZ_IGNORE
-              | mav.POSITION_TARGET_TYPEMASK_YAW_IGNORE
-              | mav.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
-    assert ignore == VELOCITY_ONLY_TYPE_MASK
-    for name, n in ap.ARDUCOPTER_NUMBERS.items():
-        assert mavutil.mode_mapping_acm[n] == name
+def test_the_velocity_setpoint_uses_only_the_velocity():
+    assert VELOCITY_ONLY_TYPE_MASK == 0b0000_1101_1100_0111  # the bits of common.xml
+    used = (mav.POSITION_TARGET_TYPEMASK_VX_IGNORE | mav.POSITION_TARGET_TYPEMASK_VY_IGNORE
+            | mav.POSITION_TARGET_TYPEMASK_VZ_IGNORE)
+    assert VELOCITY_ONLY_TYPE_MASK & used == 0
+
+
+def test_mode_tables_come_from_pymavlink():
+    assert ap.PX4_MODES == {"OFFBOARD": (6, 0), "AUTO.LOITER": (4, 3), "AUTO.LAND": (4, 6),
+                            "AUTO.TAKEOFF": (4, 2), "POSCTL": (3, 0)}  # px4_custom_mode.h
+    assert {n: ap.ARDUCOPTER_NUMBERS[n] for n in ("GUIDED", "LOITER", "LAND", "BRAKE")} == \
+        {"GUIDED": 4, "LOITER": 5, "LAND": 9, "BRAKE": 17}  # ArduCopter's mode numbers
+    assert ap.mode_name(ap.PX4, ap.px4_custom_mode(4, 9)) == "AUTO.SUB9"
+    assert ap.mode_name(ap.PX4, ap.px4_custom_mode(12)) == "MAIN12"
+    assert ap.mode_name(ap.ARDUPILOT, 99) == "MODE99"
+    assert ap.Command(mav.MAV_CMD_NAV_TAKEOFF, (0.0,) * 7).name == "NAV_TAKEOFF"
+    assert ap.Command(60000, (0.0,) * 7).name == "60000"
 
 
 def test_modes_and_commands():
@@ -59,7 +56,7 @@ def test_modes_and_commands():
 
 
 def _px4(node, t=0.0, mode=POSCTL, armed=True):
-    node.on_heartbeat(t, ap.MAV_AUTOPILOT_PX4, ARMED if armed else 1, mode)
+    node.on_heartbeat(t, mav.MAV_AUTOPILOT_PX4, ARMED if armed else 1, mode)
 
 
 def test_setpoint_follows_a_fresh_command_and_stops_on_a_stale_one():
@@ -107,7 +104,7 @@ def test_nothing_is_armed_or_switched_without_an_operator_command():
     commands = [c for k in range(300) for c in node.tick(0.033 * k).commands]
     assert commands == []
     assert node.on_operator(1.0, pb.VEHICLE_ACTION_ARM)[0].command == \
-        ap.MAV_CMD_COMPONENT_ARM_DISARM
+        mav.MAV_CMD_COMPONENT_ARM_DISARM
 
 
 def test_px4_engage_waits_for_one_second_of_setpoints_then_retries_then_stops():
@@ -132,7 +129,7 @@ def test_px4_engage_completes_when_the_heartbeat_shows_offboard_and_is_not_redon
     for k in range(40):
         node.tick(k / 30.0)
     (cmd,) = node.on_operator(1.4, pb.VEHICLE_ACTION_ENGAGE)
-    assert cmd.command == ap.MAV_CMD_DO_SET_MODE
+    assert cmd.command == mav.MAV_CMD_DO_SET_MODE
     _px4(node, 1.5, OFFBOARD)
     assert node.engaged
     _px4(node, 2.0, LOITER)                                     # fell back to hold
@@ -148,7 +145,7 @@ def _engaging_px4() -> BridgeNode:
     for k in range(40):
         node.tick(k / 30.0)
     (cmd,) = node.on_operator(1.4, pb.VEHICLE_ACTION_ENGAGE)
-    assert cmd.command == ap.MAV_CMD_DO_SET_MODE
+    assert cmd.command == mav.MAV_CMD_DO_SET_MODE
     return node
 
 
@@ -160,8 +157,8 @@ def _commands_after(node: BridgeNode, start: float, ticks: int = 100) -> list:
 def test_a_refused_mode_change_ends_the_engage(result, name):
     """DENIED, UNSUPPORTED and FAILED are final: the bridge does not ask again."""
     node = _engaging_px4()
-    node.on_ack(ap.MAV_CMD_DO_SET_MODE, result)
-    assert node.last_ack == (ap.MAV_CMD_DO_SET_MODE, name)
+    node.on_ack(mav.MAV_CMD_DO_SET_MODE, result)
+    assert node.last_ack == (mav.MAV_CMD_DO_SET_MODE, name)
     assert _commands_after(node, 1.5) == []
     assert any(f"engage refused ({name})" in e for e in node.take_events())
 
@@ -169,15 +166,15 @@ def test_a_refused_mode_change_ends_the_engage(result, name):
 @pytest.mark.parametrize("result", [0, 1, 5])       # ACCEPTED, TEMPORARILY_REJECTED, IN_PROGRESS
 def test_a_mode_change_not_refused_keeps_the_engage_going(result):
     node = _engaging_px4()
-    node.on_ack(ap.MAV_CMD_DO_SET_MODE, result)
+    node.on_ack(mav.MAV_CMD_DO_SET_MODE, result)
     retries = _commands_after(node, 1.5, ticks=40)
-    assert [c.command for c in retries] == [ap.MAV_CMD_DO_SET_MODE]   # the retry 1 s later
+    assert [c.command for c in retries] == [mav.MAV_CMD_DO_SET_MODE]   # the retry 1 s later
 
 
 def test_an_ack_of_another_command_does_not_end_the_engage():
     node = _engaging_px4()
-    node.on_ack(ap.MAV_CMD_COMPONENT_ARM_DISARM, 2)
-    assert [c.command for c in _commands_after(node, 1.5, ticks=40)] == [ap.MAV_CMD_DO_SET_MODE]
+    node.on_ack(mav.MAV_CMD_COMPONENT_ARM_DISARM, 2)
+    assert [c.command for c in _commands_after(node, 1.5, ticks=40)] == [mav.MAV_CMD_DO_SET_MODE]
 
 
 @pytest.mark.parametrize("action", [pb.VEHICLE_ACTION_HOLD, pb.VEHICLE_ACTION_LAND])
@@ -186,7 +183,7 @@ def test_hold_or_land_cancels_a_pending_engage(action):
     follows it."""
     node = _engaging_px4()
     (cmd,) = node.on_operator(1.45, action)
-    assert cmd.command != ap.MAV_CMD_DO_SET_MODE or cmd.params[1] != 6.0
+    assert cmd.command != mav.MAV_CMD_DO_SET_MODE or cmd.params[1] != 6.0
     assert _commands_after(node, 1.5, ticks=200) == []
 
 
@@ -208,7 +205,7 @@ def test_a_pause_in_the_stream_restarts_its_clock():
 
 def test_ardupilot_engage_is_guided_at_once():
     node = BridgeNode()
-    node.on_heartbeat(0.0, ap.MAV_AUTOPILOT_ARDUPILOTMEGA, 1, 5)   # LOITER
+    node.on_heartbeat(0.0, mav.MAV_AUTOPILOT_ARDUPILOTMEGA, 1, 5)   # LOITER
     (cmd,) = node.on_operator(0.0, pb.VEHICLE_ACTION_ENGAGE)
     assert cmd.params[:2] == (1.0, 4.0)
 
@@ -258,7 +255,7 @@ def test_the_status_reports_what_the_vehicle_and_the_master_said():
     node = BridgeNode(BridgeConfig(command_timeout_s=0.5))
     _px4(node, 10.0, OFFBOARD, armed=True)
     node.on_attitude(0.1, -0.2, 1.5)
-    node.on_ack(ap.MAV_CMD_COMPONENT_ARM_DISARM, 0)
+    node.on_ack(mav.MAV_CMD_COMPONENT_ARM_DISARM, 0)
     node.on_master_command(10.2, np.array([1.0, 2.0, 99.0]))   # only the plane is taken
     node.tick(10.0)
     node.tick(10.1)
@@ -269,7 +266,7 @@ def test_the_status_reports_what_the_vehicle_and_the_master_said():
     assert status["command_fresh"] and not node.status(10.7)["command_fresh"]
     assert status["streaming_s"] == pytest.approx(0.5)
     assert (status["last_ack_command"], status["last_ack_result"]) == (
-        ap.MAV_CMD_COMPONENT_ARM_DISARM, "ACCEPTED")
+        mav.MAV_CMD_COMPONENT_ARM_DISARM, "ACCEPTED")
     assert status["event"] == "COMMAND_ACK COMPONENT_ARM_DISARM: ACCEPTED"
     assert (status["roll_rad"], status["pitch_rad"], status["yaw_rad"]) == (0.1, -0.2, 1.5)
     node.on_local_position(np.array([0.0, 0.0, -32.0]))
@@ -326,7 +323,7 @@ def test_leaving_the_engaged_mode_is_reported_once_and_only_from_it():
 def test_an_engage_pending_when_another_mode_shows_stays_pending():
     node = _engaging_px4()
     _px4(node, 1.5, LOITER)                                     # not the engaged mode
-    assert [c.command for c in _commands_after(node, 1.6, ticks=40)] == [ap.MAV_CMD_DO_SET_MODE]
+    assert [c.command for c in _commands_after(node, 1.6, ticks=40)] == [mav.MAV_CMD_DO_SET_MODE]
 
 
 def test_operator_arm_disarm_takeoff_and_land_become_their_commands():
@@ -334,15 +331,15 @@ def test_operator_arm_disarm_takeoff_and_land_become_their_commands():
     _px4(node)
     (arm,) = node.on_operator(0.0, pb.VEHICLE_ACTION_ARM)
     (disarm,) = node.on_operator(0.0, pb.VEHICLE_ACTION_DISARM)
-    assert arm.command == disarm.command == ap.MAV_CMD_COMPONENT_ARM_DISARM
+    assert arm.command == disarm.command == mav.MAV_CMD_COMPONENT_ARM_DISARM
     assert (arm.params[0], disarm.params[0]) == (1.0, 0.0)
     node.on_global_position(alt_amsl_m=150.0, relative_alt_m=10.0)   # home at 140 m AMSL
     (takeoff,) = node.on_operator(0.0, pb.VEHICLE_ACTION_TAKEOFF, 25.0)
-    assert takeoff.command == ap.MAV_CMD_NAV_TAKEOFF and takeoff.params[6] == 165.0
+    assert takeoff.command == mav.MAV_CMD_NAV_TAKEOFF and takeoff.params[6] == 165.0
     (default,) = node.on_operator(0.0, pb.VEHICLE_ACTION_TAKEOFF)    # the flight height
     assert default.params[6] == 172.0
     (land,) = node.on_operator(0.0, pb.VEHICLE_ACTION_LAND)
-    assert land.command == ap.MAV_CMD_NAV_LAND
+    assert land.command == mav.MAV_CMD_NAV_LAND
     (hold,) = node.on_operator(0.0, pb.VEHICLE_ACTION_HOLD)
     assert hold.params[1:3] == (4.0, 3.0)                            # AUTO.LOITER
     assert node.on_operator(0.0, 99) == []
@@ -352,12 +349,12 @@ def test_operator_arm_disarm_takeoff_and_land_become_their_commands():
 
 def test_ardupilot_takeoff_is_above_home_and_land_is_the_land_mode():
     node = BridgeNode()
-    node.on_heartbeat(0.0, ap.MAV_AUTOPILOT_ARDUPILOTMEGA, ARMED, 4)
+    node.on_heartbeat(0.0, mav.MAV_AUTOPILOT_ARDUPILOTMEGA, ARMED, 4)
     node.on_global_position(alt_amsl_m=150.0, relative_alt_m=10.0)
     (takeoff,) = node.on_operator(0.0, pb.VEHICLE_ACTION_TAKEOFF, 20.0)
     assert takeoff.params[6] == 20.0
     (land,) = node.on_operator(0.0, pb.VEHICLE_ACTION_LAND)
-    assert (land.command, land.params[1]) == (ap.MAV_CMD_DO_SET_MODE, 9.0)
+    assert (land.command, land.params[1]) == (mav.MAV_CMD_DO_SET_MODE, 9.0)
 
 
 def test_engage_waits_exactly_for_the_stream_time():

@@ -11,16 +11,10 @@ from typing import Any
 
 import pytest
 
-os.environ["MAVLINK20"] = "1"
-from pymavlink import mavutil  # noqa: E402  (MAVLINK20 before the import)
-from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
-
-from activeteleop.tools.mavlink_emulator import flavours as fl  # noqa: E402
-from activeteleop.tools.mavlink_emulator.process import EmulatorProcess  # noqa: E402
-from activeteleop.tools.mavlink_emulator.vehicle import (  # noqa: E402
-    LANDED_IN_AIR,
-    LANDED_ON_GROUND,
-    MAV_FRAME_LOCAL_NED,
+from activeteleop.services.mavlink_bridge.mavlink import mav, mavutil
+from activeteleop.tools.mavlink_emulator import flavours as fl
+from activeteleop.tools.mavlink_emulator.process import EmulatorProcess
+from activeteleop.tools.mavlink_emulator.vehicle import (
     TYPEMASK_POSITION_ONLY,
     TYPEMASK_VELOCITY_ONLY,
     Home,
@@ -31,14 +25,15 @@ from activeteleop.tools.mavlink_emulator.vehicle import (  # noqa: E402
 )
 
 A = Result.ACCEPTED
-PX4_OFFBOARD = fl.px4_custom_mode(fl.PX4_MAIN_OFFBOARD)
-PX4_LOITER = fl.px4_custom_mode(fl.PX4_MAIN_AUTO, fl.PX4_AUTO_LOITER)
-PX4_MANUAL = fl.px4_custom_mode(fl.PX4_MAIN_MANUAL)
+PX4_OFFBOARD = fl.px4_custom_mode(mavutil.PX4_CUSTOM_MAIN_MODE_OFFBOARD)
+PX4_LOITER = fl.px4_custom_mode(mavutil.PX4_CUSTOM_MAIN_MODE_AUTO,
+                                mavutil.PX4_CUSTOM_SUB_MODE_AUTO_LOITER)
+PX4_MANUAL = fl.px4_custom_mode(mavutil.PX4_CUSTOM_MAIN_MODE_MANUAL)
 
 
 # --- helpers for the pure model ---------------------------------------------------------------
 def _vel(v: Vehicle, t: float, vx: float = 0.0, vy: float = 0.0, vz: float = 0.0) -> bool:
-    return v.setpoint(t, MAV_FRAME_LOCAL_NED, TYPEMASK_VELOCITY_ONLY, (0.0, 0.0, 0.0),
+    return v.setpoint(t, mav.MAV_FRAME_LOCAL_NED, TYPEMASK_VELOCITY_ONLY, (0.0, 0.0, 0.0),
                       (vx, vy, vz))
 
 
@@ -60,7 +55,7 @@ def _px4_offboard_hover(alt: float = 5.0) -> tuple[Vehicle, float]:
     assert v.set_mode(t, PX4_OFFBOARD) is A
     assert v.arm_disarm(t, True) is A
     for n in range(1, 241):  # 12 s of a position setpoint at 20 Hz: climb and settle
-        v.setpoint(t + n * 0.05, MAV_FRAME_LOCAL_NED, TYPEMASK_POSITION_ONLY, (0.0, 0.0, -alt),
+        v.setpoint(t + n * 0.05, mav.MAV_FRAME_LOCAL_NED, TYPEMASK_POSITION_ONLY, (0.0, 0.0, -alt),
                    (0.0, 0.0, 0.0))
     t += 240 * 0.05
     assert math.dist(v.position, (0.0, 0.0, -alt)) < 0.02
@@ -70,30 +65,20 @@ def _px4_offboard_hover(alt: float = 5.0) -> tuple[Vehicle, float]:
 
 def _ardupilot_airborne(alt: float = 5.0, **config: float) -> tuple[Vehicle, float]:
     v = Vehicle(fl.ARDUPILOT, config=VehicleConfig(**config))
-    assert v.set_mode(0.0, fl.COPTER_GUIDED) is A
+    assert v.set_mode(0.0, mav.COPTER_MODE_GUIDED) is A
     assert v.arm_disarm(0.0, True) is A
     assert v.takeoff(0.1, alt) is A
     t = 0.1
-    while v.landed_state != LANDED_IN_AIR and t < 20.0:
+    while v.landed_state != mav.MAV_LANDED_STATE_IN_AIR and t < 20.0:
         t += 0.1
         v.advance(t)
-    assert v.landed_state == LANDED_IN_AIR
+    assert v.landed_state == mav.MAV_LANDED_STATE_IN_AIR
     return v, t
 
 
 # --- numbers and encodings --------------------------------------------------------------------
-def test_mavlink_numbers_match_pymavlink() -> None:
-    assert fl.MAV_TYPE_QUADROTOR == mavlink.MAV_TYPE_QUADROTOR
-    assert fl.MAV_AUTOPILOT_PX4 == mavlink.MAV_AUTOPILOT_PX4
-    assert fl.MAV_AUTOPILOT_ARDUPILOTMEGA == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
-    assert fl.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED == mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-    assert fl.MAV_MODE_FLAG_SAFETY_ARMED == mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-    assert TYPEMASK_VELOCITY_ONLY == (
-        mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_Y_IGNORE
-        | mavlink.POSITION_TARGET_TYPEMASK_Z_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE
-        | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE
-        | mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE
-        | mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE) == 3527
+def test_the_numbers_on_the_wire_are_those_of_common_xml_and_px4() -> None:
+    assert TYPEMASK_VELOCITY_ONLY == 3527  # position, acceleration, yaw, yaw rate ignored
     # PX4 main / sub modes as pymavlink spells them
     for name, (main, sub) in {"MANUAL": (1, 0), "ALTCTL": (2, 0), "POSCTL": (3, 0),
                               "AUTO.TAKEOFF": (4, 2), "AUTO.LOITER": (4, 3),
@@ -107,7 +92,7 @@ def test_mavlink_numbers_match_pymavlink() -> None:
     # ArduCopter mode numbers
     for mode in fl.ARDUPILOT.modes:
         assert mavutil.mode_mapping_acm[mode.custom_mode] == mode.name
-        assert getattr(mavlink, f"COPTER_MODE_{mode.name}") == mode.custom_mode
+        assert getattr(mav, f"COPTER_MODE_{mode.name}") == mode.custom_mode
 
 
 def test_px4_custom_mode_round_trip() -> None:
@@ -125,7 +110,7 @@ def test_px4_custom_mode_round_trip() -> None:
     assert fl.PX4.custom_mode_from_command(1, 6, 9) == PX4_OFFBOARD
     assert fl.PX4.custom_mode_from_command(1, math.nan, 0) is None
     assert fl.PX4.normalise_custom_mode(PX4_OFFBOARD | (5 << 24)) == PX4_OFFBOARD
-    assert fl.ARDUPILOT.custom_mode_from_command(1, 4, 0) == fl.COPTER_GUIDED
+    assert fl.ARDUPILOT.custom_mode_from_command(1, 4, 0) == mav.COPTER_MODE_GUIDED
 
 
 def test_ned_to_global_flat_earth() -> None:
@@ -198,8 +183,8 @@ def test_px4_arming_rules() -> None:
     last = _stream(v, 1.0, 1.5)
     assert v.set_mode(last, PX4_OFFBOARD) is A
     assert v.arm_disarm(last + 0.1, True) is A
-    assert v.base_mode & fl.MAV_MODE_FLAG_SAFETY_ARMED
-    assert v.base_mode & fl.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    assert v.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
+    assert v.base_mode & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
     assert v.system_status == 4  # MAV_STATE_ACTIVE
     assert v.set_mode(last + 0.2, 0x7F << 16) is Result.DENIED  # a mode PX4 does not have
 
@@ -210,7 +195,7 @@ def test_px4_disarm_in_the_air_needs_the_force_magic() -> None:
     assert v.arm_disarm(t, False, fl.FORCE_DISARM_MAGIC) is A
     assert not v.armed and v.landed and v.position[2] == 0.0
     assert v.system_status == 3  # MAV_STATE_STANDBY
-    assert not v.base_mode & fl.MAV_MODE_FLAG_SAFETY_ARMED
+    assert not v.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
 
 
 def test_px4_takeoff_reaches_altitude_then_loiter() -> None:
@@ -240,26 +225,27 @@ def test_land_touches_down_and_disarms() -> None:
     v.advance(t + 2.0 / fl.PX4_LAND_SPEED + 1.0)
     assert v.landed and v.armed  # touched down, disarms 2 s later
     v.advance(t + 2.0 / fl.PX4_LAND_SPEED + 4.0)
-    assert not v.armed and v.landed_state == LANDED_ON_GROUND
+    assert not v.armed and v.landed_state == mav.MAV_LANDED_STATE_ON_GROUND
 
 
 # --- ArduPilot rules ---------------------------------------------------------------------------
 def test_ardupilot_arming_and_takeoff_rules() -> None:
     v = Vehicle(fl.ARDUPILOT)
     assert v.mode.name == "STABILIZE" and v.custom_mode == 0
-    for mode in (fl.COPTER_RTL, fl.COPTER_LAND, fl.COPTER_BRAKE):
+    for mode in (mav.COPTER_MODE_RTL, mav.COPTER_MODE_LAND, mav.COPTER_MODE_BRAKE):
         assert v.set_mode(0.0, mode) is A
         assert v.arm_disarm(0.0, True) is Result.DENIED
-    assert v.set_mode(0.0, fl.COPTER_AUTO) is Result.DENIED  # not modelled: no missions
-    for mode in (fl.COPTER_STABILIZE, fl.COPTER_ALT_HOLD, fl.COPTER_LOITER, fl.COPTER_GUIDED):
+    assert v.set_mode(0.0, mav.COPTER_MODE_AUTO) is Result.DENIED  # not modelled: no missions
+    for mode in (mav.COPTER_MODE_STABILIZE, mav.COPTER_MODE_ALT_HOLD, mav.COPTER_MODE_LOITER,
+                 mav.COPTER_MODE_GUIDED):
         assert v.set_mode(0.0, mode) is A
         assert v.arm_disarm(0.0, True) is A
         assert v.arm_disarm(0.0, False) is A
-    assert v.set_mode(0.0, fl.COPTER_LOITER) is A
+    assert v.set_mode(0.0, mav.COPTER_MODE_LOITER) is A
     assert v.takeoff(0.0, 5.0) is Result.DENIED  # disarmed
     assert v.arm_disarm(0.0, True) is A
     assert v.takeoff(0.0, 5.0) is Result.DENIED  # not GUIDED
-    assert v.set_mode(0.0, fl.COPTER_GUIDED) is A
+    assert v.set_mode(0.0, mav.COPTER_MODE_GUIDED) is A
     assert v.takeoff(0.0, -1.0) is Result.DENIED  # bad altitude
     assert not _vel(v, 0.0, vz=-1.0)  # on the ground GUIDED ignores setpoints
     v.advance(1.0)
@@ -335,7 +321,7 @@ def test_position_setpoint_flies_to_the_target() -> None:
     target = (4.0, -3.0, -6.0)
     n = 0
     while n < 200:  # 10 s at 20 Hz
-        v.setpoint(t + n * 0.05, MAV_FRAME_LOCAL_NED, TYPEMASK_POSITION_ONLY, target,
+        v.setpoint(t + n * 0.05, mav.MAV_FRAME_LOCAL_NED, TYPEMASK_POSITION_ONLY, target,
                    (0.0, 0.0, 0.0))
         n += 1
     assert math.dist(v.position, target) < 0.1
@@ -400,57 +386,57 @@ def test_process_px4_heartbeat_modes_acks_and_intervals(gcs: tuple[Any, int]) ->
         hb = _recv(conn, "HEARTBEAT")
         assert hb.get_msgbuf()[0] == 0xFD  # MAVLink 2
         assert hb.get_srcSystem() == 1 and hb.get_srcComponent() == 1
-        assert hb.type == mavlink.MAV_TYPE_QUADROTOR
-        assert hb.autopilot == mavlink.MAV_AUTOPILOT_PX4
+        assert hb.type == mav.MAV_TYPE_QUADROTOR
+        assert hb.autopilot == mav.MAV_AUTOPILOT_PX4
         assert hb.custom_mode == PX4_LOITER and mavutil.mode_string_v10(hb) == "LOITER"
-        assert hb.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-        assert not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-        assert hb.system_status == mavlink.MAV_STATE_STANDBY
+        assert hb.base_mode & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        assert not hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
+        assert hb.system_status == mav.MAV_STATE_STANDBY
 
-        ok, temp, denied = (mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_TEMPORARILY_REJECTED,
-                            mavlink.MAV_RESULT_DENIED)
-        assert _command(conn, mavlink.MAV_CMD_DO_SET_MODE, 1, 6) == temp  # no stream
-        assert _command(conn, mavlink.MAV_CMD_DO_SET_MODE, 1, 1) == ok  # MANUAL
-        assert _command(conn, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == denied
-        assert _command(conn, mavlink.MAV_CMD_DO_SET_MODE, 1, 4, 3) == ok  # AUTO.LOITER
-        assert _command(conn, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ok
-        assert _command(conn, 31999) == mavlink.MAV_RESULT_UNSUPPORTED
+        ok, temp, denied = (mav.MAV_RESULT_ACCEPTED, mav.MAV_RESULT_TEMPORARILY_REJECTED,
+                            mav.MAV_RESULT_DENIED)
+        assert _command(conn, mav.MAV_CMD_DO_SET_MODE, 1, 6) == temp  # no stream
+        assert _command(conn, mav.MAV_CMD_DO_SET_MODE, 1, 1) == ok  # MANUAL
+        assert _command(conn, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == denied
+        assert _command(conn, mav.MAV_CMD_DO_SET_MODE, 1, 4, 3) == ok  # AUTO.LOITER
+        assert _command(conn, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ok
+        assert _command(conn, 31999) == mav.MAV_RESULT_UNSUPPORTED
         def climb() -> None:
-            conn.mav.set_position_target_local_ned_send(0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED,
+            conn.mav.set_position_target_local_ned_send(0, 1, 1, mav.MAV_FRAME_LOCAL_NED,
                                                         TYPEMASK_VELOCITY_ONLY, 0, 0, 0,
                                                         0, 0, -1.0, 0, 0, 0, 0, 0)
 
         for _ in range(8):
             climb()
             time.sleep(0.05)
-        assert _command(conn, mavlink.MAV_CMD_DO_SET_MODE, 1, 6) == ok
+        assert _command(conn, mav.MAV_CMD_DO_SET_MODE, 1, 6) == ok
         deadline = time.monotonic() + 3.0  # keep streaming until a heartbeat says OFFBOARD
         while (hb := conn.recv_match(type="HEARTBEAT", blocking=True, timeout=0.05)) is None \
                 or hb.custom_mode != PX4_OFFBOARD:
             assert time.monotonic() < deadline, "no OFFBOARD heartbeat"
             climb()
-        assert hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-        assert hb.system_status == mavlink.MAV_STATE_ACTIVE
+        assert hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
+        assert hb.system_status == mav.MAV_STATE_ACTIVE
         # the stream stopped: back to AUTO.LOITER with a STATUSTEXT
         st = _recv(conn, "STATUSTEXT", cond=lambda m: "Failsafe" in m.text)
-        assert st.severity == mavlink.MAV_SEVERITY_WARNING
+        assert st.severity == mav.MAV_SEVERITY_WARNING
         emu.wait_for(lambda s: s["mode"] == "AUTO.LOITER" and s["pos"][2] < -0.05, 3.0)
 
         # streams: ATTITUDE 10 Hz by default, 25 Hz on request, then off
         assert 5 <= _count(conn, "ATTITUDE", 1.0) <= 20
-        assert _command(conn, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
-                        mavlink.MAVLINK_MSG_ID_ATTITUDE, 40_000) == ok
+        assert _command(conn, mav.MAV_CMD_SET_MESSAGE_INTERVAL,
+                        mav.MAVLINK_MSG_ID_ATTITUDE, 40_000) == ok
         assert 12 <= _count(conn, "ATTITUDE", 1.0) <= 40
-        assert _command(conn, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
-                        mavlink.MAVLINK_MSG_ID_ATTITUDE, -1) == ok
+        assert _command(conn, mav.MAV_CMD_SET_MESSAGE_INTERVAL,
+                        mav.MAVLINK_MSG_ID_ATTITUDE, -1) == ok
         _count(conn, "ATTITUDE", 0.1)
         assert _count(conn, "ATTITUDE", 0.5) == 0
-        assert _command(conn, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 1000) == denied
-        assert _command(conn, mavlink.MAV_CMD_REQUEST_MESSAGE,
-                        mavlink.MAVLINK_MSG_ID_ATTITUDE) == ok
+        assert _command(conn, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 1000) == denied
+        assert _command(conn, mav.MAV_CMD_REQUEST_MESSAGE,
+                        mav.MAVLINK_MSG_ID_ATTITUDE) == ok
         _recv(conn, "ATTITUDE", timeout=1.0)
-        assert _command(conn, mavlink.MAV_CMD_REQUEST_MESSAGE,
-                        mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN) == ok
+        assert _command(conn, mav.MAV_CMD_REQUEST_MESSAGE,
+                        mav.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN) == ok
         origin = _recv(conn, "GPS_GLOBAL_ORIGIN", timeout=1.0)
         assert (origin.latitude, origin.longitude, origin.altitude) == (446_000_000, 109_000_000,
                                                                         50_000)
@@ -470,30 +456,30 @@ def test_process_ardupilot_set_mode_takeoff_and_restart(gcs: tuple[Any, int]) ->
     try:
         emu.start()
         hb = _recv(conn, "HEARTBEAT")
-        assert hb.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
-        assert hb.custom_mode == mavlink.COPTER_MODE_STABILIZE
-        ok = mavlink.MAV_RESULT_ACCEPTED
+        assert hb.autopilot == mav.MAV_AUTOPILOT_ARDUPILOTMEGA
+        assert hb.custom_mode == mav.COPTER_MODE_STABILIZE
+        ok = mav.MAV_RESULT_ACCEPTED
         # SET_MODE (ArduPilot style): acked with command = 11, SET_MODE's message id
-        conn.mav.set_mode_send(1, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                               mavlink.COPTER_MODE_GUIDED)
+        conn.mav.set_mode_send(1, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                               mav.COPTER_MODE_GUIDED)
         ack = _recv(conn, "COMMAND_ACK",
-                    cond=lambda m: m.command == mavlink.MAVLINK_MSG_ID_SET_MODE)
+                    cond=lambda m: m.command == mav.MAVLINK_MSG_ID_SET_MODE)
         assert ack.result == ok and ack.target_system == 255 and ack.target_component == 190
-        _recv(conn, "HEARTBEAT", cond=lambda m: m.custom_mode == mavlink.COPTER_MODE_GUIDED)
-        assert _command(conn, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 3.0) == \
-            mavlink.MAV_RESULT_DENIED  # disarmed
-        assert _command(conn, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ok
-        assert _command(conn, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 3.0) == ok
+        _recv(conn, "HEARTBEAT", cond=lambda m: m.custom_mode == mav.COPTER_MODE_GUIDED)
+        assert _command(conn, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 3.0) == \
+            mav.MAV_RESULT_DENIED  # disarmed
+        assert _command(conn, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ok
+        assert _command(conn, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 3.0) == ok
         emu.wait_for(lambda s: s["pos"][2] < -1.0, 4.0)
-        assert _command(conn, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0) == \
-            mavlink.MAV_RESULT_DENIED  # in the air
+        assert _command(conn, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0) == \
+            mav.MAV_RESULT_DENIED  # in the air
         first_pid = emu.pid
 
         # a crash and a restart: a new process, a new clock
         emu.restart(kill=True)
         assert emu.pid != first_pid
         hb = _recv(conn, "HEARTBEAT", cond=lambda m: m.custom_mode == 0)
-        assert not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        assert not hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
         att = _recv(conn, "ATTITUDE")
         assert att.time_boot_ms < 3000
         state = emu.wait_for(lambda s: True, 2.0)
@@ -518,14 +504,14 @@ def test_process_udpin_answers_whoever_sends() -> None:
         conn = mavutil.mavlink_connection(f"udpout:{host}:{port}", source_system=255,
                                           source_component=190, dialect="ardupilotmega")
         try:
-            conn.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            conn.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
             hb = _recv(conn, "HEARTBEAT")
-            assert hb.get_srcSystem() == 7 and hb.autopilot == mavlink.MAV_AUTOPILOT_PX4
-            conn.mav.command_long_send(7, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+            assert hb.get_srcSystem() == 7 and hb.autopilot == mav.MAV_AUTOPILOT_PX4
+            conn.mav.command_long_send(7, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0,
                                        1, 0, 0, 0, 0, 0, 0)
             ack = _recv(conn, "COMMAND_ACK")
-            assert ack.result == mavlink.MAV_RESULT_ACCEPTED
-            conn.mav.command_long_send(3, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+            assert ack.result == mav.MAV_RESULT_ACCEPTED
+            conn.mav.command_long_send(3, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0,
                                        0, 0, 0, 0, 0, 0, 0)  # another system: ignored
             emu.wait_for(lambda s: s["armed"], 2.0)
             time.sleep(0.3)

@@ -184,7 +184,7 @@ def test_the_cli_reports_a_bad_setting_and_exits_2(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "activeteleop", "run", "viz", "--config",
                            str(path)], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
-    assert "viz.port must be an integer, got 'x'" in proc.stderr
+    assert f"{path}: viz.port: expected an integer, got a string ('x')" in proc.stderr
     assert "Traceback" not in proc.stderr
 
 

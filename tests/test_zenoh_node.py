@@ -3,11 +3,8 @@
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
 
-import pytest
-
-from activeteleop.services.runtime.zenoh_node import Periodic, load_settings
+from activeteleop.services.runtime.zenoh_node import Periodic
 
 
 def test_periodic_reports_the_deadlines_a_late_wake_up_skipped():
@@ -32,35 +29,6 @@ def test_arrival_refuses_future_and_stale_stamps():
     old = arrival_verdict(now - int(0.3e9), now, max_age_s=0.2)
     assert old is not None and old[0] == "stale"
     assert arrival_verdict(now - int(30e9), now, max_age_s=None) is None
-
-
-def test_load_settings_checks_every_value_against_its_default_type(tmp_path):
-    @dataclass(frozen=True)
-    class S:
-        rate_hz: float = 1.0
-        count: int = 2
-        on: bool = False
-        name: str = "x"
-        keys: tuple[str, ...] = ("a",)
-        source: str = field(default="", metadata={"types": (str, int)})
-
-    path = tmp_path / "s.toml"
-    path.write_text('[svc]\nrate_hz = 3\nkeys = ["p", "q"]\nsource = 0\n')
-    s = load_settings(path, "svc", S())
-    assert s.rate_hz == 3.0 and isinstance(s.rate_hz, float)
-    assert s.keys == ("p", "q") and s.source == 0
-    for text, message in (('rate_hz = "fast"', "svc.rate_hz must be a number"),
-                          ("rate_hz = nan", "svc.rate_hz must be a number"),
-                          ("count = 2.5", "svc.count must be an integer"),
-                          ("count = true", "svc.count must be an integer"),
-                          ("on = 1", "svc.on must be true or false"),
-                          ("name = 3", "svc.name must be a string"),
-                          ('keys = "p"', "svc.keys must be a list of strings"),
-                          ("source = true", "svc.source must be one of str, int")):
-        path.write_text(f"[svc]\n{text}\n")
-        with pytest.raises(ValueError, match=message) as err:
-            load_settings(path, "svc", S())
-        assert str(path) in str(err.value)
 
 
 def test_refused_messages_are_logged_at_a_limited_rate_with_their_count(caplog):

@@ -47,7 +47,7 @@ file. The liveliness token is declared once the source is open. A source that ca
 opened, a bad settings or calibration file, and a frame size that does not fit the
 calibration are errors that end the service with code 2 and a message naming the cause.
 
-Settings (TOML table ``[camera]``, see zenoh_node.load_settings; every value is checked and a
+Settings (TOML table ``[camera]``, see settings.load_settings; every value is checked and a
 bad one is an error naming its field): ``source``, ``calibration``, ``scale_calibration``
 (false), ``rate_hz`` (0), ``loop`` (false), ``width``, ``height`` (0: the device's default;
 render: 320 x 240), ``fourcc`` (""), ``encoding`` ("auto", "rgb8" or "mono8"),
@@ -60,7 +60,7 @@ from __future__ import annotations
 import logging
 import math
 import sys
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -87,6 +87,7 @@ from activeteleop.services.camera.sources import (
     valid_fps,
 )
 from activeteleop.services.runtime import zenoh_node
+from activeteleop.services.runtime.settings import load_settings
 from activeteleop.services.runtime.zenoh_node import Periodic, ZenohNode
 from activeteleop.services.uav_sim.service import (
     TRUTH_HZ,
@@ -113,7 +114,7 @@ _log = logging.getLogger(__name__)
 class CameraSettings:
     """The service's settings (module doc); `check_settings` validates a loaded instance."""
 
-    source: str = field(default="", metadata={"types": (str, int)})   # a device index too
+    source: str | int = ""   # a device path or file, or a device index
     calibration: str = ""
     scale_calibration: bool = False
     rate_hz: float = 0.0
@@ -131,7 +132,7 @@ class CameraSettings:
 
 def check_settings(s: CameraSettings) -> CameraSettings:
     """s with a device index as a string, or ValueError naming the first bad field (the types
-    were checked by zenoh_node.load_settings; these are the ranges and formats)."""
+    were checked by settings.load_settings; these are the ranges and formats)."""
 
     def fail(name: str, expected: str) -> None:
         raise ValueError(f"{SERVICE}.{name} must be {expected}, got {getattr(s, name)!r}")
@@ -175,7 +176,7 @@ def load(config: str | Path | None) -> CameraSetup:
     """The settings of a TOML file (None: the defaults, which name no source), checked, with
     the source parsed and the calibration loaded (relative paths from the file's folder);
     ValueError naming the file and the field if anything is wrong."""
-    s = zenoh_node.load_settings(config, SERVICE, CameraSettings())
+    s = load_settings(config, SERVICE, CameraSettings())
     prefix = f"{config}: " if config is not None else ""
     base = Path(config).resolve().parent if config is not None else None
     try:

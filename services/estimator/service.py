@@ -25,6 +25,7 @@ from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.estimator.input_buffer import InputBuffer
 from activeteleop.services.estimator.node import EstimatorConfig, EstimatorNode
 from activeteleop.services.runtime import zenoh_node
+from activeteleop.services.runtime.settings import load_settings
 from activeteleop.services.runtime.zenoh_node import ZenohNode
 
 SERVICE = "estimator"
@@ -40,7 +41,7 @@ class EstimatorSettings:
 
 def main(config: str | None = None) -> int:
     zenoh_node.configure_logging(SERVICE)
-    s = zenoh_node.load_settings(config, SERVICE, EstimatorSettings())
+    s = load_settings(config, SERVICE, EstimatorSettings())
     node = EstimatorNode(EstimatorConfig(gain=s.gain))
     cond = threading.Condition()
     inputs = InputBuffer(max_wait_s=s.max_sample_wait_s)

@@ -19,6 +19,7 @@ the delayed messages as they would on a real link; raise them in the stack for l
 from __future__ import annotations
 
 import logging
+import sys
 import threading
 from dataclasses import dataclass
 
@@ -27,6 +28,7 @@ import numpy as np
 from activeteleop.protocol import keys
 from activeteleop.services.runtime import zenoh_node
 from activeteleop.services.runtime.link import ImpairedLink, round_trip
+from activeteleop.services.runtime.settings import load_settings
 from activeteleop.services.runtime.zenoh_node import ZenohNode
 
 SERVICE = "link"
@@ -47,7 +49,7 @@ class LinkSettings:
 
 def check_settings(s: LinkSettings, air: str) -> LinkSettings:
     """s, or ValueError naming the field (the types were checked by
-    zenoh_node.load_settings; these are the values)."""
+    settings.load_settings; these are the values)."""
     for name in ("up", "down"):
         if not all(getattr(s, name)):
             raise ValueError(f"{SERVICE}.{name}: empty topic pattern in {getattr(s, name)!r}")
@@ -112,13 +114,13 @@ def main(config: str | None = None) -> int:
     zn = ZenohNode(SERVICE)
     try:
         try:
-            s = zenoh_node.load_settings(config, SERVICE, LinkSettings())  # names file, field
+            s = load_settings(config, SERVICE, LinkSettings())  # names file, field
             try:
                 s = check_settings(s, zn.vehicle)
             except ValueError as exc:
                 raise ValueError(f"{config}: {exc}") from None
         except ValueError as exc:
-            print(f"activeteleop run {SERVICE}: {exc}", flush=True)
+            print(f"activeteleop run {SERVICE}: {exc}", file=sys.stderr, flush=True)
             return 2
         cfg = round_trip(s.delay_ms * 1e-3, s.jitter_ms * 1e-3, s.loss, s.reorder)
         up_rng, down_rng = np.random.default_rng(s.seed).spawn(2)

@@ -24,6 +24,7 @@ from activeteleop.services.master.node import MasterConfig, MasterNode
 from activeteleop.services.master.tank import TankConfig
 from activeteleop.services.operator.arm import ArmParams, HumanArm, ReleasedMaster, WanderIntention
 from activeteleop.services.runtime import zenoh_node
+from activeteleop.services.runtime.settings import load_settings
 from activeteleop.services.runtime.zenoh_node import Periodic, ZenohNode, now_ns
 
 SERVICE = "master"
@@ -62,7 +63,7 @@ def master_config(s: MasterSettings) -> MasterConfig:
 
 def main(config: str | None = None) -> int:
     zenoh_node.configure_logging(SERVICE)
-    s = zenoh_node.load_settings(config, SERVICE, MasterSettings())
+    s = load_settings(config, SERVICE, MasterSettings())
     node = MasterNode(master_config(s))
     node.feedback_enabled = s.feedback
     if s.operator == "released":

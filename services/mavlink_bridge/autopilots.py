@@ -30,37 +30,22 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-# MAVLink constants used here (common.xml), spelled once.
-MAV_AUTOPILOT_ARDUPILOTMEGA = 3
-MAV_AUTOPILOT_PX4 = 12
-MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
-MAV_MODE_FLAG_SAFETY_ARMED = 128
-MAV_CMD_NAV_LAND = 21
-MAV_CMD_NAV_TAKEOFF = 22
-MAV_CMD_DO_SET_MODE = 176
-MAV_CMD_COMPONENT_ARM_DISARM = 400
-MAV_CMD_SET_MESSAGE_INTERVAL = 511
-MAV_CMD_REQUEST_MESSAGE = 512
-
-MAV_RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED",
-                    4: "FAILED", 5: "IN_PROGRESS", 6: "CANCELLED"}
-COMMAND_NAMES = {MAV_CMD_NAV_LAND: "NAV_LAND", MAV_CMD_NAV_TAKEOFF: "NAV_TAKEOFF",
-                 MAV_CMD_DO_SET_MODE: "DO_SET_MODE",
-                 MAV_CMD_COMPONENT_ARM_DISARM: "COMPONENT_ARM_DISARM",
-                 MAV_CMD_SET_MESSAGE_INTERVAL: "SET_MESSAGE_INTERVAL",
-                 MAV_CMD_REQUEST_MESSAGE: "REQUEST_MESSAGE"}
+from activeteleop.services.mavlink_bridge.mavlink import (
+    ARDUCOPTER_MODES,
+    PX4_AUTO_SUB_MODES,
+    PX4_MAIN_MODES,
+    enum_name,
+    mav,
+    mavutil,
+)
 
 PX4 = "px4"
 ARDUPILOT = "ardupilot"
 
-PX4_MAIN_MODES = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD",
-                  7: "STABILIZED", 8: "RATTITUDE"}
-PX4_AUTO_SUB_MODES = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND",
-                      8: "FOLLOW_TARGET", 9: "PRECLAND"}
-PX4_MODES = {"OFFBOARD": (6, 0), "AUTO.LOITER": (4, 3), "AUTO.LAND": (4, 6),
-             "AUTO.TAKEOFF": (4, 2), "POSCTL": (3, 0)}
-ARDUCOPTER_MODES = {0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED",
-                    5: "LOITER", 6: "RTL", 7: "CIRCLE", 9: "LAND", 16: "POSHOLD", 17: "BRAKE"}
+#: The PX4 modes the bridge asks for, as (main, sub) from pymavlink's px4_map.
+PX4_MODES = {name: mavutil.px4_map[key][1:] for name, key in (
+    ("OFFBOARD", "OFFBOARD"), ("AUTO.LOITER", "LOITER"), ("AUTO.LAND", "LAND"),
+    ("AUTO.TAKEOFF", "TAKEOFF"), ("POSCTL", "POSCTL"))}
 ARDUCOPTER_NUMBERS = {name: n for n, name in ARDUCOPTER_MODES.items()}
 
 #: The mode in which each autopilot follows the bridge's velocity setpoints.
@@ -70,7 +55,8 @@ HOLD_MODE = {PX4: "AUTO.LOITER", ARDUPILOT: "LOITER"}
 
 def flavour(autopilot: int) -> str | None:
     """"px4" or "ardupilot" from a HEARTBEAT's autopilot field; None for anything else."""
-    return {MAV_AUTOPILOT_PX4: PX4, MAV_AUTOPILOT_ARDUPILOTMEGA: ARDUPILOT}.get(int(autopilot))
+    return {mav.MAV_AUTOPILOT_PX4: PX4,
+            mav.MAV_AUTOPILOT_ARDUPILOTMEGA: ARDUPILOT}.get(int(autopilot))
 
 
 def px4_custom_mode(main: int, sub: int = 0) -> int:
@@ -83,7 +69,7 @@ def mode_name(flavour_: str, custom_mode: int) -> str:
     if flavour_ == PX4:
         main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
         name = PX4_MAIN_MODES.get(main, f"MAIN{main}")
-        if main == 4:
+        if main == mavutil.PX4_CUSTOM_MAIN_MODE_AUTO:
             return f"AUTO.{PX4_AUTO_SUB_MODES.get(sub, f'SUB{sub}')}"
         return name
     if flavour_ == ARDUPILOT:
@@ -100,7 +86,7 @@ class Command:
 
     @property
     def name(self) -> str:
-        return COMMAND_NAMES.get(self.command, str(self.command))
+        return enum_name("MAV_CMD", self.command)
 
 
 def _command(command: int, *params: float) -> Command:
@@ -112,15 +98,15 @@ def set_mode(flavour_: str, mode: str) -> Command:
     """MAV_CMD_DO_SET_MODE for a mode name of PX4_MODES or ARDUCOPTER_MODES."""
     if flavour_ == PX4:
         main, sub = PX4_MODES[mode]
-        return _command(MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub)
+        return _command(mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub)
     if flavour_ == ARDUPILOT:
-        return _command(MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+        return _command(mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
                         ARDUCOPTER_NUMBERS[mode])
     raise ValueError(f"no modes for autopilot {flavour_!r}")
 
 
 def arm(on: bool) -> Command:
-    return _command(MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if on else 0.0)
+    return _command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if on else 0.0)
 
 
 def takeoff(flavour_: str, altitude_m: float, home_amsl_m: float | None) -> Command:
@@ -128,20 +114,20 @@ def takeoff(flavour_: str, altitude_m: float, home_amsl_m: float | None) -> Comm
     PX4's own default, while the home altitude is not known)."""
     if flavour_ == PX4:
         p7 = math.nan if home_amsl_m is None else home_amsl_m + altitude_m
-        return _command(MAV_CMD_NAV_TAKEOFF, 0.0, 0.0, 0.0, math.nan, math.nan, math.nan, p7)
-    return _command(MAV_CMD_NAV_TAKEOFF, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, altitude_m)
+        return _command(mav.MAV_CMD_NAV_TAKEOFF, 0.0, 0.0, 0.0, math.nan, math.nan, math.nan, p7)
+    return _command(mav.MAV_CMD_NAV_TAKEOFF, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, altitude_m)
 
 
 def land(flavour_: str) -> Command:
     if flavour_ == ARDUPILOT:
         return set_mode(ARDUPILOT, "LAND")
-    return _command(MAV_CMD_NAV_LAND, 0.0, 0.0, 0.0, math.nan, math.nan, math.nan, math.nan)
+    return _command(mav.MAV_CMD_NAV_LAND, 0.0, 0.0, 0.0, math.nan, math.nan, math.nan, math.nan)
 
 
 def message_interval(message_id: int, hz: float) -> Command:
     """MAV_CMD_SET_MESSAGE_INTERVAL: message_id at hz (interval in microseconds)."""
-    return _command(MAV_CMD_SET_MESSAGE_INTERVAL, message_id, round(1e6 / hz))
+    return _command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, message_id, round(1e6 / hz))
 
 
 def request_message(message_id: int) -> Command:
-    return _command(MAV_CMD_REQUEST_MESSAGE, message_id)
+    return _command(mav.MAV_CMD_REQUEST_MESSAGE, message_id)

@@ -37,10 +37,15 @@ import numpy as np
 from activeteleop.protocol import frames
 from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.mavlink_bridge import autopilots as ap
+from activeteleop.services.mavlink_bridge.mavlink import enum_name, mav
 
 #: SET_POSITION_TARGET_LOCAL_NED type_mask: use vx, vy, vz; ignore position, acceleration,
-#: yaw and yaw rate (bits 0-2, 6-8, 10, 11 of POSITION_TARGET_TYPEMASK).
-VELOCITY_ONLY_TYPE_MASK = 0b0000_1101_1100_0111
+#: yaw and yaw rate.
+VELOCITY_ONLY_TYPE_MASK = (
+    mav.POSITION_TARGET_TYPEMASK_X_IGNORE | mav.POSITION_TARGET_TYPEMASK_Y_IGNORE
+    | mav.POSITION_TARGET_TYPEMASK_Z_IGNORE | mav.POSITION_TARGET_TYPEMASK_AX_IGNORE
+    | mav.POSITION_TARGET_TYPEMASK_AY_IGNORE | mav.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+    | mav.POSITION_TARGET_TYPEMASK_YAW_IGNORE | mav.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
 
 
 @dataclass(frozen=True)
@@ -126,7 +131,7 @@ class BridgeNode:
             self.connected = True
             self.lost_reported = False
         self.last_heartbeat = t
-        armed = bool(base_mode & ap.MAV_MODE_FLAG_SAFETY_ARMED)
+        armed = bool(base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
         mode = ap.mode_name(flav, custom_mode)
         if mode != self.mode:
             self._say(f"mode {self.mode or '?'} -> {mode}")
@@ -140,10 +145,10 @@ class BridgeNode:
             self.armed = armed
 
     def on_ack(self, command: int, result: int) -> None:
-        name = ap.MAV_RESULT_NAMES.get(int(result), str(result))
+        name = enum_name("MAV_RESULT", result)
         self.last_ack = (int(command), name)
-        self._say(f"COMMAND_ACK {ap.COMMAND_NAMES.get(int(command), command)}: {name}")
-        if (self._engage is not None and int(command) == ap.MAV_CMD_DO_SET_MODE
+        self._say(f"COMMAND_ACK {enum_name('MAV_CMD', command)}: {name}")
+        if (self._engage is not None and int(command) == mav.MAV_CMD_DO_SET_MODE
                 and int(result) in (2, 3, 4)):  # DENIED, UNSUPPORTED, FAILED: final
             self._say(f"engage refused ({name})")
             self._engage = None

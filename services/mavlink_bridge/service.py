@@ -30,7 +30,7 @@ The I/O shell around node.BridgeNode (the rules are there and in docs/mavlink.md
 from __future__ import annotations
 
 import logging
-import os
+import sys
 import threading
 import time
 from dataclasses import asdict, dataclass, fields, replace
@@ -41,27 +41,19 @@ from activeteleop.protocol import messages
 from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.mavlink_bridge import autopilots as ap
 from activeteleop.services.mavlink_bridge import telemetry
+from activeteleop.services.mavlink_bridge.mavlink import mav, mavutil
 from activeteleop.services.mavlink_bridge.node import (
     VELOCITY_ONLY_TYPE_MASK,
     BridgeConfig,
     BridgeNode,
 )
 from activeteleop.services.runtime import zenoh_node
+from activeteleop.services.runtime.settings import load_settings
 from activeteleop.services.runtime.zenoh_node import Periodic, ZenohNode
 
 SERVICE = "mavlink-bridge"
 STATUS_HZ = 2.0
 _log = logging.getLogger(__name__)
-
-MSG_LOCAL_POSITION_NED = 32
-MSG_GLOBAL_POSITION_INT = 33
-MSG_ATTITUDE = 30
-MSG_GPS_GLOBAL_ORIGIN = 49
-MAV_TYPE_ONBOARD_CONTROLLER = 18
-MAV_AUTOPILOT_INVALID = 8
-MAV_STATE_ACTIVE = 4
-MAV_COMP_ID_ONBOARD_COMPUTER = 191
-MAV_FRAME_LOCAL_NED = 1
 
 
 @dataclass(frozen=True)
@@ -90,7 +82,7 @@ class BridgeSettings:
 
 def check_settings(s: BridgeSettings) -> BridgeSettings:
     """s, or ValueError naming the first bad field (the types were checked by
-    zenoh_node.load_settings; these are the ranges)."""
+    settings.load_settings; these are the ranges)."""
     if not s.url:
         raise ValueError(f"{SERVICE}.url must not be empty")
     if not 1 <= s.system_id <= 255:
@@ -110,13 +102,6 @@ def reopenable(url: str) -> bool:
     return not url.startswith(("udpin:", "udp:"))
 
 
-def _mavutil():
-    os.environ.setdefault("MAVLINK20", "1")
-    from pymavlink import mavutil
-
-    return mavutil
-
-
 class MavlinkLink:
     """The pymavlink connection: open/reopen, send under a lock, receive in one thread."""
 
@@ -127,10 +112,9 @@ class MavlinkLink:
         self.opened = 0
 
     def open(self) -> None:
-        mavutil = _mavutil()
         s = self.settings
         conn = mavutil.mavlink_connection(s.url, baud=s.baud, source_system=s.system_id,
-                                          source_component=MAV_COMP_ID_ONBOARD_COMPUTER,
+                                          source_component=mav.MAV_COMP_ID_ONBOARD_COMPUTER,
                                           dialect="ardupilotmega", autoreconnect=True)
         with self.lock:
             old, self.conn = self.conn, conn
@@ -289,11 +273,12 @@ class Bridge:
                        *cmd.params)
 
     def _request_streams(self) -> None:
-        for msg_id, hz in ((MSG_LOCAL_POSITION_NED, self.s.telemetry_hz),
-                           (MSG_GLOBAL_POSITION_INT, self.s.gps_hz), (MSG_ATTITUDE, 10.0)):
+        for msg_id, hz in ((mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, self.s.telemetry_hz),
+                           (mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, self.s.gps_hz),
+                           (mav.MAVLINK_MSG_ID_ATTITUDE, 10.0)):
             self._send_command(ap.message_interval(msg_id, hz))
         # even with an origin taken from the first fix: the vehicle's own replaces it
-        self._send_command(ap.request_message(MSG_GPS_GLOBAL_ORIGIN))
+        self._send_command(ap.request_message(mav.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN))
 
     def _publish_status(self, t: float) -> None:
         with self.lock:
@@ -307,7 +292,7 @@ class Bridge:
         rx.start()
         self.zn.ready()
         _log.info("MAVLink on %s as system %d component %d", self.s.url, self.s.system_id,
-                  MAV_COMP_ID_ONBOARD_COMPUTER)
+                  mav.MAV_COMP_ID_ONBOARD_COMPUTER)
         loop = Periodic(self.s.setpoint_hz, self.zn.stop)
         next_heartbeat = next_status = next_reopen = 0.0
         try:
@@ -321,13 +306,13 @@ class Bridge:
                     lost = not self.node.connected and self.node.lost_reported
                 if t >= next_heartbeat:
                     next_heartbeat = t + 1.0
-                    self.link.send("heartbeat_send", MAV_TYPE_ONBOARD_CONTROLLER,
-                                   MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE)
+                    self.link.send("heartbeat_send", mav.MAV_TYPE_ONBOARD_CONTROLLER,
+                                   mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_ACTIVE)
                 if self.target is not None:
                     vx, vy, vz = (float(x) for x in tick.velocity_ned)
                     self.link.send("set_position_target_local_ned_send",
                                    int(1000 * (t - self._t0)) & 0xFFFFFFFF, self.target[0],
-                                   self.target[1], MAV_FRAME_LOCAL_NED, VELOCITY_ONLY_TYPE_MASK,
+                                   self.target[1], mav.MAV_FRAME_LOCAL_NED, VELOCITY_ONLY_TYPE_MASK,
                                    0.0, 0.0, 0.0, vx, vy, vz, 0.0, 0.0, 0.0, 0.0, 0.0)
                     if need_streams and self.node.connected:
                         self._request_streams()
@@ -354,7 +339,7 @@ class Bridge:
 
 
 def load(config: str | None, **overrides) -> BridgeSettings:
-    s = zenoh_node.load_settings(config, SERVICE, BridgeSettings())
+    s = load_settings(config, SERVICE, BridgeSettings())
     s = replace(s, **{k: v for k, v in overrides.items() if v is not None})
     try:
         return check_settings(s)
@@ -367,7 +352,7 @@ def main(config: str | None = None, url: str | None = None) -> int:
     try:
         s = load(config, url=url)
     except ValueError as exc:
-        print(f"activeteleop run {SERVICE}: {exc}", flush=True)
+        print(f"activeteleop run {SERVICE}: {exc}", file=sys.stderr, flush=True)
         return 2
     zn = ZenohNode(SERVICE)
     try:

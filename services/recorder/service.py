@@ -14,7 +14,7 @@ the subscribers are undeclared, the queue is drained and the file is finished. T
 declares its liveliness token and publishes its ServiceStatus like every service (and records
 it, if it matches).
 
-Settings (TOML table ``[recorder]``, see zenoh_node.load_settings): ``out`` (the MCAP file; ""
+Settings (TOML table ``[recorder]``, see settings.load_settings): ``out`` (the MCAP file; ""
 -> ``$ACTIVETELEOP_OUT/recording.mcap``, else ``recording.mcap``), ``keys``, ``chunk_size``,
 ``max_bytes`` and ``max_duration_s`` (rotation, 0 = off; see recorder), ``duration_s`` (0 = until
 stopped), ``foxglove`` (record the Foxglove channels too), ``foxglove_image`` (``jpeg``, the
@@ -41,6 +41,7 @@ from activeteleop.services.recorder.recorder import (
     part_path,
 )
 from activeteleop.services.runtime import zenoh_config, zenoh_node
+from activeteleop.services.runtime.settings import load_settings
 from activeteleop.services.runtime.zenoh_node import ZenohNode
 from activeteleop.services.viz.scene import FoxgloveScenes, SceneConfig
 
@@ -169,7 +170,7 @@ def record(s: RecorderSettings, stop: threading.Event | None = None) -> int:
 
 def main(config: str | None = None, **overrides) -> int:
     zenoh_node.configure_logging(SERVICE)
-    s = zenoh_node.load_settings(config, SERVICE, RecorderSettings())
+    s = load_settings(config, SERVICE, RecorderSettings())
     s = replace(s, **{k: v for k, v in overrides.items() if v is not None})
     s = replace(s, keys=tuple(s.keys))
     return record(s)

@@ -25,6 +25,7 @@ from typing import Any
 from activeteleop.protocol import keys, messages
 from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.runtime import zenoh_config, zenoh_node
+from activeteleop.services.runtime.settings import load_settings
 from activeteleop.services.runtime.zenoh_node import ZenohNode
 
 SERVICE = "report"
@@ -147,7 +148,7 @@ def out_folder(s: ReportSettings) -> Path | None:
 
 def main(config: str | None = None) -> int:
     zenoh_node.configure_logging(SERVICE)
-    s = zenoh_node.load_settings(config, SERVICE, ReportSettings())
+    s = load_settings(config, SERVICE, ReportSettings())
     folder = out_folder(s)
     if folder is None:
         _log.warning("no out folder (settings 'out' or %s): recording to memory only",

@@ -14,26 +14,19 @@ inside a process run on its monotonic clock (`local_time_s`), from the time of r
 forged future stamp cannot keep a command or a force fresh and a step of the wall clock cannot
 stretch a time-out or the UAV's integration step.
 
-Service settings: `load_settings(path, service, defaults)` reads a TOML file; keys at the top
-level apply to every service, a table named after the service overrides them; a key that is not
-in `defaults` is an error (no silent typos), and so is a value of the wrong type (each is
-checked against its default's type by `typed_setting`; the error names the file and the field).
+Service settings files are read by :mod:`activeteleop.services.runtime.settings`.
 """
 
 from __future__ import annotations
 
 import contextlib
 import logging
-import math
 import os
 import signal
 import threading
 import time
-import tomllib
 from collections.abc import Callable
-from dataclasses import Field, fields, is_dataclass, replace
-from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any
 
 import zenoh
 from google.protobuf.message import Message
@@ -42,7 +35,6 @@ from activeteleop.protocol import codec, keys, messages
 from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.runtime import zenoh_config
 
-T = TypeVar("T")
 _log = logging.getLogger(__name__)
 DEFAULT_VEHICLE = "uav1"
 STATUS_PERIOD_S = 1.0
@@ -73,68 +65,6 @@ def arrival_verdict(
 def local_time_s() -> float:
     """The process's monotonic clock (s), for time-outs and integration steps."""
     return time.monotonic_ns() * 1e-9
-
-
-def load_settings(path: str | Path | None, service: str, defaults: T) -> T:
-    """`defaults` (a dataclass instance) updated from the TOML file at path (see module doc)."""
-    if path is None:
-        return defaults
-    with open(path, "rb") as f:
-        data = tomllib.load(f)
-    if not is_dataclass(defaults):
-        raise TypeError("defaults must be a dataclass instance")
-    names = {f.name for f in fields(defaults)}
-    values: dict[str, Any] = {k: v for k, v in data.items() if not isinstance(v, dict)}
-    table = data.get(service, {})
-    if not isinstance(table, dict):
-        raise ValueError(f"{path}: {service} must be a table")
-    values.update(table)
-    unknown = sorted(set(values) - names)
-    own_unknown = [k for k in unknown if k in table]
-    if own_unknown:
-        raise ValueError(f"{path}: {service}: unknown setting(s) {', '.join(own_unknown)}")
-    by_name = {f.name: f for f in fields(defaults)}
-    checked = {}
-    for k, v in values.items():
-        if k in names:
-            try:
-                checked[k] = typed_setting(by_name[k], getattr(defaults, k), v)
-            except ValueError as exc:
-                raise ValueError(f"{path}: {service}.{k} {exc}") from None
-    return replace(defaults, **checked)
-
-
-def typed_setting(f: Field, default: Any, value: Any) -> Any:
-    """value as the type of the setting's default, or ValueError saying what was expected
-    (TOML has no schema: ``port = "x"`` must not reach the service). bool, int, float (an int
-    is taken, made float; finite), str, and tuples of str (from a TOML list) are checked; a
-    field's ``metadata["types"]`` widens what it accepts (e.g. a camera source str | int)."""
-    accepted = f.metadata.get("types")
-    if accepted is not None:
-        if isinstance(value, bool) or not isinstance(value, accepted):
-            raise ValueError(f"must be one of {', '.join(t.__name__ for t in accepted)}, "
-                             f"got {value!r}")
-        return value
-    if isinstance(default, bool):
-        if not isinstance(value, bool):
-            raise ValueError(f"must be true or false, got {value!r}")
-    elif isinstance(default, int):
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ValueError(f"must be an integer, got {value!r}")
-    elif isinstance(default, float):
-        if isinstance(value, bool) or not isinstance(value, int | float) \
-                or not math.isfinite(value):
-            raise ValueError(f"must be a number, got {value!r}")
-        return float(value)
-    elif isinstance(default, str):
-        if not isinstance(value, str):
-            raise ValueError(f"must be a string, got {value!r}")
-    elif isinstance(default, tuple):
-        if isinstance(value, str) or not isinstance(value, list | tuple) \
-                or not all(isinstance(v, str) for v in value):
-            raise ValueError(f"must be a list of strings, got {value!r}")
-        return tuple(value)
-    return value
 
 
 #: A publisher logs the messages it refuses at most once per this many seconds.

@@ -22,6 +22,7 @@ import numpy as np
 from activeteleop.protocol import messages
 from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.runtime import zenoh_node
+from activeteleop.services.runtime.settings import load_settings
 from activeteleop.services.runtime.zenoh_node import Periodic, ZenohNode
 from activeteleop.services.uav_sim import world
 from activeteleop.services.uav_sim.camera import CameraConfig
@@ -57,7 +58,7 @@ def camera_config(s: UavSimSettings) -> CameraConfig:
 
 def main(config: str | None = None) -> int:
     zenoh_node.configure_logging(SERVICE)
-    s = zenoh_node.load_settings(config, SERVICE, UavSimSettings())
+    s = load_settings(config, SERVICE, UavSimSettings())
     from activeteleop.services.uav_sim.render import MarkerWorld  # pybullet: only here
 
     uav = UAV(UAVConfig(), np.random.default_rng(s.seed))

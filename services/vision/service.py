@@ -18,6 +18,7 @@ import numpy as np
 from activeteleop.protocol import messages
 from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.runtime import zenoh_node
+from activeteleop.services.runtime.settings import load_settings
 from activeteleop.services.runtime.zenoh_node import ZenohNode
 from activeteleop.services.uav_sim.camera import CameraConfig
 from activeteleop.services.vision.detector import DetectorConfig, MarkerDetector, VisionNode
@@ -37,7 +38,7 @@ class VisionSettings:
 
 def main(config: str | None = None) -> int:
     zenoh_node.configure_logging(SERVICE)
-    s = zenoh_node.load_settings(config, SERVICE, VisionSettings())
+    s = load_settings(config, SERVICE, VisionSettings())
     detector_config = DetectorConfig(dictionary=s.dictionary)
     cond = threading.Condition()
     latest: dict[str, object] = {}

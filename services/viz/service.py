@@ -34,7 +34,7 @@ subscribers, stop the worker and the server and close the session. The Foxglove 
 ``deploy/foxglove/activeteleop-layout.json`` (tools.foxglove_layout) arranges these channels in
 a 3D, an Image and Plot panels.
 
-Settings (TOML table ``[viz]``, see zenoh_node.load_settings; every value is type-checked and a
+Settings (TOML table ``[viz]``, see settings.load_settings; every value is type-checked and a
 bad one is an error naming its field): ``host`` ("127.0.0.1"), ``port`` (8765; 0 = any free
 port), ``keys``, ``raw``, ``scene``, ``queue_messages``, ``queue_bytes``, ``image_format``
 (``jpeg``, the default, or ``raw``: the camera image of the scene channels, see scene.py).
@@ -56,6 +56,7 @@ import foxglove
 from activeteleop.protocol import codec, keys
 from activeteleop.services.recorder.recorder import channel_spec
 from activeteleop.services.runtime import zenoh_node
+from activeteleop.services.runtime.settings import load_settings
 from activeteleop.services.runtime.zenoh_node import ZenohNode
 from activeteleop.services.viz.scene import IMAGE_FORMATS, FoxgloveScenes, SceneConfig
 
@@ -83,7 +84,7 @@ class VizSettings:
 
 def check_settings(s: VizSettings) -> VizSettings:
     """s with keys as a tuple, or ValueError naming the first bad field (the types were
-    checked by zenoh_node.load_settings; these are the ranges)."""
+    checked by settings.load_settings; these are the ranges)."""
 
     def fail(name: str, expected: str) -> None:
         raise ValueError(f"{SERVICE}.{name} must be {expected}, got {getattr(s, name)!r}")
@@ -107,7 +108,7 @@ def check_settings(s: VizSettings) -> VizSettings:
 def load(config: str | Path | None) -> VizSettings:
     """The settings of a TOML file (None: the defaults), checked; ValueError if bad (naming
     the file and the field)."""
-    s = zenoh_node.load_settings(config, SERVICE, VizSettings())
+    s = load_settings(config, SERVICE, VizSettings())
     try:
         return check_settings(s)
     except ValueError as exc:

@@ -69,6 +69,7 @@ from typing import Any
 
 from activeteleop.protocol import keys
 from activeteleop.services.runtime import zenoh_config
+from activeteleop.services.runtime.settings import SettingsError
 
 RESTART_POLICIES = ("never", "on-failure")
 READY_KINDS = ("liveliness", "started")
@@ -78,7 +79,7 @@ _PLACEHOLDER = re.compile(r"\{([A-Za-z_][A-Za-z0-9_]*)\}")
 KeyPath = tuple[str, ...]
 
 
-class StackError(ValueError):
+class StackError(SettingsError):
     """A stack file that cannot be used; the message lists every problem, one per line."""
 
     def __init__(self, problems: list[str]) -> None:

@@ -1,6 +1,6 @@
 """The emulator's MAVLink side: one pymavlink connection, the loop, commands and streams.
 
-MAVLink 2 (``MAVLINK20=1`` is set before pymavlink.mavutil is imported), dialect
+MAVLink 2 (services.mavlink_bridge.mavlink sets ``MAVLINK20=1`` before importing mavutil), dialect
 ``ardupilotmega`` (it includes common). The vehicle is system ``--system-id`` (1), component 1
 (MAV_COMP_ID_AUTOPILOT1). Any pymavlink URL works: ``udpout:HOST:PORT`` sends to where an
 offboard program listens (as PX4 SITL sends to UDP 14540) and answers from the same socket;
@@ -98,9 +98,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
+from activeteleop.services.mavlink_bridge.mavlink import mav, mavutil
 from activeteleop.tools.mavlink_emulator.flavours import (
-    MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-    MAV_TYPE_QUADROTOR,
     Flavour,
 )
 from activeteleop.tools.mavlink_emulator.vehicle import (
@@ -111,49 +110,27 @@ from activeteleop.tools.mavlink_emulator.vehicle import (
     ned_to_global,
 )
 
-os.environ["MAVLINK20"] = "1"
-from pymavlink import mavutil  # noqa: E402  (MAVLINK20 must be set before the import)
-
 _log = logging.getLogger(__name__)
 
 DIALECT = "ardupilotmega"
-COMPONENT_ID = 1  # MAV_COMP_ID_AUTOPILOT1
-
-MSG_HEARTBEAT = 0
-MSG_SYS_STATUS = 1
-MSG_SET_MODE = 11
-MSG_ATTITUDE = 30
-MSG_LOCAL_POSITION_NED = 32
-MSG_GLOBAL_POSITION_INT = 33
-MSG_GPS_GLOBAL_ORIGIN = 49
-MSG_AUTOPILOT_VERSION = 148
-MSG_HOME_POSITION = 242
-MSG_EXTENDED_SYS_STATE = 245
-
-CMD_NAV_RETURN_TO_LAUNCH = 20
-CMD_NAV_LAND = 21
-CMD_NAV_TAKEOFF = 22
-CMD_DO_SET_MODE = 176
-CMD_COMPONENT_ARM_DISARM = 400
-CMD_GET_MESSAGE_INTERVAL = 510
-CMD_SET_MESSAGE_INTERVAL = 511
-CMD_REQUEST_MESSAGE = 512
-CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
 
 #: Default stream intervals (s) by message id; None: off until SET_MESSAGE_INTERVAL.
 DEFAULT_INTERVALS_S: dict[int, float | None] = {
-    MSG_HEARTBEAT: 1.0,
-    MSG_SYS_STATUS: 1.0,
-    MSG_ATTITUDE: 0.1,
-    MSG_LOCAL_POSITION_NED: 0.1,
-    MSG_GLOBAL_POSITION_INT: 0.1,
-    MSG_HOME_POSITION: 2.0,
-    MSG_EXTENDED_SYS_STATE: 1.0,
-    MSG_GPS_GLOBAL_ORIGIN: None,
+    mav.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
+    mav.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+    mav.MAVLINK_MSG_ID_ATTITUDE: 0.1,
+    mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 0.1,
+    mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 0.1,
+    mav.MAVLINK_MSG_ID_HOME_POSITION: 2.0,
+    mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
+    mav.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: None,
 }
 
-_CAPABILITIES = 8192 | 8 | 128  # MAVLINK2 | COMMAND_INT | SET_POSITION_TARGET_LOCAL_NED
-_SENSORS = 1 | 2 | 4 | 8 | 32  # 3D gyro, 3D accel, 3D mag, absolute pressure, GPS
+_CAPABILITIES = (mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                 | mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED)
+_SENSORS = (mav.MAV_SYS_STATUS_SENSOR_3D_GYRO | mav.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+            | mav.MAV_SYS_STATUS_SENSOR_3D_MAG | mav.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+            | mav.MAV_SYS_STATUS_SENSOR_GPS)
 
 
 @dataclass
@@ -203,7 +180,7 @@ class Emulator:
                                config=VehicleConfig(guided_timeout_s=guided_timeout_s,
                                                     takeoff_speed=takeoff_speed))
         self.conn: Any = mavutil.mavlink_connection(url, source_system=system_id,
-                                                    source_component=COMPONENT_ID,
+                                                    source_component=mav.MAV_COMP_ID_AUTOPILOT1,
                                                     dialect=DIALECT)
         self.mav: Any = self.conn.mav
         self._bind_loopback_udpout(url)
@@ -234,8 +211,9 @@ class Emulator:
         """Run until ``should_stop()`` is true (checked at least once per tick)."""
         period = 1.0 / self.rate_hz
         next_tick = self.now()
-        self.send_message(MSG_HEARTBEAT, next_tick)  # binds a udpout socket: "ready" knows it
-        heartbeat = self.streams[MSG_HEARTBEAT]
+        # binds a udpout socket: "ready" knows it
+        self.send_message(mav.MAVLINK_MSG_ID_HEARTBEAT, next_tick)
+        heartbeat = self.streams[mav.MAVLINK_MSG_ID_HEARTBEAT]
         if heartbeat.interval_s is not None:
             heartbeat.next_due = next_tick + heartbeat.interval_s
         self._announce_ready()
@@ -334,7 +312,8 @@ class Emulator:
         ts = getattr(msg, "target_system", 0)
         if ts not in (0, self.system_id):
             return False
-        return not component or getattr(msg, "target_component", 0) in (0, COMPONENT_ID)
+        return not component or getattr(msg, "target_component", 0) in (
+            0, mav.MAV_COMP_ID_AUTOPILOT1)
 
     def handle(self, msg: Any, now: float) -> None:
         """Act on one received message at time ``now``."""
@@ -359,7 +338,7 @@ class Emulator:
             if not self._for_us(msg, component=False):
                 self.ignored += 1
                 return
-            if not msg.base_mode & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            if not msg.base_mode & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
                 result = Result.UNSUPPORTED
             else:
                 custom = self.flavour.normalise_custom_mode(int(msg.custom_mode))
@@ -380,43 +359,44 @@ class Emulator:
                 now: float) -> tuple[Result, Callable[[], None] | None]:
         """A COMMAND_LONG/INT's result and what to send after its ACK (or None)."""
         v = self.vehicle
-        if command == CMD_COMPONENT_ARM_DISARM:
+        if command == mav.MAV_CMD_COMPONENT_ARM_DISARM:
             if p[0] == 1.0:
                 return v.arm_disarm(now, True, p[1]), None
             if p[0] == 0.0:
                 return v.arm_disarm(now, False, p[1]), None
             return Result.UNSUPPORTED, None
-        if command == CMD_DO_SET_MODE:
-            if not (math.isfinite(p[0]) and int(p[0]) & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED):
+        if command == mav.MAV_CMD_DO_SET_MODE:
+            if not (math.isfinite(p[0]) and int(p[0]) & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED):
                 return Result.UNSUPPORTED, None
             custom = self.flavour.custom_mode_from_command(p[0], p[1], p[2])
             if custom is None:
                 return Result.DENIED, None
             return v.set_mode(now, custom), None
-        if command == CMD_NAV_TAKEOFF:
+        if command == mav.MAV_CMD_NAV_TAKEOFF:
             return v.takeoff(now, p[6]), None
-        if command == CMD_NAV_LAND:
+        if command == mav.MAV_CMD_NAV_LAND:
             return v.land(now), None
-        if command == CMD_NAV_RETURN_TO_LAUNCH:
+        if command == mav.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             return v.return_to_launch(now), None
-        if command == CMD_SET_MESSAGE_INTERVAL:
+        if command == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
             return self._set_interval(p[0], p[1], now), None
-        if command == CMD_GET_MESSAGE_INTERVAL:
+        if command == mav.MAV_CMD_GET_MESSAGE_INTERVAL:
             mid = int(p[0]) if math.isfinite(p[0]) else -1
             stream = self.streams.get(mid)
             if stream is None:
                 return Result.DENIED, None
             interval_us = -1 if stream.interval_s is None else int(round(stream.interval_s * 1e6))
             return Result.ACCEPTED, lambda: self.mav.message_interval_send(mid, interval_us)
-        if command == CMD_REQUEST_MESSAGE:
+        if command == mav.MAV_CMD_REQUEST_MESSAGE:
             mid = int(p[0]) if math.isfinite(p[0]) else -1
-            if mid not in self.streams and mid != MSG_AUTOPILOT_VERSION:
+            if mid not in self.streams and mid != mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
                 return Result.DENIED, None
             return Result.ACCEPTED, lambda: self.send_message(mid, self.now())
-        if command == CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+        if command == mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             if p[0] != 1.0:
                 return Result.DENIED, None
-            return Result.ACCEPTED, lambda: self.send_message(MSG_AUTOPILOT_VERSION, self.now())
+            return Result.ACCEPTED, lambda: self.send_message(
+                mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION, self.now())
         return Result.UNSUPPORTED, None
 
     def _set_interval(self, msg_id: float, interval_us: float, now: float) -> Result:
@@ -445,38 +425,38 @@ class Emulator:
     def send_message(self, msg_id: int, now: float) -> None:
         """Send one message of the given id with the current state."""
         v = self.vehicle
-        mav = self.mav
+        out = self.mav
         ms = self.time_boot_ms(now)
         x, y, z = v.position
         vx, vy, vz = v.velocity
-        if msg_id == MSG_HEARTBEAT:
-            mav.heartbeat_send(MAV_TYPE_QUADROTOR, self.flavour.autopilot, v.base_mode,
+        if msg_id == mav.MAVLINK_MSG_ID_HEARTBEAT:
+            out.heartbeat_send(mav.MAV_TYPE_QUADROTOR, self.flavour.autopilot, v.base_mode,
                                v.custom_mode, v.system_status)
-        elif msg_id == MSG_SYS_STATUS:
-            mav.sys_status_send(_SENSORS, _SENSORS, _SENSORS, 100, 12600, -1, -1, 0, 0, 0, 0,
+        elif msg_id == mav.MAVLINK_MSG_ID_SYS_STATUS:
+            out.sys_status_send(_SENSORS, _SENSORS, _SENSORS, 100, 12600, -1, -1, 0, 0, 0, 0,
                                 0, 0)
-        elif msg_id == MSG_ATTITUDE:
-            mav.attitude_send(ms, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-        elif msg_id == MSG_LOCAL_POSITION_NED:
-            mav.local_position_ned_send(ms, x, y, z, vx, vy, vz)
-        elif msg_id == MSG_GLOBAL_POSITION_INT:
+        elif msg_id == mav.MAVLINK_MSG_ID_ATTITUDE:
+            out.attitude_send(ms, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        elif msg_id == mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            out.local_position_ned_send(ms, x, y, z, vx, vy, vz)
+        elif msg_id == mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
             lat, lon, alt = ned_to_global(self.home, x, y, z)
-            mav.global_position_int_send(ms, _i32(lat * 1e7), _i32(lon * 1e7), _i32(alt * 1e3),
+            out.global_position_int_send(ms, _i32(lat * 1e7), _i32(lon * 1e7), _i32(alt * 1e3),
                                          _i32(-z * 1e3), _i16(vx * 100), _i16(vy * 100),
                                          _i16(vz * 100), 0)
-        elif msg_id == MSG_HOME_POSITION:
+        elif msg_id == mav.MAVLINK_MSG_ID_HOME_POSITION:
             h = self.home
-            mav.home_position_send(_i32(h.lat_deg * 1e7), _i32(h.lon_deg * 1e7),
+            out.home_position_send(_i32(h.lat_deg * 1e7), _i32(h.lon_deg * 1e7),
                                    _i32(h.alt_m * 1e3), 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
                                    0.0, 0.0, 0.0, int(now * 1e6))
-        elif msg_id == MSG_GPS_GLOBAL_ORIGIN:
+        elif msg_id == mav.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN:
             h = self.home
-            mav.gps_global_origin_send(_i32(h.lat_deg * 1e7), _i32(h.lon_deg * 1e7),
+            out.gps_global_origin_send(_i32(h.lat_deg * 1e7), _i32(h.lon_deg * 1e7),
                                        _i32(h.alt_m * 1e3), int(now * 1e6))
-        elif msg_id == MSG_EXTENDED_SYS_STATE:
-            mav.extended_sys_state_send(0, v.landed_state)
-        elif msg_id == MSG_AUTOPILOT_VERSION:
-            mav.autopilot_version_send(_CAPABILITIES, 0, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0,
+        elif msg_id == mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            out.extended_sys_state_send(0, v.landed_state)
+        elif msg_id == mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            out.autopilot_version_send(_CAPABILITIES, 0, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0,
                                        0, self.system_id)
         else:
             raise ValueError(f"no sender for message id {msg_id}")

@@ -1,7 +1,8 @@
 """The two autopilot flavours of the emulator: mode tables, custom_mode encoding and rules.
 
-Pure data and arithmetic, no I/O and no pymavlink: the MAVLink numbers used here are spelled
-out below (the tests check them against pymavlink's ardupilotmega dialect).
+Pure data and arithmetic, no I/O: the MAVLink numbers and PX4's custom modes come from
+pymavlink (services.mavlink_bridge.mavlink: its ardupilotmega dialect and mavutil), as for
+the bridge; the numbers below say what they are.
 
 MAVLink numbers (common.xml)
 ----------------------------
@@ -124,36 +125,34 @@ import math
 from dataclasses import dataclass, field
 from enum import Enum
 
-# --- MAVLink numbers (common.xml), checked against pymavlink by the tests -------------------
-MAV_TYPE_QUADROTOR = 2
-MAV_AUTOPILOT_ARDUPILOTMEGA = 3
-MAV_AUTOPILOT_PX4 = 12
-MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
-MAV_MODE_FLAG_AUTO_ENABLED = 4
-MAV_MODE_FLAG_GUIDED_ENABLED = 8
-MAV_MODE_FLAG_STABILIZE_ENABLED = 16
-MAV_MODE_FLAG_MANUAL_INPUT_ENABLED = 64
-MAV_MODE_FLAG_SAFETY_ARMED = 128
+from activeteleop.services.mavlink_bridge.mavlink import mav, mavutil
+
+
+class _Px4Main:
+    """PX4's main modes, as pymavlink spells them (mavutil.PX4_CUSTOM_MAIN_MODE_*)."""
+
+    MANUAL = mavutil.PX4_CUSTOM_MAIN_MODE_MANUAL
+    ALTCTL = mavutil.PX4_CUSTOM_MAIN_MODE_ALTCTL
+    POSCTL = mavutil.PX4_CUSTOM_MAIN_MODE_POSCTL
+    AUTO = mavutil.PX4_CUSTOM_MAIN_MODE_AUTO
+    ACRO = mavutil.PX4_CUSTOM_MAIN_MODE_ACRO
+    OFFBOARD = mavutil.PX4_CUSTOM_MAIN_MODE_OFFBOARD
+    STABILIZED = mavutil.PX4_CUSTOM_MAIN_MODE_STABILIZED
+
+
+class _Px4AutoSub:
+    """PX4's AUTO sub modes (mavutil.PX4_CUSTOM_SUB_MODE_AUTO_*)."""
+
+    TAKEOFF = mavutil.PX4_CUSTOM_SUB_MODE_AUTO_TAKEOFF
+    LOITER = mavutil.PX4_CUSTOM_SUB_MODE_AUTO_LOITER
+    RTL = mavutil.PX4_CUSTOM_SUB_MODE_AUTO_RTL
+    LAND = mavutil.PX4_CUSTOM_SUB_MODE_AUTO_LAND
 
 #: MAV_CMD_COMPONENT_ARM_DISARM param2 magic numbers (PX4 and ArduPilot).
 FORCE_ARM_MAGIC = 2989
 FORCE_DISARM_MAGIC = 21196
 
 # --- PX4 ------------------------------------------------------------------------------------
-PX4_MAIN_MANUAL = 1
-PX4_MAIN_ALTCTL = 2
-PX4_MAIN_POSCTL = 3
-PX4_MAIN_AUTO = 4
-PX4_MAIN_ACRO = 5
-PX4_MAIN_OFFBOARD = 6
-PX4_MAIN_STABILIZED = 7
-PX4_AUTO_READY = 1
-PX4_AUTO_TAKEOFF = 2
-PX4_AUTO_LOITER = 3
-PX4_AUTO_MISSION = 4
-PX4_AUTO_RTL = 5
-PX4_AUTO_LAND = 6
-
 #: The OFFBOARD stream rule: at least this many setpoints ...
 OFFBOARD_MIN_SETPOINTS = 2
 #: ... in this window (s) ...
@@ -166,15 +165,6 @@ PX4_LAND_SPEED = 0.7
 PX4_DISARM_AFTER_LAND_S = 2.0
 
 # --- ArduPilot ------------------------------------------------------------------------------
-COPTER_STABILIZE = 0
-COPTER_ALT_HOLD = 2
-COPTER_AUTO = 3
-COPTER_GUIDED = 4
-COPTER_LOITER = 5
-COPTER_RTL = 6
-COPTER_LAND = 9
-COPTER_POSHOLD = 16
-COPTER_BRAKE = 17
 ARDUPILOT_GUIDED_TIMEOUT_S = 0.5
 ARDUPILOT_TAKEOFF_SPEED = 1.5
 ARDUPILOT_LAND_SPEED = 0.5
@@ -299,7 +289,7 @@ class Flavour:
             main, sub = _param_int(param2), _param_int(param3)
             if main is None or not 0 <= main <= 255:
                 return None
-            if main != PX4_MAIN_AUTO:
+            if main != _Px4Main.AUTO:
                 sub = 0  # PX4 ignores the sub mode of every main mode but AUTO
             if sub is None or not 0 <= sub <= 255:
                 return None
@@ -313,38 +303,33 @@ class Flavour:
         """A SET_MODE custom_mode as the table spells it (PX4: sub mode 0 outside AUTO)."""
         if self.name == "px4":
             main, sub = px4_decode(custom_mode)
-            return px4_custom_mode(main, sub if main == PX4_MAIN_AUTO else 0)
+            return px4_custom_mode(main, sub if main == _Px4Main.AUTO else 0)
         return custom_mode
 
 
-_PX4_MANUAL_FLAGS = MAV_MODE_FLAG_STABILIZE_ENABLED | MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
-_PX4_AUTO_FLAGS = (MAV_MODE_FLAG_AUTO_ENABLED | MAV_MODE_FLAG_STABILIZE_ENABLED
-                   | MAV_MODE_FLAG_GUIDED_ENABLED)
+_PX4_MANUAL_FLAGS = mav.MAV_MODE_FLAG_STABILIZE_ENABLED | mav.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+_PX4_AUTO_FLAGS = (mav.MAV_MODE_FLAG_AUTO_ENABLED | mav.MAV_MODE_FLAG_STABILIZE_ENABLED
+                   | mav.MAV_MODE_FLAG_GUIDED_ENABLED)
+
+_pm = px4_custom_mode
+_MAIN, _SUB = _Px4Main, _Px4AutoSub
 
 PX4 = Flavour(
     name="px4",
-    autopilot=MAV_AUTOPILOT_PX4,
+    autopilot=mav.MAV_AUTOPILOT_PX4,
     modes=(
-        Mode("MANUAL", px4_custom_mode(PX4_MAIN_MANUAL), Behaviour.HOLD, False,
-             _PX4_MANUAL_FLAGS),
-        Mode("ALTCTL", px4_custom_mode(PX4_MAIN_ALTCTL), Behaviour.HOLD, True,
-             _PX4_MANUAL_FLAGS),
-        Mode("POSCTL", px4_custom_mode(PX4_MAIN_POSCTL), Behaviour.HOLD, True,
-             _PX4_MANUAL_FLAGS),
-        Mode("AUTO.TAKEOFF", px4_custom_mode(PX4_MAIN_AUTO, PX4_AUTO_TAKEOFF),
-             Behaviour.TAKEOFF, True, _PX4_AUTO_FLAGS),
-        Mode("AUTO.LOITER", px4_custom_mode(PX4_MAIN_AUTO, PX4_AUTO_LOITER), Behaviour.HOLD,
-             True, _PX4_AUTO_FLAGS),
-        Mode("AUTO.RTL", px4_custom_mode(PX4_MAIN_AUTO, PX4_AUTO_RTL), Behaviour.RTL, False,
+        Mode("MANUAL", _pm(_MAIN.MANUAL), Behaviour.HOLD, False, _PX4_MANUAL_FLAGS),
+        Mode("ALTCTL", _pm(_MAIN.ALTCTL), Behaviour.HOLD, True, _PX4_MANUAL_FLAGS),
+        Mode("POSCTL", _pm(_MAIN.POSCTL), Behaviour.HOLD, True, _PX4_MANUAL_FLAGS),
+        Mode("AUTO.TAKEOFF", _pm(_MAIN.AUTO, _SUB.TAKEOFF), Behaviour.TAKEOFF, True,
              _PX4_AUTO_FLAGS),
-        Mode("AUTO.LAND", px4_custom_mode(PX4_MAIN_AUTO, PX4_AUTO_LAND), Behaviour.LAND,
-             False, _PX4_AUTO_FLAGS),
-        Mode("ACRO", px4_custom_mode(PX4_MAIN_ACRO), Behaviour.HOLD, False,
-             MAV_MODE_FLAG_MANUAL_INPUT_ENABLED),
-        Mode("OFFBOARD", px4_custom_mode(PX4_MAIN_OFFBOARD), Behaviour.EXTERNAL, True,
-             _PX4_AUTO_FLAGS),
-        Mode("STABILIZED", px4_custom_mode(PX4_MAIN_STABILIZED), Behaviour.HOLD, False,
-             _PX4_MANUAL_FLAGS),
+        Mode("AUTO.LOITER", _pm(_MAIN.AUTO, _SUB.LOITER), Behaviour.HOLD, True, _PX4_AUTO_FLAGS),
+        Mode("AUTO.RTL", _pm(_MAIN.AUTO, _SUB.RTL), Behaviour.RTL, False, _PX4_AUTO_FLAGS),
+        Mode("AUTO.LAND", _pm(_MAIN.AUTO, _SUB.LAND), Behaviour.LAND, False, _PX4_AUTO_FLAGS),
+        Mode("ACRO", _pm(_MAIN.ACRO), Behaviour.HOLD, False,
+             mav.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED),
+        Mode("OFFBOARD", _pm(_MAIN.OFFBOARD), Behaviour.EXTERNAL, True, _PX4_AUTO_FLAGS),
+        Mode("STABILIZED", _pm(_MAIN.STABILIZED), Behaviour.HOLD, False, _PX4_MANUAL_FLAGS),
     ),
     initial_mode="AUTO.LOITER",
     external_mode="OFFBOARD",
@@ -364,24 +349,25 @@ PX4 = Flavour(
     land_speed=PX4_LAND_SPEED,
     disarm_after_land_s=PX4_DISARM_AFTER_LAND_S,
     setpoint_timeout_s=OFFBOARD_LOSS_S,
-    set_mode_ack_command=176,  # PX4 turns SET_MODE into MAV_CMD_DO_SET_MODE and acks that
+    # PX4 turns SET_MODE into MAV_CMD_DO_SET_MODE and acks that
+    set_mode_ack_command=mav.MAV_CMD_DO_SET_MODE,
 )
 
-_AP_FLAGS = MAV_MODE_FLAG_STABILIZE_ENABLED | MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
-_AP_GUIDED_FLAGS = _AP_FLAGS | MAV_MODE_FLAG_GUIDED_ENABLED
+_AP_FLAGS = mav.MAV_MODE_FLAG_STABILIZE_ENABLED | mav.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+_AP_GUIDED_FLAGS = _AP_FLAGS | mav.MAV_MODE_FLAG_GUIDED_ENABLED
 
 ARDUPILOT = Flavour(
     name="ardupilot",
-    autopilot=MAV_AUTOPILOT_ARDUPILOTMEGA,
+    autopilot=mav.MAV_AUTOPILOT_ARDUPILOTMEGA,
     modes=(
-        Mode("STABILIZE", COPTER_STABILIZE, Behaviour.HOLD, True, _AP_FLAGS),
-        Mode("ALT_HOLD", COPTER_ALT_HOLD, Behaviour.HOLD, True, _AP_FLAGS),
-        Mode("GUIDED", COPTER_GUIDED, Behaviour.EXTERNAL, True, _AP_GUIDED_FLAGS),
-        Mode("LOITER", COPTER_LOITER, Behaviour.HOLD, True, _AP_GUIDED_FLAGS),
-        Mode("RTL", COPTER_RTL, Behaviour.RTL, False, _AP_GUIDED_FLAGS),
-        Mode("LAND", COPTER_LAND, Behaviour.LAND, False, _AP_FLAGS),
-        Mode("POSHOLD", COPTER_POSHOLD, Behaviour.HOLD, True, _AP_GUIDED_FLAGS),
-        Mode("BRAKE", COPTER_BRAKE, Behaviour.HOLD, False, _AP_GUIDED_FLAGS),
+        Mode("STABILIZE", mav.COPTER_MODE_STABILIZE, Behaviour.HOLD, True, _AP_FLAGS),
+        Mode("ALT_HOLD", mav.COPTER_MODE_ALT_HOLD, Behaviour.HOLD, True, _AP_FLAGS),
+        Mode("GUIDED", mav.COPTER_MODE_GUIDED, Behaviour.EXTERNAL, True, _AP_GUIDED_FLAGS),
+        Mode("LOITER", mav.COPTER_MODE_LOITER, Behaviour.HOLD, True, _AP_GUIDED_FLAGS),
+        Mode("RTL", mav.COPTER_MODE_RTL, Behaviour.RTL, False, _AP_GUIDED_FLAGS),
+        Mode("LAND", mav.COPTER_MODE_LAND, Behaviour.LAND, False, _AP_FLAGS),
+        Mode("POSHOLD", mav.COPTER_MODE_POSHOLD, Behaviour.HOLD, True, _AP_GUIDED_FLAGS),
+        Mode("BRAKE", mav.COPTER_MODE_BRAKE, Behaviour.HOLD, False, _AP_GUIDED_FLAGS),
     ),
     initial_mode="STABILIZE",
     external_mode="GUIDED",

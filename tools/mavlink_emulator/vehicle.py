@@ -57,11 +57,10 @@ from collections import deque
 from dataclasses import dataclass
 from enum import IntEnum
 
+from activeteleop.services.mavlink_bridge.mavlink import mav
 from activeteleop.tools.mavlink_emulator.flavours import (
     FORCE_ARM_MAGIC,
     FORCE_DISARM_MAGIC,
-    MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-    MAV_MODE_FLAG_SAFETY_ARMED,
     OFFBOARD_MIN_SETPOINTS,
     OFFBOARD_WINDOW_S,
     RTL_SPEED,
@@ -75,39 +74,28 @@ from activeteleop.tools.mavlink_emulator.flavours import (
 EARTH_RADIUS_M = 6_378_137.0
 
 # MAV_FRAME values accepted by `Vehicle.setpoint`.
-MAV_FRAME_LOCAL_NED = 1
-MAV_FRAME_LOCAL_OFFSET_NED = 7
-MAV_FRAME_BODY_NED = 8
-MAV_FRAME_BODY_OFFSET_NED = 9
-_OFFSET_FRAMES = (MAV_FRAME_LOCAL_OFFSET_NED, MAV_FRAME_BODY_OFFSET_NED)
-SUPPORTED_FRAMES = (MAV_FRAME_LOCAL_NED, MAV_FRAME_LOCAL_OFFSET_NED, MAV_FRAME_BODY_NED,
-                    MAV_FRAME_BODY_OFFSET_NED)
+_OFFSET_FRAMES = (mav.MAV_FRAME_LOCAL_OFFSET_NED, mav.MAV_FRAME_BODY_OFFSET_NED)
+SUPPORTED_FRAMES = (mav.MAV_FRAME_LOCAL_NED, mav.MAV_FRAME_LOCAL_OFFSET_NED, mav.MAV_FRAME_BODY_NED,
+                    mav.MAV_FRAME_BODY_OFFSET_NED)
 
 # POSITION_TARGET_TYPEMASK bits.
-TYPEMASK_X_IGNORE = 1
-TYPEMASK_VX_IGNORE = 8
-TYPEMASK_AX_IGNORE = 64
-TYPEMASK_YAW_IGNORE = 1024
-TYPEMASK_YAW_RATE_IGNORE = 2048
 #: Ignore position, acceleration, yaw and yaw rate: use vx, vy, vz.
-TYPEMASK_VELOCITY_ONLY = (7 * TYPEMASK_X_IGNORE | 7 * TYPEMASK_AX_IGNORE | TYPEMASK_YAW_IGNORE
-                          | TYPEMASK_YAW_RATE_IGNORE)
+_IGNORE_POSITION = (mav.POSITION_TARGET_TYPEMASK_X_IGNORE | mav.POSITION_TARGET_TYPEMASK_Y_IGNORE
+                    | mav.POSITION_TARGET_TYPEMASK_Z_IGNORE)
+_IGNORE_VELOCITY = (mav.POSITION_TARGET_TYPEMASK_VX_IGNORE
+                    | mav.POSITION_TARGET_TYPEMASK_VY_IGNORE
+                    | mav.POSITION_TARGET_TYPEMASK_VZ_IGNORE)
+_IGNORE_REST = (mav.POSITION_TARGET_TYPEMASK_AX_IGNORE | mav.POSITION_TARGET_TYPEMASK_AY_IGNORE
+                | mav.POSITION_TARGET_TYPEMASK_AZ_IGNORE | mav.POSITION_TARGET_TYPEMASK_YAW_IGNORE
+                | mav.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
+#: Ignore position, acceleration, yaw and yaw rate: use vx, vy, vz.
+TYPEMASK_VELOCITY_ONLY = _IGNORE_POSITION | _IGNORE_REST
 #: Ignore velocity, acceleration, yaw and yaw rate: use x, y, z.
-TYPEMASK_POSITION_ONLY = (7 * TYPEMASK_VX_IGNORE | 7 * TYPEMASK_AX_IGNORE | TYPEMASK_YAW_IGNORE
-                          | TYPEMASK_YAW_RATE_IGNORE)
+TYPEMASK_POSITION_ONLY = _IGNORE_VELOCITY | _IGNORE_REST
 
 # MAV_LANDED_STATE and MAV_STATE values.
-LANDED_ON_GROUND = 1
-LANDED_IN_AIR = 2
-LANDED_TAKEOFF = 3
-LANDED_LANDING = 4
-MAV_STATE_STANDBY = 3
-MAV_STATE_ACTIVE = 4
 
 # MAV_SEVERITY values for STATUSTEXT.
-SEVERITY_CRITICAL = 2
-SEVERITY_WARNING = 4
-SEVERITY_INFO = 6
 
 _RTL_LAND_RADIUS_M = 0.5
 
@@ -260,25 +248,25 @@ class Vehicle:
     @property
     def base_mode(self) -> int:
         """HEARTBEAT.base_mode: CUSTOM_MODE_ENABLED, the mode's flags, SAFETY_ARMED if armed."""
-        flags = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | self._mode.base_flags
-        return flags | MAV_MODE_FLAG_SAFETY_ARMED if self._armed else flags
+        flags = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | self._mode.base_flags
+        return flags | mav.MAV_MODE_FLAG_SAFETY_ARMED if self._armed else flags
 
     @property
     def system_status(self) -> int:
         """HEARTBEAT.system_status: MAV_STATE_ACTIVE armed, MAV_STATE_STANDBY disarmed."""
-        return MAV_STATE_ACTIVE if self._armed else MAV_STATE_STANDBY
+        return mav.MAV_STATE_ACTIVE if self._armed else mav.MAV_STATE_STANDBY
 
     @property
     def landed_state(self) -> int:
         """EXTENDED_SYS_STATE.landed_state (MAV_LANDED_STATE)."""
         if self._landed or not self._armed:
-            return LANDED_ON_GROUND
+            return mav.MAV_LANDED_STATE_ON_GROUND
         if self._takeoff_z is not None:
-            return LANDED_TAKEOFF
+            return mav.MAV_LANDED_STATE_TAKEOFF
         b = self._mode.behaviour
         if b is Behaviour.LAND or (b is Behaviour.RTL and self._rtl_landing):
-            return LANDED_LANDING
-        return LANDED_IN_AIR
+            return mav.MAV_LANDED_STATE_LANDING
+        return mav.MAV_LANDED_STATE_IN_AIR
 
     def stream_present(self, t: float | None = None) -> bool:
         """PX4's OFFBOARD rule: >= 2 setpoints in the last 1.0 s, the newest <= 0.5 s old."""
@@ -322,17 +310,17 @@ class Vehicle:
             if magic != FORCE_ARM_MAGIC:
                 reason = self._arming_refusal(t)
                 if reason is not None:
-                    self._say(SEVERITY_CRITICAL, f"Arming denied: {reason}")
+                    self._say(mav.MAV_SEVERITY_CRITICAL, f"Arming denied: {reason}")
                     return Result.DENIED
             self._armed = True
             self._touchdown_t = None
             self._hold = list(self._pos) if self._landed else self._stopping_point()
-            self._say(SEVERITY_INFO, "Armed")
+            self._say(mav.MAV_SEVERITY_INFO, "Armed")
             return Result.ACCEPTED
         if not self._armed:
             return Result.ACCEPTED
         if not self._landed and magic != FORCE_DISARM_MAGIC:
-            self._say(SEVERITY_CRITICAL, "Disarming denied: not landed")
+            self._say(mav.MAV_SEVERITY_CRITICAL, "Disarming denied: not landed")
             return Result.DENIED
         self._disarm("Disarmed" if self._landed else "Disarmed in the air (forced)")
         return Result.ACCEPTED
@@ -342,13 +330,13 @@ class Vehicle:
         self.advance(t)
         mode = self.flavour.mode_by_custom(custom_mode)
         if mode is None:
-            self._say(SEVERITY_WARNING, f"Mode change denied: unknown mode {custom_mode}")
+            self._say(mav.MAV_SEVERITY_WARNING, f"Mode change denied: unknown mode {custom_mode}")
             return Result.DENIED
         if mode == self._mode:
             return Result.ACCEPTED
         if (mode.behaviour is Behaviour.EXTERNAL and self.flavour.stream_rule
                 and not self.stream_present(t)):
-            self._say(SEVERITY_CRITICAL, f"{mode.name} rejected: no setpoint stream")
+            self._say(mav.MAV_SEVERITY_CRITICAL, f"{mode.name} rejected: no setpoint stream")
             return Result.TEMPORARILY_REJECTED
         self._enter(mode)
         return Result.ACCEPTED
@@ -364,18 +352,18 @@ class Vehicle:
             if self._mode.name != f.takeoff_mode:
                 self._enter(f.mode(f.takeoff_mode))
             self._takeoff_z = -rel
-            self._say(SEVERITY_INFO, f"Takeoff to {rel:.1f} m")
+            self._say(mav.MAV_SEVERITY_INFO, f"Takeoff to {rel:.1f} m")
             return Result.ACCEPTED
         if self._mode.name != f.external_mode or not self._armed or not self._landed:
-            self._say(SEVERITY_CRITICAL,
+            self._say(mav.MAV_SEVERITY_CRITICAL,
                       f"Takeoff denied: needs {f.external_mode}, armed, on the ground")
             return Result.DENIED
         if not (math.isfinite(param7) and param7 > 0.0):
-            self._say(SEVERITY_CRITICAL, "Takeoff denied: bad altitude")
+            self._say(mav.MAV_SEVERITY_CRITICAL, "Takeoff denied: bad altitude")
             return Result.DENIED
         self._takeoff_z = -float(param7)
         self._setpoint = None
-        self._say(SEVERITY_INFO, f"Takeoff to {param7:.1f} m")
+        self._say(mav.MAV_SEVERITY_INFO, f"Takeoff to {param7:.1f} m")
         return Result.ACCEPTED
 
     def land(self, t: float) -> Result:
@@ -403,10 +391,11 @@ class Vehicle:
         base = self._pos if frame in _OFFSET_FRAMES else (0.0, 0.0, 0.0)
         p: list[float | None] = []
         for i in range(3):
-            q = _finite_or_none(pos[i], bool(type_mask & (TYPEMASK_X_IGNORE << i)))
+            ignored = type_mask & (mav.POSITION_TARGET_TYPEMASK_X_IGNORE << i)
+            q = _finite_or_none(pos[i], bool(ignored))
             p.append(None if q is None else base[i] + q)
-        v = [_finite_or_none(vel[i], bool(type_mask & (TYPEMASK_VX_IGNORE << i)))
-             for i in range(3)]
+        vx_ignore = mav.POSITION_TARGET_TYPEMASK_VX_IGNORE
+        v = [_finite_or_none(vel[i], bool(type_mask & (vx_ignore << i))) for i in range(3)]
         sp = Setpoint(t, (p[0], p[1], p[2]), (v[0], v[1], v[2]))
         if self._first_setpoint_t is None:
             self._first_setpoint_t = round(t, 4)
@@ -469,7 +458,8 @@ class Vehicle:
             return
         if f.external_loss_to_hold:
             if self._last_setpoint_t is None or t - self._last_setpoint_t > f.setpoint_timeout_s:
-                self._say(SEVERITY_WARNING, f"Failsafe: {self._mode.name} setpoints lost, hold")
+                self._say(mav.MAV_SEVERITY_WARNING,
+                          f"Failsafe: {self._mode.name} setpoints lost, hold")
                 self._enter(f.mode(f.hold_mode))
             return
         sp = self._setpoint
@@ -478,14 +468,15 @@ class Vehicle:
                 and t - sp.t > self.setpoint_timeout_s):
             self._setpoint = None
             self._hold = self._stopping_point()
-            self._say(SEVERITY_INFO, f"{self._mode.name}: velocity setpoint timed out, stop")
+            self._say(mav.MAV_SEVERITY_INFO,
+                      f"{self._mode.name}: velocity setpoint timed out, stop")
 
     def _after_step(self, t: float) -> None:
         if self._takeoff_z is not None and not self._landed and abs(
                 self._pos[2] - self._takeoff_z) <= TAKEOFF_DONE_M:
             target = [self._pos[0], self._pos[1], self._takeoff_z]
             self._takeoff_z = None
-            self._say(SEVERITY_INFO, "Takeoff complete")
+            self._say(mav.MAV_SEVERITY_INFO, "Takeoff complete")
             after = self.flavour.after_takeoff_mode
             if after is not None and after != self._mode.name:
                 self._enter(self.flavour.mode(after))
@@ -497,7 +488,7 @@ class Vehicle:
             return
         if self._touchdown_t is None:
             self._touchdown_t = t
-            self._say(SEVERITY_INFO, "Landed")
+            self._say(mav.MAV_SEVERITY_INFO, "Landed")
         elif t - self._touchdown_t >= self.flavour.disarm_after_land_s:
             self._disarm("Disarmed after landing")
 
@@ -529,7 +520,7 @@ class Vehicle:
             if self._rtl_landing or dist <= _RTL_LAND_RADIUS_M:
                 if not self._rtl_landing:
                     self._rtl_landing = True
-                    self._say(SEVERITY_INFO, "RTL: landing at home")
+                    self._say(mav.MAV_SEVERITY_INFO, "RTL: landing at home")
                 return [-g * p[0], -g * p[1], self.flavour.land_speed]
             speed = min(RTL_SPEED, g * dist)
             return [-p[0] / dist * speed, -p[1] / dist * speed, g * (self._hold[2] - p[2])]
@@ -571,7 +562,7 @@ class Vehicle:
             self._takeoff_z = -rel
         if mode.behaviour is Behaviour.EXTERNAL and not self.flavour.count_setpoints_any_mode:
             self._setpoint = None  # ArduPilot: entering GUIDED holds until the first target
-        self._say(SEVERITY_INFO, f"Mode {mode.name}")
+        self._say(mav.MAV_SEVERITY_INFO, f"Mode {mode.name}")
 
     def _disarm(self, text: str) -> None:
         self._armed = False
@@ -582,7 +573,7 @@ class Vehicle:
         self._hold = list(self._pos)
         if self._mode.behaviour is not Behaviour.TAKEOFF:
             self._takeoff_z = None
-        self._say(SEVERITY_INFO, text)
+        self._say(mav.MAV_SEVERITY_INFO, text)
 
     def _say(self, severity: int, text: str) -> None:
         self._messages.append(StatusText(severity, text[:50]))
