@@ -86,7 +86,8 @@ def _bench(args: argparse.Namespace) -> int:
     if args.target == "master-loop":
         from activeteleop.tools.bench import master_loop
 
-        return master_loop.main(json_path=args.json)
+        return master_loop.main(json_path=args.json, load=args.load,
+                                **({} if args.duration is None else {"duration_s": args.duration}))
     if args.target == "transport":
         from activeteleop.tools.bench import transport
 
@@ -297,8 +298,12 @@ def build_parser() -> argparse.ArgumentParser:
         choices=("estimator", "vision", "latency", "master-loop", "transport", "recorder",
                  "replay-order"))
     bench.add_argument("--json", default=None, help="write the rows to this JSON file")
-    bench.add_argument("--duration", type=float, default=None,
-                       help="recorder: seconds of publishing (default 10)")
+    bench.add_argument("--duration", type=_positive_float, default=None,
+                       help="recorder: seconds of publishing; master-loop: seconds per row "
+                            "(default 10)")
+    bench.add_argument("--load", action="store_true",
+                       help="master-loop: a CPU hog on every core, and the loop as is, with a "
+                            "quiet collector, in SCHED_FIFO, and with both")
     bench.add_argument(
         "--sizes", type=lambda s: [int(v) for v in s.split(",")], default=None,
         help="estimator: comma-separated feature counts (default 25,225,2000,10000)",

@@ -6,7 +6,9 @@ default) and MasterState every `state_every` ticks (50 Hz); applies the received
 (MasterNode drops a force whose stamp is older than 200 ms to zero). Settings for delayed links:
 ``force_timeout_s``, ``reproject`` (false: F_a applied as received) and ``tank`` with
 ``tank_initial``, ``tank_maximum``, ``tank_floor``, ``tank_ramp``, ``tank_harvest`` (the
-energy tank of tank.py; its level is in MasterState).
+energy tank of tank.py; its level is in MasterState). ``realtime`` (true): the loop's thread
+in SCHED_FIFO at ``realtime_priority`` and the collector quieted (services/runtime/realtime.py),
+where the system allows it; the log says which.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.master.node import MasterConfig, MasterNode
 from activeteleop.services.master.tank import TankConfig
 from activeteleop.services.operator.arm import ArmParams, HumanArm, ReleasedMaster, WanderIntention
-from activeteleop.services.runtime import zenoh_node
+from activeteleop.services.runtime import realtime, zenoh_node
 from activeteleop.services.runtime.settings import load_settings
 from activeteleop.services.runtime.zenoh_node import Periodic, ZenohNode, now_ns
 
@@ -49,6 +51,8 @@ class MasterSettings:
     tank_floor: float = TankConfig.floor
     tank_ramp: float = TankConfig.ramp
     tank_harvest: float = TankConfig.harvest
+    realtime: bool = True
+    realtime_priority: int = realtime.DEFAULT_PRIORITY
 
 
 def master_config(s: MasterSettings) -> MasterConfig:
@@ -95,6 +99,11 @@ def main(config: str | None = None) -> int:
         zn.subscribe("estimator", "force", on_force, max_age_s=node.config.force_timeout_s)
         zn.subscribe("uav-sim", "state", on_uav)
         zn.ready()
+        if s.realtime:
+            refused = realtime.realtime_thread(s.realtime_priority)
+            realtime.quiet_gc()
+            _log.info("device loop: %s, collector quieted", refused or
+                      f"SCHED_FIFO priority {s.realtime_priority}")
         loop = Periodic(s.rate_hz, zn.stop)
         t0 = time.time_ns()
         tick = 0

@@ -10,13 +10,20 @@ nothing subscribes, so no force arrives and the force path costs nothing here: s
 period error = (t[k+1] - t[k]) - 1 ms; lateness = wake-up time - the tick's deadline. Also the
 Periodic's overrun count (ticks late by more than one period, whose deadlines are skipped) and
 the number of periods over 2 ms. Printed, never asserted.
+
+``--load`` runs a CPU hog (a busy Python process) on every core beside the loop, and the loop
+four times: as it is, with the collector quieted (services/runtime/realtime.quiet_gc), in
+SCHED_FIFO (realtime_thread), and with both, which is what the master service does.
 """
 
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 import threading
 import time
+from contextlib import contextmanager
 
 import numpy as np
 
@@ -29,10 +36,30 @@ DURATION_S = 10.0
 TARGET_P99_MS = 1.0
 
 
-def run(duration_s: float = DURATION_S) -> dict[str, float | int]:
+#: (name, SCHED_FIFO, quiet collector) of the rows of --load.
+VARIANTS = (("as is", False, False), ("quiet gc", False, True), ("SCHED_FIFO", True, False),
+            ("SCHED_FIFO + quiet gc", True, True))
+
+
+@contextmanager
+def cpu_hogs(n: int):
+    """n busy processes (one per core) for the duration of the block."""
+    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
+    try:
+        time.sleep(0.5)
+        yield hogs
+    finally:
+        for hog in hogs:
+            hog.kill()
+        for hog in hogs:
+            hog.wait()
+
+
+def run(duration_s: float = DURATION_S, fifo: bool = False,
+        gc_quiet: bool = False) -> dict[str, float | int | str]:
     from activeteleop.services.master.node import MasterConfig, MasterNode
     from activeteleop.services.operator.arm import ArmParams, HumanArm, WanderIntention
-    from activeteleop.services.runtime import zenoh_config
+    from activeteleop.services.runtime import realtime, zenoh_config
     from activeteleop.services.runtime.zenoh_node import Periodic, ZenohNode, now_ns
 
     os.environ[zenoh_config.ENV_LISTEN] = listen_endpoint()
@@ -47,9 +74,15 @@ def run(duration_s: float = DURATION_S) -> dict[str, float | int]:
     n_max = int(duration_s * RATE_HZ) + 10
     wake = np.zeros(n_max, dtype=np.int64)
     deadline = np.zeros(n_max, dtype=np.int64)
+    refused = None
+    thresholds = None
     try:
         cmd_pub = zn.publisher("command")
         state_pub = zn.publisher("state")
+        if fifo:
+            refused = realtime.realtime_thread()
+        if gc_quiet:
+            thresholds = realtime.quiet_gc()
         loop = Periodic(RATE_HZ, zn.stop)
         t0 = time.time_ns()
         end = time.monotonic_ns() + int(duration_s * 1e9)
@@ -76,6 +109,10 @@ def run(duration_s: float = DURATION_S) -> dict[str, float | int]:
                 break
         overruns = loop.overruns
     finally:
+        if fifo and refused is None:
+            realtime.normal_thread()
+        if thresholds is not None:
+            realtime.restore_gc(thresholds)
         zn.close()
     wake, deadline = wake[: tick + 1], deadline[1: tick + 1]
     periods = np.diff(wake)
@@ -91,31 +128,52 @@ def run(duration_s: float = DURATION_S) -> dict[str, float | int]:
         "late_p99_ms": float(np.percentile(late * 1e-6, 99)),
         "overruns": int(overruns), "periods_over_2ms": int((periods > 2_000_000).sum()),
         "mean_rate_hz": float(periods.size / ((wake[-1] - wake[0]) * 1e-9)),
+        "overrun_pct": float(100.0 * overruns / max(periods.size, 1)),
+        "sched_fifo": bool(fifo and refused is None), "quiet_gc": bool(gc_quiet),
+        "sched_fifo_refused": refused or "",
     }
 
 
-def format_table(row: dict) -> str:
+def format_table(rows: list[dict]) -> str:
     head = ("ticks", "p50_ms", "p99_ms", "max_ms", "abs_p99_ms", "late_p99_ms", "overruns",
-            "periods_over_2ms", "mean_rate_hz")
-    lines = [" ".join(f"{h:>12}" for h in head)]
-    cells = []
-    for h in head:
-        v = row[h]
-        cells.append(f"{v:>12d}" if isinstance(v, int) else f"{v:>12.3f}")
-    lines.append(" ".join(cells))
+            "overrun_pct", "periods_over_2ms", "mean_rate_hz")
+    lines = [f"{'variant':<24}" + " ".join(f"{h:>12}" for h in head)]
+    for row in rows:
+        cells = []
+        for h in head:
+            v = row[h]
+            cells.append(f"{v:>12d}" if isinstance(v, int) else f"{v:>12.3f}")
+        lines.append(f"{row.get('variant', ''):<24}" + " ".join(cells))
     return "\n".join(lines)
 
 
-def main(json_path: str | None = None, duration_s: float = DURATION_S) -> int:
-    row = run(duration_s)
+TARGET_OVERRUN_PCT = 0.1
+
+
+def main(json_path: str | None = None, duration_s: float = DURATION_S,
+         load: bool = False) -> int:
+    cpus = os.cpu_count() or 1
     print(f"master loop at {RATE_HZ:.0f} Hz for {duration_s:.0f} s: period error = actual "
-          "period - 1 ms (p50/p99/max), lateness = wake-up - deadline")
-    print(format_table(row))
+          "period - 1 ms (p50/p99/max), lateness = wake-up - deadline"
+          + (f"; a CPU hog on each of the {cpus} cores" if load else ""))
+    rows = []
+    if load:
+        with cpu_hogs(cpus):
+            for i, (name, fifo, gc_quiet) in enumerate(VARIANTS, 1):
+                print(f"  {i}/{len(VARIANTS)}: {name} ...", flush=True)
+                rows.append({"variant": name, "load": True} | run(duration_s, fifo, gc_quiet))
+    else:
+        rows.append({"variant": "as is", "load": False} | run(duration_s))
+    print(format_table(rows))
     print("loop of services/master/service.py in this process: HumanArm operator, MasterNode, "
           "VelocityCommand every 5 ticks and MasterState every 20 over Zenoh (loopback peer, "
-          f"no subscriber); time.sleep to each deadline; {os.cpu_count()} CPUs, shared, "
-          "no real-time priority")
-    verdict = "met" if row["p99_ms"] < TARGET_P99_MS else "NOT met"
-    print(f"target p99 period error < {TARGET_P99_MS:.0f} ms: {row['p99_ms']:.3f} ms, {verdict}")
-    write_rows(json_path, [row])
+          f"no subscriber); time.sleep to each deadline; {cpus} CPUs, shared")
+    for row in rows:
+        if row["sched_fifo_refused"]:
+            print(f"  {row['variant']}: {row['sched_fifo_refused']}")
+        met = row["p99_ms"] < TARGET_P99_MS and row["overrun_pct"] < TARGET_OVERRUN_PCT
+        print(f"  {row['variant']}: p99 {row['p99_ms']:.3f} ms (< {TARGET_P99_MS:g}), overruns "
+              f"{row['overrun_pct']:.3f} % (< {TARGET_OVERRUN_PCT:g}): "
+              f"{'met' if met else 'NOT met'}")
+    write_rows(json_path, rows)
     return 0

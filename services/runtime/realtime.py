@@ -1,0 +1,61 @@
+"""What a hard-rate loop (the master's 1 kHz device loop) asks of the operating system.
+
+- `realtime_thread(priority)`: the calling thread into SCHED_FIFO at `priority` (Linux; root or
+  CAP_SYS_NICE, or an RLIMIT_RTPRIO that allows it). It then runs before every normal thread
+  of the machine when it wakes up, so a CPU hog beside it no longer delays its ticks. Threads
+  started later by this thread inherit the policy, so call it in the loop's thread after the
+  Zenoh session and the other threads exist. The kernel's real-time throttling (by default
+  95 % of each second) keeps a runaway loop from freezing the machine.
+- `quiet_gc()`: the garbage collector's full passes over a large heap are the other stall of a
+  Python loop (several ms). Everything allocated during start-up is moved out of its reach
+  (`gc.freeze`) and the thresholds of the older generations are raised; the young generation is
+  still collected, so a reference cycle made later is freed.
+
+Neither is required: where the system refuses, the loop runs as before and the caller logs why.
+The figures are in docs/benchmarks.md (`activeteleop bench master-loop --load`).
+"""
+
+from __future__ import annotations
+
+import gc
+import os
+
+#: SCHED_FIFO priority of the master loop: above the kernel's threaded interrupts' default
+#: (50) would starve them, so just below.
+DEFAULT_PRIORITY = 49
+
+
+def realtime_thread(priority: int = DEFAULT_PRIORITY) -> str | None:
+    """Put the calling thread in SCHED_FIFO at `priority`; None when done, else why not."""
+    if not hasattr(os, "sched_setscheduler"):
+        return "this system has no sched_setscheduler"
+    try:
+        low, high = os.sched_get_priority_min(os.SCHED_FIFO), os.sched_get_priority_max(
+            os.SCHED_FIFO)
+        if not low <= priority <= high:
+            return f"priority {priority} is outside SCHED_FIFO's {low}..{high}"
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except OSError as exc:
+        return f"SCHED_FIFO refused: {exc.strerror or exc}"
+    return None
+
+
+def normal_thread() -> None:
+    """Back to the normal policy (SCHED_OTHER) for the calling thread."""
+    if hasattr(os, "sched_setscheduler"):
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
+def quiet_gc(young: int = 10_000) -> tuple[int, int, int]:
+    """Freeze what exists now out of the collector's reach and collect the older generations
+    rarely (module doc); returns the thresholds before, for `restore_gc`."""
+    before = gc.get_threshold()
+    gc.collect()
+    gc.freeze()
+    gc.set_threshold(young, 1000, 1000)
+    return before
+
+
+def restore_gc(thresholds: tuple[int, int, int]) -> None:
+    gc.unfreeze()
+    gc.set_threshold(*thresholds)
