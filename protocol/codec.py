@@ -433,12 +433,16 @@ def unknown_fields(msg: Message) -> str | None:
 
 def validate(msg: Message) -> str | None:
     """Why msg is not a valid bus message, or None if it is. Never raises."""
+    return _reason(msg, unknown_too=True)
+
+
+def _reason(msg: Message, unknown_too: bool) -> str | None:
     try:
         check = _VALIDATORS.get(msg.DESCRIPTOR.full_name)
         if check is None:
             return f"not a bus message type: {msg.DESCRIPTOR.full_name}"
         reason = _header(msg) or check(msg)
-        if reason is None:
+        if reason is None and unknown_too:
             found = unknown_fields(msg)
             if found:
                 reason = f"unknown fields in {found}"
@@ -449,9 +453,13 @@ def validate(msg: Message) -> str | None:
 
 def encode(msg: Message, *, check: bool = True) -> bytes:
     """Serialize msg; with check (default), raise InvalidMessageError if it fails `validate`, so
-    that NaN, inf or a malformed message never leaves a node."""
+    that NaN, inf or a malformed message never leaves a node. The walk for unknown fields is left
+    out here: a message holds unknown fields only when it was parsed from bytes that had them,
+    every Decoder that publishers take messages from refuses those (only a tolerant reader,
+    ``allow_unknown_fields``, keeps them, and readers do not publish), and the walk is half the
+    cost of validating a small message."""
     if check:
-        reason = validate(msg)
+        reason = _reason(msg, unknown_too=False)
         if reason is not None:
             raise InvalidMessageError(f"{msg.DESCRIPTOR.full_name}: {reason}")
     return msg.SerializeToString(deterministic=True)

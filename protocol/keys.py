@@ -7,6 +7,7 @@ Every key carries the protocol version and the vehicle id, so several UAVs can s
 from __future__ import annotations
 
 import re
+from dataclasses import dataclass
 
 PREFIX = "activeteleop"
 VERSION = "v1"
@@ -25,6 +26,36 @@ SERVICES = tuple(TOPICS) + ("recorder", "camera", "viz", "link")
 
 #: Topic on which every service publishes its ServiceStatus (drop counters and health).
 STATUS_TOPIC = "status"
+
+
+@dataclass(frozen=True)
+class Qos:
+    """How Zenoh carries a key family (names of zenoh.Priority and zenoh.CongestionControl):
+    priority, express (sent at once, not batched) and what a congested link does."""
+
+    priority: str = "DATA"
+    express: bool = False
+    congestion: str = "DROP"
+
+
+#: What steers the vehicle or the operator's hand goes first, unbatched, and is dropped rather
+#: than queued when the link is congested (a late command is worse than none: the receivers
+#: time out to safe values). Images go last, dropped under congestion; the rest is Zenoh's
+#: default (DATA, batched, dropped).
+CONTROL_QOS = Qos("REAL_TIME", express=True, congestion="DROP")
+IMAGE_QOS = Qos("DATA_LOW", express=False, congestion="DROP")
+DEFAULT_QOS = Qos()
+QOS: dict[tuple[str, str], Qos] = {
+    ("master", "command"): CONTROL_QOS,
+    ("estimator", "force"): CONTROL_QOS,
+    ("operator", "vehicle-command"): CONTROL_QOS,
+    ("uav-sim", "camera/image"): IMAGE_QOS,
+}
+
+
+def qos(service: str, topic: str) -> Qos:
+    """The QoS of a topic of the table (DEFAULT_QOS for the others)."""
+    return QOS.get((service, topic), DEFAULT_QOS)
 
 _NAME = re.compile(r"^[a-z0-9][a-z0-9_-]*$")
 

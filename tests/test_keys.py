@@ -37,3 +37,35 @@ def test_bad_names_are_refused(bad):
 def test_foreign_keys_are_refused():
     with pytest.raises(ValueError, match="not an activeteleop/v1 key"):
         keys.parse("activeteleop/v0/uav1/master/command")
+
+
+def test_control_topics_go_first_unbatched_and_images_last():
+    assert keys.qos("master", "command") == keys.Qos("REAL_TIME", express=True, congestion="DROP")
+    assert keys.qos("estimator", "force") == keys.CONTROL_QOS
+    assert keys.qos("operator", "vehicle-command") == keys.CONTROL_QOS
+    assert keys.qos("uav-sim", "camera/image") == keys.Qos("DATA_LOW", False, "DROP")
+    assert keys.qos("uav-sim", "state") == keys.Qos("DATA", False, "DROP")
+    for service, topic in keys.QOS:
+        assert topic in keys.TOPICS[service]
+
+
+def test_publishers_are_declared_with_their_familys_qos():
+    import zenoh
+
+    from activeteleop.services.runtime import zenoh_config
+    from activeteleop.services.runtime.zenoh_node import Publisher, qos_options
+
+    session = zenoh.open(zenoh_config.peer_config(listen=zenoh_config.LOOPBACK_LISTEN))
+    try:
+        command = Publisher(session, keys.key("uav1", "master", "command"), "master")
+        image = Publisher(session, keys.key("uav1", "uav-sim", "camera/image"), "uav-sim")
+        state = Publisher(session, keys.key("uav1", "uav-sim", "state"), "uav-sim")
+        assert command._pub.priority == zenoh.Priority.REAL_TIME
+        assert image._pub.priority == zenoh.Priority.DATA_LOW
+        assert state._pub.priority == zenoh.Priority.DATA
+        for pub in (command, image, state):
+            assert pub._pub.congestion_control == zenoh.CongestionControl.DROP
+        assert qos_options("someone/else")["priority"] == zenoh.Priority.DATA
+        assert qos_options(keys.key("uav2", "estimator", "force"))["express"] is True
+    finally:
+        session.close()

@@ -658,9 +658,27 @@ def test_huge_garbage_is_rejected_without_numpy_warnings():
         assert validate(fix) == "asymmetric position_covariance_m2"
 
 
+def test_encode_leaves_the_unknown_field_walk_to_the_receiver():
+    """encode checks everything but unknown fields (a message has them only when it was parsed
+    from bytes that had them, and strict decoders refuse those): such a message goes out as it
+    came in, and the next strict decoder drops it."""
+    data = encode(_valid("VelocityCommand")) + b"\xa8\x1f\x01"  # field 501
+    tolerant = Decoder(pb.VelocityCommand, allow_unknown_fields=True)(data, key="k")
+    assert tolerant is not None and encode(tolerant) == data
+    strict = Decoder(pb.VelocityCommand)
+    assert strict(encode(tolerant), key="k") is None
+    assert strict.drops.by_kind() == {"invalid": 1}
+    bad = _valid("VelocityCommand")
+    bad.v_s_mps.x = float("nan")
+    with pytest.raises(codec.InvalidMessageError, match="non-finite v_s_mps"):
+        encode(bad)
+    with pytest.raises(codec.InvalidMessageError, match="not a bus message type: "):
+        encode(pb.Header(source="x"))
+
+
 def test_validate_finds_unknown_fields_at_any_depth():
-    """validate (what encode checks) refuses fields this build does not know, in the message
-    and in its sub-messages, also with a cold cache of the schema walk."""
+    """validate refuses fields this build does not know, in the message and in its
+    sub-messages, also with a cold cache of the schema walk."""
     codec._SUB_FIELDS.clear()
     cmd = _valid("VelocityCommand")
     assert validate(cmd) is None

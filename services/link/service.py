@@ -101,7 +101,7 @@ class Relay:
                 pub = self.publishers.get(key)
                 if pub is None:
                     pub = self.publishers[key] = self.zn.session.declare_publisher(
-                        key, encoding=encoding)
+                        key, encoding=encoding, **zenoh_node.qos_options(key))
                 pub.put(payload)
                 self.forwarded += 1
 

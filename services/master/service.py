@@ -25,7 +25,8 @@ from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.master.node import MasterConfig, MasterNode
 from activeteleop.services.master.tank import TankConfig
 from activeteleop.services.operator.arm import ArmParams, HumanArm, ReleasedMaster, WanderIntention
-from activeteleop.services.runtime import realtime, zenoh_node
+from activeteleop.services.runtime import zenoh_node
+from activeteleop.services.runtime.realtime import DEFAULT_PRIORITY, quiet_gc, realtime_thread
 from activeteleop.services.runtime.settings import load_settings
 from activeteleop.services.runtime.zenoh_node import Periodic, ZenohNode, now_ns
 
@@ -52,7 +53,7 @@ class MasterSettings:
     tank_ramp: float = TankConfig.ramp
     tank_harvest: float = TankConfig.harvest
     realtime: bool = True
-    realtime_priority: int = realtime.DEFAULT_PRIORITY
+    realtime_priority: int = DEFAULT_PRIORITY
 
 
 def master_config(s: MasterSettings) -> MasterConfig:
@@ -100,8 +101,8 @@ def main(config: str | None = None) -> int:
         zn.subscribe("uav-sim", "state", on_uav)
         zn.ready()
         if s.realtime:
-            refused = realtime.realtime_thread(s.realtime_priority)
-            realtime.quiet_gc()
+            refused = realtime_thread(s.realtime_priority)
+            quiet_gc()
             _log.info("device loop: %s, collector quieted", refused or
                       f"SCHED_FIFO priority {s.realtime_priority}")
         loop = Periodic(s.rate_hz, zn.stop)

@@ -67,6 +67,18 @@ def local_time_s() -> float:
     return time.monotonic_ns() * 1e-9
 
 
+def qos_options(key: str) -> dict[str, Any]:
+    """declare_publisher's priority, express and congestion_control for a key, from the key
+    table's QoS of its family (keys.QOS; Zenoh's defaults for a key outside the table)."""
+    try:
+        _, service, topic = keys.parse(key)
+        qos = keys.qos(service, topic)
+    except ValueError:
+        qos = keys.DEFAULT_QOS
+    return {"priority": getattr(zenoh.Priority, qos.priority), "express": qos.express,
+            "congestion_control": getattr(zenoh.CongestionControl, qos.congestion)}
+
+
 #: A publisher logs the messages it refuses at most once per this many seconds.
 REFUSAL_LOG_INTERVAL_S = 5.0
 
@@ -84,8 +96,9 @@ class Publisher:
         self.key = key
         self.message_type = codec.message_type_for_key(key)
         self.encoding = codec.encoding(self.message_type)
+        self._zenoh_encoding = zenoh.Encoding(self.encoding)
         self.stamper = codec.HeaderStamper(source)
-        self._pub = session.declare_publisher(key)
+        self._pub = session.declare_publisher(key, **qos_options(key))
         self.sent = 0
         self.refused = 0
         self.log_interval_s = log_interval_s
@@ -110,7 +123,7 @@ class Publisher:
                              "last: %s", self.key, self._unlogged, exc)
                 self._logged_at, self._unlogged = now, 0
             return False
-        self._pub.put(payload, encoding=self.encoding)
+        self._pub.put(payload, encoding=self._zenoh_encoding)
         self.sent += 1
         return True
 
