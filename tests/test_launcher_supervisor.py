@@ -786,8 +786,8 @@ def test_events_record_readiness_tokens_and_exits(tmp_path):
     the key of its token (and its loss when it exits), its exit code or signal and run time."""
     path = write_stack(tmp_path,
                        service("a", "--exit", "0", "--after", "1.0"),
-                       service("k", "--no-token", "--kill-self", "1.5",
-                               extra='ready = "started"'))
+                       service("k", "--no-token", "--kill-self", "4.0",
+                               extra='ready = "started"'))  # after a's exit, even under load
     lines = Lines()
     sup = Supervisor(load_stack(path), echo=lines)
     assert sup.run(20.0) == 1
@@ -809,7 +809,7 @@ def test_events_record_readiness_tokens_and_exits(tmp_path):
         r"k \(pid \d+\) exited with signal SIGKILL after (\d+\.\d\d) s", ln))]
     after_a = [m for ln in said if (m := re.fullmatch(
         r"a \(pid \d+\) exited with code 0 after (\d+\.\d\d) s", ln))]
-    assert len(after_k) == 1 and 1.5 <= float(after_k[0].group(1)) < 10.0
+    assert len(after_k) == 1 and 4.0 <= float(after_k[0].group(1)) < 12.0
     assert len(after_a) == 1
     assert float(after_a[0].group(1)) == pytest.approx(exit_a.detail["ran_s"], abs=0.01)
 
