@@ -127,7 +127,6 @@ SERVICES = {
     "uav-sim": "activeteleop.services.uav_sim.service",
     "vision": "activeteleop.services.vision.service",
     "estimator": "activeteleop.services.estimator.service",
-    "report": "activeteleop.services.report.service",
     "recorder": "activeteleop.services.recorder.service",
     "viz": "activeteleop.services.viz.service",
     "camera": "activeteleop.services.camera.service",
@@ -179,18 +178,15 @@ def _plot(args: argparse.Namespace) -> int:
 
 
 def _report(args: argparse.Namespace) -> int:
-    from activeteleop.tools import report
-    from activeteleop.tools.launcher.stack import StackError
+    from activeteleop.tools import main_job
 
-    if args.only:
-        from activeteleop.services.uav_sim.service import UavSimSettings, features
-
-        report.write_report(Path(args.out), features(UavSimSettings()))
-        print(f"report: {Path(args.out).resolve() / report.REPORT_DIR / 'report.md'}")
-        return 0
     try:
-        return report.run_main_job(Path(args.out), args.duration)
-    except (StackError, ValueError) as exc:
+        if args.only:
+            summary = main_job.write_report(Path(args.out))
+            main_job.print_summary(Path(args.out), summary)
+            return 0
+        return main_job.run_main_job(Path(args.out), args.duration)
+    except (ValueError, FileNotFoundError) as exc:
         print(f"activeteleop report: {exc}", file=sys.stderr)
         return 2
 
@@ -286,10 +282,11 @@ def build_parser() -> argparse.ArgumentParser:
     plot.set_defaults(func=_plot)
 
     rep = sub.add_parser("report", help="the main job: run deploy/sim.toml, then its report")
-    rep.add_argument("--out", default="out/sim", help="output folder (logs, record, report)")
+    rep.add_argument("--out", default="out/sim",
+                     help="output folder (logs, recording.mcap, report/)")
     rep.add_argument("--duration", type=float, default=60.0, help="run time in s (default 60)")
     rep.add_argument("--only", action="store_true",
-                     help="no run: rewrite the report from OUT/record")
+                     help="no run: draw the report again from OUT/recording.mcap")
     rep.set_defaults(func=_report)
 
     bench = sub.add_parser("bench", help="benchmarks that print a table and JSON")

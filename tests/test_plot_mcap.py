@@ -19,7 +19,7 @@ from activeteleop.tools import plot_mcap
 ROOT = Path(__file__).resolve().parents[1]
 T0 = 1_700_000_000_000_000_000
 MS = 1_000_000
-PLOTS = ("chi_error.png", "chi_tot.png", "force.png", "path.png")
+PLOTS = ("chi_error.png", "chi_tot.png", "force.png", "path.png", "latency.png", "report.md")
 
 
 def _numbers(x):
@@ -125,7 +125,7 @@ def test_recording_without_truth_plots_no_chi_error_unless_a_world_is_assumed(tm
     _write_recording(path, with_truth=False)
     summary = plot_mcap.plot_recording(path, tmp_path / "recorded")
     assert summary["truth"].startswith("none: the recording has no uav-sim/truth")
-    assert summary["files"] == ["force.png", "path.png"]
+    assert summary["files"] == ["force.png", "path.png", "latency.png"]
     assumed = plot_mcap.plot_recording(path, tmp_path / "assumed", truth="sim-default")
     assert "default world" in assumed["truth"]
     assert assumed["chi"]["chi_tot_drop_ratio"] > 0.99
@@ -149,7 +149,8 @@ def test_plot_without_truth(recording: Path, tmp_path: Path) -> None:
     summary = plot_mcap.plot_recording(recording, tmp_path, truth="none")
     assert not (tmp_path / "chi_error.png").exists()
     assert (tmp_path / "path.png").is_file() and (tmp_path / "force.png").is_file()
-    assert summary["truth"] == "none" and summary["files"] == ["force.png", "path.png"]
+    assert summary["truth"] == "none"
+    assert summary["files"] == ["force.png", "path.png", "latency.png"]
     assert summary["map_features_last"] == UavSimSettings().n_features
 
 

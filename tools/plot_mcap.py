@@ -1,13 +1,13 @@
-"""`activeteleop plot FILE.mcap --out DIR`: PNG plots and summary.json from an MCAP recording.
+"""`activeteleop plot FILE.mcap --out DIR`: the report of a recording, PNG plots, summary.json
+and report.md; the main job (`make run`, tools.main_job) draws its report with it too.
 
 The recording (one file, or the base name of a rotated one; a truncated file is read up to its
-last complete chunk, tools.mcap_io) is turned into the report collector's tables: every
-message of a key ``activeteleop/v1/<vehicle>/<service>/<topic>`` that names a table of
-services.report.service.TABLES is decoded (codec) and split into rows by that table's own
-extractor, with the MCAP log time (the recorder's receive time) as ``recv_ns``. The tables are
-written to ``DIR/record/*.csv`` (so ``activeteleop report --only --out DIR`` can rebuild the
-full report from them) and read back with tools.report.read_record, and the figures and
-metrics reuse tools.report (chi_errors, force_to_master, rates, drops).
+last complete chunk, tools.mcap_io) is turned into tables (tools.recording_tables): every
+message of a key ``activeteleop/v1/<vehicle>/<service>/<topic>`` that names a table is decoded
+(codec) and split into rows by that table's own extractor, with the MCAP log time (the
+recorder's receive time) as ``recv_ns``. The tables are written to ``DIR/record/*.csv`` and read
+back with tools.report.read_record, and the figures and metrics are tools.report's
+(chi_errors, force_to_master, rates, drops).
 
 Ground truth. ``recorded`` (the default) takes the last FeatureTruth the simulator published on
 ``<vehicle>/uav-sim/truth`` in the recording (none in a recording of a real vehicle: then no chi
@@ -16,7 +16,8 @@ world, ``features(UavSimSettings())`` (for a recording made before uav-sim publi
 ``none`` plots no chi error. The plot titles and summary.json name the truth used.
 
 Writes DIR/chi_error.png and DIR/chi_tot.png (with truth), DIR/force.png, DIR/path.png (the UAV
-path with the last map, over the true features when there are some) and DIR/summary.json.
+path with the last map, over the true features when there are some), DIR/latency.png,
+DIR/summary.json and DIR/report.md.
 """
 
 from __future__ import annotations
@@ -31,11 +32,10 @@ from activeteleop.protocol import codec, keys, messages
 from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.tools import mcap_io, report
 from activeteleop.tools.experiments.output import write_json
+from activeteleop.tools.recording_tables import BY_TOPIC, Tables
 
 TRUTH_CHOICES = ("recorded", "sim-default", "none")
 RECORD_DIR = report.RECORD_DIR
-#: tables not decoded (no columns of their own, and images are expensive to validate)
-SKIPPED_TABLES = ("image",)
 
 
 def truth_by_id(msg: pb.FeatureTruth | None) -> np.ndarray | None:
@@ -72,14 +72,11 @@ def truth_features(choice: str, recorded: pb.FeatureTruth | None = None
 def recording_tables(path: str | Path | Sequence[str | Path], record_dir: Path
                      ) -> tuple[dict[str, dict[str, np.ndarray]], mcap_io.ReadReport,
                                 dict[str, int], pb.FeatureTruth | None]:
-    """The report collector's tables of a recording (also written to record_dir as CSV), the
-    ReadReport, drops by key (payloads that did not decode) and the last valid FeatureTruth
+    """The tables of a recording (tools.recording_tables, also written to record_dir as CSV),
+    the ReadReport, drops by key (payloads that did not decode) and the last valid FeatureTruth
     (uav-sim/truth), all in one pass over the file."""
-    from activeteleop.services.report.service import TABLES, Recorder
-
-    by_topic = {(service, topic): name for name, (service, topic, _, _) in TABLES.items()
-                if name not in SKIPPED_TABLES}
-    rec = Recorder()
+    by_topic = BY_TOPIC
+    rec = Tables()
     counters = codec.DropCounters()
     decoders: dict[str, codec.Decoder] = {}
     read = mcap_io.ReadReport()
@@ -104,19 +101,24 @@ def recording_tables(path: str | Path | Sequence[str | Path], record_dir: Path
         if table == "truth":
             truth = msg
             continue
-        h = msg.header
-        base = [m.log_time_ns, h.stamp_ns, h.seq, h.source]
         if table == "status":
-            assert isinstance(msg, pb.ServiceStatus)
-            rows = [base + [service, k, int(n)] for k, n in sorted(msg.drops_by_key.items())]
-            rec.rows["status"].extend(rows or [base + [service, "", 0]])
+            rec.add_status(service, msg, m.log_time_ns)
         else:
-            rec.rows[table].extend(base + extra for extra in TABLES[table][3](msg))
+            rec.add(table, msg, m.log_time_ns)
     rec.write(Path(record_dir))
-    tables = report.read_record(Path(record_dir))
-    for name in SKIPPED_TABLES:
-        tables.pop(name, None)
-    return tables, read, counters.by_key(), truth
+    return report.read_record(Path(record_dir)), read, counters.by_key(), truth
+
+
+def _map_xy_error(est: np.ndarray | None, true: np.ndarray) -> float | None:
+    """Median horizontal error (m) of the last map's features that have a true position."""
+    if est is None:
+        return None
+    ids = est[:, 0].astype(int)
+    ok = (ids >= 0) & (ids < len(true))
+    ok[ok] = np.isfinite(true[ids[ok]]).all(axis=1)
+    if not ok.any():
+        return None
+    return float(np.median(np.linalg.norm(est[ok, 1:3] - true[ids[ok], :2], axis=1)))
 
 
 def _mean(values: np.ndarray) -> float | None:
@@ -152,6 +154,13 @@ def plot_recording(path: str | Path | Sequence[str | Path], out_dir: str | Path,
             "chi_err_max_last_map_per_m": float(chi["chi_err"][chi["stamp_ns"]
                                                 == chi["stamp_ns"].max()].max())
             if chi["chi_err"].size else None,
+            "tracked_first": int(chi["n_tracked"][0]) if n else 0,
+            "tracked_last": int(chi["n_tracked"][-1]) if n else 0,
+            "chi_mean_first_per_m": first / max(int(chi["n_tracked"][0]), 1)
+            if n and first is not None else None,
+            "chi_mean_last_per_m": last / max(int(chi["n_tracked"][-1]), 1)
+            if n and last is not None else None,
+            "map_xy_error_median_last_m": _map_xy_error(report.last_map(rec), true),
         })
 
     report.plot_force(rec, sec, out / "force.png")
@@ -165,6 +174,11 @@ def plot_recording(path: str | Path | Sequence[str | Path], out_dir: str | Path,
     est = report.last_map(rec)
 
     match = report.force_to_master(rec)
+    lat_force = (f["recv_ns"] - f["stamp_ns"]) * 1e-6 if has_f else np.zeros(0)
+    lat_master = (match["applied_ns"] - match["force_recv_ns"]) * 1e-6
+    lat_e2e = (match["applied_ns"] - match["image_ns"]) * 1e-6
+    report.plot_latency(lat_force, lat_master, lat_e2e, out / "latency.png")
+    files.append("latency.png")
     summary = {
         "recording": [str(p) for p in read.files],
         "read": {"messages": read.messages, "payload_bytes": read.bytes,
@@ -181,10 +195,9 @@ def plot_recording(path: str | Path | Sequence[str | Path], out_dir: str | Path,
             "fresh_fraction": float(ms["fresh"].mean()) if has_ms else None,
         },
         "latency": {
-            "image_to_force_at_recorder": report.percentiles(
-                (f["recv_ns"] - f["stamp_ns"]) * 1e-6 if has_f else np.zeros(0)),
-            "force_to_master_applied": report.percentiles(
-                (match["applied_ns"] - match["force_recv_ns"]) * 1e-6),
+            "image_to_force_at_recorder": report.percentiles(lat_force),
+            "force_to_master_applied": report.percentiles(lat_master),
+            "image_to_master_applied": report.percentiles(lat_e2e),
         },
         "map_features_last": int(est.shape[0]) if est is not None else 0,
         "rates": report.rates(rec),
@@ -193,6 +206,7 @@ def plot_recording(path: str | Path | Sequence[str | Path], out_dir: str | Path,
     }
     summary = report.clean_json(summary)
     write_json(out / "summary.json", summary)
+    (out / "report.md").write_text(report.markdown(summary), encoding="utf-8")
     return summary
 
 
@@ -210,5 +224,5 @@ def main(args) -> int:
         print(f"chi_tot {report.fmt(c['chi_tot_first_per_m'])} -> "
               f"{report.fmt(c['chi_tot_last_per_m'])} 1/m over {c['maps']} maps")
     print(f"plots: {', '.join(str(out / name) for name in summary['files'])}")
-    print(f"summary: {out / 'summary.json'}")
+    print(f"summary: {out / 'summary.json'}, report: {out / 'report.md'}")
     return 0

@@ -1,10 +1,8 @@
-"""The run's report: plots, summary.json and report.md from the report collector's CSV files.
+"""The figures and numbers of a flight, drawn from its tables (tools.recording_tables).
 
-`write_report(out_dir, truth)` reads ``<out_dir>/record/*.csv`` (written by
-``activeteleop run report``, see activeteleop.services.report.service) and writes
-``<out_dir>/report/``: chi_error.png, chi_tot.png, force.png, path.png, latency.png,
-summary.json and report.md. `run_main_job(out_dir, duration_s)` runs deploy/sim.toml with the
-launcher for a bounded time, then writes the report (``make run``).
+tools.plot_mcap reads a recording into the tables and calls these: `activeteleop plot` and the
+main job's report (`make run`, tools.main_job) are the same pipeline. `markdown` writes
+report.md from the summary.
 
 Definitions (all times on the bus clock, ``time.time_ns()``, one host):
 
@@ -13,13 +11,13 @@ Definitions (all times on the bus clock, ``time.time_ns()``, one host):
   and p_uav the UavState closest in stamp to the map (tracked features only);
   chi_tot = sum of the chi errors over the tracked features (1/m). The map's world position
   error |p_hat_i - p_i| is reported too.
-- image -> force: AssistiveForce arrival at the collector minus its header stamp (the image's
+- image -> force: AssistiveForce arrival at the recorder minus its header stamp (the image's
   exposure stamp).
 - force -> master: for each MasterState with a fresh force, the AssistiveForce (received within
   the master's 200 ms time-out before the state's stamp) whose F_a is closest to the applied
   F_m[:2] (the master re-projects F_a on the null space of v_s, so they are close, not equal);
   the first state that shows a force gives its applied time. Latency = that state's stamp minus
-  the force's arrival at the collector (so it includes the up-to-20 ms period of MasterState at
+  the force's arrival at the recorder (so it includes the up-to-20 ms period of MasterState at
   50 Hz, an upper bound), and image -> applied = that stamp minus the image stamp.
 """
 
@@ -33,10 +31,9 @@ from typing import Any
 
 import numpy as np
 
-from activeteleop.tools.experiments.output import plt, save_figure, write_json
+from activeteleop.tools.experiments.output import plt, save_figure
 
 RECORD_DIR = "record"
-REPORT_DIR = "report"
 FORCE_TIMEOUT_NS = 200_000_000
 
 
@@ -272,33 +269,11 @@ def plot_path(rec: dict[str, dict[str, np.ndarray]], truth: np.ndarray | None, p
     save_figure(fig, path)
 
 
-def write_report(out_dir: Path, truth: np.ndarray) -> dict[str, Any]:
-    """Write <out_dir>/report/ from <out_dir>/record/ and the true features (N, 3), ids 0..N-1;
-    returns the summary (also in summary.json)."""
-    out_dir = Path(out_dir)
-    rec = read_record(out_dir / RECORD_DIR)
-    dest = out_dir / REPORT_DIR
-    dest.mkdir(parents=True, exist_ok=True)
-    truth = np.asarray(truth, dtype=float)
-    t0, t_end = time_span(rec)
-    sec = seconds_since(t0)
-
-    chi = chi_errors(rec, truth)
-    plot_chi_error(chi, sec, dest / "chi_error.png")
-    plot_chi_tot(chi, sec, dest / "chi_tot.png")
-    plot_force(rec, sec, dest / "force.png")
-    plot_path(rec, truth, dest / "path.png")
-    f, ms = rec.get("force"), rec.get("master_state")
-    est = last_map(rec)
-
-    lat_force = np.zeros(0)
-    if f is not None and f["recv_ns"].size:
-        lat_force = (f["recv_ns"] - f["stamp_ns"]) * 1e-6
-    match = force_to_master(rec)
-    lat_master = (match["applied_ns"] - match["force_recv_ns"]) * 1e-6
-    lat_e2e = (match["applied_ns"] - match["image_ns"]) * 1e-6
+def plot_latency(lat_force: np.ndarray, lat_master: np.ndarray, lat_e2e: np.ndarray,
+                 path: Path) -> None:
+    """Histograms of the three latencies (ms) of the module doc."""
     fig, ax = plt.subplots(figsize=(8, 4))
-    for values, label in ((lat_force, "image -> force at collector"),
+    for values, label in ((lat_force, "image -> force at recorder"),
                           (lat_master, "force -> MasterState applied"),
                           (lat_e2e, "image -> MasterState applied")):
         if values.size:
@@ -307,50 +282,7 @@ def write_report(out_dir: Path, truth: np.ndarray) -> dict[str, Any]:
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
-    save_figure(fig, dest / "latency.png")
-
-    n = chi["chi_tot"].size
-    head = chi["chi_tot"][: max(1, min(3, n))] if n else np.zeros(0)
-    tail = chi["chi_tot"][-3:] if n else np.zeros(0)
-    chi_first = float(head.mean()) if head.size else None
-    chi_last = float(tail.mean()) if tail.size else None
-    pos_last = None
-    if est is not None:
-        ok = (est[:, 0] >= 0) & (est[:, 0] < len(truth))
-        pos_last = float(np.median(np.linalg.norm(
-            est[ok, 1:3] - truth[est[ok, 0].astype(int), :2], axis=1))) if ok.any() else None
-    summary = {
-        "duration_s": (t_end - t0) * 1e-9,
-        "chi": {
-            "definition": "chi_tot = sum over tracked features of |chi_hat - 1/|p_i - p_uav||",
-            "maps": int(n),
-            "chi_tot_first_per_m": chi_first, "chi_tot_last_per_m": chi_last,
-            "chi_tot_drop_ratio": (1.0 - chi_last / chi_first)
-            if chi_first and chi_last is not None else None,
-            "tracked_first": int(chi["n_tracked"][0]) if n else 0,
-            "tracked_last": int(chi["n_tracked"][-1]) if n else 0,
-            "chi_mean_first_per_m": chi_first / max(int(chi["n_tracked"][0]), 1) if n else None,
-            "chi_mean_last_per_m": chi_last / max(int(chi["n_tracked"][-1]), 1) if n else None,
-            "map_xy_error_median_last_m": pos_last,
-        },
-        "force": {
-            "fa_max_n": float(np.hypot(f["fa_x"], f["fa_y"]).max())
-            if f is not None and f["recv_ns"].size else None,
-            "fm_max_n": float(np.hypot(ms["fm_x"], ms["fm_y"]).max())
-            if ms is not None and ms["stamp_ns"].size else None,
-            "fresh_fraction": float(ms["fresh"].mean())
-            if ms is not None and ms["stamp_ns"].size else None,
-        },
-        "latency": {"image_to_force_at_collector": percentiles(lat_force),
-                    "force_to_master_applied": percentiles(lat_master),
-                    "image_to_master_applied": percentiles(lat_e2e)},
-        "rates": rates(rec),
-        "drops_by_service": drops(rec),
-    }
-    summary = clean_json(summary)
-    write_json(dest / "summary.json", summary)
-    (dest / "report.md").write_text(_markdown(summary), encoding="utf-8")
-    return summary
+    save_figure(fig, path)
 
 
 def clean_json(x: Any) -> Any:
@@ -363,25 +295,29 @@ def fmt(x: Any, spec: str = ".3g") -> str:
     return "-" if x is None else format(x, spec)
 
 
-def _markdown(s: dict[str, Any]) -> str:
-    c, lat = s["chi"], s["latency"]
+def markdown(s: dict[str, Any]) -> str:
+    """report.md of a summary (plot_mcap.plot_recording's)."""
+    c, lat, force = s["chi"], s["latency"], s["force"]
     lines = [
         "# Run report", "",
-        f"Recorded {s['duration_s']:.1f} s of the bus. Figures: chi_error.png, chi_tot.png, "
-        "force.png, path.png, latency.png; numbers in summary.json.", "",
-        "## Estimation", "",
-        f"- {c['definition']} (UavState closest in stamp to each FeatureMap).",
-        f"- chi_tot: {fmt(c['chi_tot_first_per_m'])} 1/m over {c['tracked_first']} features "
-        f"-> {fmt(c['chi_tot_last_per_m'])} 1/m over {c['tracked_last']} "
-        f"(drop {fmt(c['chi_tot_drop_ratio'], '.0%')}"
-        f", {c['maps']} maps).",
-        f"- mean chi error per feature: {fmt(c['chi_mean_first_per_m'])} -> "
-        f"{fmt(c['chi_mean_last_per_m'])} 1/m; median map xy error at the end "
-        f"{fmt(c['map_xy_error_median_last_m'])} m.", "",
-        "## Force", "",
-        f"- max |F_a| {fmt(s['force']['fa_max_n'])} N, max |F_m| "
-        f"{fmt(s['force']['fm_max_n'])} N, fresh in {fmt(s['force']['fresh_fraction'], '.0%')}"
-        " of MasterStates.", "",
+        f"Recorded {fmt(s['duration_s'], '.1f')} s of the bus ({', '.join(s['recording'])}). "
+        f"Figures: {', '.join(s['files'])}; numbers in summary.json.", "",
+        "## Estimation", "", f"- truth: {s['truth']}.",
+    ]
+    if "chi_tot_first_per_m" in c:
+        lines += [
+            f"- {c['definition']} (UavState closest in stamp to each FeatureMap).",
+            f"- chi_tot: {fmt(c['chi_tot_first_per_m'])} 1/m over {c['tracked_first']} features"
+            f" -> {fmt(c['chi_tot_last_per_m'])} 1/m over {c['tracked_last']} "
+            f"(drop {fmt(c['chi_tot_drop_ratio'], '.0%')}, {c['maps']} maps).",
+            f"- mean chi error per feature: {fmt(c['chi_mean_first_per_m'])} -> "
+            f"{fmt(c['chi_mean_last_per_m'])} 1/m; median map xy error at the end "
+            f"{fmt(c['map_xy_error_median_last_m'])} m.",
+        ]
+    lines += [
+        "", "## Force", "",
+        f"- max |F_a| {fmt(force['fa_max_n'])} N, max |F_m| {fmt(force['fm_max_n'])} N, fresh "
+        f"in {fmt(force['fresh_fraction'], '.0%')} of MasterStates.", "",
         "## Latency (bus clock, one host)", "",
         "| path | n | p50 ms | p99 ms | max ms |", "|---|---|---|---|---|",
     ]
@@ -400,31 +336,3 @@ def _markdown(s: dict[str, Any]) -> str:
                      + (f" ({', '.join(f'{k}: {n}' for k, n in by_key.items())})" if by_key
                         else ""))
     return "\n".join(lines) + "\n"
-
-
-# ---- the main job -----------------------------------------------------------------------------
-def default_stack() -> Path:
-    """The shipped stack deploy/sim.toml."""
-    from activeteleop import deploy
-
-    return deploy.stack_path("sim")
-
-
-def run_main_job(out_dir: Path, duration_s: float) -> int:
-    """`make run`: deploy/sim.toml for duration_s with the launcher, then the report."""
-    from activeteleop.services.uav_sim.service import UavSimSettings, features
-    from activeteleop.tools.launcher import up
-
-    out_dir = Path(out_dir).resolve()
-    out_dir.mkdir(parents=True, exist_ok=True)
-    code = up(default_stack(), duration_s, out_dir)
-    if not (out_dir / RECORD_DIR).is_dir():
-        print(f"activeteleop: no record in {out_dir / RECORD_DIR} (launcher exit {code})")
-        return code or 1
-    summary = write_report(out_dir, features(UavSimSettings()))
-    c, lat = summary["chi"], summary["latency"]
-    print(f"chi_tot {fmt(c['chi_tot_first_per_m'])} -> {fmt(c['chi_tot_last_per_m'])} 1/m; "
-          f"image->force p50/p99 {fmt(lat['image_to_force_at_collector']['p50_ms'], '.1f')}/"
-          f"{fmt(lat['image_to_force_at_collector']['p99_ms'], '.1f')} ms")
-    print(f"report: {out_dir / REPORT_DIR / 'report.md'} (plots and summary.json beside it)")
-    return code
