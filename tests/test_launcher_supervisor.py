@@ -1239,3 +1239,50 @@ def test_the_watchdog_leaves_when_the_launcher_stops_its_stack(tmp_path):
     (dog,) = [e.detail["pid"] for e in sup.events_of("launcher", "watchdog")]
     assert not pid_alive(dog)
     assert "watchdog:" not in (tmp_path / "out" / "launcher.log").read_text()
+
+
+def test_the_watchdog_forgets_the_group_of_an_exited_leader_and_keeps_the_others(tmp_path,
+                                                                                   monkeypatch):
+    """A group is forgotten (told ``-pgid``) once its leader is not running and it has emptied;
+    a group whose leader runs, or that still has members, is kept; without /proc the check
+    falls back to signal 0 per group."""
+    sup = Supervisor(load_stack(write_stack(tmp_path, service("a"), service("b"))),
+                     echo=lambda line: None)
+    told: list[str] = []
+    monkeypatch.setattr(sup, "_tell_watchdog", told.append)
+    a, b = sup._services["a"], sup._services["b"]
+    exited = subprocess.Popen([sys.executable, "-c", "pass"], start_new_session=True)
+    exited.wait()
+    running = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"],
+                               start_new_session=True)
+    try:
+        a.proc, a.exit_recorded = exited, True
+        b.proc, b.exit_recorded = running, False
+        sup._watched = {exited.pid, running.pid}
+        sup._forget_empty_groups()
+        assert told == [f"-{exited.pid}"] and sup._watched == {running.pid}
+        monkeypatch.setattr(supervisor_module, "live_groups", lambda: None)
+        b.exit_recorded = True  # its leader is not the launcher's to run any more, but alive
+        sup._forget_empty_groups()
+        assert told == [f"-{exited.pid}"] and sup._watched == {running.pid}
+        running.kill()
+        running.wait()
+        sup._forget_empty_groups()
+        assert told == [f"-{exited.pid}", f"-{running.pid}"] and sup._watched == set()
+    finally:
+        running.kill()
+        running.wait()
+
+
+def test_a_started_service_is_watched_by_its_group(tmp_path):
+    sup = Supervisor(load_stack(write_stack(tmp_path, service("a", "--no-token"))),
+                     echo=lambda line: None)
+    told: list[str] = []
+    sup._tell_watchdog = told.append
+    a = sup._services["a"]
+    sup._start(a)
+    try:
+        assert sup._watched == {a.proc.pid} and told == [f"+{a.proc.pid}"]
+    finally:
+        os.killpg(a.proc.pid, signal.SIGKILL)
+        a.proc.wait()
