@@ -112,12 +112,11 @@ def _bench(args: argparse.Namespace) -> int:
 def _up(args: argparse.Namespace) -> int:
     from activeteleop import deploy
     from activeteleop.tools.launcher import up
-    from activeteleop.tools.launcher.stack import StackError
 
     try:
         stack = deploy.stack_path(args.stack or "sim")
         return up(stack, args.duration, Path(args.out) if args.out else None)
-    except (StackError, ValueError, FileNotFoundError) as exc:
+    except (ValueError, FileNotFoundError) as exc:  # StackError is a ValueError
         print(f"activeteleop up: {exc}", file=sys.stderr)
         return 2
 

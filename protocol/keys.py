@@ -57,6 +57,7 @@ def qos(service: str, topic: str) -> Qos:
     """The QoS of a topic of the table (DEFAULT_QOS for the others)."""
     return QOS.get((service, topic), DEFAULT_QOS)
 
+
 _NAME = re.compile(r"^[a-z0-9][a-z0-9_-]*$")
 
 
@@ -84,14 +85,12 @@ def liveliness_key(vehicle: str, service: str, instance: str | None = None) -> s
     return key(vehicle, service, f"alive/{_check(instance, 'instance')}")
 
 
-def all_liveliness(vehicle: str = "*", service: str = "*") -> str:
+def all_liveliness(vehicle: str = "*") -> str:
     """Key expression matching the liveliness tokens (with or without an instance) of every
-    service, or one, of every vehicle, or one."""
+    service (of one vehicle)."""
     if vehicle != "*":
         _check(vehicle, "vehicle id")
-    if service != "*":
-        _check(service, "service")
-    return f"{PREFIX}/{VERSION}/{vehicle}/{service}/alive/**"
+    return f"{PREFIX}/{VERSION}/{vehicle}/*/alive/**"
 
 
 def parse_liveliness(key_expr: str) -> tuple[str, str, str | None]:

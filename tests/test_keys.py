@@ -16,7 +16,7 @@ def test_keys_carry_version_vehicle_service_and_topic():
     assert keys.liveliness_key("uav1", "master", "1f2e") == \
         "activeteleop/v1/uav1/master/alive/1f2e"
     assert keys.all_liveliness() == "activeteleop/v1/*/*/alive/**"
-    assert keys.all_liveliness("uav1", "master") == "activeteleop/v1/uav1/master/alive/**"
+    assert keys.all_liveliness("uav1") == "activeteleop/v1/uav1/*/alive/**"
     assert keys.parse_liveliness("activeteleop/v1/uav1/master/alive") == ("uav1", "master", None)
     assert keys.parse_liveliness("activeteleop/v1/uav1/master/alive/1f2e") == \
         ("uav1", "master", "1f2e")

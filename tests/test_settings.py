@@ -56,7 +56,7 @@ def test_values_are_converted_to_the_annotated_types(tmp_path):
     ("[svx]\nrate_hz = 1", "unknown table [svx]: this file configures svc, whose settings go "
                            "in [svc] (or at the top level)"),
     ("[svc]\nrate_hz = 1\n[svc.more]\nx = 1", "svc: unknown key 'more'"),
-    ("svc = 3", "svc must be a table, got an integer"),
+    ("svc = 3", "svc must be a table, got integer 3"),
     ("[svc\nrate_hz = 1", "not valid TOML: "),
 ])
 def test_a_bad_file_names_the_file_table_and_key_on_one_line(tmp_path, text, message):

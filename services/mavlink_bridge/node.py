@@ -46,6 +46,8 @@ VELOCITY_ONLY_TYPE_MASK = (
     | mav.POSITION_TARGET_TYPEMASK_Z_IGNORE | mav.POSITION_TARGET_TYPEMASK_AX_IGNORE
     | mav.POSITION_TARGET_TYPEMASK_AY_IGNORE | mav.POSITION_TARGET_TYPEMASK_AZ_IGNORE
     | mav.POSITION_TARGET_TYPEMASK_YAW_IGNORE | mav.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
+#: COMMAND_ACK results after which the vehicle will not change its mind.
+_FINAL_REFUSALS = (mav.MAV_RESULT_DENIED, mav.MAV_RESULT_UNSUPPORTED, mav.MAV_RESULT_FAILED)
 
 
 @dataclass(frozen=True)
@@ -149,7 +151,7 @@ class BridgeNode:
         self.last_ack = (int(command), name)
         self._say(f"COMMAND_ACK {enum_name('MAV_CMD', command)}: {name}")
         if (self._engage is not None and int(command) == mav.MAV_CMD_DO_SET_MODE
-                and int(result) in (2, 3, 4)):  # DENIED, UNSUPPORTED, FAILED: final
+                and int(result) in _FINAL_REFUSALS):
             self._say(f"engage refused ({name})")
             self._engage = None
 

@@ -34,13 +34,13 @@ class SettingsError(ValueError):
     """A settings or stack file a user must fix; the message says where, on one line each."""
 
 
-def read_toml(path: str | Path, what: str = "settings file") -> dict[str, Any]:
+def read_toml(path: str | Path) -> dict[str, Any]:
     """The TOML document at path; SettingsError if it cannot be read or is not TOML."""
     try:
         text = Path(path).read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
-        raise SettingsError(f"{path}: cannot read the {what}: {reason}") from None
+        raise SettingsError(f"{path}: cannot read the settings file: {reason}") from None
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -67,7 +67,8 @@ def load_settings(path: str | Path | None, service: str, defaults: T) -> T:
                 f"settings go in [{service}] (or at the top level)")
     table = data.get(service, {})
     if not isinstance(table, dict):
-        raise SettingsError(f"{path}: {service} must be a table, got {value_kind(table)}")
+        raise SettingsError(f"{path}: {service} must be a table, got {toml_type(table)} "
+                            f"{table!r}")
     top = {k: v for k, v in data.items() if k != service}
     for where, entries in (("top level", top), (service, table)):
         for key in entries:
@@ -110,12 +111,10 @@ def _plain(message: str) -> str:
     return _QUOTED_TYPES.sub(words, message[:1].lower() + message[1:])
 
 
-def value_kind(value: Any) -> str:
-    """The TOML word for a value's type, for messages."""
-    if isinstance(value, bool):
-        return "a boolean"
-    for kind, word in ((str, "a string"), (int, "an integer"), (float, "a float"),
-                       (list, "an array"), (dict, "a table")):
+def toml_type(value: Any) -> str:
+    """The TOML name of a value's type, for messages ("integer", "table", ...)."""
+    for kind, word in ((bool, "boolean"), (int, "integer"), (float, "float"), (str, "string"),
+                       (list, "array"), (dict, "table")):
         if isinstance(value, kind):
             return word
-    return type(value).__name__
+    return type(value).__name__  # dates and times

@@ -69,7 +69,7 @@ from typing import Any
 
 from activeteleop.protocol import keys
 from activeteleop.services.runtime import zenoh_config
-from activeteleop.services.runtime.settings import SettingsError
+from activeteleop.services.runtime.settings import SettingsError, toml_type
 
 RESTART_POLICIES = ("never", "on-failure")
 READY_KINDS = ("liveliness", "started")
@@ -322,22 +322,6 @@ class LineIndex:
 
 
 # ---- validation -------------------------------------------------------------------------------
-def _toml_type(value: Any) -> str:
-    if isinstance(value, bool):
-        return "boolean"
-    if isinstance(value, int):
-        return "integer"
-    if isinstance(value, float):
-        return "float"
-    if isinstance(value, str):
-        return "string"
-    if isinstance(value, list):
-        return "array"
-    if isinstance(value, dict):
-        return "table"
-    return type(value).__name__  # dates and times
-
-
 def _show(value: Any) -> str:
     if isinstance(value, str):
         return f'"{value}"'
@@ -381,7 +365,7 @@ class _Checker:
         if value is _MISSING:
             return {}
         if not isinstance(value, dict):
-            self.error(path, f"must be a table, got {_toml_type(value)} {_show(value)}")
+            self.error(path, f"must be a table, got {toml_type(value)} {_show(value)}")
             return {}
         return value
 
@@ -392,7 +376,7 @@ class _Checker:
         if value is _MISSING:
             return default
         if not isinstance(value, str):
-            self.error(path, f"must be a string, got {_toml_type(value)} {_show(value)}")
+            self.error(path, f"must be a string, got {toml_type(value)} {_show(value)}")
             return default
         if choices is not None and value not in choices:
             shown = " or ".join(_show(c) for c in choices)
@@ -409,7 +393,7 @@ class _Checker:
         if value is _MISSING:
             return default
         if isinstance(value, bool) or not isinstance(value, int | float):
-            self.error(path, f"must be a number, got {_toml_type(value)} {_show(value)}")
+            self.error(path, f"must be a number, got {toml_type(value)} {_show(value)}")
             return default
         bad = value <= minimum if strict else value < minimum
         if not math.isfinite(value) or bad:
@@ -424,7 +408,7 @@ class _Checker:
         if value is _MISSING:
             return default
         if isinstance(value, bool) or not isinstance(value, int):
-            self.error(path, f"must be an integer, got {_toml_type(value)} {_show(value)}")
+            self.error(path, f"must be an integer, got {toml_type(value)} {_show(value)}")
             return default
         if value < minimum:
             self.error(path, f"must be at least {minimum}, got {value}")
@@ -436,12 +420,12 @@ class _Checker:
         if value is _MISSING:
             return []
         if not isinstance(value, list):
-            self.error(path, f"must be an array of strings, got {_toml_type(value)} {_show(value)}")
+            self.error(path, f"must be an array of strings, got {toml_type(value)} {_show(value)}")
             return None
         for i, item in enumerate(value):
             if not isinstance(item, str):
                 self.error(path, f"must be an array of strings, item {i} is "
-                                 f"{_toml_type(item)} {_show(item)}")
+                                 f"{toml_type(item)} {_show(item)}")
                 return None
         return value
 
@@ -451,7 +435,7 @@ class _Checker:
         for name, value in table.items():
             if isinstance(value, bool) or not isinstance(value, str | int | float):
                 self.error(path + (name,), f"an environment value must be a string or a number, "
-                                           f"got {_toml_type(value)} {_show(value)}")
+                                           f"got {toml_type(value)} {_show(value)}")
                 continue
             env[name] = value if isinstance(value, str) else str(value)
             self.placeholders(path + (name,), env[name])
@@ -501,7 +485,7 @@ def _vehicle_problem(value: str) -> str | None:
 def _service(c: _Checker, name: str, table: Any, default_timeout: float) -> ServiceSpec | None:
     path: KeyPath = ("services", name)
     if not isinstance(table, dict):
-        c.error(path, f"must be a table, got {_toml_type(table)} {_show(table)}")
+        c.error(path, f"must be a table, got {toml_type(table)} {_show(table)}")
         return None
     c.known(table, path, SERVICE_FIELDS)
     ok = True

@@ -98,18 +98,27 @@ def live_groups() -> set[int] | None:
     return {pgrp for _, state, _, pgrp in table if state not in "ZX"}
 
 
+def _answers_signals(pgid: int) -> bool:
+    """Whether signal 0 reaches the group (zombies included: the check without /proc)."""
+    try:
+        os.killpg(pgid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
 def group_alive(pgid: int) -> bool:
     """Whether the process group has a member that is not a zombie."""
     live = live_groups()
-    if live is None:
-        try:
-            os.killpg(pgid, 0)
-        except ProcessLookupError:
-            return False
-        except PermissionError:
-            return True
-        return True
-    return pgid in live
+    return _answers_signals(pgid) if live is None else pgid in live
+
+
+def signal_group(pgid: int, sig: signal.Signals) -> None:
+    """Send sig to a process group that may be gone already (or no longer ours)."""
+    with contextlib.suppress(ProcessLookupError, PermissionError):
+        os.killpg(pgid, sig)
 
 
 PR_SET_CHILD_SUBREAPER = 36   # linux/prctl.h
@@ -523,8 +532,7 @@ class Supervisor:
         # while stopping, the escalation takes care of the rest of the group
         leftovers = not self._stop.is_set() and group_alive(s.proc.pid)
         if leftovers:
-            with contextlib.suppress(ProcessLookupError, PermissionError):
-                os.killpg(s.proc.pid, signal.SIGKILL)
+            signal_group(s.proc.pid, signal.SIGKILL)
             self._event(s.spec.name, "leftovers-killed", pgid=s.proc.pid)
         self._say(f"{s.spec.name} (pid {s.proc.pid}) exited with {how} after {ran:.2f} s"
                   + ("; killed the rest of its process group" if leftovers else ""))
@@ -600,7 +608,7 @@ class Supervisor:
             return
         live = live_groups()
         for pgid in sorted(pending):
-            if not (group_alive(pgid) if live is None else pgid in live):
+            if not (_answers_signals(pgid) if live is None else pgid in live):
                 self._tell_watchdog(f"-{pgid}")
                 self._watched.discard(pgid)
 
@@ -658,8 +666,7 @@ class Supervisor:
                 assert s.proc is not None
                 self._event(s.spec.name, "signal", signal=sig.name, pid=s.proc.pid)
                 self._say(f"{sig.name} to {s.spec.name} (process group {s.proc.pid})")
-                with contextlib.suppress(ProcessLookupError, PermissionError):
-                    os.killpg(s.proc.pid, sig)
+                signal_group(s.proc.pid, sig)
             deadline = time.monotonic() + wait_s
             while (time.monotonic() < deadline and not self._hurry.is_set()
                    and len(self._signals) == signals_seen):

@@ -19,22 +19,15 @@ SIGKILL to those left, and exits.
 from __future__ import annotations
 
 import argparse
-import contextlib
-import os
 import signal
 import sys
 import time
 from collections.abc import Callable, Iterable
 from typing import IO
 
-from activeteleop.tools.launcher.supervisor import group_alive
+from activeteleop.tools.launcher.supervisor import group_alive, signal_group
 
 CLEAN_EXIT = "."
-
-
-def _signal_group(pgid: int, sig: signal.Signals) -> None:
-    with contextlib.suppress(ProcessLookupError, PermissionError):
-        os.killpg(pgid, sig)
 
 
 class Watchdog:
@@ -57,7 +50,7 @@ class Watchdog:
                 self.groups.pop(pgid, None)
 
     def stop_all(self, grace_s: float, exists: Callable[[int], bool] = group_alive,
-                 send: Callable[[int, signal.Signals], None] = _signal_group,
+                 send: Callable[[int, signal.Signals], None] = signal_group,
                  sleep: Callable[[float], None] = time.sleep,
                  clock: Callable[[], float] = time.monotonic) -> dict[str, list[int]]:
         """SIGTERM to every group, SIGKILL after grace_s to those still there.
