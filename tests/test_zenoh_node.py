@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import time
 
 from activeteleop.services.runtime.zenoh_node import Periodic
@@ -57,9 +58,11 @@ def test_refused_messages_are_logged_at_a_limited_rate_with_their_count(caplog):
         assert put([0.1, 0.0])
         lines = [r.getMessage() for r in caplog.records]
         assert len(lines) == 3 and pub.refused == 6 and pub.sent == 1
-        counts = [int(line.split(": ")[1].split(" ")[0]) for line in lines]
+        line = re.compile(r"dropped (\d+) payload\(s\) on activeteleop/v1/uav1/estimator/"
+                          r"force since the last report; last: refused "
+                          r"\(activeteleop\.v1\.AssistiveForce: non-finite f_a_n\)")
+        counts = [int(line.fullmatch(text).group(1)) for text in lines]
         assert counts == [1, 3, 2]  # at 100, 105 (101, 104.9, 105) and 120 (105.1, 120)
-        assert lines[0].startswith("not publishing on activeteleop/v1/uav1/estimator/force: 1 "
-                                   "message(s) refused since the last report; last: ")
+        assert pub.refusals.by_kind() == {"refused": 6}
     finally:
         session.close()

@@ -84,9 +84,10 @@ REFUSAL_LOG_INTERVAL_S = 5.0
 
 
 class Publisher:
-    """A publisher of one key: stamps headers, validates (codec.encode) and puts. A refused
-    message is logged at once, and later ones at most every `log_interval_s`, each line saying
-    how many it stands for (a node producing NaN at 1 kHz must not flood its log).
+    """A publisher of one key: stamps headers, validates (codec.encode) and puts. Refused
+    messages are counted in a codec.DropCounters of its own (kind ``refused``), which logs the
+    first at once and later ones at most every `log_interval_s`, each line saying how many it
+    stands for (a node producing NaN at 1 kHz must not flood its log).
 
     clock: monotonic seconds (inject a fake one in tests)."""
 
@@ -100,11 +101,7 @@ class Publisher:
         self.stamper = codec.HeaderStamper(source)
         self._pub = session.declare_publisher(key, **qos_options(key))
         self.sent = 0
-        self.refused = 0
-        self.log_interval_s = log_interval_s
-        self._clock = clock
-        self._logged_at: float | None = None
-        self._unlogged = 0
+        self.refusals = codec.DropCounters(interval_s=log_interval_s, clock=clock, logger=_log)
 
     def header(self, stamp_ns: int) -> pb.Header:
         return self.stamper.header(stamp_ns)
@@ -115,17 +112,16 @@ class Publisher:
         try:
             payload = codec.encode(msg)
         except codec.InvalidMessageError as exc:
-            self.refused += 1
-            self._unlogged += 1
-            now = self._clock()
-            if self._logged_at is None or now - self._logged_at >= self.log_interval_s:
-                _log.warning("not publishing on %s: %d message(s) refused since the last report; "
-                             "last: %s", self.key, self._unlogged, exc)
-                self._logged_at, self._unlogged = now, 0
+            self.refusals.drop(self.key, "refused", str(exc))
             return False
         self._pub.put(payload, encoding=self._zenoh_encoding)
         self.sent += 1
         return True
+
+    @property
+    def refused(self) -> int:
+        """Messages refused so far (not published)."""
+        return self.refusals.count()
 
     def undeclare(self) -> None:
         with contextlib.suppress(Exception):  # already closed with the session
