@@ -10,12 +10,8 @@ import pytest
 from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.mavlink_bridge import autopilots as ap
 from activeteleop.services.mavlink_bridge import telemetry
-from activeteleop.services.mavlink_bridge.mavlink import mav
-from activeteleop.services.mavlink_bridge.node import (
-    VELOCITY_ONLY_TYPE_MASK,
-    BridgeConfig,
-    BridgeNode,
-)
+from activeteleop.services.mavlink_bridge.mavlink import TYPEMASK_VELOCITY_ONLY, mav
+from activeteleop.services.mavlink_bridge.node import BridgeConfig, BridgeNode
 
 OFFBOARD = ap.px4_custom_mode(6)
 LOITER = ap.px4_custom_mode(4, 3)
@@ -24,10 +20,10 @@ ARMED = mav.MAV_MODE_FLAG_SAFETY_ARMED | mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 
 
 def test_the_velocity_setpoint_uses_only_the_velocity():
-    assert VELOCITY_ONLY_TYPE_MASK == 0b0000_1101_1100_0111  # the bits of common.xml
+    assert TYPEMASK_VELOCITY_ONLY == 0b0000_1101_1100_0111  # the bits of common.xml
     used = (mav.POSITION_TARGET_TYPEMASK_VX_IGNORE | mav.POSITION_TARGET_TYPEMASK_VY_IGNORE
             | mav.POSITION_TARGET_TYPEMASK_VZ_IGNORE)
-    assert VELOCITY_ONLY_TYPE_MASK & used == 0
+    assert TYPEMASK_VELOCITY_ONLY & used == 0
 
 
 def test_mode_tables_come_from_pymavlink():

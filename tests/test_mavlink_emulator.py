@@ -11,12 +11,15 @@ from typing import Any
 
 import pytest
 
-from activeteleop.services.mavlink_bridge.mavlink import mav, mavutil
+from activeteleop.services.mavlink_bridge.mavlink import (
+    TYPEMASK_POSITION_ONLY,
+    TYPEMASK_VELOCITY_ONLY,
+    mav,
+    mavutil,
+)
 from activeteleop.tools.mavlink_emulator import flavours as fl
 from activeteleop.tools.mavlink_emulator.process import EmulatorProcess
 from activeteleop.tools.mavlink_emulator.vehicle import (
-    TYPEMASK_POSITION_ONLY,
-    TYPEMASK_VELOCITY_ONLY,
     Home,
     Result,
     Vehicle,

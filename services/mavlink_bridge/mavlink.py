@@ -15,6 +15,23 @@ os.environ.setdefault("MAVLINK20", "1")  # mavutil picks the wire version when f
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mav  # noqa: E402
 
+#: The dialect of every connection (common.xml and ArduPilot's messages), the one imported above.
+DIALECT = "ardupilotmega"
+
+_IGNORE_POSITION = (mav.POSITION_TARGET_TYPEMASK_X_IGNORE | mav.POSITION_TARGET_TYPEMASK_Y_IGNORE
+                    | mav.POSITION_TARGET_TYPEMASK_Z_IGNORE)
+_IGNORE_VELOCITY = (mav.POSITION_TARGET_TYPEMASK_VX_IGNORE
+                    | mav.POSITION_TARGET_TYPEMASK_VY_IGNORE
+                    | mav.POSITION_TARGET_TYPEMASK_VZ_IGNORE)
+_IGNORE_REST = (mav.POSITION_TARGET_TYPEMASK_AX_IGNORE | mav.POSITION_TARGET_TYPEMASK_AY_IGNORE
+                | mav.POSITION_TARGET_TYPEMASK_AZ_IGNORE | mav.POSITION_TARGET_TYPEMASK_YAW_IGNORE
+                | mav.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
+#: SET_POSITION_TARGET_LOCAL_NED type_mask: use vx, vy, vz; ignore position, acceleration,
+#: yaw and yaw rate.
+TYPEMASK_VELOCITY_ONLY = _IGNORE_POSITION | _IGNORE_REST
+#: The same for x, y, z: ignore velocity, acceleration, yaw and yaw rate.
+TYPEMASK_POSITION_ONLY = _IGNORE_VELOCITY | _IGNORE_REST
+
 
 def _named(prefix: str) -> dict[int, str]:
     return {getattr(mavutil, name): name.removeprefix(prefix)
@@ -38,5 +55,5 @@ def enum_name(enum: str, value: int) -> str:
     return entry.name.removeprefix(f"{enum}_")
 
 
-__all__ = ["ARDUCOPTER_MODES", "PX4_AUTO_SUB_MODES", "PX4_MAIN_MODES", "enum_name", "mav",
-           "mavutil"]
+__all__ = ["ARDUCOPTER_MODES", "DIALECT", "PX4_AUTO_SUB_MODES", "PX4_MAIN_MODES",
+           "TYPEMASK_POSITION_ONLY", "TYPEMASK_VELOCITY_ONLY", "enum_name", "mav", "mavutil"]

@@ -41,12 +41,13 @@ from activeteleop.protocol import messages
 from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.mavlink_bridge import autopilots as ap
 from activeteleop.services.mavlink_bridge import telemetry
-from activeteleop.services.mavlink_bridge.mavlink import mav, mavutil
-from activeteleop.services.mavlink_bridge.node import (
-    VELOCITY_ONLY_TYPE_MASK,
-    BridgeConfig,
-    BridgeNode,
+from activeteleop.services.mavlink_bridge.mavlink import (
+    DIALECT,
+    TYPEMASK_VELOCITY_ONLY,
+    mav,
+    mavutil,
 )
+from activeteleop.services.mavlink_bridge.node import BridgeConfig, BridgeNode
 from activeteleop.services.runtime import zenoh_node
 from activeteleop.services.runtime.settings import load_settings
 from activeteleop.services.runtime.zenoh_node import Periodic, ZenohNode
@@ -115,7 +116,7 @@ class MavlinkLink:
         s = self.settings
         conn = mavutil.mavlink_connection(s.url, baud=s.baud, source_system=s.system_id,
                                           source_component=mav.MAV_COMP_ID_ONBOARD_COMPUTER,
-                                          dialect="ardupilotmega", autoreconnect=True)
+                                          dialect=DIALECT, autoreconnect=True)
         with self.lock:
             old, self.conn = self.conn, conn
         self.opened += 1
@@ -312,7 +313,7 @@ class Bridge:
                     vx, vy, vz = (float(x) for x in tick.velocity_ned)
                     self.link.send("set_position_target_local_ned_send",
                                    int(1000 * (t - self._t0)) & 0xFFFFFFFF, self.target[0],
-                                   self.target[1], mav.MAV_FRAME_LOCAL_NED, VELOCITY_ONLY_TYPE_MASK,
+                                   self.target[1], mav.MAV_FRAME_LOCAL_NED, TYPEMASK_VELOCITY_ONLY,
                                    0.0, 0.0, 0.0, vx, vy, vz, 0.0, 0.0, 0.0, 0.0, 0.0)
                     if need_streams and self.node.connected:
                         self._request_streams()

@@ -98,7 +98,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-from activeteleop.services.mavlink_bridge.mavlink import mav, mavutil
+from activeteleop.services.mavlink_bridge.mavlink import DIALECT, mav, mavutil
 from activeteleop.tools.mavlink_emulator.flavours import (
     Flavour,
 )
@@ -112,7 +112,6 @@ from activeteleop.tools.mavlink_emulator.vehicle import (
 
 _log = logging.getLogger(__name__)
 
-DIALECT = "ardupilotmega"
 
 #: Default stream intervals (s) by message id; None: off until SET_MESSAGE_INTERVAL.
 DEFAULT_INTERVALS_S: dict[int, float | None] = {

@@ -57,7 +57,9 @@ from collections import deque
 from dataclasses import dataclass
 from enum import IntEnum
 
-from activeteleop.services.mavlink_bridge.mavlink import mav
+from activeteleop.services.mavlink_bridge.mavlink import (
+    mav,
+)
 from activeteleop.tools.mavlink_emulator.flavours import (
     FORCE_ARM_MAGIC,
     FORCE_DISARM_MAGIC,
@@ -78,20 +80,6 @@ _OFFSET_FRAMES = (mav.MAV_FRAME_LOCAL_OFFSET_NED, mav.MAV_FRAME_BODY_OFFSET_NED)
 SUPPORTED_FRAMES = (mav.MAV_FRAME_LOCAL_NED, mav.MAV_FRAME_LOCAL_OFFSET_NED, mav.MAV_FRAME_BODY_NED,
                     mav.MAV_FRAME_BODY_OFFSET_NED)
 
-# POSITION_TARGET_TYPEMASK bits.
-#: Ignore position, acceleration, yaw and yaw rate: use vx, vy, vz.
-_IGNORE_POSITION = (mav.POSITION_TARGET_TYPEMASK_X_IGNORE | mav.POSITION_TARGET_TYPEMASK_Y_IGNORE
-                    | mav.POSITION_TARGET_TYPEMASK_Z_IGNORE)
-_IGNORE_VELOCITY = (mav.POSITION_TARGET_TYPEMASK_VX_IGNORE
-                    | mav.POSITION_TARGET_TYPEMASK_VY_IGNORE
-                    | mav.POSITION_TARGET_TYPEMASK_VZ_IGNORE)
-_IGNORE_REST = (mav.POSITION_TARGET_TYPEMASK_AX_IGNORE | mav.POSITION_TARGET_TYPEMASK_AY_IGNORE
-                | mav.POSITION_TARGET_TYPEMASK_AZ_IGNORE | mav.POSITION_TARGET_TYPEMASK_YAW_IGNORE
-                | mav.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
-#: Ignore position, acceleration, yaw and yaw rate: use vx, vy, vz.
-TYPEMASK_VELOCITY_ONLY = _IGNORE_POSITION | _IGNORE_REST
-#: Ignore velocity, acceleration, yaw and yaw rate: use x, y, z.
-TYPEMASK_POSITION_ONLY = _IGNORE_VELOCITY | _IGNORE_REST
 
 # MAV_LANDED_STATE and MAV_STATE values.
 
