@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-EXPERIMENTS = ("fig3", "fig4", "explore")
+EXPERIMENTS = ("fig3", "fig4", "explore", "hover")
 
 
 def _positive_int(text: str) -> int:
@@ -67,6 +67,8 @@ def _experiment(args: argparse.Namespace) -> int:
     names = EXPERIMENTS if args.name == "all" else (args.name,)
     if args.acceptance is not None and args.name == "fig3":
         raise SystemExit("--acceptance: fig3 has no operator on the stylus (F_h = 0)")
+    if args.acceptance is not None and args.name == "hover":
+        raise SystemExit("--acceptance: hover has no operator (the command is zero)")
     if args.delays is not None and args.name != "delay":
         raise SystemExit("--delays is for the delay experiment")
     for name in names:

@@ -1,5 +1,6 @@
-"""The estimator node (Alg. 1, UAV side): velocity averaging, dead reckoning between GPS fixes,
-and the weights (6) of the assistive force."""
+"""The estimator node (Alg. 1, UAV side): its velocity input (the navigation filter's, or the
+paper's averaged samples with dead reckoning between GPS fixes), and the weights (6) of the
+assistive force."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import pytest
 from activeteleop.protocol import frames
 from activeteleop.services.estimator import active, ekf
 from activeteleop.services.estimator.feature_map import FeatureMap
+from activeteleop.services.estimator.navigation import NavigationFilter
 from activeteleop.services.estimator.node import EstimatorConfig, EstimatorNode
 from activeteleop.services.uav_sim import camera as cam
 
@@ -19,7 +21,7 @@ IDS = np.arange(4)
 def test_dead_reckoning_moves_the_camera_with_the_measured_velocity():
     """Between GPS fixes the camera position is the last fix plus the integral of the measured
     velocity; its variance grows by N_v dt^2 per sample. A new fix restarts both."""
-    config = EstimatorConfig()
+    config = EstimatorConfig(velocity_input="measured")
     node = EstimatorNode(config)
     gps = np.array([1.0, 2.0, 32.0])
     node.on_gps(0.0, gps)
@@ -37,9 +39,10 @@ def test_dead_reckoning_moves_the_camera_with_the_measured_velocity():
     np.testing.assert_allclose(cov, np.eye(3) * config.gps_cov)
 
 
-def test_without_a_fix_the_position_is_unknown():
-    _, cov = EstimatorNode(EstimatorConfig()).camera_position()
-    assert np.all(np.diag(cov) >= 1e6)
+@pytest.mark.parametrize("source", ["navigation", "measured"])
+def test_without_a_fix_the_horizontal_position_is_unknown(source):
+    _, cov = EstimatorNode(EstimatorConfig(velocity_input=source)).camera_position()
+    assert np.all(np.diag(cov)[:2] >= 1e6)
 
 
 def _reference_map(config: EstimatorConfig) -> FeatureMap:
@@ -52,7 +55,7 @@ def _reference_map(config: EstimatorConfig) -> FeatureMap:
 def test_the_ekf_gets_the_mean_velocity_with_covariance_n_v_over_n(n_samples):
     """Alg. 1: the velocity samples since the previous image are averaged, and the EKF input
     covariance is N_v / n (n independent samples)."""
-    config = EstimatorConfig()
+    config = EstimatorConfig(velocity_input="measured")
     node = EstimatorNode(config)
     reference = _reference_map(config)
     p0 = np.array([0.0, 0.0, 32.0])
@@ -76,7 +79,7 @@ def test_the_ekf_gets_the_mean_velocity_with_covariance_n_v_over_n(n_samples):
 
 
 def test_with_no_new_sample_the_last_velocity_is_used_at_full_covariance():
-    config = EstimatorConfig()
+    config = EstimatorConfig(velocity_input="measured")
     node = EstimatorNode(config)
     reference = _reference_map(config)
     p0 = np.array([0.0, 0.0, 32.0])
@@ -89,6 +92,53 @@ def test_with_no_new_sample_the_last_velocity_is_used_at_full_covariance():
         reference.update(IDS, s0, frames.world_to_camera(v), np.zeros(3), dt,
                          np.eye(3) * config.velocity_cov, np.zeros(3), np.eye(3) * 1e6)
     np.testing.assert_allclose(node.map.P[:4], reference.P[:4], rtol=1e-9, atol=1e-15)
+
+
+def test_the_ekf_predicts_with_the_navigation_filters_velocity_and_the_map_with_its_position():
+    """velocity_input "navigation": the EKF input over an image interval is the mean of the
+    filter's velocities after each sample, with the mean of their variances (rotated into the
+    camera frame), and the camera position is the filter's."""
+    config = EstimatorConfig()
+    node = EstimatorNode(config)
+    nav = NavigationFilter(node.navigation.config)
+    reference = _reference_map(config)
+    p0 = np.array([0.0, 0.0, 32.0])
+    s0 = cam.true_bearings(p0, FEATURES)
+    node.on_frame(5.0, IDS, s0)
+    reference.update(IDS, s0, np.zeros(3), np.zeros(3), 0.0, np.eye(3) * config.velocity_cov,
+                     np.zeros(3), np.eye(3))
+    rng = np.random.default_rng(6)
+    v_cmd = np.array([1.0, 0.5])
+    velocities, variances = [], []
+    for k in range(10):
+        t = 5.0 + 0.01 * (k + 1)
+        sample = np.append(v_cmd, 0.0) + rng.normal(0.0, 0.7, 3)
+        node.on_command(t, v_cmd)
+        nav.command(t, v_cmd)
+        node.on_velocity(t, sample)
+        nav.velocity(t, sample)
+        if k == 4:
+            fix = p0 + rng.normal(0.0, 2.7, 3)
+            node.on_gps(t, fix)
+            nav.gps(t, fix)
+        v, var_h, var_z = nav.velocity_estimate()
+        velocities.append(v)
+        variances.append([var_h, var_h, var_z])
+    v_mean = np.mean(velocities, axis=0)
+    p1 = p0 + v_mean * 0.1
+    s1 = cam.true_bearings(p1, FEATURES)
+    node.on_frame(5.1, IDS, s1)
+    R = frames.R_CAMERA_FROM_WORLD
+    v_cov = R @ np.diag(np.mean(variances, axis=0)) @ R.T
+    reference.update(IDS, s1, frames.world_to_camera(v_mean), np.zeros(3), 0.1, v_cov,
+                     np.zeros(3), np.eye(3))
+    np.testing.assert_allclose(node.map.x[:4], reference.x[:4], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(node.map.P[:4], reference.P[:4], rtol=1e-9, atol=1e-15)
+    position, position_cov = node.camera_position()
+    expected, expected_cov, _, _ = nav.estimate()
+    np.testing.assert_allclose(position, expected)
+    np.testing.assert_allclose(position_cov, expected_cov)
+    assert variances[-1][0] < config.velocity_cov / 10    # the command makes it far tighter
 
 
 def test_the_gradient_weights_are_the_inverse_depth_variances_over_n():

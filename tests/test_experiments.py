@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from activeteleop.tools.experiments import explore, fig3, fig4, metrics
+from activeteleop.tools.experiments import explore, fig3, fig4, hover, metrics
 
 
 def test_convergence_time_semantics():
@@ -149,3 +149,21 @@ def test_cli_delays_are_checked(tmp_path):
     done = subprocess.run(base + ["fig4", "--delays", "0,50", "--out", str(tmp_path)],
                           capture_output=True, text=True, timeout=60)
     assert done.returncode != 0 and "for the delay experiment" in done.stderr
+
+
+def test_hover_holds_the_inverse_depth_with_the_navigation_filter_not_with_the_measured_velocity(
+        tmp_path):
+    """Reduced hover (6 seeds, 8 s): with the navigation filter the unconverged feature's chi
+    stays within 10 points of its start and the converged one within 5 %; the paper's averaged
+    measured velocity pulls the unconverged one down by more than 30 points (defect 1)."""
+    summary = hover.run(seeds=6, out=tmp_path, progress=False, duration_s=8.0)
+    nav, measured = summary["navigation"], summary["measured"]
+    assert abs(nav["unconverged_drift_pct_median"]) < 10.0
+    assert nav["converged_abs_err_pct_p95"] < 5.0
+    assert measured["unconverged_drift_pct_median"] < -30.0
+    assert summary["unconverged_drift_pct_median"] == nav["unconverged_drift_pct_median"]
+    lo, hi = summary["converged_nees_band95"]
+    assert 0.0 < lo < 1.0 < hi
+    assert (tmp_path / "hover_chi_error.png").stat().st_size > 0
+    header = (tmp_path / "hover_seed0.csv").read_text().splitlines()[0].split(",")
+    assert {"t", "unconverged_err_pct_navigation", "converged_nees_measured"} <= set(header)

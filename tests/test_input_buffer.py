@@ -116,3 +116,39 @@ def test_any_arrival_order_within_the_gate_gives_the_stamp_order_result(data):
     got = _flat(_feed(buf, shuffled))
     assert got == expected
     assert buf.late_samples == 0 and buf.timed_out == 0
+
+
+def test_a_command_stamped_before_the_frame_goes_with_it_one_stamped_with_it_after_it():
+    """The lockstep tick's order: velocity, GPS, frame, then the control task's command."""
+    buf = InputBuffer(max_wait_s=1.0)
+    buf.add_frame(10 * MS, "f", 0.0)
+    for stamp in (9 * MS, 10 * MS):
+        buf.add_sample("cmd", stamp, np.array([float(stamp), 0.0]), arrival_s=0.0)
+        buf.add_sample("v", stamp, np.zeros(3))
+    buf.add_sample("v", 11 * MS, np.zeros(3))
+    (r,) = buf.release(0.0)
+    assert [(s, k) for s, k, _ in r.samples] == [(9 * MS, "v"), (9 * MS, "cmd"), (10 * MS, "v")]
+    buf.add_frame(20 * MS, "g", 0.0)
+    buf.add_sample("v", 21 * MS, np.zeros(3))
+    buf.add_sample("cmd", 20 * MS, np.zeros(2), arrival_s=0.0)
+    (r,) = buf.release(0.0)
+    assert [(s, k) for s, k, _ in r.samples][:2] == [(10 * MS, "cmd"), (11 * MS, "v")]
+    assert buf.late_samples == 0
+
+
+def test_while_commands_come_a_frame_waits_for_one_stamped_at_or_after_it():
+    """Commands arrive on their own key: a frame whose velocity is complete still waits for the
+    command stream to pass its stamp, unless that stream has stopped (none within max_wait)."""
+    buf = InputBuffer(max_wait_s=0.05)
+    buf.add_sample("cmd", 5 * MS, np.zeros(2), arrival_s=0.0)
+    buf.add_frame(10 * MS, "f", 0.0)
+    buf.add_sample("v", 11 * MS, np.zeros(3))
+    assert buf.release(0.01) == []
+    buf.add_sample("cmd", 10 * MS, np.zeros(2), arrival_s=0.02)
+    (r,) = buf.release(0.02)
+    assert not r.timed_out
+    buf.add_frame(40 * MS, "g", 0.03)
+    buf.add_sample("v", 41 * MS, np.zeros(3))
+    assert buf.release(0.04) == []              # the last command came 20 ms ago
+    (r,) = buf.release(0.0701)                  # 50 ms without a command: not waited for
+    assert not r.timed_out and r.message == "g"

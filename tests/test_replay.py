@@ -288,6 +288,6 @@ def test_replay_into_a_fresh_estimator_at_2x_reproduces_the_offline_estimates(tm
         b = messages.feature_map_arrays(offline_maps[fresh.header.stamp_ns])
         assert np.array_equal(a.ids, b.ids)
         assert np.array_equal(a.inverse_depth, b.inverse_depth)
-        assert np.array_equal(a.positions, b.positions)
+        assert np.array_equal(a.positions, b.positions), np.abs(a.positions - b.positions).max()
     log = (tmp_path / "out" / "logs" / "estimator.log").read_text()
     print(f"{len(maps)} maps equal to the offline replay's; " + log.splitlines()[-1][-160:])

@@ -1,18 +1,23 @@
 """Putting the estimator's inputs back in stamp order, whatever order they arrive in.
 
-Velocity samples, GPS fixes and Bearings frames come on three keys, and nothing orders one key
-against another on arrival: under load (a replay at 4x, a busy machine) a frame can overtake the
-velocity samples stamped before it. Alg. 1 must see, before the frame stamped T, every sample
-stamped at or before T (the velocity averaged per image is the one measured up to that image),
-as the lockstep runtime and the offline replay feed it.
+Velocity samples, GPS fixes, velocity commands and Bearings frames come on four keys, and
+nothing orders one key against another on arrival: under load (a replay at 4x, a busy machine) a
+frame can overtake the velocity samples stamped before it. Alg. 1 must see, before the frame
+stamped T, every velocity and GPS sample stamped at or before T (the velocity averaged per image
+is the one measured up to that image) and every command stamped before T (the navigation filter
+integrates the commanded velocity), as the lockstep runtime and the offline replay feed it: a
+command stamped T goes after the frame T, as the lockstep tick runs the control task last.
 
 `InputBuffer` keeps both until a frame can be released: once a velocity sample stamped after T
 has arrived (the telemetry is published in stamp order on one key, so every sample up to T is
-in, and the GPS fix of T, published in the same tick, too), or ``max_wait_s`` after the frame
-arrived (a telemetry stream that stopped must not stall the estimator; such frames are counted
-in ``timed_out``). Frames are released in stamp order, samples too (velocity before GPS at
-equal stamps); one stamped at or before an
-already released frame is skipped (``skipped``). No I/O, no locking: the service holds its lock.
+in, and the GPS fix of T, published in the same tick, too) and, while commands are coming (one
+arrived within ``max_wait_s``), a command stamped at or after T (the master publishes in stamp
+order; live, the image reaches the estimator after the vision's delay, by when these have
+long arrived), or ``max_wait_s`` after the frame arrived (a telemetry stream that stopped
+must not stall the estimator; such frames are counted in ``timed_out``). Frames are released
+in stamp order, samples too (velocity, GPS, then command at equal stamps); a frame stamped at
+or before an already released frame is skipped (``skipped``). No I/O, no locking: the service
+holds its lock.
 """
 
 from __future__ import annotations
@@ -26,9 +31,10 @@ import numpy as np
 
 #: Most samples kept waiting for a frame (a stalled camera): the oldest go first.
 MAX_SAMPLES = 20000
-#: Samples with equal stamps are fed velocity first, then GPS (the lockstep tick's order, and
-#: the offline replay's).
-_RANK = {"v": 0, "gps": 1}
+#: Samples with equal stamps are fed velocity first, then GPS, then the frame, then the command
+#: (the lockstep tick's order, and the offline replay's).
+_RANK = {"v": 0, "gps": 1, "cmd": 3}
+_FRAME_RANK = 2
 
 
 @dataclass(order=True)
@@ -45,7 +51,7 @@ class Release:
 
     stamp_ns: int
     message: Any
-    samples: list[tuple[int, str, np.ndarray]]   # (stamp_ns, "v" or "gps", value)
+    samples: list[tuple[int, str, np.ndarray]]   # (stamp_ns, "v", "gps" or "cmd", value)
     timed_out: bool
 
 
@@ -58,6 +64,8 @@ class InputBuffer:
         self.max_wait_s = float(max_wait_s)
         self.max_samples = int(max_samples)
         self.newest_velocity_ns = -1
+        self.newest_command_ns = -1
+        self._command_arrival_s: float | None = None
         self.last_released_ns = -1
         self.timed_out = 0
         self.skipped = 0
@@ -68,15 +76,21 @@ class InputBuffer:
         self._frames: list[_Frame] = []
         self._order = itertools.count()
 
-    def add_sample(self, kind: str, stamp_ns: int, value: np.ndarray) -> None:
-        """A velocity ("v") or GPS ("gps") sample. One stamped at or before a released frame is
-        late (counted in ``late_samples``): it goes with the next frame."""
-        if stamp_ns <= self.last_released_ns:
+    def add_sample(self, kind: str, stamp_ns: int, value: np.ndarray,
+                   arrival_s: float | None = None) -> None:
+        """A velocity ("v"), GPS ("gps") or command ("cmd") sample. One that should have gone
+        with an already released frame is late (counted in ``late_samples``): it goes with the
+        next frame. A command's arrival_s (local seconds) tells whether commands are coming."""
+        if (stamp_ns, _RANK[kind]) < (self.last_released_ns, _FRAME_RANK):
             self.late_samples += 1
             self.late_by_kind[kind] = self.late_by_kind.get(kind, 0) + 1
         heapq.heappush(self._samples, (stamp_ns, _RANK[kind], next(self._order), kind, value))
         if kind == "v":
             self.newest_velocity_ns = max(self.newest_velocity_ns, stamp_ns)
+        elif kind == "cmd":
+            self.newest_command_ns = max(self.newest_command_ns, stamp_ns)
+            if arrival_s is not None:
+                self._command_arrival_s = arrival_s
         if len(self._samples) > self.max_samples:
             heapq.heappop(self._samples)
             self.dropped_samples += 1
@@ -98,7 +112,10 @@ class InputBuffer:
         out = []
         while self._frames:
             frame = self._frames[0]
-            complete = self.newest_velocity_ns > frame.stamp_ns
+            commands_in = (self.newest_command_ns >= frame.stamp_ns
+                           or self._command_arrival_s is None
+                           or now_s - self._command_arrival_s > self.max_wait_s)
+            complete = self.newest_velocity_ns > frame.stamp_ns and commands_in
             timed_out = now_s >= frame.arrival_s + self.max_wait_s
             if not (complete or timed_out):
                 break
@@ -108,7 +125,7 @@ class InputBuffer:
                 continue
             self.last_released_ns = frame.stamp_ns
             samples = []
-            while self._samples and self._samples[0][0] <= frame.stamp_ns:
+            while self._samples and self._samples[0][:2] < (frame.stamp_ns, _FRAME_RANK):
                 stamp, _, _, kind, value = heapq.heappop(self._samples)
                 samples.append((stamp, kind, value))
             if timed_out and not complete:

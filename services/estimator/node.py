@@ -3,14 +3,19 @@ computes the assistive force F_a (12) from the features in view.
 
 Inputs arrive through `on_velocity` (velocity telemetry, world frame), `on_gps`, `on_command`
 (the slave velocity v_s = kappa Q r_m received from the master) and `on_frame` (bearings of one
-image). Velocity samples between two images are averaged, so the EKF input covariance is
-N_v / (number of samples). The camera position between GPS fixes is dead-reckoned with the
+image). With `velocity_input = "navigation"` (the default) the navigation filter
+(navigation.py) fuses the three into the camera's position and velocity: the EKF predicts with
+its velocity averaged over the image interval, with that velocity's covariance as input noise,
+and the map takes the camera position from it. With `"measured"` (the paper's set-up) the EKF
+predicts with the velocity samples averaged over the image interval, input covariance
+N_v / (number of samples), and the camera position is the last GPS fix dead-reckoned with the
 measured velocity.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from typing import Literal
 
 import numpy as np
 
@@ -23,6 +28,7 @@ from activeteleop.services.estimator.feature_map import (
     MapUpdate,
     reference_chi_variance,
 )
+from activeteleop.services.estimator.navigation import NavigationConfig, NavigationFilter
 
 
 @dataclass(frozen=True)
@@ -33,7 +39,9 @@ class EstimatorConfig:
     "average gradient" of (6) weighted by the inverse-depth variances, dimensionless (about 1/n
     for new features), so k keeps one meaning whatever the number of features. None (default)
     takes the initial variance of a feature straight below the camera (map.reference).
-    force_limit: |F_a| clamp (N), the master device's peak force."""
+    force_limit: |F_a| clamp (N), the master device's peak force.
+    velocity_input: "navigation" (the navigation filter's velocity and position) or "measured"
+    (the averaged velocity samples and the dead-reckoned GPS fix, the paper's)."""
 
     bearing_std: float = 3e-3
     velocity_cov: float = paper.VELOCITY_COV
@@ -43,6 +51,13 @@ class EstimatorConfig:
     weight_reference_var: float | None = None
     force_limit: float = 3.3
     map: MapConfig = field(default_factory=MapConfig)
+    velocity_input: Literal["navigation", "measured"] = "navigation"
+    navigation: NavigationConfig = field(default_factory=NavigationConfig)
+
+    def __post_init__(self) -> None:
+        if self.velocity_input not in ("navigation", "measured"):
+            raise ValueError("EstimatorConfig.velocity_input must be 'navigation' or 'measured', "
+                             f"not {self.velocity_input!r}")
 
 
 @dataclass(frozen=True)
@@ -69,9 +84,13 @@ class EstimatorNode:
             if config.weight_reference_var is None
             else config.weight_reference_var
         )
+        self.navigation = NavigationFilter(replace(
+            config.navigation, velocity_cov=config.velocity_cov, gps_cov=config.gps_cov))
         self._v_sum = np.zeros(3)
+        self._v_var_sum = np.zeros(2)
         self._v_count = 0
         self._v_last = np.zeros(3)
+        self._v_var_last = np.full(2, config.velocity_cov)
         self._gps: np.ndarray | None = None
         self._dead_reckoning = np.zeros(3)
         self._dead_reckoning_var = 0.0
@@ -89,6 +108,11 @@ class EstimatorNode:
             self._dead_reckoning += v_world * dt
             self._dead_reckoning_var += self.config.velocity_cov * dt**2
         self._last_velocity_time = t
+        if self.config.velocity_input == "navigation":
+            self.navigation.velocity(t, v_world)
+            v_world, var_h, var_z = self.navigation.velocity_estimate()
+            self._v_var_last = np.array([var_h, var_z])
+            self._v_var_sum += self._v_var_last
         self._v_sum += v_world
         self._v_count += 1
         self._v_last = v_world
@@ -99,6 +123,7 @@ class EstimatorNode:
         if position.shape != (3,) or not np.all(np.isfinite(position)):
             return
         self._gps = position
+        self.navigation.gps(t, position)
         self._dead_reckoning = np.zeros(3)
         self._dead_reckoning_var = 0.0
 
@@ -107,9 +132,14 @@ class EstimatorNode:
         v_s = np.asarray(v_s, dtype=float)
         if v_s.shape == (2,) and np.all(np.isfinite(v_s)):
             self.v_s = v_s
+            self.navigation.command(t, v_s)
 
     def camera_position(self) -> tuple[np.ndarray, np.ndarray]:
-        """GPS camera position propagated with the measured velocity, and its covariance."""
+        """The camera position and its covariance: the navigation filter's, or with
+        velocity_input "measured" the last GPS fix dead-reckoned with the measured velocity."""
+        if self.config.velocity_input == "navigation":
+            position, position_cov, _, _ = self.navigation.estimate()
+            return position, position_cov
         if self._gps is None:
             return np.zeros(3), np.eye(3) * 1e6
         var = self.config.gps_cov + self._dead_reckoning_var
@@ -117,18 +147,13 @@ class EstimatorNode:
 
     def on_frame(self, t: float, feature_ids: np.ndarray, bearings: np.ndarray) -> EstimatorOutput:
         """Alg. 1 for one image: update L, then F_a from the features in view."""
-        if self._v_count:
-            v_world = self._v_sum / self._v_count
-            v_cov = np.eye(3) * (self.config.velocity_cov / self._v_count)
-        else:
-            v_world = self._v_last
-            v_cov = np.eye(3) * self.config.velocity_cov
-        self._v_sum[:] = 0.0
-        self._v_count = 0
+        v_world, v_cov = self._frame_velocity()
         dt = 0.0 if self._frame_time is None else t - self._frame_time
         self._frame_time = t
 
         v_cam = frames.world_to_camera(v_world)
+        R = frames.R_CAMERA_FROM_WORLD
+        v_cov = R @ v_cov @ R.T
         position, position_cov = self.camera_position()
         report = self.map.update(
             feature_ids, bearings, v_cam, np.zeros(3), dt, v_cov, position, position_cov
@@ -138,6 +163,21 @@ class EstimatorNode:
         f_a = assistive_force(j_bar, self.v_s, gain, self.config.force_limit)
         return EstimatorOutput(f_a=f_a, j_bar=j_bar, update=report,
                                visible_ids=np.asarray(feature_ids))
+
+    def _frame_velocity(self) -> tuple[np.ndarray, np.ndarray]:
+        """The EKF's input over the image interval: the mean of the samples (measured or
+        navigation velocities) since the previous image, with its covariance, and restart."""
+        n = self._v_count
+        if self.config.velocity_input == "navigation":
+            var_h, var_z = self._v_var_sum / n if n else self._v_var_last
+            v_cov = np.diag([var_h, var_h, var_z])
+        else:
+            v_cov = np.eye(3) * (self.config.velocity_cov / max(n, 1))
+        v_world = self._v_sum / n if n else self._v_last
+        self._v_sum[:] = 0.0
+        self._v_var_sum[:] = 0.0
+        self._v_count = 0
+        return v_world, v_cov
 
     def gradient(self, visible_ids: np.ndarray) -> np.ndarray:
         """J_bar_v of (12) from the estimated bearings of the features in view, weights (6)."""

@@ -3,12 +3,12 @@
 Velocity samples, GPS fixes and Bearings frames go through an InputBuffer (input_buffer.py):
 a frame stamped T (the image's stamp) is processed once a velocity sample stamped after T has
 arrived, or `max_sample_wait_s` after it arrived, and then every buffered sample stamped at or
-before T is fed to the node in stamp order before `on_frame(T, ...)`: the velocity averaged per
-image is the one measured up to that image, whatever order the keys arrived in. Samples later
-than T wait for the next image. The master's VelocityCommand is the v_s of (12), applied on
-arrival. Publishes the AssistiveForce of every image (stamped with the image's stamp, so the
-master's 200 ms time-out counts from the exposure) and, at `map_hz`, the FeatureMap stamped
-with the last image it was updated with.
+before T is fed to the node in stamp order before `on_frame(T, ...)`, and so is every master
+VelocityCommand (the v_s of (12) and the navigation filter's input) stamped before T: the
+velocity averaged per image is the one measured up to that image, whatever order the keys
+arrived in. Samples later than T wait for the next image. Publishes the AssistiveForce of every
+image (stamped with the image's stamp, so the master's 200 ms time-out counts from the exposure)
+and, at `map_hz`, the FeatureMap stamped with the last image it was updated with.
 """
 
 from __future__ import annotations
@@ -17,15 +17,17 @@ import logging
 import threading
 import time
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
 from activeteleop.protocol import codec, messages
 from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.estimator.input_buffer import InputBuffer
+from activeteleop.services.estimator.navigation import NavigationConfig
 from activeteleop.services.estimator.node import EstimatorConfig, EstimatorNode
 from activeteleop.services.runtime import zenoh_node
-from activeteleop.services.runtime.settings import load_settings
+from activeteleop.services.runtime.settings import SettingsError, load_settings
 from activeteleop.services.runtime.zenoh_node import ZenohNode
 
 SERVICE = "estimator"
@@ -34,16 +36,32 @@ _log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class EstimatorSettings:
+    """velocity_input, tracking_std, tracking_time_s: EstimatorConfig's and NavigationConfig's
+    (how closely the vehicle flies the commanded velocity; docs/models.md)."""
+
     gain: float = 1.0
     map_hz: float = 2.0
     max_sample_wait_s: float = 0.05
+    velocity_input: Literal["navigation", "measured"] = "navigation"
+    tracking_std: float = NavigationConfig.tracking_std
+    tracking_time_s: float = NavigationConfig.tracking_time_s
+
+
+def estimator_config(s: EstimatorSettings) -> EstimatorConfig:
+    """The node's configuration from the service's settings (ValueError naming a bad one)."""
+    navigation = NavigationConfig(tracking_std=s.tracking_std, tracking_time_s=s.tracking_time_s)
+    return EstimatorConfig(gain=s.gain, velocity_input=s.velocity_input, navigation=navigation)
 
 
 def main(config: str | None = None) -> int:
     zenoh_node.configure_logging(SERVICE)
     s = load_settings(config, SERVICE, EstimatorSettings())
-    node = EstimatorNode(EstimatorConfig(gain=s.gain))
+    try:
+        node = EstimatorNode(estimator_config(s))
+    except ValueError as exc:
+        raise SettingsError(f"{config}: [{SERVICE}] {exc}") from None
     cond = threading.Condition()
+    feed = {"v": node.on_velocity, "gps": node.on_gps, "cmd": node.on_command}
     inputs = InputBuffer(max_wait_s=s.max_sample_wait_s)
 
     def on_velocity(msg: pb.VelocityMeasurement) -> None:
@@ -58,7 +76,10 @@ def main(config: str | None = None) -> int:
 
     def on_command(msg: pb.VelocityCommand) -> None:
         with cond:
-            node.on_command(messages.seconds(msg.header.stamp_ns), messages.vector(msg.v_s_mps))
+            inputs.add_sample("cmd", msg.header.stamp_ns, messages.vector(msg.v_s_mps),
+                              zenoh_node.local_time_s())
+            if inputs.pending_frames:
+                cond.notify()
 
     def on_bearings(msg: pb.Bearings) -> None:
         with cond:
@@ -86,10 +107,7 @@ def main(config: str | None = None) -> int:
                 outputs = []
                 for r in releases:
                     for stamp_ns, kind, value in r.samples:
-                        if kind == "v":
-                            node.on_velocity(messages.seconds(stamp_ns), value)
-                        else:
-                            node.on_gps(messages.seconds(stamp_ns), value)
+                        feed[kind](messages.seconds(stamp_ns), value)
                     ids, bearings = messages.bearings_arrays(r.message)
                     out = node.on_frame(messages.seconds(r.stamp_ns), ids, bearings)
                     outputs.append((r.stamp_ns, out, ids.size))

@@ -27,8 +27,19 @@ def convergence_time(
     return float(t[last + 1])
 
 
-def integral(t: np.ndarray, y: np.ndarray) -> float:
-    """Trapezoidal integral of y over t."""
+def first_passage_time(
+    t: np.ndarray, error: np.ndarray, duration: float, threshold: float = 0.05
+) -> float:
+    """The first time the error is below threshold (the run's duration if it never is)."""
+    below = np.flatnonzero(error < threshold)
+    return float(t[below[0]]) if below.size else float(duration)
+
+
+def integral(t: np.ndarray, y: np.ndarray, until: float | None = None) -> float:
+    """Trapezoidal integral of y over t (over t <= until if given)."""
+    if until is not None:
+        keep = t <= until
+        t, y = t[keep], y[keep]
     return float(np.trapezoid(y, t))
 
 
@@ -58,3 +69,34 @@ def direction_quality(
     heading[moving, :2] = v_plane[moving] / speed[moving, None]
     quality = 1.0 - np.mean(np.einsum("tfi,ti->tf", s, heading) ** 2, axis=1)
     return np.where(moving, quality, np.nan)
+
+
+def sign_test_p(a: np.ndarray, b: np.ndarray) -> float:
+    """Two-sided sign test of paired samples: P(as many or more one-sided wins | no effect),
+    ties dropped (1.0 when every pair ties)."""
+    from scipy.stats import binomtest
+
+    diff = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
+    wins, losses = int(np.sum(diff < 0)), int(np.sum(diff > 0))
+    if wins + losses == 0:
+        return 1.0
+    return float(binomtest(wins, wins + losses, 0.5).pvalue)
+
+
+def bootstrap_median_ratio_ci(
+    a: np.ndarray, b: np.ndarray, rng: np.random.Generator, resamples: int = 10000,
+    level: float = 0.95,
+) -> list[float]:
+    """Percentile bootstrap interval of the median of the paired ratios a_i / b_i (seeds
+    resampled with replacement)."""
+    ratio = np.asarray(a, dtype=float) / np.asarray(b, dtype=float)
+    picks = rng.integers(0, ratio.size, (resamples, ratio.size))
+    medians = np.median(ratio[picks], axis=1)
+    tail = 50.0 * (1.0 - level)
+    return [float(v) for v in np.percentile(medians, [tail, 100.0 - tail])]
+
+
+def settling_time(t: np.ndarray, y: np.ndarray, level: float, duration: float) -> float:
+    """The time after which y stays below level (the run's duration if its last sample is
+    not below it); convergence_time with an absolute level."""
+    return convergence_time(t, y, duration, threshold=level)

@@ -52,6 +52,14 @@ def summary_table(name: str, summary: dict) -> str:
         lines.append(f"feedback on had the lower ISE in {summary['wins']}/{seeds} seeds")
         lines.append(f"feedback on flew the more exciting directions in "
                      f"{summary['direction_wins']}/{seeds} seeds")
+    elif name == "hover":
+        lines.append(_row(["condition", "conv |e| p95 %", "unconv drift %", "conv NEES"]))
+        for c in ("navigation", "measured"):
+            s = summary[c]
+            lines.append(_row([c, s["converged_abs_err_pct_p95"],
+                               s["unconverged_drift_pct_median"], s["converged_nees_mean"]]))
+        lo, hi = summary["converged_nees_band95"]
+        lines.append(f"NEES 95 % band over {summary['seeds']} seeds: [{lo:.3f}, {hi:.3f}]")
     elif name == "delay":
         lines.append(_row(["delay ms", "condition", "violation", "median ISE", "speed-up"]))
         for d in summary["delays_ms"]:

@@ -1,0 +1,148 @@
+"""Navigation filter: the UAV's position and velocity from the commanded velocity, the 1 kHz
+velocity measurements and the 10 Hz GPS fixes (a deviation from the paper, docs/models.md).
+
+The paper's EKF predicts with the measured velocity (N_v = 0.5 I3 per sample). Averaged over an
+image that is still (0.12 m/s)^2 at 1 kHz and 30 Hz, and with the camera nearly still the
+bearing-chi coupling of (1) turns that noise into a pull of chi toward zero (the filter reads
+"the bearings did not move although the camera did" as "the point is far"). The UAV of (8),
+x_s' = v_s, flies the commanded velocity, so the velocity is known far better than one
+measurement says: this filter fuses the command with the measurements.
+
+Model, per horizontal axis, state (p, d) with d = v - v_cmd the tracking error of (8):
+    p' = v_cmd + d,    d' = -d / tau + w,   Var(d) = sigma_d^2 in steady state,
+d a first-order Gauss-Markov process (time constant tau = `tracking_time_s`, standard deviation
+sigma_d = `tracking_std`). Velocity samples measure v_cmd + d with N_v, GPS fixes measure p with
+N_GPS. The flight height is known (the plane z = altitude of (8)): the vertical axis keeps only
+d_z, with v_cmd,z = 0. The command is held (zero-order) and, like the UAV's hover rule, taken as
+zero once it is older than `command_timeout_s`.
+
+The axes share their noise and measurement times, so one 2x2 covariance serves both horizontal
+axes and one variance the vertical one; every step is a handful of float operations (it runs at
+the velocity rate, 1 kHz). The model is linear, so this is the exact Kalman filter of it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from activeteleop.protocol import paper
+
+
+@dataclass(frozen=True)
+class NavigationConfig:
+    """velocity_cov, gps_cov: the sensors' N_v and N_GPS per sample ((m/s)^2, m^2).
+    tracking_std (m/s), tracking_time_s (s): how far and how long the UAV's velocity departs
+    from the command (the stationary standard deviation and correlation time of d).
+    initial_position_cov: m^2 per axis before the first GPS fix."""
+
+    velocity_cov: float = paper.VELOCITY_COV
+    gps_cov: float = paper.GPS_COV
+    tracking_std: float = 0.05
+    tracking_time_s: float = 0.02
+    altitude: float = paper.FLIGHT_ALTITUDE_M
+    command_timeout_s: float = 0.5
+    initial_position_cov: float = 1e6
+
+    def __post_init__(self) -> None:
+        for name in ("velocity_cov", "gps_cov", "tracking_std", "tracking_time_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"NavigationConfig.{name} must be a positive number, not {value}")
+
+
+class NavigationFilter:
+    """Linear Kalman filter of (p, d) per axis (see the module docstring). Call `command`,
+    `velocity` and `gps` in time order; `estimate` reads the state at the last call."""
+
+    def __init__(self, config: NavigationConfig) -> None:
+        self.config = config
+        self.position = np.array([0.0, 0.0, config.altitude])
+        self.tracking_error = np.zeros(3)
+        self._v_cmd = np.zeros(3)
+        self._command_time = -math.inf
+        self._time: float | None = None
+        sigma2 = config.tracking_std**2
+        # horizontal (p, d) covariance, shared by x and y, and the vertical d variance
+        self._pp = config.initial_position_cov
+        self._pd = 0.0
+        self._dd = sigma2
+        self._dd_z = sigma2
+
+    # ---- inputs ---------------------------------------------------------------------------
+    def command(self, t: float, v_s: np.ndarray) -> None:
+        """The commanded planar velocity v_s of (8) from t on (held until the next one)."""
+        self.predict(t)
+        self._v_cmd = np.array([float(v_s[0]), float(v_s[1]), 0.0])
+        self._command_time = t
+
+    def velocity(self, t: float, v_world: np.ndarray) -> None:
+        """A velocity measurement (world frame, N_v): z = v_cmd + d + noise."""
+        self.predict(t)
+        r = self.config.velocity_cov
+        innovation = np.asarray(v_world, dtype=float) - self._commanded(t) - self.tracking_error
+        s = self._dd + r
+        k_p, k_d = self._pd / s, self._dd / s
+        self.position[:2] += k_p * innovation[:2]
+        self.tracking_error[:2] += k_d * innovation[:2]
+        self._pp -= k_p * self._pd
+        self._pd -= k_p * self._dd
+        self._dd -= k_d * self._dd
+        s_z = self._dd_z + r
+        self.tracking_error[2] += self._dd_z / s_z * innovation[2]
+        self._dd_z -= self._dd_z**2 / s_z
+
+    def gps(self, t: float, position: np.ndarray) -> None:
+        """A GPS fix of the horizontal position (N_GPS); its height is not used (known)."""
+        self.predict(t)
+        s = self._pp + self.config.gps_cov
+        k_p, k_d = self._pp / s, self._pd / s
+        innovation = np.asarray(position[:2], dtype=float) - self.position[:2]
+        self.position[:2] += k_p * innovation
+        self.tracking_error[:2] += k_d * innovation
+        self._dd -= k_d * self._pd
+        self._pd -= k_d * self._pp
+        self._pp -= k_p * self._pp
+
+    def predict(self, t: float) -> None:
+        """Propagate the state and covariance to time t (no-op for t at or before the last)."""
+        if self._time is None:
+            self._time = t
+            return
+        dt = t - self._time
+        if dt <= 0.0:
+            return
+        self._time = t
+        a = math.exp(-dt / self.config.tracking_time_s)
+        q = self.config.tracking_std**2 * (1.0 - a * a)
+        v = self._commanded(t) + self.tracking_error
+        self.position[:2] += dt * v[:2]
+        self.tracking_error *= a
+        pd_dt = self._pd + dt * self._dd
+        self._pp += dt * (self._pd + pd_dt)
+        self._pd = a * pd_dt
+        self._dd = a * a * self._dd + q
+        self._dd_z = a * a * self._dd_z + q
+
+    def _commanded(self, t: float) -> np.ndarray:
+        if t - self._command_time > self.config.command_timeout_s:
+            return np.zeros(3)
+        return self._v_cmd
+
+    # ---- outputs --------------------------------------------------------------------------
+    def velocity_estimate(self) -> tuple[np.ndarray, float, float]:
+        """The velocity (3,) at the last input's time and its horizontal and vertical variance
+        (the covariance is diagonal); cheaper than `estimate` for per-sample use."""
+        t = -math.inf if self._time is None else self._time
+        return self._commanded(t) + self.tracking_error, self._dd, self._dd_z
+
+    def estimate(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(position (3,), its covariance (3, 3), velocity (3,), its covariance (3, 3)), world
+        frame, at the last input's time. The height is the known altitude (zero variance)."""
+        t = -math.inf if self._time is None else self._time
+        velocity = self._commanded(t) + self.tracking_error
+        position_cov = np.diag([self._pp, self._pp, 0.0])
+        velocity_cov = np.diag([self._dd, self._dd, self._dd_z])
+        return self.position.copy(), position_cov, velocity, velocity_cov
