@@ -215,11 +215,14 @@ def test_a_feature_back_in_the_same_view_keeps_its_depth_uncertainty():
     assert P_new[0, 3, 3] == pytest.approx(P_old[0, 3, 3], rel=0.01)
 
 
-def test_world_fusion_counts_the_gps_covariance():
+@pytest.mark.parametrize("fusion", ["latest", "information"])
+def test_world_fusion_counts_the_gps_covariance(fusion):
     """wnsUpdate: each image observes the feature at c_GPS + R p_c with covariance
-    R Sigma_c R^T + N_GPS; one image of an exactly known point leaves the GPS covariance."""
+    R Sigma_c R^T + N_GPS; one image of an exactly known point leaves the GPS covariance. A
+    second image replaces it ("latest", the paper's) or, as if independent, halves it
+    ("information")."""
     features = np.array([[3.0, -2.0, 6.0]])
-    fmap = FeatureMap(MapConfig(), NOISE)
+    fmap = FeatureMap(MapConfig(world_fusion=fusion), NOISE)
     pos = np.array([0.0, 0.0, 32.0])
     feed(fmap, [0], pos, features)
     fmap.world_info[:] = 0.0
@@ -229,9 +232,14 @@ def test_world_fusion_counts_the_gps_covariance():
     _, p, cov = fmap.world_estimate()
     np.testing.assert_allclose(cov[0], GPS_COV, rtol=1e-6, atol=1e-9)
     np.testing.assert_allclose(p[0], features[0], atol=1e-3)
-    feed(fmap, [0], pos, features, dt=1e-9)          # a second, independent fix halves it
-    _, _, cov = fmap.world_estimate()
-    np.testing.assert_allclose(cov[0], GPS_COV / 2, rtol=1e-4, atol=1e-9)
+    feed(fmap, [0], pos, features, gps=pos + 1.0, dt=1e-9)
+    _, p, cov = fmap.world_estimate()
+    if fusion == "information":
+        np.testing.assert_allclose(cov[0], GPS_COV / 2, rtol=1e-4, atol=1e-9)
+        np.testing.assert_allclose(p[0], features[0] + 0.5, atol=1e-3)
+    else:
+        np.testing.assert_allclose(cov[0], GPS_COV, rtol=1e-4, atol=1e-9)
+        np.testing.assert_allclose(p[0], features[0] + 1.0, atol=1e-3)
 
 
 def test_reentry_without_enough_neighbours_falls_back_to_gps():
@@ -260,10 +268,10 @@ def test_gps_only_baseline_never_uses_neighbours():
     assert [e.method for e in report.reinitialised] == ["gps"]
 
 
-def test_world_estimate_averages_white_gps_noise():
+def test_information_fusion_averages_white_gps_noise():
     rng = np.random.default_rng(2)
     features = np.array([[3.0, -2.0, 6.0]])
-    fmap = FeatureMap(MapConfig(), NOISE)
+    fmap = FeatureMap(MapConfig(world_fusion="information"), NOISE)
     pos = np.array([0.0, 0.0, 32.0])
     feed(fmap, [0], pos, features)
     errors = []

@@ -7,11 +7,16 @@ tracked/lost. Tracked features are stepped by the batched EKF; a lost feature th
 view is re-initialised by (16) from at least N neighbours tracked in the current image, or else
 from the GPS.
 
-World-frame estimate: each tracked image gives the observation
-``(c_GPS + R p_c, R Sigma_c R^T + N_GPS)`` (wnsUpdate of Alg. 2); the map fuses these
-observations of a static point in information form. Successive camera-frame estimates are
-correlated, so the fused covariance is optimistic; the fused mean averages out the GPS noise,
-which is white in the paper's sensor model.
+World-frame estimate: each tracked image gives ``(c + R p_c, R Sigma_p R^T + Sigma_cam)``, p_c
+and Sigma_p the camera-frame point and its covariance, c and Sigma_cam the camera position and
+its covariance (wnsUpdate of Alg. 2; the paper's c is the
+GPS fix, ours the navigation filter's). With ``world_fusion = "latest"`` (the paper's, the
+default) the map keeps the latest image's: the camera-frame estimate and the navigation
+filter's position each already hold everything measured so far, and their errors are
+correlated from one image to the next, so nothing more can be gained by fusing images, and
+the covariance stays honest. ``"information"`` fuses the images in information form as if they
+were independent: the mean averages out a white position noise (raw GPS fixes), but the
+covariance is optimistic.
 """
 
 from __future__ import annotations
@@ -34,11 +39,13 @@ NONE = -1
 @dataclass(frozen=True)
 class MapConfig:
     """min_neighbours: N of Alg. 2. use_neighbours: False gives the GPS-only re-initialisation
-    baseline. The initial inverse depth assumes a point at mean_feature_height on the measured
+    baseline. world_fusion: how the images' world-frame estimates make the map (module doc).
+    The initial inverse depth assumes a point at mean_feature_height on the measured
     ray; its standard deviation spans half the range of heights [0, max_feature_height]."""
 
     min_neighbours: int = 3
     use_neighbours: bool = True
+    world_fusion: Literal["latest", "information"] = "latest"
     altitude: float = paper.FLIGHT_ALTITUDE_M
     mean_feature_height: float = paper.MAX_FEATURE_HEIGHT_M / 2
     max_feature_height: float = paper.MAX_FEATURE_HEIGHT_M
@@ -339,8 +346,13 @@ class FeatureMap:
             p_w = camera_position + p_c @ R.T
             cov_w = R @ cov_c @ R.T + camera_position_cov
             info = np.linalg.inv(cov_w)
-            self.world_info[idx] += info
-            self.world_eta[idx] += np.einsum("nij,nj->ni", info, p_w)
+            eta = np.einsum("nij,nj->ni", info, p_w)
+            if self.config.world_fusion == "information":
+                self.world_info[idx] += info
+                self.world_eta[idx] += eta
+            else:
+                self.world_info[idx] = info
+                self.world_eta[idx] = eta
             self.snapshots[self._frame] = FrameSnapshot(feature_ids.copy(), p_c, cov_c)
             self.snapshot_of[idx] = self._frame
             self.tracked[idx] = True

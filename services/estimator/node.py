@@ -140,6 +140,11 @@ class EstimatorNode:
         if self.config.velocity_input == "navigation":
             position, position_cov, _, _ = self.navigation.estimate()
             return position, position_cov
+        return self.gps_camera_position()
+
+    def gps_camera_position(self) -> tuple[np.ndarray, np.ndarray]:
+        """The last raw GPS fix dead-reckoned with the measured velocity, and its covariance
+        (the paper's camera position, kept in either mode as a reference)."""
         if self._gps is None:
             return np.zeros(3), np.eye(3) * 1e6
         var = self.config.gps_cov + self._dead_reckoning_var

@@ -5,7 +5,11 @@ The operator flies a lawnmower tour east-west and then north-south over the area
 leave the view and come back. The same session is run twice per seed: with re-initialisation
 from neighbours (16) when at least N of them are tracked, and a GPS-only baseline that always
 re-initialises from the GPS. Reported: how many re-initialisations each way, the relative chi
-error just after re-entry, and the final world-frame RMSE of the map.
+error just after re-entry, and the final world-frame map: its RMSE and NEES (e^T Sigma^-1 e / 3
+averaged over the mapped features, 1 for an honest covariance), against the map referenced by
+each raw GPS fix (`gps_only_rmse_m`: every image's camera-frame estimates placed with the last
+GPS fix dead-reckoned with the measured velocity and fused in information form, the map before
+the navigation filter), built alongside in the same run.
 """
 
 from __future__ import annotations
@@ -15,8 +19,9 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
-from activeteleop.services.estimator.feature_map import MapConfig
-from activeteleop.services.estimator.node import EstimatorConfig
+from activeteleop.protocol import frames
+from activeteleop.services.estimator.feature_map import FeatureMap, MapConfig, cartesian_estimate
+from activeteleop.services.estimator.node import EstimatorConfig, EstimatorNode
 from activeteleop.services.operator.arm import ArmParams, HumanArm, WaypointIntention
 from activeteleop.services.runtime.session import SessionConfig, SessionRecord, TeleopSession
 from activeteleop.services.uav_sim import world
@@ -42,10 +47,56 @@ def session_config(condition: str, duration_s: float) -> SessionConfig:
     return SessionConfig(duration_s=duration_s, estimator=estimator)
 
 
-def final_map(session: TeleopSession) -> tuple[np.ndarray, np.ndarray]:
-    """(ids, world positions) of the mapped features at the end of a run."""
-    ids, p, _ = session.estimator.map.world_estimate()
-    return ids, p
+class GpsReferencedMap:
+    """The map referenced by each raw GPS fix (module doc), for features 0..n-1."""
+
+    def __init__(self, n_features: int) -> None:
+        self.info = np.zeros((n_features, 3, 3))
+        self.eta = np.zeros((n_features, 3))
+        self.seen = np.zeros(n_features, dtype=bool)
+
+    def add(self, fmap: FeatureMap, ids: np.ndarray, position: np.ndarray,
+            position_cov: np.ndarray) -> None:
+        """Fuse the camera-frame estimates of the features in one image."""
+        if ids.size == 0:
+            return
+        x, P = fmap.camera_estimate(ids)
+        p_c, cov_c = cartesian_estimate(x, P)
+        R = frames.R_WORLD_FROM_CAMERA
+        info = np.linalg.inv(R @ cov_c @ R.T + position_cov)
+        self.info[ids] += info
+        self.eta[ids] += np.einsum("nij,nj->ni", info, position + p_c @ R.T)
+        self.seen[ids] = True
+
+    def estimate(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        ids = np.flatnonzero(self.seen)
+        cov = np.linalg.inv(self.info[ids])
+        return ids, np.einsum("nij,nj->ni", cov, self.eta[ids]), cov
+
+
+class ExploreEstimator(EstimatorNode):
+    """The estimator node, with the GPS-referenced map built from the same estimates."""
+
+    def __init__(self, config: EstimatorConfig, n_features: int) -> None:
+        super().__init__(config)
+        self.gps_map = GpsReferencedMap(n_features)
+
+    def on_frame(self, t: float, feature_ids: np.ndarray, bearings: np.ndarray):
+        out = super().on_frame(t, feature_ids, bearings)
+        self.gps_map.add(self.map, np.asarray(feature_ids), *self.gps_camera_position())
+        return out
+
+
+def map_nees(p: np.ndarray, cov: np.ndarray, truth: np.ndarray) -> float:
+    """Mean over the features of e^T Sigma^-1 e / 3 (1 for a consistent map)."""
+    e = p - truth
+    return float(np.mean(np.einsum("ni,ni->n", e, np.linalg.solve(cov, e[:, :, None])[..., 0])
+                         / 3.0))
+
+
+def map_figures(ids: np.ndarray, p: np.ndarray, cov: np.ndarray, features: np.ndarray) -> dict:
+    return {"ids": ids, "map": p, "map_rmse_m": metrics.rmse(p, features[ids]),
+            "map_nees": map_nees(p, cov, features[ids])}
 
 
 def run_seed(seed: int, duration_s: float, progress: Progress, arm: ArmParams) -> dict:
@@ -58,12 +109,15 @@ def run_seed(seed: int, duration_s: float, progress: Progress, arm: ArmParams) -
         intention = WaypointIntention(TOUR + jitter, speed=SPEED)
         operator = HumanArm(arm, intention, config.master.velocity_scale)
         session = TeleopSession(config, features, operator, seed)
+        estimator = ExploreEstimator(config.estimator, len(features))
+        session.estimator = estimator
         with progress.run() as on_progress:
             record = session.run(on_progress)
-        ids, p = final_map(session)
-        result[condition] = {"record": record, "ids": ids, "map": p,
-                             "map_rmse_m": metrics.rmse(p, features[ids]),
-                             "counts": dict(session.estimator.map.reinit_counts)}
+        result[condition] = {"record": record,
+                             **map_figures(*estimator.map.world_estimate(), features),
+                             "gps_referenced": map_figures(*estimator.gps_map.estimate(),
+                                                           features),
+                             "counts": dict(estimator.map.reinit_counts)}
     return result
 
 
@@ -80,6 +134,9 @@ def summarise(per_seed: list[dict]) -> dict:
     err_base = [e for b in base for e in reentry_errors(b["record"], "gps")]
 
     map_rmse = [m["map_rmse_m"] for m in main]
+    nees = [m["map_nees"] for m in main]
+    gps_rmse = [m["gps_referenced"]["map_rmse_m"] for m in main]
+    gps_nees = [m["gps_referenced"]["map_nees"] for m in main]
     base_rmse = [b["map_rmse_m"] for b in base]
     median = lambda v: float(np.median(v)) if len(v) else float("nan")  # noqa: E731
     return {
@@ -91,12 +148,19 @@ def summarise(per_seed: list[dict]) -> dict:
         "reentry_error_gps_only_baseline": median(err_base),
         "reinit_gps_only_baseline": int(sum(b["counts"]["gps"] for b in base)),
         "map_rmse_m": median(map_rmse),
-        "gps_only_rmse_m": median(base_rmse),
+        "map_nees": median(nees),
+        "gps_only_rmse_m": median(gps_rmse),
+        "gps_only_nees": median(gps_nees),
+        "reinit_gps_only_baseline_map_rmse_m": median(base_rmse),
         "map_rmse_m_per_seed": map_rmse,
-        "gps_only_rmse_m_per_seed": base_rmse,
+        "map_nees_per_seed": nees,
+        "gps_only_rmse_m_per_seed": gps_rmse,
+        "gps_only_nees_per_seed": gps_nees,
         "mapped_features": [int(m["ids"].size) for m in main],
         "note": "reentry errors are medians of |chi_hat - chi|/chi right after the "
-                "re-initialisation and the first update; counts are totals over seeds",
+                "re-initialisation and the first update; counts are totals over seeds; "
+                "map figures are medians over seeds; gps_only_* is the map referenced by "
+                "each raw GPS fix in the neighbours run",
     }
 
 

@@ -4,6 +4,19 @@ The force feedback alone steers the UAV: k = +1 (toward faster convergence) agai
 (away from it), with the autonomous law (4) as the reference of what a fully autonomous camera
 gets. Each seed draws the feature (20-40 m off the start, height in [0, 15.5] m) and the
 direction in which the master is released; the three conditions share both.
+
+The released stylus: M = 0.05 kg and D = M / RELEASED_TIME_CONSTANT_S = 0.0017 N s/m per
+translation, so r_m, and with it v_s = kappa r_m, decays with M/D = 30 s, the run's length: the
+UAV leaves at 0.5 m/s and is still flying 0.18 m/s at 30 s, about 9.5 m in all, as the paper's
+quadrotor keeps moving while the force turns it. (The default D = 0.01 N s/m, M/D = 5 s, of a
+held stylus stops it after about 2.5 m, and the rest of the run is a hover.) The force (12) is
+orthogonal to v_s, so it turns the flight and never changes its speed: both signs of k fly the
+same distance.
+
+Metrics per condition: the first passage of the relative chi error under 5 %, the time after
+which it stays under 5 % (`convergence_s`; the run's length if it ends above), the ISE over
+0-10 s, and how many seeds converge; paired over seeds, k = +1 against k = -1: wins and the
+two-sided sign test p-value of each.
 """
 
 from __future__ import annotations
@@ -16,6 +29,8 @@ import numpy as np
 
 from activeteleop.services.autopilot.node import AutopilotConfig
 from activeteleop.services.estimator.node import EstimatorConfig
+from activeteleop.services.master.device import DeviceParams
+from activeteleop.services.master.node import MasterConfig
 from activeteleop.services.operator.arm import ReleasedMaster
 from activeteleop.services.runtime.session import SessionConfig, TeleopSession
 from activeteleop.services.uav_sim import world
@@ -31,12 +46,25 @@ from activeteleop.tools.experiments.output import (
 
 CONDITIONS = ("k_plus", "k_minus", "autopilot")
 DURATION_S = 30.0
+ISE_WINDOW_S = 10.0
+#: M/D of the released stylus (s), see the module docstring.
+RELEASED_TIME_CONSTANT_S = 30.0
 #: The master is released 1 cm from rest: v_s(0) = kappa * 0.01 m = 0.5 m/s with kappa = 50.
 RELEASE_OFFSET_M = 0.01
 
 
+def released_master() -> MasterConfig:
+    """The master with the released stylus's damping D = M / RELEASED_TIME_CONSTANT_S on the
+    translations (the rotations keep theirs)."""
+    device = DeviceParams()
+    damping = device.damping.copy()
+    damping[:3] = device.mass[:3] / RELEASED_TIME_CONSTANT_S
+    return MasterConfig(device=replace(device, damping=damping))
+
+
 def session_config(condition: str, duration_s: float) -> SessionConfig:
-    base = SessionConfig(duration_s=duration_s, camera=CameraConfig(always_in_view=True))
+    base = SessionConfig(duration_s=duration_s, camera=CameraConfig(always_in_view=True),
+                         master=released_master())
     if condition == "autopilot":
         return replace(base, autopilot=AutopilotConfig())
     gain = 1.0 if condition == "k_plus" else -1.0
@@ -72,22 +100,35 @@ def run_seed(seed: int, duration_s: float, progress: Progress) -> dict[str, np.n
 
 
 def summarise(per_seed: list[dict[str, np.ndarray]], duration_s: float) -> dict:
-    summary: dict = {"seeds": len(per_seed), "threshold": 0.05, "duration_s": duration_s}
-    conv = {c: [] for c in CONDITIONS}
-    ise = {c: [] for c in CONDITIONS}
+    summary: dict = {"seeds": len(per_seed), "threshold": 0.05, "duration_s": duration_s,
+                     "ise_window_s": ISE_WINDOW_S,
+                     "released_time_constant_s": RELEASED_TIME_CONSTANT_S}
+    per_metric: dict[str, dict[str, list[float]]] = {
+        m: {c: [] for c in CONDITIONS} for m in ("convergence_s", "first_passage_s", "ise")}
     for cols in per_seed:
+        t = cols["t"]
         for c in CONDITIONS:
             e = cols[f"chi_error_{c}"]
-            conv[c].append(metrics.convergence_time(cols["t"], e, duration_s))
-            ise[c].append(metrics.integral(cols["t"], e**2))
+            per_metric["convergence_s"][c].append(metrics.convergence_time(t, e, duration_s))
+            per_metric["first_passage_s"][c].append(
+                metrics.first_passage_time(t, e, duration_s))
+            per_metric["ise"][c].append(metrics.integral(t, e**2, until=ISE_WINDOW_S))
     for c in CONDITIONS:
+        conv = per_metric["convergence_s"][c]
         summary[c] = {
-            "median_convergence_s": float(np.median(conv[c])),
-            "median_ise": float(np.median(ise[c])),
-            "convergence_s": conv[c],
-            "ise": ise[c],
+            "median_convergence_s": float(np.median(conv)),
+            "median_first_passage_s": float(np.median(per_metric["first_passage_s"][c])),
+            "median_ise": float(np.median(per_metric["ise"][c])),
+            "converged": int(sum(v < duration_s for v in conv)),
+            **{name: values[c] for name, values in per_metric.items()},
         }
-    summary["wins"] = int(sum(p < m for p, m in zip(conv["k_plus"], conv["k_minus"], strict=True)))
+    summary["paired"] = {}
+    for name, values in per_metric.items():
+        plus, minus = np.array(values["k_plus"]), np.array(values["k_minus"])
+        summary["paired"][name] = {"wins": int(np.sum(plus < minus)),
+                                   "losses": int(np.sum(plus > minus)),
+                                   "sign_test_p": metrics.sign_test_p(plus, minus)}
+    summary["wins"] = summary["paired"]["convergence_s"]["wins"]
     return summary
 
 

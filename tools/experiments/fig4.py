@@ -1,16 +1,22 @@
-"""Fig. 4 and 5: 25 features always in view, the simulated operator exploring, with the force
-feedback on against off.
+"""Fig. 4 and 5: 25 features always in view, the simulated operator flying, with the force
+feedback on against off, paired over seeds.
 
-Per seed the features and the operator's intended path (a smooth wander from hover,
-`WanderIntention`) are drawn once and shared by both conditions; only the force differs. The
-features lie in a 20 m square whose centre is 25 m from the start in a random direction (a
-cluster of interest beside the UAV, heights in [0, 15.5] m), and are all in view (the paper's
-assumption). The operator holds the stylus with the compliant arm of `ArmParams`.
+Per seed the features are drawn once: they lie in a 20 m square whose centre is 25 m from the
+start in a random direction (a cluster of interest beside the UAV, heights in [0, 15.5] m), and
+are all in view (the paper's assumption). The operator holds the stylus with the compliant arm
+of `ArmParams` and follows one of two plans, which never see the force, so that only the force
+differs between the paired runs:
+- `approach` (the default): head for the cluster at 1 m/s after a 1 s ramp from hover
+  (`ApproachIntention`), a natural heading and the worst one for estimation;
+- `wander`: a smooth random wander from hover (`WanderIntention`, 5 s ramp), the earlier
+  protocol, whose random heading already excites the features half as well as the best one.
+The operator's acceptance of the cue (how far they let it turn their heading) is swept.
 
-Besides the integral of chi_tot (`wins`: seeds where feedback lowers it), the summary has the
-mean direction quality of the flight (metrics.direction_quality, (3) per unit speed) and
-`direction_wins`, the seeds where the feedback raised it: what the force, orthogonal to v_s,
-acts on directly.
+Metrics per run: t10, the time after which chi_tot stays below 10 % of chi_tot(0); chi_tot at
+3 s; the ISE, the integral of chi_tot over the run; the path length; the mean direction quality
+(metrics.direction_quality). Per protocol and acceptance, feedback on against off: wins and the
+two-sided sign test p of the ISE (and of t10), the bootstrap 95 % interval of the median ISE
+ratio on/off, and the median ratio of chi_tot at 3 s.
 """
 
 from __future__ import annotations
@@ -21,7 +27,13 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
-from activeteleop.services.operator.arm import ArmParams, HumanArm, WanderIntention
+from activeteleop.services.operator.arm import (
+    ApproachIntention,
+    ArmParams,
+    HumanArm,
+    Intention,
+    WanderIntention,
+)
 from activeteleop.services.runtime.session import SessionConfig, TeleopSession
 from activeteleop.services.uav_sim import world
 from activeteleop.services.uav_sim.camera import CameraConfig
@@ -35,81 +47,167 @@ from activeteleop.tools.experiments.output import (
 )
 
 CONDITIONS = ("feedback_on", "feedback_off")
+PROTOCOLS = ("approach", "wander")
+ACCEPTANCES = (0.0, 0.5, 1.0)
+#: The protocol and acceptance the top-level summary keys describe.
+HEADLINE = ("approach", 0.5)
 DURATION_S = 30.0
 N_FEATURES = 25
 CLUSTER_OFFSET_M = 25.0
 CLUSTER_HALF_WIDTH_M = 10.0
+APPROACH_SPEED = 1.0
+APPROACH_RAMP_S = 1.0
+T10_FRACTION = 0.1
+CHI_TOT_AT_S = 3.0
 
 
-def run_seed(
-    seed: int, duration_s: float, progress: Progress, arm: ArmParams
-) -> dict[str, np.ndarray]:
+def _intention(protocol: str, centre: np.ndarray, intention_seed: int) -> Intention:
+    if protocol == "approach":
+        return ApproachIntention(centre, APPROACH_SPEED, APPROACH_RAMP_S)
+    return WanderIntention(np.random.default_rng(intention_seed))
+
+
+def run_label(protocol: str, acceptance: float, condition: str) -> str:
+    return f"{protocol}_a{acceptance:g}_{condition}"
+
+
+def run_seed(seed: int, duration_s: float, progress: Progress,
+             protocols: tuple[str, ...], acceptances: tuple[float, ...],
+             arm: ArmParams) -> dict[str, np.ndarray]:
     rng = np.random.default_rng([4, seed])
     angle = rng.uniform(0.0, 2.0 * np.pi)
-    centre = (CLUSTER_OFFSET_M * np.cos(angle), CLUSTER_OFFSET_M * np.sin(angle))
-    features = world.feature_cluster(rng, N_FEATURES, CLUSTER_HALF_WIDTH_M, centre)
+    centre = CLUSTER_OFFSET_M * np.array([np.cos(angle), np.sin(angle)])
+    features = world.feature_cluster(rng, N_FEATURES, CLUSTER_HALF_WIDTH_M, tuple(centre))
     intention_seed = int(rng.integers(2**31))
     base = SessionConfig(duration_s=duration_s, camera=CameraConfig(always_in_view=True))
     columns: dict[str, np.ndarray] = {}
-    for condition in CONDITIONS:
-        config = replace(base, feedback=condition == "feedback_on")
-        intention = WanderIntention(np.random.default_rng(intention_seed))
-        operator = HumanArm(arm, intention, config.master.velocity_scale)
-        with progress.run() as on_progress:
-            record = TeleopSession(config, features, operator, seed).run(on_progress)
-        a = record.arrays()
-        columns["t"] = a["t"]
-        columns[f"chi_tot_{condition}"] = metrics.chi_tot(a["chi_hat"], a["chi_true"])
-        columns[f"force_x_{condition}"] = a["f_m"][:, 0]
-        columns[f"force_y_{condition}"] = a["f_m"][:, 1]
-        columns[f"x_{condition}"] = a["uav_xy"][:, 0]
-        columns[f"y_{condition}"] = a["uav_xy"][:, 1]
-        columns[f"speed_{condition}"] = np.linalg.norm(a["v_s"], axis=1)
-        columns[f"direction_quality_{condition}"] = metrics.direction_quality(
-            features, a["uav_xy"], a["v_s"], config.uav.altitude)
+    for protocol in protocols:
+        for acceptance in acceptances:
+            for condition in CONDITIONS:
+                config = replace(base, feedback=condition == "feedback_on")
+                operator = HumanArm(replace(arm, acceptance=acceptance),
+                                    _intention(protocol, centre, intention_seed),
+                                    config.master.velocity_scale)
+                with progress.run() as on_progress:
+                    record = TeleopSession(config, features, operator, seed).run(on_progress)
+                a = record.arrays()
+                label = run_label(protocol, acceptance, condition)
+                columns["t"] = a["t"]
+                columns[f"{label}_chi_tot"] = metrics.chi_tot(a["chi_hat"], a["chi_true"])
+                columns[f"{label}_force_x"] = a["f_m"][:, 0]
+                columns[f"{label}_force_y"] = a["f_m"][:, 1]
+                columns[f"{label}_x"] = a["uav_xy"][:, 0]
+                columns[f"{label}_y"] = a["uav_xy"][:, 1]
+                columns[f"{label}_speed"] = np.linalg.norm(a["v_s"], axis=1)
+                columns[f"{label}_direction_quality"] = metrics.direction_quality(
+                    features, a["uav_xy"], a["v_s"], config.uav.altitude)
     return columns
 
 
-def summarise(per_seed: list[dict[str, np.ndarray]]) -> dict:
-    ise = {c: [metrics.integral(cols["t"], cols[f"chi_tot_{c}"]) for cols in per_seed]
-           for c in CONDITIONS}
-    quality = {c: [float(np.nanmean(cols[f"direction_quality_{c}"])) for cols in per_seed]
-               for c in CONDITIONS}
-    summary: dict = {"seeds": len(per_seed)}
+def run_metrics(cols: dict[str, np.ndarray], label: str, duration_s: float) -> dict[str, float]:
+    """t10, chi_tot at 3 s, ISE, path length and mean direction quality of one run."""
+    t, chi_tot = cols["t"], cols[f"{label}_chi_tot"]
+    path = np.column_stack([cols[f"{label}_x"], cols[f"{label}_y"]])
+    return {
+        "t10_s": metrics.convergence_time(t, chi_tot / chi_tot[0], duration_s, T10_FRACTION),
+        "chi_tot_3s": float(np.interp(CHI_TOT_AT_S, t, chi_tot)),
+        "ise_chi_tot": metrics.integral(t, chi_tot),
+        "path_m": float(np.sum(np.linalg.norm(np.diff(path, axis=0), axis=1))),
+        "direction_quality": float(np.nanmean(cols[f"{label}_direction_quality"])),
+    }
+
+
+def compare(per_seed: list[dict[str, np.ndarray]], protocol: str, acceptance: float,
+            duration_s: float, rng: np.random.Generator) -> dict:
+    """Feedback on against off for one protocol and acceptance, paired over seeds."""
+    runs = {c: [run_metrics(cols, run_label(protocol, acceptance, c), duration_s)
+                for cols in per_seed] for c in CONDITIONS}
+    values = {c: {k: np.array([r[k] for r in runs[c]]) for k in runs[c][0]} for c in CONDITIONS}
+    on, off = values["feedback_on"], values["feedback_off"]
+    out: dict = {"seeds": len(per_seed)}
     for c in CONDITIONS:
-        summary[c] = {"median_ise_chi_tot": float(np.median(ise[c])), "ise_chi_tot": ise[c],
-                      "median_direction_quality": float(np.median(quality[c])),
-                      "direction_quality": quality[c]}
-    summary["wins"] = int(sum(on < off for on, off in
-                              zip(ise["feedback_on"], ise["feedback_off"], strict=True)))
-    summary["direction_wins"] = int(sum(
-        on > off for on, off in zip(quality["feedback_on"], quality["feedback_off"],
-                                    strict=True)))
+        v = values[c]
+        out[c] = {"median_t10_s": float(np.median(v["t10_s"])),
+                  "median_ise_chi_tot": float(np.median(v["ise_chi_tot"])),
+                  "median_path_m": float(np.median(v["path_m"])),
+                  "median_direction_quality": float(np.median(v["direction_quality"])),
+                  "t10_s": v["t10_s"].tolist(), "ise_chi_tot": v["ise_chi_tot"].tolist(),
+                  "path_m": v["path_m"].tolist(),
+                  "direction_quality": v["direction_quality"].tolist()}
+    out["wins"] = int(np.sum(on["ise_chi_tot"] < off["ise_chi_tot"]))
+    out["sign_test_p"] = metrics.sign_test_p(on["ise_chi_tot"], off["ise_chi_tot"])
+    out["median_ise_ratio"] = float(np.median(on["ise_chi_tot"] / off["ise_chi_tot"]))
+    out["ratio_ci95"] = metrics.bootstrap_median_ratio_ci(on["ise_chi_tot"],
+                                                          off["ise_chi_tot"], rng)
+    out["t10_wins"] = int(np.sum(on["t10_s"] < off["t10_s"]))
+    out["t10_sign_test_p"] = metrics.sign_test_p(on["t10_s"], off["t10_s"])
+    out["chi_tot_3s_ratio"] = float(np.median(on["chi_tot_3s"] / off["chi_tot_3s"]))
+    out["direction_wins"] = int(np.sum(on["direction_quality"] > off["direction_quality"]))
+    return out
+
+
+def summarise(per_seed: list[dict[str, np.ndarray]], duration_s: float,
+              protocols: tuple[str, ...], acceptances: tuple[float, ...]) -> dict:
+    rng = np.random.default_rng(2017)
+    summary: dict = {"seeds": len(per_seed), "duration_s": duration_s, "protocols": {}}
+    for protocol in protocols:
+        summary["protocols"][protocol] = {"acceptance": {
+            f"{a:g}": compare(per_seed, protocol, a, duration_s, rng) for a in acceptances}}
+    protocol, acceptance = HEADLINE
+    if protocol not in protocols or acceptance not in acceptances:
+        protocol, acceptance = protocols[0], acceptances[len(acceptances) // 2]
+    headline = summary["protocols"][protocol]["acceptance"][f"{acceptance:g}"]
+    summary["headline"] = {"protocol": protocol, "acceptance": acceptance}
+    for key in ("feedback_on", "feedback_off", "wins", "direction_wins", "sign_test_p",
+                "ratio_ci95"):
+        summary[key] = headline[key]
+    summary["operator_acceptance"] = acceptance
     return summary
 
 
-def plot(per_seed: list[dict[str, np.ndarray]], out: Path) -> None:
+def plot(per_seed: list[dict[str, np.ndarray]], out: Path, protocols: tuple[str, ...],
+         acceptances: tuple[float, ...], headline: tuple[str, float]) -> None:
     t = per_seed[0]["t"]
     styles = {"feedback_on": ("tab:blue", "with force feedback"),
               "feedback_off": ("tab:red", "without force feedback")}
+    protocol, acceptance = headline
     fig, ax = plt.subplots(figsize=(7, 4))
     for c, (color, label) in styles.items():
-        y = np.array([cols[f"chi_tot_{c}"] for cols in per_seed])
+        y = np.array([cols[f"{run_label(protocol, acceptance, c)}_chi_tot"] for cols in per_seed])
         plot_median_band(ax, t, y, color, label)
     ax.set_yscale("log")
     ax.set_xlabel("time [s]")
     ax.set_ylabel("chi_tot [1/m^2]")
-    ax.set_title(f"Fig. 4: chi_tot, {N_FEATURES} features, {len(per_seed)} seeds (IQR shaded)")
+    ax.set_title(f"Fig. 4: chi_tot, {N_FEATURES} features, {protocol}, acceptance "
+                 f"{acceptance:g}, {len(per_seed)} seeds (IQR shaded)", fontsize=9)
     ax.legend()
     save_figure(fig, out / "fig4_chi_tot.png")
 
+    fig, axes = plt.subplots(len(protocols), len(acceptances), squeeze=False, sharex=True,
+                             sharey=True, figsize=(3.6 * len(acceptances), 3.0 * len(protocols)))
+    for row, p in enumerate(protocols):
+        for col, a in enumerate(acceptances):
+            ax = axes[row, col]
+            for c, (color, label) in styles.items():
+                y = np.array([cols[f"{run_label(p, a, c)}_chi_tot"] for cols in per_seed])
+                plot_median_band(ax, t, y, color, label)
+            ax.set_yscale("log")
+            ax.set_title(f"{p}, acceptance {a:g}", fontsize=9)
+            if row == len(protocols) - 1:
+                ax.set_xlabel("time [s]")
+            if col == 0:
+                ax.set_ylabel("chi_tot [1/m^2]")
+    axes[0, 0].legend(fontsize=7)
+    save_figure(fig, out / "fig4_conditions.png")
+
     fig, ax = plt.subplots(figsize=(7, 3.5))
     cols = per_seed[0]
-    ax.plot(t, cols["force_x_feedback_on"], label="F_m x (east)")
-    ax.plot(t, cols["force_y_feedback_on"], label="F_m y (north)")
+    label = run_label(protocol, acceptance, "feedback_on")
+    ax.plot(t, cols[f"{label}_force_x"], label="F_m x (east)")
+    ax.plot(t, cols[f"{label}_force_y"], label="F_m y (north)")
     ax.set_xlabel("time [s]")
     ax.set_ylabel("force [N]")
-    ax.set_title("Fig. 5: force fed back to the operator, seed 0")
+    ax.set_title(f"Fig. 5: force fed back to the operator, seed 0, {protocol}")
     ax.legend()
     save_figure(fig, out / "fig5_force_seed0.png")
 
@@ -120,16 +218,27 @@ def run(
     progress: bool = True,
     duration_s: float = DURATION_S,
     arm: ArmParams | None = None,
+    protocols: tuple[str, ...] = PROTOCOLS,
+    acceptances: tuple[float, ...] | None = None,
 ) -> dict:
+    """`arm` given (the CLI's --acceptance): only its acceptance; else the sweep ACCEPTANCES."""
+    if acceptances is None:
+        acceptances = ACCEPTANCES if arm is None else (arm.acceptance,)
     arm = ArmParams() if arm is None else arm
+    unknown = set(protocols) - set(PROTOCOLS)
+    if unknown:
+        raise ValueError(f"unknown fig4 protocol(s) {sorted(unknown)}; known: {PROTOCOLS}")
 
     def finish(per_seed: list[dict[str, np.ndarray]]) -> dict:
-        plot(per_seed, out)
-        return {**summarise(per_seed), "operator_acceptance": arm.acceptance}
+        summary = summarise(per_seed, duration_s, protocols, acceptances)
+        headline = (summary["headline"]["protocol"], summary["headline"]["acceptance"])
+        plot(per_seed, out, protocols, acceptances, headline)
+        return summary
 
+    runs_per_seed = len(CONDITIONS) * len(protocols) * len(acceptances)
     return run_seeds(
-        "fig4", seeds, len(CONDITIONS), out, progress,
-        run_seed=lambda seed, bar: run_seed(seed, duration_s, bar, arm),
+        "fig4", seeds, runs_per_seed, out, progress,
+        run_seed=lambda seed, bar: run_seed(seed, duration_s, bar, protocols, acceptances, arm),
         write_seed=lambda folder, seed, cols: write_csv(folder / f"fig4_seed{seed}.csv", cols),
         finish=finish,
     )

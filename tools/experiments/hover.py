@@ -18,6 +18,7 @@ converged feature's chi NEES at the end, mean over seeds). The top-level keys ar
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import matplotlib.pyplot as plt
@@ -25,6 +26,7 @@ import numpy as np
 from scipy.stats import chi2
 
 from activeteleop.services.estimator.feature_map import initial_inverse_depth
+from activeteleop.services.estimator.navigation import NavigationConfig
 from activeteleop.services.estimator.node import EstimatorConfig, EstimatorNode
 from activeteleop.services.runtime.session import Rates
 from activeteleop.services.uav_sim import camera as cam
@@ -75,9 +77,10 @@ def _start(node: EstimatorNode, ids: np.ndarray, bearings: np.ndarray, chi_true:
         fmap.P[row, 3, 3] = std**2
 
 
-def run_condition(seed: int, condition: str, duration_s: float,
-                  on_progress=None) -> dict[str, np.ndarray]:
-    """One hovering run; the measurements depend on the seed only."""
+def run_condition(seed: int, condition: str, duration_s: float, on_progress=None,
+                  navigation: NavigationConfig | None = None) -> dict[str, np.ndarray]:
+    """One hovering run; the measurements depend on the seed only. `navigation` replaces the
+    navigation filter's defaults (the sensitivity table of docs/models.md)."""
     rng = np.random.default_rng([11, seed])
     sensor_rng, camera_rng = rng.spawn(2)
     world = features(rng)
@@ -86,7 +89,10 @@ def run_condition(seed: int, condition: str, duration_s: float,
     uav = UAV(UAVConfig(), sensor_rng)
     camera = cam.CameraConfig(always_in_view=True)
     chi_true = cam.true_inverse_depth(uav.position, world)
-    node = EstimatorNode(EstimatorConfig(velocity_input=condition))
+    config = EstimatorConfig(velocity_input=condition)
+    if navigation is not None:
+        config = replace(config, navigation=navigation)
+    node = EstimatorNode(config)
     node.on_gps(0.0, uav.measure_gps())
     node.on_velocity(0.0, uav.measure_velocity())
     ids, bearings = cam.observe(camera, uav.position, world, camera_rng)

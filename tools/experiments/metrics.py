@@ -95,8 +95,3 @@ def bootstrap_median_ratio_ci(
     tail = 50.0 * (1.0 - level)
     return [float(v) for v in np.percentile(medians, [tail, 100.0 - tail])]
 
-
-def settling_time(t: np.ndarray, y: np.ndarray, level: float, duration: float) -> float:
-    """The time after which y stays below level (the run's duration if its last sample is
-    not below it); convergence_time with an absolute level."""
-    return convergence_time(t, y, duration, threshold=level)

@@ -37,21 +37,33 @@ def _row(cells: list) -> str:
 def summary_table(name: str, summary: dict) -> str:
     lines = []
     if name == "fig3":
-        lines.append(_row(["condition", "median conv s", "median ISE"]))
+        seeds = summary["seeds"]
+        lines.append(_row(["condition", "converged", "first < 5% s", "stays < 5% s",
+                           "ISE 0-10 s"]))
         for c in ("k_plus", "k_minus", "autopilot"):
             s = summary[c]
-            lines.append(_row([c, s["median_convergence_s"], s["median_ise"]]))
-        wins, seeds = summary["wins"], summary["seeds"]
-        lines.append(f"k=+1 converged sooner than k=-1 in {wins}/{seeds} seeds")
+            lines.append(_row([c, f"{s['converged']}/{seeds}", s["median_first_passage_s"],
+                               s["median_convergence_s"], s["median_ise"]]))
+        for metric, p in summary["paired"].items():
+            lines.append(f"k=+1 better than k=-1 on {metric}: {p['wins']}/{seeds} seeds "
+                         f"({p['losses']} worse), sign test p = {p['sign_test_p']:.2g}")
     elif name == "fig4":
-        lines.append(_row(["condition", "median ISE chi_tot", "median direction quality"]))
-        for c in ("feedback_on", "feedback_off"):
-            lines.append(_row([c, summary[c]["median_ise_chi_tot"],
-                               summary[c]["median_direction_quality"]]))
-        seeds = summary["seeds"]
-        lines.append(f"feedback on had the lower ISE in {summary['wins']}/{seeds} seeds")
-        lines.append(f"feedback on flew the more exciting directions in "
-                     f"{summary['direction_wins']}/{seeds} seeds")
+        lines.append(_row(["protocol", "acceptance", "ISE wins", "sign p", "ISE ratio",
+                           "ratio 95% CI", "t10 on/off s", "chi_tot 3s", "path on/off m"]))
+        for protocol, entry in summary["protocols"].items():
+            for acceptance, c in entry["acceptance"].items():
+                on, off = c["feedback_on"], c["feedback_off"]
+                lo, hi = c["ratio_ci95"]
+                lines.append(_row([
+                    protocol, acceptance, f"{c['wins']}/{c['seeds']}", c["sign_test_p"],
+                    c["median_ise_ratio"], f"{lo:.2f}-{hi:.2f}",
+                    f"{on['median_t10_s']:.1f}/{off['median_t10_s']:.1f}",
+                    c["chi_tot_3s_ratio"],
+                    f"{on['median_path_m']:.1f}/{off['median_path_m']:.1f}"]))
+        head = summary["headline"]
+        lines.append(f"headline ({head['protocol']}, acceptance {head['acceptance']:g}): "
+                     f"feedback on had the lower ISE in {summary['wins']}/{summary['seeds']} "
+                     f"seeds, sign test p = {summary['sign_test_p']:.2g}")
     elif name == "hover":
         lines.append(_row(["condition", "conv |e| p95 %", "unconv drift %", "conv NEES"]))
         for c in ("navigation", "measured"):
@@ -69,7 +81,8 @@ def summary_table(name: str, summary: dict) -> str:
                                    e["speedup"]]))
     else:
         keys = ("reinit_neighbours", "reinit_gps", "reentry_error_neighbours", "reentry_error_gps",
-                "map_rmse_m", "gps_only_rmse_m")
+                "map_rmse_m", "map_nees", "gps_only_rmse_m", "gps_only_nees",
+                "reinit_gps_only_baseline_map_rmse_m")
         for k in keys:
             lines.append(_row([k, float(summary[k])]))
     return "\n".join(lines)
