@@ -41,7 +41,8 @@ class EstimatorConfig:
     takes the initial variance of a feature straight below the camera (map.reference).
     force_limit: |F_a| clamp (N), the master device's peak force.
     velocity_input: "navigation" (the navigation filter's velocity and position) or "measured"
-    (the averaged velocity samples and the dead-reckoned GPS fix, the paper's)."""
+    (the averaged velocity samples and the dead-reckoned GPS fix, the paper's).
+    navigation: the filter's tracking model; its sensor noises are velocity_cov and gps_cov."""
 
     bearing_std: float = 3e-3
     velocity_cov: float = paper.VELOCITY_COV

@@ -11,7 +11,9 @@ N (its cost is a per-feature loop, so this is exact up to cache effects).
 
 The measurement is on one core: the process is pinned to one CPU (Linux `sched_setaffinity`)
 and, when threadpoolctl is installed, BLAS is limited to one thread. Times are medians over
-repeats of per-step means, after a warm-up; they are printed, never asserted.
+repeats of per-step means, after a warm-up; they are printed, never asserted. A second table
+times one 1 kHz input of the estimator node (a command and a velocity sample) with each
+velocity input: the navigation filter's cost per sample.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from activeteleop.services.estimator import dynamics, ekf
+from activeteleop.services.estimator.node import EstimatorConfig, EstimatorNode
 from activeteleop.tools.bench.rows import write_rows
 
 DEFAULT_SIZES = (25, 225, 2000, 10_000)
@@ -220,6 +223,24 @@ def run(sizes: list[int]) -> tuple[list[dict[str, float]], list[float]]:
     return rows, diffs
 
 
+def velocity_sample_us(velocity_input: str, samples: int = 2000) -> float:
+    """Median cost (microseconds) of one 1 kHz input of the estimator node, a command and a
+    velocity sample (on_command + on_velocity), with the given velocity input."""
+    node = EstimatorNode(EstimatorConfig(velocity_input=velocity_input))
+    rng = np.random.default_rng(0)
+    v = np.array([1.0, 0.5, 0.0]) + rng.normal(0.0, 0.7, (samples, 3))
+    command = np.array([1.0, 0.5])
+    clock = iter(range(10**9))
+
+    def feed() -> None:
+        for k in range(samples):
+            t = next(clock) * 1e-3
+            node.on_command(t, command)
+            node.on_velocity(t, v[k])
+
+    return 1e3 * median_ms(feed, repeats=5) / samples
+
+
 def format_table(rows: list[dict[str, float]]) -> str:
     lines = [f"{'n':>7} {'batched_ms':>11} {'filterpy_ms':>12} {'ratio':>8}"]
     for r in rows:
@@ -251,6 +272,8 @@ def main(json_path: str | None = None, sizes: list[int] | None = None) -> int:
         return 2
     with one_core() as notes:
         rows, diffs = run(sizes)
+        sample_rows = [{"velocity_input": mode, "us_per_sample": velocity_sample_us(mode)}
+                       for mode in ("measured", "navigation")]
     print("one estimator step (ekf.predict + ekf.update of all N features), median ms")
     print(format_table(rows))
     print(f"filterpy_ms: filterpy timed on K = min(N, {FILTERPY_FEATURES}) features, "
@@ -259,5 +282,9 @@ def main(json_path: str | None = None, sizes: list[int] | None = None) -> int:
     print("; ".join(notes))
     for line in _targets(rows):
         print(line)
-    write_rows(json_path, rows)
+    print("one 1 kHz input of the node (on_command + on_velocity), median us:")
+    for r in sample_rows:
+        print(f"  velocity_input {r['velocity_input']:>10}: {r['us_per_sample']:6.1f} us "
+              f"({r['us_per_sample'] / 10:.1f} % of a core at 1 kHz)")
+    write_rows(json_path, rows + sample_rows)
     return 0
