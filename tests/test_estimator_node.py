@@ -105,8 +105,9 @@ def test_the_ekf_predicts_with_the_navigation_filters_velocity_and_the_map_with_
     p0 = np.array([0.0, 0.0, 32.0])
     s0 = cam.true_bearings(p0, FEATURES)
     node.on_frame(5.0, IDS, s0)
+    position0, position0_cov, _, _ = nav.estimate()
     reference.update(IDS, s0, np.zeros(3), np.zeros(3), 0.0, np.eye(3) * config.velocity_cov,
-                     np.zeros(3), np.eye(3))
+                     position0, position0_cov)
     rng = np.random.default_rng(6)
     v_cmd = np.array([1.0, 0.5])
     velocities, variances = [], []
@@ -130,14 +131,19 @@ def test_the_ekf_predicts_with_the_navigation_filters_velocity_and_the_map_with_
     node.on_frame(5.1, IDS, s1)
     R = frames.R_CAMERA_FROM_WORLD
     v_cov = R @ np.diag(np.mean(variances, axis=0)) @ R.T
+    expected, expected_cov, _, _ = nav.estimate()
     reference.update(IDS, s1, frames.world_to_camera(v_mean), np.zeros(3), 0.1, v_cov,
-                     np.zeros(3), np.eye(3))
+                     expected, expected_cov)
     np.testing.assert_allclose(node.map.x[:4], reference.x[:4], rtol=0, atol=1e-12)
     np.testing.assert_allclose(node.map.P[:4], reference.P[:4], rtol=1e-9, atol=1e-15)
     position, position_cov = node.camera_position()
-    expected, expected_cov, _, _ = nav.estimate()
     np.testing.assert_allclose(position, expected)
     np.testing.assert_allclose(position_cov, expected_cov)
+    _, p_node, cov_node = node.map.world_estimate()      # the map is placed with it
+    _, p_ref, cov_ref = reference.world_estimate()
+    np.testing.assert_allclose(p_node, p_ref, rtol=1e-9)
+    np.testing.assert_allclose(cov_node, cov_ref, rtol=1e-9)
+    assert abs(expected[0]) > 0.05                        # a position the test can tell apart
     assert variances[-1][0] < config.velocity_cov / 10    # the command makes it far tighter
 
 
@@ -207,3 +213,17 @@ def test_bad_telemetry_and_commands_are_dropped(bad3, bad2):
     np.testing.assert_array_equal(before[0], after[0])
     np.testing.assert_array_equal(before[1], after[1])
     np.testing.assert_array_equal(node.v_s, [0.5, 0.5])
+
+
+def test_with_no_sample_in_an_image_interval_the_navigation_velocity_variance_grows():
+    node = EstimatorNode(EstimatorConfig())
+    p0 = np.array([0.0, 0.0, 32.0])
+    for k in range(200):
+        node.on_command(k * 1e-3, np.zeros(2))
+        node.on_velocity(k * 1e-3, np.zeros(3))
+    node.on_frame(0.2, IDS, cam.true_bearings(p0, FEATURES))
+    after_samples = node.navigation.velocity_estimate()[1]
+    node.on_frame(0.7, IDS, cam.true_bearings(p0, FEATURES))   # telemetry stopped for 0.5 s
+    prior = node.navigation.config.tracking_std**2      # what the filter falls back to
+    after_gap = node.navigation.velocity_estimate()[1]
+    assert after_samples < 0.99 * prior and after_gap == pytest.approx(prior, rel=1e-6)

@@ -69,7 +69,10 @@ def test_fig3_k_plus_beats_k_minus_and_writes_its_outputs(tmp_path):
         assert saved[c]["converged"] == 1
         assert saved[c]["median_first_passage_s"] <= saved[c]["median_convergence_s"]
     assert set(saved["paired"]) == {"convergence_s", "first_passage_s", "ise"}
-    assert saved["paired"]["ise"] == {"wins": 1, "losses": 0, "sign_test_p": 1.0}
+    ise = saved["paired"]["ise"]
+    assert (ise["wins"], ise["losses"], ise["sign_test_p"]) == (1, 0, 1.0)
+    ratio = saved["k_plus"]["ise"][0] / saved["k_minus"]["ise"][0]
+    assert ise["median_ratio"] == pytest.approx(ratio) and ise["ratio_ci95"] == [ratio, ratio]
     assert saved["ise_window_s"] == 10.0
     assert (tmp_path / "fig3_seed0.csv").stat().st_size > 0
     assert (tmp_path / "fig3_chi_error.png").stat().st_size > 0

@@ -152,3 +152,28 @@ def test_while_commands_come_a_frame_waits_for_one_stamped_at_or_after_it():
     assert buf.release(0.04) == []              # the last command came 20 ms ago
     (r,) = buf.release(0.0701)                  # 50 ms without a command: not waited for
     assert not r.timed_out and r.message == "g"
+
+
+def test_commands_trailing_the_telemetry_over_a_delayed_link_are_not_waited_for():
+    """Over a link of 100 ms the newest command trails the newest velocity sample by more than
+    max_wait: frames go as soon as their telemetry is in (not on time-out), and the commands
+    are fed as they arrive, later."""
+    buf = InputBuffer(max_wait_s=0.05)
+    buf.add_sample("cmd", 0, np.zeros(2), arrival_s=0.1)
+    buf.add_frame(100 * MS, "f", 0.1)
+    buf.add_sample("v", 101 * MS, np.zeros(3))
+    (r,) = buf.release(0.101)
+    assert not r.timed_out and buf.timed_out == 0
+    assert [k for _, k, _ in r.samples] == ["cmd"]          # v (101 ms) waits for the next
+
+
+def test_only_a_sample_that_should_have_gone_with_a_released_frame_counts_as_late():
+    buf = InputBuffer(max_wait_s=1.0)
+    buf.add_frame(10 * MS, "f", 0.0)
+    buf.add_sample("v", 11 * MS, np.zeros(3))
+    assert len(buf.release(0.0)) == 1
+    buf.add_sample("cmd", 10 * MS, np.zeros(2), arrival_s=0.0)   # goes after the frame: on time
+    assert buf.late_samples == 0
+    buf.add_sample("cmd", 10 * MS - 1, np.zeros(2), arrival_s=0.0)  # should have gone with it
+    buf.add_sample("gps", 10 * MS, np.zeros(3))                      # so should this
+    assert buf.late_samples == 2 and buf.late_by_kind == {"cmd": 1, "gps": 1}

@@ -46,6 +46,11 @@ class MapConfig:
     min_neighbours: int = 3
     use_neighbours: bool = True
     world_fusion: Literal["latest", "information"] = "latest"
+
+    def __post_init__(self) -> None:
+        if self.world_fusion not in ("latest", "information"):
+            raise ValueError("MapConfig.world_fusion must be 'latest' or 'information', "
+                             f"not {self.world_fusion!r}")
     altitude: float = paper.FLIGHT_ALTITUDE_M
     mean_feature_height: float = paper.MAX_FEATURE_HEIGHT_M / 2
     max_feature_height: float = paper.MAX_FEATURE_HEIGHT_M

@@ -10,11 +10,14 @@ command stamped T goes after the frame T, as the lockstep tick runs the control 
 
 `InputBuffer` keeps both until a frame can be released: once a velocity sample stamped after T
 has arrived (the telemetry is published in stamp order on one key, so every sample up to T is
-in, and the GPS fix of T, published in the same tick, too) and, while commands are coming (one
-arrived within ``max_wait_s``), a command stamped at or after T (the master publishes in stamp
+in, and the GPS fix of T, published in the same tick, too) and, while commands are coming in
+step (one arrived within ``max_wait_s``, and its stamp trails the newest velocity sample's by
+no more than ``max_wait_s``), a command stamped at or after T (the master publishes in stamp
 order; live, the image reaches the estimator after the vision's delay, by when these have
-long arrived), or ``max_wait_s`` after the frame arrived (a telemetry stream that stopped
-must not stall the estimator; such frames are counted in ``timed_out``). Frames are released
+long arrived; over a delayed link they trail, and then they are not waited for but fed as
+they come, which is when the vehicle flies them), or ``max_wait_s`` after the frame arrived
+(a telemetry stream that stopped must not stall the estimator; such frames are counted in
+``timed_out``). Frames are released
 in stamp order, samples too (velocity, GPS, then command at equal stamps); a frame stamped at
 or before an already released frame is skipped (``skipped``). No I/O, no locking: the service
 holds its lock.
@@ -114,7 +117,9 @@ class InputBuffer:
             frame = self._frames[0]
             commands_in = (self.newest_command_ns >= frame.stamp_ns
                            or self._command_arrival_s is None
-                           or now_s - self._command_arrival_s > self.max_wait_s)
+                           or now_s - self._command_arrival_s > self.max_wait_s
+                           or self.newest_velocity_ns - self.newest_command_ns
+                           > self.max_wait_s * 1e9)
             complete = self.newest_velocity_ns > frame.stamp_ns and commands_in
             timed_out = now_s >= frame.arrival_s + self.max_wait_s
             if not (complete or timed_out):

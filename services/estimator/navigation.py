@@ -18,7 +18,10 @@ zero once it is older than `command_timeout_s`.
 
 The axes share their noise and measurement times, so one 2x2 covariance serves both horizontal
 axes and one variance the vertical one; every step is a handful of float operations (it runs at
-the velocity rate, 1 kHz). The model is linear, so this is the exact Kalman filter of it.
+the velocity rate, 1 kHz). The model is linear; this is the Kalman filter of its Euler
+discretisation between inputs (p += dt (v_cmd + d), no process noise on p), which at 1 kHz is
+within about 2.5 % of the exact one (tau = 20 ms); the command in force at the end of an
+interval is taken for all of it.
 """
 
 from __future__ import annotations

@@ -153,7 +153,7 @@ class EstimatorNode:
 
     def on_frame(self, t: float, feature_ids: np.ndarray, bearings: np.ndarray) -> EstimatorOutput:
         """Alg. 1 for one image: update L, then F_a from the features in view."""
-        v_world, v_cov = self._frame_velocity()
+        v_world, v_cov = self._frame_velocity(t)
         dt = 0.0 if self._frame_time is None else t - self._frame_time
         self._frame_time = t
 
@@ -170,11 +170,17 @@ class EstimatorNode:
         return EstimatorOutput(f_a=f_a, j_bar=j_bar, update=report,
                                visible_ids=np.asarray(feature_ids))
 
-    def _frame_velocity(self) -> tuple[np.ndarray, np.ndarray]:
+    def _frame_velocity(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """The EKF's input over the image interval: the mean of the samples (measured or
-        navigation velocities) since the previous image, with its covariance, and restart."""
+        navigation velocities) since the previous image, with its covariance, and restart.
+        With no sample in the interval: the last measured sample at full N_v, or the
+        navigation filter predicted to t (its variance grows without measurements)."""
         n = self._v_count
         if self.config.velocity_input == "navigation":
+            if not n:
+                self.navigation.predict(t)
+                self._v_last, var_h, var_z = self.navigation.velocity_estimate()
+                self._v_var_last = np.array([var_h, var_z])
             var_h, var_z = self._v_var_sum / n if n else self._v_var_last
             v_cov = np.diag([var_h, var_h, var_z])
         else:

@@ -119,8 +119,9 @@ def main(config: str | None = None) -> int:
                 with cond:
                     publish_map(node, map_pub, inputs.last_released_ns)
         _log.info("stopping with %d features in the map; %d frames released on time-out "
-                  "(no later velocity sample within %.0f ms), %d skipped (out of order), "
-                  "%d samples late (after their frame: %s), %d dropped (buffer full)",
+                  "(their velocity samples or commands incomplete within %.0f ms), %d skipped "
+                  "(out of order), %d samples late (after their frame: %s), %d dropped "
+                  "(buffer full)",
                   len(node.map), inputs.timed_out, 1e3 * s.max_sample_wait_s, inputs.skipped,
                   inputs.late_samples, inputs.late_by_kind, inputs.dropped_samples)
     finally:

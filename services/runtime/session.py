@@ -169,7 +169,7 @@ class TeleopSession:
             self.command_link.send(t, v_cmd)
             for v in self.command_link.receive(t):
                 self.uav.command(v, t)
-        self.estimator.on_command(t, self.uav.velocity)
+        self.estimator.on_command(t, self.uav.setpoint)
         self.uav.step(t, dt)
 
     def _check_energy(self) -> None:

@@ -29,6 +29,8 @@ from activeteleop.tools.experiments import metrics
 from activeteleop.tools.experiments.output import Progress, run_seeds, save_figure, write_csv
 
 CONDITIONS = ("neighbours", "gps_only")
+TITLES = {"neighbours": "re-initialised from neighbours (16)",
+          "gps_only": "re-initialised from the GPS only"}
 SPEED = 3.0
 TOUR = np.array([
     [-60, -50], [60, -50], [60, -10], [-60, -10], [-60, 30], [60, 30],
@@ -176,7 +178,8 @@ def plot(per_seed: list[dict], out: Path) -> None:
                    edgecolors="k", label="true features")
         ax.scatter(run["map"][:, 0], run["map"][:, 1], s=8, color="tab:blue", label="map")
         ax.set_aspect("equal")
-        ax.set_title(f"{condition}: map RMSE {run['map_rmse_m']:.2f} m (seed 0)")
+        ax.set_title(f"{TITLES[condition]}: map RMSE {run['map_rmse_m']:.2f} m, NEES "
+                     f"{run['map_nees']:.2f} (seed 0)", fontsize=9)
         ax.set_xlabel("east [m]")
         ax.set_ylabel("north [m]")
         ax.legend(loc="upper right", fontsize=8)

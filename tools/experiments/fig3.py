@@ -16,7 +16,8 @@ same distance.
 Metrics per condition: the first passage of the relative chi error under 5 %, the time after
 which it stays under 5 % (`convergence_s`; the run's length if it ends above), the ISE over
 0-10 s, and how many seeds converge; paired over seeds, k = +1 against k = -1: wins and the
-two-sided sign test p-value of each.
+two-sided sign test p-value of each, and the median ratio +1/-1 with its bootstrap 95 %
+interval (where k = -1's values are positive).
 """
 
 from __future__ import annotations
@@ -123,11 +124,15 @@ def summarise(per_seed: list[dict[str, np.ndarray]], duration_s: float) -> dict:
             **{name: values[c] for name, values in per_metric.items()},
         }
     summary["paired"] = {}
+    rng = np.random.default_rng(2017)
     for name, values in per_metric.items():
         plus, minus = np.array(values["k_plus"]), np.array(values["k_minus"])
-        summary["paired"][name] = {"wins": int(np.sum(plus < minus)),
-                                   "losses": int(np.sum(plus > minus)),
-                                   "sign_test_p": metrics.sign_test_p(plus, minus)}
+        paired = {"wins": int(np.sum(plus < minus)), "losses": int(np.sum(plus > minus)),
+                  "sign_test_p": metrics.sign_test_p(plus, minus)}
+        if np.all(minus > 0):
+            paired["median_ratio"] = float(np.median(plus / minus))
+            paired["ratio_ci95"] = metrics.bootstrap_median_ratio_ci(plus, minus, rng)
+        summary["paired"][name] = paired
     summary["wins"] = summary["paired"]["convergence_s"]["wins"]
     return summary
 

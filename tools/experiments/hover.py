@@ -64,8 +64,9 @@ def initial_errors(rng: np.random.Generator) -> np.ndarray:
 
 def _start(node: EstimatorNode, ids: np.ndarray, bearings: np.ndarray, chi_true: np.ndarray,
            errors: np.ndarray) -> None:
-    """The first image, then each feature's chi set to its drawn error with the variance that
-    goes with it (the converged one's spread, the map's initial variance for the other)."""
+    """The first image (at t = 0), then each feature's chi set to its drawn error with the
+    variance that goes with it (the converged one's spread, the map's initial variance for the
+    other)."""
     node.on_frame(0.0, ids, bearings)
     fmap = node.map
     rows = fmap.rows(np.arange(2))
@@ -78,44 +79,49 @@ def _start(node: EstimatorNode, ids: np.ndarray, bearings: np.ndarray, chi_true:
 
 
 def run_condition(seed: int, condition: str, duration_s: float, on_progress=None,
-                  navigation: NavigationConfig | None = None) -> dict[str, np.ndarray]:
+                  navigation: NavigationConfig | None = None,
+                  uav_config: UAVConfig | None = None) -> dict[str, np.ndarray]:
     """One hovering run; the measurements depend on the seed only. `navigation` replaces the
-    navigation filter's defaults (the sensitivity table of docs/models.md)."""
+    navigation filter's defaults and `uav_config` the UAV's (a tracking error: the sensitivity
+    table of docs/models.md). Each tick runs the sensors at t, then the command and the UAV's
+    step, as the lockstep session does."""
     rng = np.random.default_rng([11, seed])
     sensor_rng, camera_rng = rng.spawn(2)
     world = features(rng)
     errors = initial_errors(rng)
     rates = Rates()
-    uav = UAV(UAVConfig(), sensor_rng)
+    uav = UAV(UAVConfig() if uav_config is None else uav_config, sensor_rng)
     camera = cam.CameraConfig(always_in_view=True)
-    chi_true = cam.true_inverse_depth(uav.position, world)
     config = EstimatorConfig(velocity_input=condition)
     if navigation is not None:
         config = replace(config, navigation=navigation)
     node = EstimatorNode(config)
-    node.on_gps(0.0, uav.measure_gps())
-    node.on_velocity(0.0, uav.measure_velocity())
-    ids, bearings = cam.observe(camera, uav.position, world, camera_rng)
-    _start(node, ids, bearings, chi_true, errors)
-    rows = node.map.rows(np.arange(2))
+    rows = None
     n_ticks = round(duration_s * rates.velocity_hz)
     gps_every = round(rates.velocity_hz / rates.gps_hz)
     frame_every = round(rates.velocity_hz / rates.camera_hz)
-    t_frames, err = [0.0], [errors.copy()]
-    for k in range(1, n_ticks + 1):
-        t = k / rates.velocity_hz
-        node.on_command(t, np.zeros(2))
+    dt = 1.0 / rates.velocity_hz
+    t_frames, err = [], []
+    for k in range(n_ticks + 1):
+        t = k * dt
         node.on_velocity(t, uav.measure_velocity())
         if k % gps_every == 0:
             node.on_gps(t, uav.measure_gps())
         if k % frame_every == 0:
             ids, bearings = cam.observe(camera, uav.position, world, camera_rng)
-            node.on_frame(t, ids, bearings)
-            chi_hat = node.map.x[rows, 3]
+            chi_true = cam.true_inverse_depth(uav.position, world)
+            if rows is None:
+                _start(node, ids, bearings, chi_true, errors)
+                rows = node.map.rows(np.arange(2))
+            else:
+                node.on_frame(t, ids, bearings)
             t_frames.append(t)
-            err.append((chi_hat - chi_true) / chi_true)
+            err.append((node.map.x[rows, 3] - chi_true) / chi_true)
             if on_progress is not None and len(t_frames) % 30 == 0:
                 on_progress(k / n_ticks)
+        uav.command(np.zeros(2), t)
+        node.on_command(t, uav.setpoint)
+        uav.step(t, dt)
     chi_hat, var = node.map.x[rows[0], 3], node.map.P[rows[0], 3, 3]
     e = np.array(err)
     return {"t": np.array(t_frames), "converged_err_pct": 100.0 * e[:, 0],

@@ -72,11 +72,14 @@ def direction_quality(
 
 
 def sign_test_p(a: np.ndarray, b: np.ndarray) -> float:
-    """Two-sided sign test of paired samples: P(as many or more one-sided wins | no effect),
-    ties dropped (1.0 when every pair ties)."""
+    """Two-sided sign test of paired samples, a against b (a win is a_i < b_i): the binomial
+    probability, with no effect, of a split of wins and losses at least as uneven as the one
+    seen. Ties are dropped (1.0 when every pair ties); NaN pairs are refused."""
     from scipy.stats import binomtest
 
     diff = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
+    if np.isnan(diff).any():
+        raise ValueError("sign_test_p: NaN in the paired samples")
     wins, losses = int(np.sum(diff < 0)), int(np.sum(diff > 0))
     if wins + losses == 0:
         return 1.0
@@ -90,6 +93,8 @@ def bootstrap_median_ratio_ci(
     """Percentile bootstrap interval of the median of the paired ratios a_i / b_i (seeds
     resampled with replacement)."""
     ratio = np.asarray(a, dtype=float) / np.asarray(b, dtype=float)
+    if not np.isfinite(ratio).all():
+        raise ValueError("bootstrap_median_ratio_ci: a ratio is not finite")
     picks = rng.integers(0, ratio.size, (resamples, ratio.size))
     medians = np.median(ratio[picks], axis=1)
     tail = 50.0 * (1.0 - level)

@@ -45,8 +45,12 @@ def summary_table(name: str, summary: dict) -> str:
             lines.append(_row([c, f"{s['converged']}/{seeds}", s["median_first_passage_s"],
                                s["median_convergence_s"], s["median_ise"]]))
         for metric, p in summary["paired"].items():
+            ratio = ""
+            if "median_ratio" in p:
+                lo, hi = p["ratio_ci95"]
+                ratio = f", median ratio {p['median_ratio']:.2f} (95 % CI {lo:.2f}-{hi:.2f})"
             lines.append(f"k=+1 better than k=-1 on {metric}: {p['wins']}/{seeds} seeds "
-                         f"({p['losses']} worse), sign test p = {p['sign_test_p']:.2g}")
+                         f"({p['losses']} worse), sign test p = {p['sign_test_p']:.2g}{ratio}")
     elif name == "fig4":
         lines.append(_row(["protocol", "acceptance", "ISE wins", "sign p", "ISE ratio",
                            "ratio 95% CI", "t10 on/off s", "chi_tot 3s", "path on/off m"]))
