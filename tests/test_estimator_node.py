@@ -227,3 +227,14 @@ def test_with_no_sample_in_an_image_interval_the_navigation_velocity_variance_gr
     prior = node.navigation.config.tracking_std**2      # what the filter falls back to
     after_gap = node.navigation.velocity_estimate()[1]
     assert after_samples < 0.99 * prior and after_gap == pytest.approx(prior, rel=1e-6)
+    assert np.all(np.isfinite(node.map.P[:4]))          # and the EKF was given that variance
+
+
+def test_the_navigation_filter_is_given_the_estimators_sensor_noise():
+    node = EstimatorNode(EstimatorConfig(velocity_cov=0.3, gps_cov=4.0))
+    assert (node.navigation.config.velocity_cov, node.navigation.config.gps_cov) == (0.3, 4.0)
+
+
+def test_an_unknown_velocity_input_is_refused_by_name():
+    with pytest.raises(ValueError, match="EstimatorConfig.velocity_input .* not 'gps'"):
+        EstimatorConfig(velocity_input="gps")

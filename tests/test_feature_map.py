@@ -430,3 +430,26 @@ def test_the_ekf_step_of_a_tracked_feature_uses_the_velocity_covariance_given():
     x_map, P_map = fmap.camera_estimate([0, 1])
     np.testing.assert_allclose(x_map, x, atol=1e-12)
     np.testing.assert_allclose(P_map, P, rtol=1e-9, atol=1e-18)
+
+
+def test_an_unknown_world_fusion_is_refused_by_name():
+    with pytest.raises(ValueError, match="MapConfig.world_fusion .* not 'average'"):
+        MapConfig(world_fusion="average")
+
+
+def test_information_fusion_starts_every_new_row_from_no_information():
+    """Rows added after the storage grew carry no information before their first image: one
+    image of an exactly known point leaves exactly the GPS covariance in information form."""
+    features = np.array([[3.0, -2.0, 6.0], [1.0, 1.0, 2.0], [-2.0, 0.0, 4.0]])
+    fmap = FeatureMap(MapConfig(world_fusion="information"), NOISE, capacity=1)
+    pos = np.array([0.0, 0.0, 32.0])
+    feed(fmap, [0], pos, features)
+    feed(fmap, [0, 1, 2], pos, features, dt=1e-9)       # grows: rows 1 and 2 are new
+    _, _, cov = fmap.world_estimate()
+    assert fmap.ids.shape[0] >= 3
+    for row in (1, 2):
+        info = np.linalg.inv(cov[row])
+        p_c, cov_c = cartesian_estimate(fmap.x[row:row + 1], fmap.P[row:row + 1])
+        R = frames.R_WORLD_FROM_CAMERA
+        expected = np.linalg.inv(R @ cov_c[0] @ R.T + GPS_COV)
+        np.testing.assert_allclose(info, expected, rtol=1e-9)

@@ -103,8 +103,13 @@ def test_an_old_command_counts_as_zero_like_the_uavs_hover_rule():
     nav.command(0.0, np.array([2.0, 0.0]))
     nav.velocity(0.1, np.array([2.0, 0.0, 0.0]))
     assert nav.velocity_estimate()[0][0] == pytest.approx(2.0, abs=0.05)
+    nav.velocity(0.5, np.array([2.0, 0.0, 0.0]))           # 0.5 s old: still in force
+    assert nav.estimate()[2][0] == pytest.approx(2.0, abs=0.05)
+    x_before = nav.estimate()[0][0]
     nav.velocity(0.7, np.zeros(3))
     assert nav.velocity_estimate()[0][0] == pytest.approx(0.0, abs=0.05)
+    assert nav.estimate()[2][0] == pytest.approx(0.0, abs=0.05)
+    assert nav.estimate()[0][0] == pytest.approx(x_before, abs=0.05)   # 0.2 s at ~0 m/s
 
 
 def test_a_gps_fix_moves_the_position_by_its_gain_and_an_earlier_time_does_not_predict():
@@ -123,3 +128,81 @@ def test_a_gps_fix_moves_the_position_by_its_gain_and_an_earlier_time_does_not_p
 def test_a_non_positive_noise_is_refused_by_name(field):
     with pytest.raises(ValueError, match=field):
         NavigationConfig(**{field: 0.0})
+
+
+def _reference_filters(config: NavigationConfig) -> tuple[list, object]:
+    """filterpy KalmanFilters of the same model: (p, d) for x and y, and d_z alone."""
+    from filterpy.kalman import KalmanFilter
+
+    horizontal = []
+    for _ in range(2):
+        kf = KalmanFilter(dim_x=2, dim_z=1, dim_u=1)
+        kf.x = np.array([[0.0], [0.0]])
+        kf.P = np.diag([config.initial_position_cov, config.tracking_std**2])
+        horizontal.append(kf)
+    vertical = KalmanFilter(dim_x=1, dim_z=1)
+    vertical.x = np.array([[0.0]])
+    vertical.P = np.array([[config.tracking_std**2]])
+    return horizontal, vertical
+
+
+def test_the_filter_equals_filterpys_kalman_filter_of_the_same_model():
+    """Random commands, velocity samples and GPS fixes at random intervals (up to 0.2 s, and
+    repeated stamps): state and covariance equal filterpy's KalmanFilter (F = [[1, dt], [0, a]],
+    B = [dt, 0] for the command, Q = diag(0, sigma^2 (1 - a^2))) to rounding. (No command
+    time-out here: the reference has none; its own test is below.)"""
+    config = NavigationConfig(tracking_std=0.3, tracking_time_s=0.15, initial_position_cov=50.0,
+                              command_timeout_s=1e9)
+    nav = NavigationFilter(config)
+    horizontal, vertical = _reference_filters(config)
+    rng = np.random.default_rng(11)
+    t, last, v_cmd = 0.0, None, np.zeros(2)
+    for _ in range(400):
+        t += float(rng.choice([0.0, rng.uniform(0.0, 0.2)]))
+        if last is not None and t > last:
+            dt = t - last
+            a = math.exp(-dt / config.tracking_time_s)
+            q = config.tracking_std**2 * (1.0 - a * a)
+            for axis, kf in enumerate(horizontal):
+                kf.predict(u=np.array([[v_cmd[axis]]]), B=np.array([[dt], [0.0]]),
+                           F=np.array([[1.0, dt], [0.0, a]]), Q=np.diag([0.0, q]))
+            vertical.predict(F=np.array([[a]]), Q=np.array([[q]]))
+        last = t if last is None else max(last, t)
+        kind = rng.choice(["command", "velocity", "gps"])
+        if kind == "command":
+            v_cmd = rng.normal(0.0, 1.0, 2)
+            nav.command(t, v_cmd)
+        elif kind == "velocity":
+            z = rng.normal(0.0, 1.0, 3)
+            nav.velocity(t, z)
+            for axis, kf in enumerate(horizontal):
+                kf.update(np.array([[z[axis] - v_cmd[axis]]]), R=config.velocity_cov,
+                          H=np.array([[0.0, 1.0]]))
+            vertical.update(np.array([[z[2]]]), R=config.velocity_cov, H=np.array([[1.0]]))
+        else:
+            z = rng.normal(0.0, 5.0, 3)
+            nav.gps(t, z)
+            for axis, kf in enumerate(horizontal):
+                kf.update(np.array([[z[axis]]]), R=config.gps_cov, H=np.array([[1.0, 0.0]]))
+    position, position_cov, velocity, velocity_cov = nav.estimate()
+    for axis, kf in enumerate(horizontal):
+        assert position[axis] == pytest.approx(kf.x[0, 0], rel=1e-9, abs=1e-9)
+        assert velocity[axis] == pytest.approx(v_cmd[axis] + kf.x[1, 0], rel=1e-9, abs=1e-9)
+        np.testing.assert_allclose([position_cov[axis, axis], velocity_cov[axis, axis]],
+                                   [kf.P[0, 0], kf.P[1, 1]], rtol=1e-9)
+    assert velocity[2] == pytest.approx(vertical.x[0, 0], abs=1e-12)
+    assert velocity_cov[2, 2] == pytest.approx(vertical.P[0, 0], rel=1e-9)
+    v, var_h, var_z = nav.velocity_estimate()
+    np.testing.assert_allclose(v, velocity)
+    assert (var_h, var_z) == (velocity_cov[0, 0], velocity_cov[2, 2])
+
+
+def test_before_any_input_the_filter_reads_at_rest_at_the_flight_height_position_unknown():
+    nav = NavigationFilter(NavigationConfig(initial_position_cov=1e6))
+    position, position_cov, velocity, velocity_cov = nav.estimate()
+    np.testing.assert_array_equal(position, [0.0, 0.0, 32.0])
+    np.testing.assert_array_equal(velocity, np.zeros(3))
+    assert position_cov[0, 0] == 1e6 and velocity_cov[0, 0] == 0.05**2
+    v, var_h, var_z = nav.velocity_estimate()
+    np.testing.assert_array_equal(v, np.zeros(3))
+    assert var_h == var_z == 0.05**2

@@ -129,8 +129,9 @@ class NavigationFilter:
         self._dd = a * a * self._dd + q
         self._dd_z = a * a * self._dd_z + q
 
-    def _commanded(self, t: float) -> np.ndarray:
-        if t - self._command_time > self.config.command_timeout_s:
+    def _commanded(self, t: float | None) -> np.ndarray:
+        """The command in force at t (zero before any input or once older than the time-out)."""
+        if t is None or t - self._command_time > self.config.command_timeout_s:
             return np.zeros(3)
         return self._v_cmd
 
@@ -138,14 +139,12 @@ class NavigationFilter:
     def velocity_estimate(self) -> tuple[np.ndarray, float, float]:
         """The velocity (3,) at the last input's time and its horizontal and vertical variance
         (the covariance is diagonal); cheaper than `estimate` for per-sample use."""
-        t = -math.inf if self._time is None else self._time
-        return self._commanded(t) + self.tracking_error, self._dd, self._dd_z
+        return self._commanded(self._time) + self.tracking_error, self._dd, self._dd_z
 
     def estimate(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(position (3,), its covariance (3, 3), velocity (3,), its covariance (3, 3)), world
         frame, at the last input's time. The height is the known altitude (zero variance)."""
-        t = -math.inf if self._time is None else self._time
-        velocity = self._commanded(t) + self.tracking_error
+        velocity = self._commanded(self._time) + self.tracking_error
         position_cov = np.diag([self._pp, self._pp, 0.0])
         velocity_cov = np.diag([self._dd, self._dd, self._dd_z])
         return self.position.copy(), position_cov, velocity, velocity_cov

@@ -91,7 +91,6 @@ class EstimatorNode:
         self._v_var_sum = np.zeros(2)
         self._v_count = 0
         self._v_last = np.zeros(3)
-        self._v_var_last = np.full(2, config.velocity_cov)
         self._gps: np.ndarray | None = None
         self._dead_reckoning = np.zeros(3)
         self._dead_reckoning_var = 0.0
@@ -112,8 +111,7 @@ class EstimatorNode:
         if self.config.velocity_input == "navigation":
             self.navigation.velocity(t, v_world)
             v_world, var_h, var_z = self.navigation.velocity_estimate()
-            self._v_var_last = np.array([var_h, var_z])
-            self._v_var_sum += self._v_var_last
+            self._v_var_sum += (var_h, var_z)
         self._v_sum += v_world
         self._v_count += 1
         self._v_last = v_world
@@ -177,11 +175,11 @@ class EstimatorNode:
         navigation filter predicted to t (its variance grows without measurements)."""
         n = self._v_count
         if self.config.velocity_input == "navigation":
-            if not n:
+            if n:
+                var_h, var_z = self._v_var_sum / n
+            else:
                 self.navigation.predict(t)
                 self._v_last, var_h, var_z = self.navigation.velocity_estimate()
-                self._v_var_last = np.array([var_h, var_z])
-            var_h, var_z = self._v_var_sum / n if n else self._v_var_last
             v_cov = np.diag([var_h, var_h, var_z])
         else:
             v_cov = np.eye(3) * (self.config.velocity_cov / max(n, 1))
