@@ -490,8 +490,11 @@ def test_a_group_whose_leader_exits_on_sigint_is_escalated_until_it_is_empty(tmp
                                                                          "sigterm_s = 0.3")
     path = write_stack(tmp_path, service("parent", "--stubborn-child"), header=header)
     with supervised(path) as (sup, lines, result):
+        # the grandchild's stdout and the leader's stderr share one pipe, unbuffered: another
+        # write can land between its text and its newline, so look for the text in any line
         wait_for(lambda: sup.events_of("parent", "ready") and
-                 "grandchild ignores signals" in lines.of("parent"), 15, "the grandchild")
+                 any("grandchild ignores signals" in ln for ln in lines.of("parent")), 15,
+                 "the grandchild")
         sup.request_stop("enough")
         assert finish(result, 10) == 0
     assert [e.detail["signal"] for e in sup.events_of("parent", "signal")] == [
