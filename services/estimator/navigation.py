@@ -32,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from activeteleop.protocol import paper
+from activeteleop.services.common.checks import require_positive
 
 
 @dataclass(frozen=True)
@@ -50,10 +51,7 @@ class NavigationConfig:
     initial_position_cov: float = 1e6
 
     def __post_init__(self) -> None:
-        for name in ("velocity_cov", "gps_cov", "tracking_std", "tracking_time_s"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"NavigationConfig.{name} must be a positive number, not {value}")
+        require_positive(self, ("velocity_cov", "gps_cov", "tracking_std", "tracking_time_s"))
 
 
 class NavigationFilter:

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.linalg import expm
 
+from activeteleop.services.common.checks import require_positive
 from activeteleop.services.common.coupling import DOF
 
 
@@ -50,10 +51,7 @@ class DeviceParams:
     workspace: float = 0.08
 
     def __post_init__(self) -> None:
-        for name in ("rho", "lam", "max_force", "workspace"):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value > 0):
-                raise ValueError(f"DeviceParams.{name} must be finite and > 0, got {value}")
+        require_positive(self, ("rho", "lam", "max_force", "workspace"))
         for name in ("mass", "damping"):
             diag = np.asarray(getattr(self, name), dtype=float)
             if diag.shape != (DOF,):
