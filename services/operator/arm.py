@@ -55,6 +55,24 @@ class ArmParams:
             raise ValueError(f"ArmParams.acceptance must lie in [0, 1], got {self.acceptance}")
 
 
+class Grip:
+    """An impedance on the stylus toward a planar target: F_h = K (x_target - x_m) - B x_m' with
+    (stiffness, damping) on the two commanding DOFs and (grip_stiffness, grip_damping) holding
+    the other four at rest. The arm of a person (HumanArm) and the virtual master's spring
+    (virtual_master.py) are both one."""
+
+    def __init__(self, stiffness: float, damping: float, grip_stiffness: float,
+                 grip_damping: float) -> None:
+        self._k = np.array([stiffness] * 2 + [grip_stiffness] * (DOF - 2))
+        self._b = np.array([damping] * 2 + [grip_damping] * (DOF - 2))
+        self._target = np.zeros(DOF)
+
+    def force(self, target_xy: np.ndarray, x_m: np.ndarray, xd_m: np.ndarray) -> np.ndarray:
+        """F_h (6,) pulling the stylus toward target_xy (m) on the commanding DOFs."""
+        self._target[:2] = target_xy
+        return self._k * (self._target - x_m) - self._b * xd_m
+
+
 class HumanArm:
     """Impedance model of the operator's arm holding the stylus toward the intention."""
 
@@ -62,16 +80,13 @@ class HumanArm:
         self.params = params
         self.intention = intention
         self.velocity_scale = velocity_scale
+        self.grip = Grip(params.stiffness, params.damping, params.grip_stiffness,
+                         params.grip_damping)
 
     def force(self, t: float, x_m: np.ndarray, xd_m: np.ndarray, uav_xy: np.ndarray) -> np.ndarray:
         """F_h (6,) at time t for the device state (x_m, xd_m)."""
-        p = self.params
-        x_int = np.zeros(DOF)
-        x_int[:2] = self.intended_velocity(t, x_m, uav_xy) / self.velocity_scale
-        k = np.array([p.stiffness] * 2 + [p.grip_stiffness] * 4)
-        b = np.array([p.damping] * 2 + [p.grip_damping] * 4)
-        return k * (x_int - x_m) - b * xd_m
-
+        x_int = self.intended_velocity(t, x_m, uav_xy) / self.velocity_scale
+        return self.grip.force(x_int, x_m, xd_m)
 
     def intended_velocity(self, t: float, x_m: np.ndarray, uav_xy: np.ndarray) -> np.ndarray:
         """The planned velocity, its heading turned toward the stylus by the acceptance."""

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from activeteleop.services.common.checks import require_non_negative, require_positive
-from activeteleop.services.common.coupling import DOF
+from activeteleop.services.operator.arm import Grip
 
 
 @dataclass(frozen=True)
@@ -64,8 +64,7 @@ class VirtualMaster:
         self._deflection = np.zeros(2)
         self._input_time = -math.inf
         p = self.params
-        self._k = np.array([p.stiffness] * 2 + [p.grip_stiffness] * (DOF - 2))
-        self._b = np.array([p.damping] * 2 + [p.grip_damping] * (DOF - 2))
+        self.grip = Grip(p.stiffness, p.damping, p.grip_stiffness, p.grip_damping)
 
     def set_input(self, t: float, deflection: np.ndarray) -> bool:
         """The device's deflection at time t (east, north; the unit disc is full deflection).
@@ -89,6 +88,4 @@ class VirtualMaster:
 
     def force(self, t: float, x_m: np.ndarray, xd_m: np.ndarray, uav_xy: np.ndarray) -> np.ndarray:
         """F_h (6,) at time t: the virtual spring-damper from the input's point to the stylus."""
-        target = np.zeros(DOF)
-        target[:2] = self.params.full_deflection_m * self.deflection(t)
-        return self._k * (target - x_m) - self._b * xd_m
+        return self.grip.force(self.params.full_deflection_m * self.deflection(t), x_m, xd_m)
