@@ -138,39 +138,24 @@ class WanderIntention:
         return ramp * self.amplitude * np.sin(self.omega * t + self.phase).sum(axis=1)
 
 
-class ApproachIntention:
-    """The person heads straight for a target (Fig. 4's feature cluster) at a cruise speed,
-    reached by a linear ramp from hover over `ramp_s`; within `speed` metres of the target the
-    speed falls with the distance. Heading for the features is the natural plan and the worst
-    one for estimation: the flight runs along the bearings, so (3) is small."""
-
-    def __init__(self, target_xy: np.ndarray, speed: float = 1.0, ramp_s: float = 1.0) -> None:
-        self.target = np.asarray(target_xy, dtype=float)
-        self.speed = speed
-        self.ramp_s = ramp_s
-
-    def velocity(self, t: float, uav_xy: np.ndarray) -> np.ndarray:
-        ramp = 1.0 if self.ramp_s <= 0 else min(1.0, t / self.ramp_s)
-        delta = self.target - uav_xy
-        dist = float(np.linalg.norm(delta))
-        if dist < 1e-9:
-            return np.zeros(2)
-        return delta / dist * ramp * min(self.speed, dist)
-
-
 class WaypointIntention:
     """The person steers toward a sequence of waypoints at a cruise speed, watching the UAV.
 
     Used for the exploration experiment: the tour crosses the area several times, so features
-    leave the view and come back. Slows down within `speed` metres of the last waypoint.
+    leave the view and come back; and, with one waypoint, for Fig. 4's approach, heading straight
+    for the feature cluster (the natural plan, and the worst one for estimation: the flight runs
+    along the bearings, so (3) is small). Slows down within `speed` metres of the last
+    waypoint; starting from hover, the speed is ramped up linearly over `ramp_s` (0: none).
     """
 
     def __init__(
-        self, waypoints: np.ndarray, speed: float = 3.0, switch_radius: float = 4.0
+        self, waypoints: np.ndarray, speed: float = 3.0, switch_radius: float = 4.0,
+        ramp_s: float = 0.0,
     ) -> None:
         self.waypoints = np.asarray(waypoints, dtype=float)
         self.speed = speed
         self.switch_radius = switch_radius
+        self.ramp_s = ramp_s
         self.index = 0
 
     def velocity(self, t: float, uav_xy: np.ndarray) -> np.ndarray:
@@ -182,4 +167,5 @@ class WaypointIntention:
         dist = float(np.linalg.norm(delta))
         if dist < 1e-9:
             return np.zeros(2)
-        return delta / dist * min(self.speed, dist)
+        ramp = 1.0 if self.ramp_s <= 0 else min(1.0, t / self.ramp_s)
+        return delta / dist * ramp * min(self.speed, dist)

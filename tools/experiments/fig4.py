@@ -7,7 +7,8 @@ are all in view (the paper's assumption). The operator holds the stylus with the
 of `ArmParams` and follows one of two plans, which never see the force, so that only the force
 differs between the paired runs:
 - `approach` (the default): head for the cluster at 1 m/s after a 1 s ramp from hover
-  (`ApproachIntention`), a natural heading and the worst one for estimation;
+  (`WaypointIntention` with the cluster's centre as its one waypoint), a natural heading and
+  the worst one for estimation;
 - `wander`: a smooth random wander from hover (`WanderIntention`, 5 s ramp), the earlier
   protocol, whose random heading already excites the features half as well as the best one.
 The operator's acceptance of the cue (how far they let it turn their heading) is swept.
@@ -28,11 +29,11 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from activeteleop.services.operator.arm import (
-    ApproachIntention,
     ArmParams,
     HumanArm,
     Intention,
     WanderIntention,
+    WaypointIntention,
 )
 from activeteleop.services.runtime.session import SessionConfig, TeleopSession
 from activeteleop.services.uav_sim import world
@@ -63,7 +64,7 @@ CHI_TOT_AT_S = 3.0
 
 def _intention(protocol: str, centre: np.ndarray, intention_seed: int) -> Intention:
     if protocol == "approach":
-        return ApproachIntention(centre, APPROACH_SPEED, APPROACH_RAMP_S)
+        return WaypointIntention([centre], APPROACH_SPEED, ramp_s=APPROACH_RAMP_S)
     return WanderIntention(np.random.default_rng(intention_seed))
 
 
