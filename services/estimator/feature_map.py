@@ -46,14 +46,14 @@ class MapConfig:
     min_neighbours: int = 3
     use_neighbours: bool = True
     world_fusion: Literal["latest", "information"] = "latest"
+    altitude: float = paper.FLIGHT_ALTITUDE_M
+    mean_feature_height: float = paper.MAX_FEATURE_HEIGHT_M / 2
+    max_feature_height: float = paper.MAX_FEATURE_HEIGHT_M
 
     def __post_init__(self) -> None:
         if self.world_fusion not in ("latest", "information"):
             raise ValueError("MapConfig.world_fusion must be 'latest' or 'information', "
                              f"not {self.world_fusion!r}")
-    altitude: float = paper.FLIGHT_ALTITUDE_M
-    mean_feature_height: float = paper.MAX_FEATURE_HEIGHT_M / 2
-    max_feature_height: float = paper.MAX_FEATURE_HEIGHT_M
 
 
 @dataclass(frozen=True)
@@ -108,6 +108,24 @@ def state_estimate(p: np.ndarray, cov: np.ndarray) -> tuple[np.ndarray, np.ndarr
     """(s, chi) states (N, 4) and covariances (N, 4, 4) from Cartesian points and covariances."""
     J = dynamics.state_from_cartesian_jacobian(p)
     return dynamics.state_from_cartesian(p), J @ cov @ J.transpose(0, 2, 1)
+
+
+def world_observation(
+    p_c: np.ndarray, cov_c: np.ndarray, camera_position: np.ndarray,
+    camera_position_cov: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """wnsUpdate's world-frame observation of camera-frame points (N, 3) with covariances
+    (N, 3, 3), p_w = c + R p_c with R Sigma_c R^T + Sigma_cam, in information form:
+    (Sigma_w^-1 (N, 3, 3), Sigma_w^-1 p_w (N, 3))."""
+    R = frames.R_WORLD_FROM_CAMERA
+    info = np.linalg.inv(R @ cov_c @ R.T + camera_position_cov)
+    return info, np.einsum("nij,nj->ni", info, camera_position + p_c @ R.T)
+
+
+def information_mean(info: np.ndarray, eta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Points (N, 3) and covariances (N, 3, 3) of information-form estimates (info, eta)."""
+    cov = np.linalg.inv(info)
+    return np.einsum("nij,nj->ni", cov, eta), cov
 
 
 def neighbour_translation(
@@ -227,8 +245,7 @@ class FeatureMap:
         return self.x[idx].copy(), self.P[idx].copy()
 
     def _world_points(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        cov = np.linalg.inv(self.world_info[idx])
-        return np.einsum("nij,nj->ni", cov, self.world_eta[idx]), cov
+        return information_mean(self.world_info[idx], self.world_eta[idx])
 
     def world_estimate(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(ids, positions (N, 3), covariances (N, 3, 3)) of the fused world-frame map."""
@@ -347,11 +364,7 @@ class FeatureMap:
         """World-frame fusion, neighbour snapshot and status of the features in this image."""
         if idx.size:
             p_c, cov_c = cartesian_estimate(self.x[idx], self.P[idx])
-            R = frames.R_WORLD_FROM_CAMERA
-            p_w = camera_position + p_c @ R.T
-            cov_w = R @ cov_c @ R.T + camera_position_cov
-            info = np.linalg.inv(cov_w)
-            eta = np.einsum("nij,nj->ni", info, p_w)
+            info, eta = world_observation(p_c, cov_c, camera_position, camera_position_cov)
             if self.config.world_fusion == "information":
                 self.world_info[idx] += info
                 self.world_eta[idx] += eta

@@ -1,5 +1,7 @@
 """Navigation filter: the UAV's position and velocity from the commanded velocity, the 1 kHz
-velocity measurements and the 10 Hz GPS fixes (a deviation from the paper, docs/models.md).
+velocity measurements and the 10 Hz GPS fixes (a deviation from the paper, docs/models.md);
+and `DeadReckoning`, the paper's camera position, for the estimator's "measured" input and as
+a reference.
 
 The paper's EKF predicts with the measured velocity (N_v = 0.5 I3 per sample). Averaged over an
 image that is still (0.12 m/s)^2 at 1 kHz and 30 Hz, and with the camera nearly still the
@@ -142,7 +144,40 @@ class NavigationFilter:
     def estimate(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(position (3,), its covariance (3, 3), velocity (3,), its covariance (3, 3)), world
         frame, at the last input's time. The height is the known altitude (zero variance)."""
-        velocity = self._commanded(self._time) + self.tracking_error
+        velocity, var_h, var_z = self.velocity_estimate()
         position_cov = np.diag([self._pp, self._pp, 0.0])
-        velocity_cov = np.diag([self._dd, self._dd, self._dd_z])
-        return self.position.copy(), position_cov, velocity, velocity_cov
+        return self.position.copy(), position_cov, velocity, np.diag([var_h, var_h, var_z])
+
+
+class DeadReckoning:
+    """The last GPS fix moved by the measured velocity since: the paper's camera position. Its
+    variance is N_GPS plus N_v dt^2 per velocity sample after the fix; before any fix the
+    position is unknown (variance 1e6 m^2)."""
+
+    def __init__(self, velocity_cov: float, gps_cov: float) -> None:
+        self.velocity_cov = velocity_cov
+        self.gps_cov = gps_cov
+        self._fix: np.ndarray | None = None
+        self._moved = np.zeros(3)
+        self._moved_var = 0.0
+        self._time: float | None = None
+
+    def velocity(self, t: float, v_world: np.ndarray) -> None:
+        """A measured velocity sample (world frame), held since the previous one."""
+        if self._time is not None:
+            dt = t - self._time
+            self._moved += v_world * dt
+            self._moved_var += self.velocity_cov * dt**2
+        self._time = t
+
+    def gps(self, t: float, position: np.ndarray) -> None:
+        """A GPS fix of the camera position: the dead reckoning restarts from it."""
+        self._fix = position
+        self._moved = np.zeros(3)
+        self._moved_var = 0.0
+
+    def estimate(self) -> tuple[np.ndarray, np.ndarray]:
+        """The camera position (3,) and its covariance (3, 3)."""
+        if self._fix is None:
+            return np.zeros(3), np.eye(3) * 1e6
+        return self._fix + self._moved, np.eye(3) * (self.gps_cov + self._moved_var)

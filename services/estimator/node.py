@@ -28,7 +28,11 @@ from activeteleop.services.estimator.feature_map import (
     MapUpdate,
     reference_chi_variance,
 )
-from activeteleop.services.estimator.navigation import NavigationConfig, NavigationFilter
+from activeteleop.services.estimator.navigation import (
+    DeadReckoning,
+    NavigationConfig,
+    NavigationFilter,
+)
 
 
 @dataclass(frozen=True)
@@ -85,16 +89,14 @@ class EstimatorNode:
             if config.weight_reference_var is None
             else config.weight_reference_var
         )
+        self._navigating = config.velocity_input == "navigation"
         self.navigation = NavigationFilter(replace(
             config.navigation, velocity_cov=config.velocity_cov, gps_cov=config.gps_cov))
+        self.dead_reckoning = DeadReckoning(config.velocity_cov, config.gps_cov)
         self._v_sum = np.zeros(3)
         self._v_var_sum = np.zeros(2)
         self._v_count = 0
         self._v_last = np.zeros(3)
-        self._gps: np.ndarray | None = None
-        self._dead_reckoning = np.zeros(3)
-        self._dead_reckoning_var = 0.0
-        self._last_velocity_time: float | None = None
         self._frame_time: float | None = None
         self.v_s = np.zeros(2)
 
@@ -103,51 +105,38 @@ class EstimatorNode:
         v_world = np.asarray(v_world, dtype=float)
         if v_world.shape != (3,) or not np.all(np.isfinite(v_world)):
             return
-        if self._last_velocity_time is not None:
-            dt = t - self._last_velocity_time
-            self._dead_reckoning += v_world * dt
-            self._dead_reckoning_var += self.config.velocity_cov * dt**2
-        self._last_velocity_time = t
-        if self.config.velocity_input == "navigation":
+        if self._navigating:
             self.navigation.velocity(t, v_world)
             v_world, var_h, var_z = self.navigation.velocity_estimate()
             self._v_var_sum += (var_h, var_z)
+        else:
+            self.dead_reckoning.velocity(t, v_world)
         self._v_sum += v_world
         self._v_count += 1
         self._v_last = v_world
 
     def on_gps(self, t: float, position: np.ndarray) -> None:
-        """A GPS fix of the camera position (world frame); restarts the dead reckoning."""
+        """A GPS fix of the camera position (world frame); non-finite fixes are dropped."""
         position = np.asarray(position, dtype=float)
         if position.shape != (3,) or not np.all(np.isfinite(position)):
             return
-        self._gps = position
-        self.navigation.gps(t, position)
-        self._dead_reckoning = np.zeros(3)
-        self._dead_reckoning_var = 0.0
+        (self.navigation if self._navigating else self.dead_reckoning).gps(t, position)
 
     def on_command(self, t: float, v_s: np.ndarray) -> None:
         """The slave velocity v_s = kappa Q r_m commanded by the master (for (5) and (12))."""
         v_s = np.asarray(v_s, dtype=float)
         if v_s.shape == (2,) and np.all(np.isfinite(v_s)):
             self.v_s = v_s
-            self.navigation.command(t, v_s)
+            if self._navigating:
+                self.navigation.command(t, v_s)
 
     def camera_position(self) -> tuple[np.ndarray, np.ndarray]:
         """The camera position and its covariance: the navigation filter's, or with
         velocity_input "measured" the last GPS fix dead-reckoned with the measured velocity."""
-        if self.config.velocity_input == "navigation":
+        if self._navigating:
             position, position_cov, _, _ = self.navigation.estimate()
             return position, position_cov
-        return self.gps_camera_position()
-
-    def gps_camera_position(self) -> tuple[np.ndarray, np.ndarray]:
-        """The last raw GPS fix dead-reckoned with the measured velocity, and its covariance
-        (the paper's camera position, kept in either mode as a reference)."""
-        if self._gps is None:
-            return np.zeros(3), np.eye(3) * 1e6
-        var = self.config.gps_cov + self._dead_reckoning_var
-        return self._gps + self._dead_reckoning, np.eye(3) * var
+        return self.dead_reckoning.estimate()
 
     def on_frame(self, t: float, feature_ids: np.ndarray, bearings: np.ndarray) -> EstimatorOutput:
         """Alg. 1 for one image: update L, then F_a from the features in view."""
@@ -174,7 +163,7 @@ class EstimatorNode:
         With no sample in the interval: the last measured sample at full N_v, or the
         navigation filter predicted to t (its variance grows without measurements)."""
         n = self._v_count
-        if self.config.velocity_input == "navigation":
+        if self._navigating:
             if n:
                 var_h, var_z = self._v_var_sum / n
             else:

@@ -19,8 +19,14 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
-from activeteleop.protocol import frames
-from activeteleop.services.estimator.feature_map import FeatureMap, MapConfig, cartesian_estimate
+from activeteleop.services.estimator.feature_map import (
+    FeatureMap,
+    MapConfig,
+    cartesian_estimate,
+    information_mean,
+    world_observation,
+)
+from activeteleop.services.estimator.navigation import DeadReckoning
 from activeteleop.services.estimator.node import EstimatorConfig, EstimatorNode
 from activeteleop.services.operator.arm import ArmParams, HumanArm, WaypointIntention
 from activeteleop.services.runtime.session import SessionConfig, SessionRecord, TeleopSession
@@ -62,30 +68,37 @@ class GpsReferencedMap:
         """Fuse the camera-frame estimates of the features in one image."""
         if ids.size == 0:
             return
-        x, P = fmap.camera_estimate(ids)
-        p_c, cov_c = cartesian_estimate(x, P)
-        R = frames.R_WORLD_FROM_CAMERA
-        info = np.linalg.inv(R @ cov_c @ R.T + position_cov)
+        info, eta = world_observation(*cartesian_estimate(*fmap.camera_estimate(ids)),
+                                      position, position_cov)
         self.info[ids] += info
-        self.eta[ids] += np.einsum("nij,nj->ni", info, position + p_c @ R.T)
+        self.eta[ids] += eta
         self.seen[ids] = True
 
     def estimate(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         ids = np.flatnonzero(self.seen)
-        cov = np.linalg.inv(self.info[ids])
-        return ids, np.einsum("nij,nj->ni", cov, self.eta[ids]), cov
+        return ids, *information_mean(self.info[ids], self.eta[ids])
 
 
 class ExploreEstimator(EstimatorNode):
-    """The estimator node, with the GPS-referenced map built from the same estimates."""
+    """The estimator node, with the GPS-referenced map built from the same estimates and the
+    raw GPS fixes dead-reckoned with the measured velocity."""
 
     def __init__(self, config: EstimatorConfig, n_features: int) -> None:
         super().__init__(config)
         self.gps_map = GpsReferencedMap(n_features)
+        self.reference = DeadReckoning(config.velocity_cov, config.gps_cov)
+
+    def on_velocity(self, t: float, v_world: np.ndarray) -> None:
+        super().on_velocity(t, v_world)
+        self.reference.velocity(t, v_world)
+
+    def on_gps(self, t: float, position: np.ndarray) -> None:
+        super().on_gps(t, position)
+        self.reference.gps(t, position)
 
     def on_frame(self, t: float, feature_ids: np.ndarray, bearings: np.ndarray):
         out = super().on_frame(t, feature_ids, bearings)
-        self.gps_map.add(self.map, np.asarray(feature_ids), *self.gps_camera_position())
+        self.gps_map.add(self.map, np.asarray(feature_ids), *self.reference.estimate())
         return out
 
 
