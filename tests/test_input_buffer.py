@@ -123,14 +123,14 @@ def test_a_command_stamped_before_the_frame_goes_with_it_one_stamped_with_it_aft
     buf = InputBuffer(max_wait_s=1.0)
     buf.add_frame(10 * MS, "f", 0.0)
     for stamp in (9 * MS, 10 * MS):
-        buf.add_sample("cmd", stamp, np.array([float(stamp), 0.0]), arrival_s=0.0)
+        buf.add_sample("cmd", stamp, np.array([float(stamp), 0.0]))
         buf.add_sample("v", stamp, np.zeros(3))
     buf.add_sample("v", 11 * MS, np.zeros(3))
     (r,) = buf.release(0.0)
     assert [(s, k) for s, k, _ in r.samples] == [(9 * MS, "v"), (9 * MS, "cmd"), (10 * MS, "v")]
     buf.add_frame(20 * MS, "g", 0.0)
     buf.add_sample("v", 21 * MS, np.zeros(3))
-    buf.add_sample("cmd", 20 * MS, np.zeros(2), arrival_s=0.0)
+    buf.add_sample("cmd", 20 * MS, np.zeros(2))
     (r,) = buf.release(0.0)
     assert [(s, k) for s, k, _ in r.samples][:2] == [(10 * MS, "cmd"), (11 * MS, "v")]
     assert buf.late_samples == 0
@@ -138,19 +138,21 @@ def test_a_command_stamped_before_the_frame_goes_with_it_one_stamped_with_it_aft
 
 def test_while_commands_come_a_frame_waits_for_one_stamped_at_or_after_it():
     """Commands arrive on their own key: a frame whose velocity is complete still waits for the
-    command stream to pass its stamp, unless that stream has stopped (none within max_wait)."""
+    command stream to pass its stamp, unless that stream trails the telemetry by more than
+    max_wait (a master that stopped): then it is not waited for."""
     buf = InputBuffer(max_wait_s=0.05)
-    buf.add_sample("cmd", 5 * MS, np.zeros(2), arrival_s=0.0)
+    buf.add_sample("cmd", 5 * MS, np.zeros(2))
     buf.add_frame(10 * MS, "f", 0.0)
     buf.add_sample("v", 11 * MS, np.zeros(3))
     assert buf.release(0.01) == []
-    buf.add_sample("cmd", 10 * MS, np.zeros(2), arrival_s=0.02)
+    buf.add_sample("cmd", 10 * MS, np.zeros(2))
     (r,) = buf.release(0.02)
     assert not r.timed_out
     buf.add_frame(40 * MS, "g", 0.03)
     buf.add_sample("v", 41 * MS, np.zeros(3))
-    assert buf.release(0.04) == []              # the last command came 20 ms ago
-    (r,) = buf.release(0.0701)                  # 50 ms without a command: not waited for
+    assert buf.release(0.04) == []              # the last command trails by 31 ms
+    buf.add_sample("v", 61 * MS, np.zeros(3))   # the telemetry goes on, the commands stopped
+    (r,) = buf.release(0.045)                   # 51 ms behind: not waited for
     assert not r.timed_out and r.message == "g"
 
 
@@ -159,7 +161,7 @@ def test_commands_trailing_the_telemetry_over_a_delayed_link_are_not_waited_for(
     max_wait: frames go as soon as their telemetry is in (not on time-out), and the commands
     are fed as they arrive, later."""
     buf = InputBuffer(max_wait_s=0.05)
-    buf.add_sample("cmd", 0, np.zeros(2), arrival_s=0.1)
+    buf.add_sample("cmd", 0, np.zeros(2))
     buf.add_frame(100 * MS, "f", 0.1)
     buf.add_sample("v", 101 * MS, np.zeros(3))
     (r,) = buf.release(0.101)
@@ -172,8 +174,8 @@ def test_only_a_sample_that_should_have_gone_with_a_released_frame_counts_as_lat
     buf.add_frame(10 * MS, "f", 0.0)
     buf.add_sample("v", 11 * MS, np.zeros(3))
     assert len(buf.release(0.0)) == 1
-    buf.add_sample("cmd", 10 * MS, np.zeros(2), arrival_s=0.0)   # goes after the frame: on time
+    buf.add_sample("cmd", 10 * MS, np.zeros(2))   # goes after the frame: on time
     assert buf.late_samples == 0
-    buf.add_sample("cmd", 10 * MS - 1, np.zeros(2), arrival_s=0.0)  # should have gone with it
+    buf.add_sample("cmd", 10 * MS - 1, np.zeros(2))  # should have gone with it
     buf.add_sample("gps", 10 * MS, np.zeros(3))                      # so should this
     assert buf.late_samples == 2 and buf.late_by_kind == {"cmd": 1, "gps": 1}

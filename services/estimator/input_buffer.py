@@ -8,19 +8,17 @@ is the one measured up to that image) and every command stamped before T (the na
 integrates the commanded velocity), as the lockstep runtime and the offline replay feed it: a
 command stamped T goes after the frame T, as the lockstep tick runs the control task last.
 
-`InputBuffer` keeps both until a frame can be released: once a velocity sample stamped after T
-has arrived (the telemetry is published in stamp order on one key, so every sample up to T is
-in, and the GPS fix of T, published in the same tick, too) and, while commands are coming in
-step (one arrived within ``max_wait_s``, and its stamp trails the newest velocity sample's by
-no more than ``max_wait_s``), a command stamped at or after T (the master publishes in stamp
-order; live, the image reaches the estimator after the vision's delay, by when these have
-long arrived; over a delayed link they trail, and then they are not waited for but fed as
-they come, which is when the vehicle flies them), or ``max_wait_s`` after the frame arrived
-(a telemetry stream that stopped must not stall the estimator; such frames are counted in
-``timed_out``). Frames are released
-in stamp order, samples too (velocity, GPS, then command at equal stamps); a frame stamped at
-or before an already released frame is skipped (``skipped``). No I/O, no locking: the service
-holds its lock.
+`InputBuffer` keeps them until a frame can be released: once a velocity sample stamped after
+T has arrived (the telemetry is published in stamp order on one key, so every sample up to T is
+in, and the GPS fix of T, published in the same tick, too) and a command stamped at or after T
+(the master publishes in stamp order; live, the image reaches the estimator after the vision's
+delay, by when these have long arrived) unless the commands trail the telemetry by more than
+``max_wait_s`` (none yet, a master that stopped, a delayed link: they are then not waited for
+but fed as they come, which is when the vehicle flies them); or ``max_wait_s`` after the frame
+arrived (a telemetry stream that stopped must not stall the estimator; such frames are counted
+in ``timed_out``). Frames are released in stamp order, samples too (velocity, GPS, then command
+at equal stamps); a frame stamped at or before an already released frame is skipped
+(``skipped``). No I/O, no locking: the service holds its lock.
 """
 
 from __future__ import annotations
@@ -68,7 +66,6 @@ class InputBuffer:
         self.max_samples = int(max_samples)
         self.newest_velocity_ns = -1
         self.newest_command_ns = -1
-        self._command_arrival_s: float | None = None
         self.last_released_ns = -1
         self.timed_out = 0
         self.skipped = 0
@@ -79,11 +76,10 @@ class InputBuffer:
         self._frames: list[_Frame] = []
         self._order = itertools.count()
 
-    def add_sample(self, kind: str, stamp_ns: int, value: np.ndarray,
-                   arrival_s: float | None = None) -> None:
+    def add_sample(self, kind: str, stamp_ns: int, value: np.ndarray) -> None:
         """A velocity ("v"), GPS ("gps") or command ("cmd") sample. One that should have gone
         with an already released frame is late (counted in ``late_samples``): it goes with the
-        next frame. A command's arrival_s (local seconds) tells whether commands are coming."""
+        next frame."""
         if (stamp_ns, _RANK[kind]) < (self.last_released_ns, _FRAME_RANK):
             self.late_samples += 1
             self.late_by_kind[kind] = self.late_by_kind.get(kind, 0) + 1
@@ -92,8 +88,6 @@ class InputBuffer:
             self.newest_velocity_ns = max(self.newest_velocity_ns, stamp_ns)
         elif kind == "cmd":
             self.newest_command_ns = max(self.newest_command_ns, stamp_ns)
-            if arrival_s is not None:
-                self._command_arrival_s = arrival_s
         if len(self._samples) > self.max_samples:
             heapq.heappop(self._samples)
             self.dropped_samples += 1
@@ -115,9 +109,8 @@ class InputBuffer:
         out = []
         while self._frames:
             frame = self._frames[0]
-            commands_in = (self.newest_command_ns >= frame.stamp_ns
-                           or self._command_arrival_s is None
-                           or now_s - self._command_arrival_s > self.max_wait_s
+            commands_in = (self.newest_command_ns < 0
+                           or self.newest_command_ns >= frame.stamp_ns
                            or self.newest_velocity_ns - self.newest_command_ns
                            > self.max_wait_s * 1e9)
             complete = self.newest_velocity_ns > frame.stamp_ns and commands_in

@@ -76,8 +76,7 @@ def main(config: str | None = None) -> int:
 
     def on_command(msg: pb.VelocityCommand) -> None:
         with cond:
-            inputs.add_sample("cmd", msg.header.stamp_ns, messages.vector(msg.v_s_mps),
-                              zenoh_node.local_time_s())
+            inputs.add_sample("cmd", msg.header.stamp_ns, messages.vector(msg.v_s_mps))
             if inputs.pending_frames:
                 cond.notify()
 
