@@ -66,13 +66,14 @@ class UAV:
 
     def step(self, t: float, dt: float) -> None:
         """Integrate (8) over dt; with no command newer than the time-out, hover."""
-        if t - self._command_time > self.config.command_timeout_s:
+        if t - self._command_time > self.config.command_timeout_s and self.setpoint.any():
             self.setpoint = np.zeros(2)
+            self.velocity = self.setpoint + self.tracking_error
         if self._tracking_rng is not None:
             a = np.exp(-dt / self.config.tracking_time_s)
             sigma = self.config.tracking_std * np.sqrt(1.0 - a * a)
             self.tracking_error = a * self.tracking_error + self._tracking_rng.normal(0.0, sigma, 2)
-        self.velocity = self.setpoint + self.tracking_error
+            self.velocity = self.setpoint + self.tracking_error
         self.xy = self.xy + self.velocity * dt
 
     def measure_gps(self) -> np.ndarray:

@@ -42,7 +42,6 @@ from activeteleop.tools.experiments.output import (
     plot_median_band,
     run_seeds,
     save_figure,
-    write_csv,
 )
 
 CONDITIONS = ("k_plus", "k_minus", "autopilot")
@@ -175,6 +174,5 @@ def run(seeds: int, out: Path, progress: bool = True, duration_s: float = DURATI
     return run_seeds(
         "fig3", seeds, len(CONDITIONS), out, progress,
         run_seed=lambda seed, bar: run_seed(seed, duration_s, bar),
-        write_seed=lambda folder, seed, cols: write_csv(folder / f"fig3_seed{seed}.csv", cols),
         finish=finish,
     )

@@ -44,7 +44,6 @@ from activeteleop.tools.experiments.output import (
     plot_median_band,
     run_seeds,
     save_figure,
-    write_csv,
 )
 
 CONDITIONS = ("feedback_on", "feedback_off")
@@ -240,6 +239,5 @@ def run(
     return run_seeds(
         "fig4", seeds, runs_per_seed, out, progress,
         run_seed=lambda seed, bar: run_seed(seed, duration_s, bar, protocols, acceptances, arm),
-        write_seed=lambda folder, seed, cols: write_csv(folder / f"fig4_seed{seed}.csv", cols),
         finish=finish,
     )

@@ -36,7 +36,6 @@ from activeteleop.tools.experiments.output import (
     plot_median_band,
     run_seeds,
     save_figure,
-    write_csv,
 )
 
 CONDITIONS = ("navigation", "measured")
@@ -101,7 +100,7 @@ def run_condition(seed: int, condition: str, duration_s: float, on_progress=None
     gps_every = round(rates.velocity_hz / rates.gps_hz)
     frame_every = round(rates.velocity_hz / rates.camera_hz)
     dt = 1.0 / rates.velocity_hz
-    t_frames, err = [], []
+    t_frames, err, nees = [], [], []
     for k in range(n_ticks + 1):
         t = k * dt
         node.on_velocity(t, uav.measure_velocity())
@@ -115,18 +114,18 @@ def run_condition(seed: int, condition: str, duration_s: float, on_progress=None
                 rows = node.map.rows(np.arange(2))
             else:
                 node.on_frame(t, ids, bearings)
+            chi_hat = node.map.x[rows, 3]
             t_frames.append(t)
-            err.append((node.map.x[rows, 3] - chi_true) / chi_true)
+            err.append((chi_hat - chi_true) / chi_true)
+            nees.append((chi_hat[0] - chi_true[0]) ** 2 / node.map.P[rows[0], 3, 3])
             if on_progress is not None and len(t_frames) % 30 == 0:
                 on_progress(k / n_ticks)
         uav.command(np.zeros(2), t)
         node.on_command(t, uav.setpoint)
         uav.step(t, dt)
-    chi_hat, var = node.map.x[rows[0], 3], node.map.P[rows[0], 3, 3]
     e = np.array(err)
     return {"t": np.array(t_frames), "converged_err_pct": 100.0 * e[:, 0],
-            "unconverged_err_pct": 100.0 * e[:, 1],
-            "converged_nees": np.full(len(t_frames), (chi_hat - chi_true[0]) ** 2 / var)}
+            "unconverged_err_pct": 100.0 * e[:, 1], "converged_nees": np.array(nees)}
 
 
 def run_seed(seed: int, duration_s: float, progress: Progress) -> dict[str, np.ndarray]:
@@ -192,7 +191,6 @@ def run(seeds: int, out: Path, progress: bool = True, duration_s: float = DURATI
     return run_seeds(
         "hover", seeds, len(CONDITIONS), out, progress,
         run_seed=lambda seed, bar: run_seed(seed, duration_s, bar),
-        write_seed=lambda folder, seed, cols: write_csv(folder / f"hover_seed{seed}.csv", cols),
         finish=finish,
     )
 

@@ -79,11 +79,16 @@ def run_seeds(
     out: Path,
     progress: bool,
     run_seed: Callable[[int, Progress], dict],
-    write_seed: Callable[[Path, int, dict], None],
     finish: Callable[[list[dict]], dict],
+    write_seed: Callable[[Path, int, dict], None] | None = None,
 ) -> dict:
-    """Run every seed with a progress bar, write each seed's files, then the summary.json that
-    `finish` returns (it also draws the plots)."""
+    """Run every seed with a progress bar, write each seed's files (by default its columns to
+    ``<name>_seed<n>.csv``), then the summary.json that `finish` returns (it also draws the
+    plots)."""
+    if write_seed is None:
+        def write_seed(folder: Path, seed: int, columns: dict) -> None:
+            write_csv(folder / f"{name}_seed{seed}.csv", columns)
+
     bar = Progress(seeds * runs_per_seed, name, progress)
     per_seed = []
     for seed in range(seeds):
