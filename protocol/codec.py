@@ -75,6 +75,9 @@ TOPIC_TYPES: dict[tuple[str, str], type[Message]] = {
     ("uav-sim", "truth"): pb.FeatureTruth,
     ("operator", "vehicle-command"): pb.VehicleCommand,
     ("mavlink-bridge", "vehicle"): pb.VehicleStatus,
+    ("operator", "input"): pb.OperatorInput,
+    ("device", "state"): pb.DeviceState,
+    ("master", "device-force"): pb.DeviceForce,
 }
 
 #: Every top-level message type of the schema (each carries a Header as field 1).
@@ -93,6 +96,9 @@ MESSAGE_TYPES: tuple[type[Message], ...] = (
     pb.VehicleCommand,
     pb.VehicleStatus,
     pb.ServiceStatus,
+    pb.OperatorInput,
+    pb.DeviceState,
+    pb.DeviceForce,
 )
 
 _PACKAGE = pb.DESCRIPTOR.package + "."
@@ -370,6 +376,34 @@ def _vehicle_status(m: pb.VehicleStatus) -> str | None:
     return None
 
 
+def _operator_input(m: pb.OperatorInput) -> str | None:
+    reason = _vector(m, "deflection")
+    if reason:
+        return reason
+    if math.hypot(m.deflection.x, m.deflection.y) > 1.0 + UNIT_NORM_TOL:
+        return "deflection outside the unit disc"
+    if len(m.pilot) > MAX_SOURCE_LEN or len(m.device) > MAX_SOURCE_LEN:
+        return "pilot or device name too long"
+    return None
+
+
+def _device_state(m: pb.DeviceState) -> str | None:
+    for name in ("x_m", "x_m_dot", "f_m_rendered"):
+        reason = _array(m, name, 6)
+        if reason:
+            return reason
+    return None
+
+
+def _device_force(m: pb.DeviceForce) -> str | None:
+    reason = _array(m, "f_m", 6)
+    if reason:
+        return reason
+    if not (math.isfinite(m.hold_s) and m.hold_s > 0):
+        return "hold_s must be finite and > 0"
+    return None
+
+
 def _service_status(m: pb.ServiceStatus) -> str | None:
     return None if all(m.drops_by_key) else "empty key in drops_by_key"
 
@@ -389,6 +423,9 @@ _VALIDATORS: dict[str, Callable[[Message], str | None]] = {
     pb.VehicleCommand.DESCRIPTOR.full_name: _vehicle_command,
     pb.VehicleStatus.DESCRIPTOR.full_name: _vehicle_status,
     pb.ServiceStatus.DESCRIPTOR.full_name: _service_status,
+    pb.OperatorInput.DESCRIPTOR.full_name: _operator_input,
+    pb.DeviceState.DESCRIPTOR.full_name: _device_state,
+    pb.DeviceForce.DESCRIPTOR.full_name: _device_force,
 }
 
 

@@ -14,15 +14,16 @@ VERSION = "v1"
 
 #: Topics published on the bus, by publishing service.
 TOPICS: dict[str, tuple[str, ...]] = {
-    "master": ("command", "state"),
+    "master": ("command", "state", "device-force"),
     "uav-sim": ("state", "gps", "velocity", "camera/image", "camera/calibration", "truth"),
     "vision": ("bearings",),
     "estimator": ("force", "map"),
-    "operator": ("vehicle-command",),
+    "operator": ("vehicle-command", "input"),
+    "device": ("state",),
     "mavlink-bridge": ("vehicle",),
 }
 
-SERVICES = tuple(TOPICS) + ("recorder", "camera", "viz", "link")
+SERVICES = tuple(TOPICS) + ("recorder", "camera", "viz", "link", "operator-console", "input")
 
 #: Topic on which every service publishes its ServiceStatus (drop counters and health).
 STATUS_TOPIC = "status"
@@ -49,6 +50,9 @@ QOS: dict[tuple[str, str], Qos] = {
     ("master", "command"): CONTROL_QOS,
     ("estimator", "force"): CONTROL_QOS,
     ("operator", "vehicle-command"): CONTROL_QOS,
+    ("operator", "input"): CONTROL_QOS,
+    ("device", "state"): CONTROL_QOS,
+    ("master", "device-force"): CONTROL_QOS,
     ("uav-sim", "camera/image"): IMAGE_QOS,
 }
 

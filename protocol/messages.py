@@ -268,6 +268,26 @@ def vehicle_command(header: pb.Header, action: int, takeoff_altitude_m: float = 
                              takeoff_altitude_m=float(takeoff_altitude_m))
 
 
+def operator_input(header: pb.Header, deflection, deadman: bool, pilot: str = "",
+                   device: str = "") -> pb.OperatorInput:
+    """deflection: east, north in the unit disc (virtual_master.py)."""
+    return pb.OperatorInput(header=header, deflection=vector2(deflection), deadman=deadman,
+                            pilot=pilot, device=device)
+
+
+def device_state(header: pb.Header, x_m, x_m_dot, deadman: bool,
+                 f_m_rendered=None) -> pb.DeviceState:
+    """6-vectors of an external master (m, rad; m/s, rad/s); f_m_rendered N, N m (None: 0)."""
+    f = np.zeros(6) if f_m_rendered is None else f_m_rendered
+    return pb.DeviceState(header=header, x_m=_flat(x_m, 6), x_m_dot=_flat(x_m_dot, 6),
+                          deadman=deadman, f_m_rendered=_flat(f, 6))
+
+
+def device_force(header: pb.Header, f_m, hold_s: float) -> pb.DeviceForce:
+    """F_m (6,) for an external master to render for at most hold_s after its receipt."""
+    return pb.DeviceForce(header=header, f_m=_flat(f_m, 6), hold_s=float(hold_s))
+
+
 def bearings_arrays(msg: pb.Bearings) -> tuple[np.ndarray, np.ndarray]:
     """(feature ids (M,) int64, unit bearings (M, 3)) of a (validated) Bearings message."""
     return (np.asarray(msg.feature_ids, dtype=np.int64),

@@ -110,6 +110,14 @@ def master_states(draw):
                                  force_fresh=draw(st.booleans()))
 
 
+@st.composite
+def disc_points(draw):
+    """Points of the closed unit disc (its edge included)."""
+    angle = draw(st.floats(-math.pi, math.pi))
+    radius = draw(st.floats(0.0, 1.0))
+    return [radius * math.cos(angle), radius * math.sin(angle)]
+
+
 MESSAGES = {
     "VelocityCommand": st.builds(messages.velocity_command, headers, vec(2)),
     "MasterState": master_states(),
@@ -138,6 +146,13 @@ MESSAGES = {
     "ServiceStatus": st.builds(messages.service_status, headers,
                                st.dictionaries(st.text(min_size=1, max_size=40),
                                                st.integers(0, 2**64 - 1), max_size=5)),
+    "OperatorInput": st.builds(messages.operator_input, headers, disc_points(),
+                               st.booleans(), st.text(max_size=codec.MAX_SOURCE_LEN),
+                               st.sampled_from(["", "pointer", "keyboard", "gamepad"])),
+    "DeviceState": st.builds(messages.device_state, headers, vec(6), vec(6), st.booleans(),
+                             vec(6)),
+    "DeviceForce": st.builds(messages.device_force, headers, vec(6),
+                             st.floats(1e-6, 1e3)),
 }
 TYPES = {t.DESCRIPTOR.name: t for t in codec.MESSAGE_TYPES}
 
@@ -287,6 +302,11 @@ def _valid(name):
             heartbeat_age_s=0.2, command_fresh=True, streaming_s=3.0, roll_rad=0.01,
             pitch_rad=-0.02, yaw_rad=1.5),
         "ServiceStatus": lambda: messages.service_status(h, {"a/b": 2}),
+        "OperatorInput": lambda: messages.operator_input(h, [0.6, -0.8], True, "pilot-1",
+                                                         "pointer"),
+        "DeviceState": lambda: messages.device_state(h, np.full(6, 0.01), np.zeros(6), True,
+                                                     np.ones(6)),
+        "DeviceForce": lambda: messages.device_force(h, np.arange(6.0), 0.02),
     }[name]()
 
 
@@ -454,6 +474,18 @@ INVALID_CASES = {
                                "unspecified or unknown action"),
     "negative takeoff altitude": ("VehicleCommand", _setter("takeoff_altitude_m", -1.0),
                                   "takeoff_altitude_m must be finite and >= 0"),
+    "no deflection": ("OperatorInput", lambda m: m.ClearField("deflection"),
+                      "missing deflection"),
+    "deflection off the disc": ("OperatorInput", _setter("deflection.x", 0.61),
+                                "deflection outside the unit disc"),
+    "long pilot name": ("OperatorInput", _setter("pilot", "p" * 129),
+                        "pilot or device name too long"),
+    "device state short": ("DeviceState", lambda m: m.x_m.pop(),
+                           "x_m has 5 values, expected 6"),
+    "device force short": ("DeviceForce", lambda m: m.f_m.pop(),
+                           "f_m has 5 values, expected 6"),
+    "device force hold": ("DeviceForce", _setter("hold_s", 0.0),
+                          "hold_s must be finite and > 0"),
     "truth not 3 per id": ("FeatureTruth", lambda m: m.positions_m.pop(),
                            "positions_m has 5 values, expected 3 per id (2 ids)"),
     "truth duplicate ids": ("FeatureTruth", lambda m: m.feature_ids.__setitem__(1, 3),
@@ -578,6 +610,8 @@ VALID_EDGE_CASES = {
         setattr(m.calibration, "distortion_model", "plumb_bob"),
         m.calibration.D.extend([0.1, 0.0, 0.0, 0.0, 0.0]))),
     "no heartbeat yet": ("VehicleStatus", _setter("heartbeat_age_s", -1.0)),
+    "full deflection": ("OperatorInput", lambda m: (setattr(m.deflection, "x", 1.0),
+                                                    setattr(m.deflection, "y", 0.0))),
     "tiny asymmetry": ("GpsFix", lambda m: m.position_covariance_m2.__setitem__(1, 5e-9)),
     "zero variance": ("VelocityMeasurement",
                       lambda m: m.velocity_covariance_m2ps2.__setitem__(8, 0.0)),

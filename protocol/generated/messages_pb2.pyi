@@ -271,3 +271,41 @@ class ServiceStatus(_message.Message):
     header: Header
     drops_by_key: _containers.ScalarMap[str, int]
     def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., drops_by_key: _Optional[_Mapping[str, int]] = ...) -> None: ...
+
+class OperatorInput(_message.Message):
+    __slots__ = ("header", "deflection", "deadman", "pilot", "device")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    DEFLECTION_FIELD_NUMBER: _ClassVar[int]
+    DEADMAN_FIELD_NUMBER: _ClassVar[int]
+    PILOT_FIELD_NUMBER: _ClassVar[int]
+    DEVICE_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    deflection: Vector2
+    deadman: bool
+    pilot: str
+    device: str
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., deflection: _Optional[_Union[Vector2, _Mapping]] = ..., deadman: _Optional[bool] = ..., pilot: _Optional[str] = ..., device: _Optional[str] = ...) -> None: ...
+
+class DeviceState(_message.Message):
+    __slots__ = ("header", "x_m", "x_m_dot", "deadman", "f_m_rendered")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    X_M_FIELD_NUMBER: _ClassVar[int]
+    X_M_DOT_FIELD_NUMBER: _ClassVar[int]
+    DEADMAN_FIELD_NUMBER: _ClassVar[int]
+    F_M_RENDERED_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    x_m: _containers.RepeatedScalarFieldContainer[float]
+    x_m_dot: _containers.RepeatedScalarFieldContainer[float]
+    deadman: bool
+    f_m_rendered: _containers.RepeatedScalarFieldContainer[float]
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., x_m: _Optional[_Iterable[float]] = ..., x_m_dot: _Optional[_Iterable[float]] = ..., deadman: _Optional[bool] = ..., f_m_rendered: _Optional[_Iterable[float]] = ...) -> None: ...
+
+class DeviceForce(_message.Message):
+    __slots__ = ("header", "f_m", "hold_s")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    F_M_FIELD_NUMBER: _ClassVar[int]
+    HOLD_S_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    f_m: _containers.RepeatedScalarFieldContainer[float]
+    hold_s: float
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., f_m: _Optional[_Iterable[float]] = ..., hold_s: _Optional[float] = ...) -> None: ...
