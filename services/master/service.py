@@ -1,7 +1,19 @@
 """`activeteleop run master`: the master station over Zenoh (a thin shell around MasterNode).
 
-The 1 kHz device loop (sleep until each deadline) with the simulated operator (HumanArm with a
-seeded WanderIntention). Publishes the VelocityCommand every `command_every` ticks (200 Hz by
+The 1 kHz device loop (sleep until each deadline). ``operator`` says who holds the stylus:
+
+- ``"wander"`` (or ``"sim"``): the simulated person, HumanArm with a seeded WanderIntention;
+  ``"released"``: nobody (the stylus let go);
+- ``"console"`` / ``"evdev"``: a pilot through a virtual master (services/operator/
+  virtual_master.py), from the OperatorInput on ``operator/input`` whose header.source is
+  ``operator-console`` or ``input`` (the other source is ignored, so two inputs never fight);
+  an input older than 200 ms or a released dead-man is zero;
+- ``"external"``: a haptic master with its own driver (docs/operator.md, external.py): each
+  DeviceState on ``device/state`` is answered at once with its DeviceForce on
+  ``master/device-force``; the loop then only publishes. ``device_timeout_s``: a device
+  silent for longer commands zero; ``device_hold_s``: how long the driver may render a force.
+
+Publishes the VelocityCommand every `command_every` ticks (200 Hz by
 default) and MasterState every `state_every` ticks (50 Hz); applies the received AssistiveForce
 (MasterNode drops a force whose stamp is older than 200 ms to zero). Settings for delayed links:
 ``force_timeout_s``, ``reproject`` (false: F_a applied as received) and ``tank`` with
@@ -14,6 +26,7 @@ where the system allows it; the log says which.
 from __future__ import annotations
 
 import logging
+import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -22,9 +35,17 @@ import numpy as np
 
 from activeteleop.protocol import messages
 from activeteleop.protocol.generated import messages_pb2 as pb
-from activeteleop.services.master.node import MasterConfig, MasterNode
+from activeteleop.services.master.external import ExternalMasterNode
+from activeteleop.services.master.node import MasterConfig, MasterNode, MasterOutput
 from activeteleop.services.master.tank import TankConfig
-from activeteleop.services.operator.arm import ArmParams, HumanArm, ReleasedMaster, WanderIntention
+from activeteleop.services.operator.arm import (
+    ArmParams,
+    HumanArm,
+    Operator,
+    ReleasedMaster,
+    WanderIntention,
+)
+from activeteleop.services.operator.virtual_master import VirtualMaster
 from activeteleop.services.runtime import zenoh_node
 from activeteleop.services.runtime.realtime import DEFAULT_PRIORITY, quiet_gc, realtime_thread
 from activeteleop.services.runtime.settings import load_settings
@@ -40,7 +61,7 @@ class MasterSettings:
     rate_hz: float = 1000.0
     command_every: int = 5
     state_every: int = 20
-    operator: str = "wander"  # "wander" | "released"
+    operator: str = "wander"  # OPERATORS
     operator_speed: float = 1.0
     acceptance: float = 0.5
     feedback: bool = True
@@ -54,6 +75,28 @@ class MasterSettings:
     tank_harvest: float = TankConfig.harvest
     realtime: bool = True
     realtime_priority: int = DEFAULT_PRIORITY
+    device_timeout_s: float = 0.05
+    device_hold_s: float = 0.02
+
+
+#: The operator settings, and the header.source of the OperatorInput each takes.
+SIMULATED_OPERATORS = ("wander", "sim", "released")
+INPUT_SOURCES = {"console": "operator-console", "evdev": "input"}
+OPERATORS = (*SIMULATED_OPERATORS, *INPUT_SOURCES, "external")
+
+
+def check_settings(s: MasterSettings) -> MasterSettings:
+    """s, or ValueError naming the first bad field (the types were checked on loading)."""
+    if s.operator not in OPERATORS:
+        raise ValueError(f"{SERVICE}.operator must be one of {', '.join(OPERATORS)}, got "
+                         f"{s.operator!r}")
+    for name in ("rate_hz", "force_timeout_s", "device_timeout_s", "device_hold_s"):
+        if not getattr(s, name) > 0:
+            raise ValueError(f"{SERVICE}.{name} must be > 0, got {getattr(s, name)!r}")
+    for name in ("command_every", "state_every"):
+        if getattr(s, name) < 1:
+            raise ValueError(f"{SERVICE}.{name} must be at least 1, got {getattr(s, name)!r}")
+    return s
 
 
 def master_config(s: MasterSettings) -> MasterConfig:
@@ -66,20 +109,59 @@ def master_config(s: MasterSettings) -> MasterConfig:
                         reproject=s.reproject, tank=tank)
 
 
+def simulated_operator(s: MasterSettings, node: MasterNode) -> Operator:
+    """The simulated person of the settings (SIMULATED_OPERATORS)."""
+    if s.operator == "released":
+        return ReleasedMaster()
+    intention = WanderIntention(np.random.default_rng(s.seed), speed=s.operator_speed)
+    return HumanArm(ArmParams(acceptance=s.acceptance), intention, node.config.velocity_scale)
+
+
 def main(config: str | None = None) -> int:
     zenoh_node.configure_logging(SERVICE)
-    s = load_settings(config, SERVICE, MasterSettings())
-    node = MasterNode(master_config(s))
+    try:
+        s = check_settings(load_settings(config, SERVICE, MasterSettings()))
+        node_config = master_config(s)
+    except ValueError as exc:
+        print(f"activeteleop run master: {exc}", file=sys.stderr)
+        return 2
+    if s.operator == "external":
+        return run_external(s, ExternalMasterNode(node_config, s.device_timeout_s))
+    return run_device_loop(s, MasterNode(node_config))
+
+
+def _start_realtime(s: MasterSettings) -> None:
+    if s.realtime:
+        refused = realtime_thread(s.realtime_priority)
+        quiet_gc()
+        _log.info("device loop: %s, collector quieted", refused or
+                  f"SCHED_FIFO priority {s.realtime_priority}")
+
+
+def _state_message(pub, stamp: int, node: MasterNode, out: MasterOutput,
+                   fresh: bool) -> pb.MasterState:
+    dev, tank = node.device, node.tank
+    return messages.master_state(
+        pub.header(stamp), dev.x, dev.xd, out.r_m, out.f_m,
+        feedback_enabled=node.feedback_enabled, force_fresh=bool(fresh),
+        tank_level=None if tank is None else tank.level,
+        coupling_energy=node.energy.coupling,
+        tank_available=0.0 if tank is None else tank.available)
+
+
+def run_device_loop(s: MasterSettings, node: MasterNode) -> int:
+    """The simulated device at s.rate_hz, held by a simulated person or a virtual master."""
     node.feedback_enabled = s.feedback
-    if s.operator == "released":
-        operator = ReleasedMaster()
-    else:
-        intention = WanderIntention(np.random.default_rng(s.seed), speed=s.operator_speed)
-        operator = HumanArm(ArmParams(acceptance=s.acceptance), intention,
-                            node.config.velocity_scale)
     lock = threading.Lock()
     uav_xy = np.zeros(2)
     last_force_s = [-np.inf]
+    t0 = time.time_ns()
+    if s.operator in INPUT_SOURCES:
+        operator: Operator = VirtualMaster()
+    else:
+        operator = simulated_operator(s, node)
+    input_source = INPUT_SOURCES.get(s.operator)
+    pilot = [""]
 
     def on_force(msg: pb.AssistiveForce) -> None:
         # freshness from the local time of receipt (see zenoh_node: clocks)
@@ -93,20 +175,30 @@ def main(config: str | None = None) -> int:
         with lock:
             uav_xy[:] = xy
 
+    def on_input(msg: pb.OperatorInput) -> None:
+        if msg.header.source != input_source:
+            return
+        deflection = messages.vector(msg.deflection) if msg.deadman else np.zeros(2)
+        with lock:
+            operator.set_input(messages.seconds(now_ns() - t0), deflection)
+        who = f"{msg.pilot or '?'} ({msg.device or '?'})"
+        if who != pilot[0]:
+            pilot[0] = who
+            _log.info("input from %s: %s", input_source, who)
+
     zn = ZenohNode(SERVICE)
     try:
         cmd_pub = zn.publisher("command")
         state_pub = zn.publisher("state")
         zn.subscribe("estimator", "force", on_force, max_age_s=node.config.force_timeout_s)
         zn.subscribe("uav-sim", "state", on_uav)
+        if input_source is not None:
+            zn.subscribe("operator", "input", on_input,
+                         max_age_s=operator.params.input_timeout_s)
+            _log.info("operator: a virtual master on the input of %s", input_source)
         zn.ready()
-        if s.realtime:
-            refused = realtime_thread(s.realtime_priority)
-            quiet_gc()
-            _log.info("device loop: %s, collector quieted", refused or
-                      f"SCHED_FIFO priority {s.realtime_priority}")
+        _start_realtime(s)
         loop = Periodic(s.rate_hz, zn.stop)
-        t0 = time.time_ns()
         tick = 0
         stamp = now_ns()
         while not zn.stop.is_set():
@@ -114,8 +206,7 @@ def main(config: str | None = None) -> int:
             dev = node.device
             with lock:
                 xy = uav_xy.copy()
-            f_h = operator.force(messages.seconds(stamp - t0), dev.x, dev.xd, xy)
-            with lock:
+                f_h = operator.force(messages.seconds(stamp - t0), dev.x, dev.xd, xy)
                 # the device model advances by a fixed tick: replay the ticks a late wake-up
                 # skipped so that the simulated device stays on real time
                 for _ in range(loop.skipped):
@@ -125,19 +216,72 @@ def main(config: str | None = None) -> int:
                 cmd_pub.put(messages.velocity_command(cmd_pub.header(stamp), out.v_s))
             if tick % s.state_every == 0:
                 fresh = t - last_force_s[0] <= node.config.force_timeout_s
-                tank = node.tank
-                state_pub.put(messages.master_state(
-                    state_pub.header(stamp), dev.x, dev.xd, out.r_m, out.f_m,
-                    feedback_enabled=node.feedback_enabled, force_fresh=bool(fresh),
-                    tank_level=None if tank is None else tank.level,
-                    coupling_energy=node.energy.coupling,
-                    tank_available=0.0 if tank is None else tank.available))
+                state_pub.put(_state_message(state_pub, stamp, node, out, fresh))
             tick += 1
             stamp = loop.wait()
         _log.info("stopping after %d ticks (%d overruns); coupling energy into the master %.3e"
                   "%s", loop.ticks, loop.overruns, node.energy.coupling,
                   "" if node.tank is None else
                   f", tank {node.tank.level:.3e} of {node.tank.available:.3e} available")
+    finally:
+        zn.close()
+    return 0
+
+
+def run_external(s: MasterSettings, node: ExternalMasterNode) -> int:
+    """An external master (external.py): every DeviceState answered with its DeviceForce; the
+    loop at s.rate_hz publishes the command and the state."""
+    node.feedback_enabled = s.feedback
+    lock = threading.Lock()
+    last_force_s = [-np.inf]
+    last_out = [MasterOutput(v_s=np.zeros(2), r_m=np.zeros(6), f_m=np.zeros(6))]
+
+    def on_force(msg: pb.AssistiveForce) -> None:
+        received_s = zenoh_node.local_time_s()
+        with lock:
+            node.receive_force(messages.vector(msg.f_a_n), received_s)
+            last_force_s[0] = received_s
+
+    zn = ZenohNode(SERVICE)
+    force_pub = zn.publisher("device-force")
+
+    def on_device(msg: pb.DeviceState) -> None:
+        with lock:
+            out = node.measure(zenoh_node.local_time_s(), np.asarray(msg.x_m),
+                               np.asarray(msg.x_m_dot), msg.deadman,
+                               np.asarray(msg.f_m_rendered))
+            last_out[0] = out
+        force_pub.put(messages.device_force(force_pub.header(msg.header.stamp_ns), out.f_m,
+                                            s.device_hold_s))
+
+    try:
+        cmd_pub = zn.publisher("command")
+        state_pub = zn.publisher("state")
+        zn.subscribe("estimator", "force", on_force, max_age_s=node.config.force_timeout_s)
+        zn.subscribe("device", "state", on_device, max_age_s=s.device_timeout_s)
+        zn.ready()
+        _log.info("operator: an external master on device/state (silent for %.0f ms: zero)",
+                  1e3 * s.device_timeout_s)
+        _start_realtime(s)
+        loop = Periodic(s.rate_hz, zn.stop)
+        tick = 0
+        stamp = now_ns()
+        while not zn.stop.is_set():
+            t = zenoh_node.local_time_s()
+            with lock:
+                v_s = node.slave_velocity(t)
+                out = last_out[0]
+            if tick % s.command_every == 0:
+                cmd_pub.put(messages.velocity_command(cmd_pub.header(stamp), v_s))
+            if tick % s.state_every == 0:
+                with lock:
+                    fresh = t - last_force_s[0] <= node.config.force_timeout_s
+                    msg = _state_message(state_pub, stamp, node, out, fresh)
+                state_pub.put(msg)
+            tick += 1
+            stamp = loop.wait()
+        _log.info("stopping after %d ticks; %d device samples; coupling energy into the master "
+                  "%.3e", loop.ticks, node.samples, node.energy.coupling)
     finally:
         zn.close()
     return 0

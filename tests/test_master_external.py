@@ -1,0 +1,98 @@
+"""The coupling of an external (measured) haptic master, and the master's operator setting."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from activeteleop.services.common.coupling import DOF
+from activeteleop.services.master.device import DeviceParams, precompensated_r
+from activeteleop.services.master.external import ExternalMasterNode
+from activeteleop.services.master.node import MasterConfig
+from activeteleop.services.master.service import MasterSettings, check_settings
+from activeteleop.services.master.tank import TankConfig
+
+
+def _x(east: float, north: float = 0.0) -> np.ndarray:
+    x = np.zeros(DOF)
+    x[:2] = east, north
+    return x
+
+
+def test_the_command_follows_the_measured_stylus():
+    node = ExternalMasterNode(MasterConfig())
+    out = node.measure(0.0, _x(0.01), np.zeros(DOF), True, np.zeros(DOF))
+    r = precompensated_r(DeviceParams(), _x(0.01), np.zeros(DOF))
+    np.testing.assert_allclose(out.r_m, r)
+    np.testing.assert_allclose(out.v_s, [50.0 * r[0], 0.0])
+    assert out.v_s[0] == pytest.approx(0.5)
+
+
+def test_the_force_is_orthogonal_to_the_command_and_zero_without_the_deadman():
+    node = ExternalMasterNode(MasterConfig())
+    node.receive_force(np.array([1.0, 1.0]), 0.0)
+    out = node.measure(0.01, _x(0.01), np.zeros(DOF), True, np.zeros(DOF))
+    np.testing.assert_allclose(out.f_m[:2], [0.0, 1.0], atol=1e-12)
+    released = node.measure(0.02, _x(0.01), np.zeros(DOF), False, np.zeros(DOF))
+    assert not np.any(released.f_m) and not np.any(released.v_s)
+
+
+def test_a_silent_device_commands_zero():
+    node = ExternalMasterNode(MasterConfig(), state_timeout_s=0.05)
+    node.receive_force(np.array([0.0, 1.0]), 0.0)
+    node.measure(0.0, _x(0.01), np.zeros(DOF), True, np.zeros(DOF))
+    assert node.slave_velocity(0.04)[0] > 0
+    assert not np.any(node.slave_velocity(0.06))
+    assert not np.any(node.coupling_force(0.06))
+
+
+def test_a_stale_assistive_force_is_dropped():
+    node = ExternalMasterNode(MasterConfig(force_timeout_s=0.2))
+    node.receive_force(np.array([0.0, 1.0]), 0.0)
+    assert np.any(node.measure(0.1, _x(0.01), np.zeros(DOF), True, np.zeros(DOF)).f_m)
+    assert not np.any(node.measure(0.3, _x(0.01), np.zeros(DOF), True, np.zeros(DOF)).f_m)
+
+
+def test_port_energy_is_integrated_from_the_rendered_force():
+    node = ExternalMasterNode(MasterConfig())
+    f = np.zeros(DOF)
+    f[0] = 2.0
+    node.measure(0.0, _x(0.0), np.zeros(DOF), True, f)
+    node.measure(0.001, _x(0.01), np.zeros(DOF), True, np.zeros(DOF))
+    r_mean = 0.5 * precompensated_r(DeviceParams(), _x(0.01), np.zeros(DOF))
+    assert node.energy.coupling == pytest.approx(2.0 * r_mean[0] * 0.001)
+
+
+def test_an_empty_tank_scales_an_injecting_force_away():
+    tank = TankConfig(initial=1e-4, maximum=1e-3, floor=1e-4, ramp=1e-4)
+    node = ExternalMasterNode(MasterConfig(reproject=False, tank=tank))
+    node.receive_force(np.array([1.0, 0.0]), 0.0)
+    node.measure(0.0, _x(0.01), np.zeros(DOF), True, np.zeros(DOF))
+    out = node.measure(0.001, _x(0.01), np.zeros(DOF), True, np.zeros(DOF))
+    assert not np.any(out.f_m)                 # at the floor, an injecting force is refused
+    pulling = ExternalMasterNode(MasterConfig(reproject=False, tank=tank))
+    pulling.receive_force(np.array([-1.0, 0.0]), 0.0)
+    pulling.measure(0.0, _x(0.01), np.zeros(DOF), True, np.zeros(DOF))
+    assert pulling.measure(0.001, _x(0.01), np.zeros(DOF), True, np.zeros(DOF)).f_m[0] == -1.0
+
+
+def test_a_malformed_sample_is_refused_and_changes_nothing():
+    node = ExternalMasterNode(MasterConfig())
+    node.measure(0.0, _x(0.01), np.zeros(DOF), True, np.zeros(DOF))
+    with pytest.raises(ValueError, match="x_m_dot"):
+        node.measure(0.001, _x(0.02), np.full(DOF, np.nan), True, np.zeros(DOF))
+    assert node.device.x[0] == 0.01 and node.samples == 1
+    with pytest.raises(TypeError):
+        node.step(0.0, np.zeros(DOF))
+
+
+@pytest.mark.parametrize("field,value,match", [
+    ("operator", "joystick", "master.operator must be one of"),
+    ("device_timeout_s", 0.0, "device_timeout_s must be > 0"),
+    ("command_every", 0, "command_every must be at least 1"),
+])
+def test_bad_master_settings_name_the_field(field, value, match):
+    with pytest.raises(ValueError, match=match):
+        check_settings(MasterSettings(**{field: value}))
+    for operator in ("wander", "sim", "released", "console", "evdev", "external"):
+        assert check_settings(MasterSettings(operator=operator)).operator == operator
