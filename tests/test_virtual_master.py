@@ -34,9 +34,10 @@ def fly(vm: VirtualMaster, seconds: float, inputs, forces=None) -> tuple[MasterN
     return node, np.array(v)
 
 
-def test_a_full_deflection_east_flies_east_at_the_scale_and_a_release_stops_within_half_a_second():
+def test_a_full_deflection_east_flies_east_at_the_scale_and_a_release_stops_within_0_1_s():
     """Full deflection: x_u = 0.06 m, v_s = kappa K / (K + lambda D) x_u = 2.94 m/s east,
-    reached (95 %) in about 0.3 s; released, |v_s| is under 1 % of that within 0.5 s."""
+    reached (95 %) in about 0.3 s; released (the input timed out), the centring spring brings
+    |v_s| under 1 % of that within 0.1 s (the console's budget is 200 ms)."""
     vm = VirtualMaster()
     _, v = fly(vm, 3.0, lambda t: (1.0, 0.0) if t < 2.0 else None)
     expected = KAPPA * 0.06 * 500.0 / (500.0 + 1000.0 * 0.01)
@@ -45,14 +46,18 @@ def test_a_full_deflection_east_flies_east_at_the_scale_and_a_release_stops_with
     # no input after 2 s: the dead-man releases at 2.2 s, then the spring brings v_s to zero
     released_at = 2.0 + vm.params.input_timeout_s
     after = np.linalg.norm(v[round(released_at / DT):], axis=1)
-    assert after[round(0.5 / DT)] < 0.01 * expected
+    assert np.linalg.norm(v[round(released_at / DT) - 2]) > 0.99 * expected
+    assert np.all(after[round(0.1 / DT):] < 0.01 * expected)
 
 
 def test_an_explicit_release_zeroes_the_input_at_once():
     vm = VirtualMaster()
     vm.set_input(0.0, np.array([0.5, 0.5]))
+    assert vm.held(0.01)
     vm.release()
     np.testing.assert_array_equal(vm.deflection(0.01), [0.0, 0.0])
+    assert not vm.held(0.01)
+    assert vm.set_input(0.02, np.array([0.1, 0.0])) and vm.held(0.02)
 
 
 def test_a_deflection_outside_the_unit_disc_is_full_deflection_and_a_bad_one_is_refused():

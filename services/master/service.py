@@ -178,9 +178,11 @@ def run_device_loop(s: MasterSettings, node: MasterNode) -> int:
     def on_input(msg: pb.OperatorInput) -> None:
         if msg.header.source != input_source:
             return
-        deflection = messages.vector(msg.deflection) if msg.deadman else np.zeros(2)
         with lock:
-            operator.set_input(messages.seconds(now_ns() - t0), deflection)
+            if msg.deadman:
+                operator.set_input(messages.seconds(now_ns() - t0), messages.vector(msg.deflection))
+            else:
+                operator.release()
         who = f"{msg.pilot or '?'} ({msg.device or '?'})"
         if who != pilot[0]:
             pilot[0] = who
