@@ -133,6 +133,7 @@ SERVICES = {
     "camera": "activeteleop.services.camera.service",
     "mavlink-bridge": "activeteleop.services.mavlink_bridge.service",
     "link": "activeteleop.services.link.service",
+    "operator-console": "activeteleop.services.console.service",
 }
 
 

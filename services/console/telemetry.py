@@ -213,7 +213,7 @@ class ConsoleTelemetry:
         out: dict = {"state_age_s": _age(t, self.uav_t)}
         if self.uav is not None:
             u = self.uav
-            out.update(altitude_m=round(u.altitude_m, 2),
+            out.update(altitude_m=round(u.position_m.z, 2),
                        position_m=_xy(messages.vector(u.position_m)),
                        velocity_mps=_xy(messages.vector(u.velocity_mps)),
                        flight="hover" if u.mode == pb.FLIGHT_MODE_HOVER else "velocity")

@@ -1,0 +1,388 @@
+"""`activeteleop run operator-console`: the pilot's seat in a browser (docs/operator.md).
+
+An aiohttp server on ``host:port`` (127.0.0.1:8080 by default; port 0 takes a free one; the
+log prints the URL) serves the page and its assets from ``static/`` (nothing from the
+internet) and one WebSocket per page at ``/ws``:
+
+- to the page: its role (``hello``), the status at ``status_hz`` (ConsoleTelemetry.snapshot,
+  the seat and the input being sent), the camera image as JPEG at up to ``image_hz`` (binary
+  frames; a slow page gets the newest, never a queue), confirmation requests;
+- from the page, JSON: ``input`` (x east, y north in the unit disc, the dead-man, the device),
+  ``hidden``, ``action`` / ``confirm`` (the two steps of a vehicle action), ``request_control``,
+  ``hand_over``, ``give_up``. A malformed message is counted (the status's drops) and dropped.
+
+The pilot's input (seat.py: zero when released, hidden, stale after ``input_timeout_s`` or
+disconnected) is published at ``input_hz`` as OperatorInput on ``operator/input``; confirmed
+actions as VehicleCommand on ``operator/vehicle-command``, the path of `activeteleop vehicle`.
+The page itself sends its input at 50 Hz while a pilot drives, and a ``hidden`` when it is
+hidden or loses focus.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import sys
+import threading
+import time
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+from aiohttp import WSMsgType, web
+
+from activeteleop.protocol import messages
+from activeteleop.protocol.generated import messages_pb2 as pb
+from activeteleop.services.console.seat import PilotSeat
+from activeteleop.services.console.telemetry import ConsoleTelemetry
+from activeteleop.services.runtime import zenoh_node
+from activeteleop.services.runtime.settings import load_settings
+from activeteleop.services.runtime.zenoh_node import ZenohNode, now_ns
+from activeteleop.tools.vehicle_cli import ACTIONS
+
+SERVICE = "operator-console"
+STATIC = Path(__file__).resolve().parent / "static"
+ASSETS = {"console.js": "text/javascript", "console.css": "text/css"}
+CONFIRM_TEXT = {
+    "arm": "Arm the motors?", "disarm": "Disarm the motors?",
+    "takeoff": "Take off to the flight height?", "engage": "Hand the vehicle to the master "
+    "(offboard velocity control)?", "hold": "Hold position?", "land": "Land where it is?",
+}
+#: The services whose drop counters the console shows.
+STATUS_OF = ("uav-sim", "vision", "estimator", "master", "mavlink-bridge", "camera",
+             "recorder", "link")
+_log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class ConsoleSettings:
+    host: str = "127.0.0.1"
+    port: int = 8080
+    input_hz: float = 50.0
+    status_hz: float = 10.0
+    image_hz: float = 10.0
+    jpeg_quality: int = 80
+    input_timeout_s: float = 0.2
+    takeoff_altitude_m: float = 0.0
+
+
+def check_settings(s: ConsoleSettings) -> ConsoleSettings:
+    """s, or ValueError naming the first bad field."""
+    if not s.host:
+        raise ValueError(f"{SERVICE}.host must be a non-empty string")
+    if not 0 <= s.port <= 65535:
+        raise ValueError(f"{SERVICE}.port must be in 0..65535 (0: any free port), got {s.port}")
+    for name in ("input_hz", "status_hz", "image_hz", "input_timeout_s"):
+        if not getattr(s, name) > 0:
+            raise ValueError(f"{SERVICE}.{name} must be > 0, got {getattr(s, name)!r}")
+    if not 1 <= s.jpeg_quality <= 100:
+        raise ValueError(f"{SERVICE}.jpeg_quality must be in 1..100, got {s.jpeg_quality}")
+    if not s.takeoff_altitude_m >= 0:
+        raise ValueError(f"{SERVICE}.takeoff_altitude_m must be >= 0")
+    return s
+
+
+def jpeg(msg: pb.CameraImage, quality: int) -> bytes:
+    """The image as JPEG (mono or colour; RGB orders are converted for OpenCV)."""
+    pixels = messages.image_array(msg)
+    encoding = msg.image.encoding
+    if pixels.dtype != "uint8":
+        pixels = cv2.normalize(pixels, None, 0, 255, cv2.NORM_MINMAX).astype("uint8")
+    if encoding == "rgb8":
+        pixels = cv2.cvtColor(pixels, cv2.COLOR_RGB2BGR)
+    elif encoding == "rgba8":
+        pixels = cv2.cvtColor(pixels, cv2.COLOR_RGBA2BGR)
+    elif encoding == "bgra8":
+        pixels = cv2.cvtColor(pixels, cv2.COLOR_BGRA2BGR)
+    ok, data = cv2.imencode(".jpg", pixels, [cv2.IMWRITE_JPEG_QUALITY, quality])
+    return data.tobytes() if ok else b""
+
+
+class Page:
+    """One connected page: its socket and the newest status and image still to send."""
+
+    def __init__(self, client: str, ws: web.WebSocketResponse) -> None:
+        self.client = client
+        self.ws = ws
+        self.wake = asyncio.Event()
+        self.status: str | None = None
+        self.image: bytes | None = None
+        self.control: list[str] = []
+
+    async def sender(self) -> None:
+        while not self.ws.closed:
+            await self.wake.wait()
+            self.wake.clear()
+            control, self.control = self.control, []
+            status, self.status = self.status, None
+            image, self.image = self.image, None
+            try:
+                for text in control:
+                    await self.ws.send_str(text)
+                if status is not None:
+                    await self.ws.send_str(status)
+                if image:
+                    await self.ws.send_bytes(image)
+            except (ConnectionError, RuntimeError):
+                return
+
+    def send(self, payload: dict) -> None:
+        self.control.append(json.dumps(payload))
+        self.wake.set()
+
+
+class Console:
+    """The console's state between the bus (Zenoh threads) and the pages (the event loop)."""
+
+    def __init__(self, s: ConsoleSettings, zn: ZenohNode) -> None:
+        self.s = s
+        self.zn = zn
+        self.lock = threading.Lock()
+        self.telemetry = ConsoleTelemetry()
+        self.seat = PilotSeat(input_timeout_s=s.input_timeout_s)
+        self.pages: dict[str, Page] = {}
+        self.image: pb.CameraImage | None = None
+        self.image_seq = -1
+        self.bad_messages = 0
+        self.input_pub = zn.publisher("input", service="operator")
+        self.command_pub = zn.publisher("vehicle-command", service="operator")
+        self._subscribe()
+
+    # ---- the bus ---------------------------------------------------------------------------
+
+    def _subscribe(self) -> None:
+        t = zenoh_node.local_time_s
+        tel = self.telemetry
+
+        def locked(fn):
+            def handler(msg):
+                with self.lock:
+                    fn(msg)
+            return handler
+
+        def on_image(msg: pb.CameraImage) -> None:
+            with self.lock:
+                self.image = msg
+
+        routes = {
+            ("uav-sim", "state"): locked(lambda m: tel.on_uav(m, t())),
+            ("uav-sim", "gps"): locked(lambda m: tel.on_gps(m, t())),
+            ("uav-sim", "truth"): locked(tel.on_truth),
+            ("uav-sim", "camera/calibration"): locked(tel.on_calibration),
+            ("uav-sim", "camera/image"): on_image,
+            ("vision", "bearings"): locked(tel.on_bearings),
+            ("estimator", "force"): locked(lambda m: tel.on_force(m, t(), now_ns())),
+            ("estimator", "map"): locked(lambda m: tel.on_map(m, t())),
+            ("master", "state"): locked(lambda m: tel.on_master(m, t())),
+            ("master", "command"): locked(lambda m: tel.on_command(m, t())),
+            ("mavlink-bridge", "vehicle"): locked(lambda m: tel.on_vehicle(m, t())),
+        }
+        for service in STATUS_OF:
+            routes[(service, "status")] = locked(
+                lambda m, service=service: tel.on_status(service, m))
+        for (service, topic), handler in routes.items():
+            self.zn.subscribe(service, topic, handler)
+
+    def publish_input(self) -> None:
+        inp = self.seat.current_input(time.monotonic())
+        self.input_pub.put(messages.operator_input(
+            self.input_pub.header(now_ns()), inp.deflection, inp.deadman, inp.pilot,
+            inp.device))
+
+    def send_action(self, action: str) -> None:
+        altitude = self.s.takeoff_altitude_m if action == "takeoff" else 0.0
+        self.command_pub.put(messages.vehicle_command(
+            self.command_pub.header(now_ns()), ACTIONS[action], altitude))
+        _log.info("vehicle command %s from pilot %s", action, self.seat.pilot)
+
+    # ---- the pages -------------------------------------------------------------------------
+
+    def status_text(self, page: Page) -> str:
+        with self.lock:
+            snapshot = self.telemetry.snapshot(zenoh_node.local_time_s())
+        inp = self.seat.current_input(time.monotonic())
+        snapshot["drops"]["operator-console (page messages)"] = self.bad_messages
+        snapshot.update(
+            type="status", role=self.seat.role(page.client), client=page.client,
+            seat={"pilot": self.seat.pilot, "requests": list(self.seat.requests),
+                  "pages": len(self.pages)},
+            input={"deflection": [round(float(v), 3) for v in inp.deflection],
+                   "deadman": inp.deadman, "device": inp.device})
+        return json.dumps(snapshot)
+
+    def broadcast_roles(self) -> None:
+        for page in self.pages.values():
+            page.send({"type": "role", "role": self.seat.role(page.client),
+                       "pilot": self.seat.pilot})
+
+    def on_message(self, page: Page, text: str) -> None:
+        """One JSON message of a page (module docstring); malformed: counted, dropped."""
+        try:
+            msg = json.loads(text)
+            kind = msg["type"]
+            self._handle(page, kind, msg)
+        except (ValueError, KeyError, TypeError) as exc:
+            self.bad_messages += 1
+            if self.bad_messages <= 5 or self.bad_messages % 100 == 0:
+                _log.warning("page %s: malformed message dropped (%d so far): %s",
+                             page.client, self.bad_messages, exc)
+
+    def _handle(self, page: Page, kind: str, msg: dict) -> None:
+        seat, client, t = self.seat, page.client, time.monotonic()
+        if kind == "input":
+            x, y = float(msg["x"]), float(msg["y"])
+            seat.set_input(client, t, (x, y), bool(msg["deadman"]), str(msg.get("device", "")))
+        elif kind == "hidden":
+            seat.page_hidden(client)
+        elif kind == "action":
+            token = seat.ask(client, str(msg["action"]), t)
+            if token is None:
+                page.send({"type": "refused", "text": "only the pilot commands the vehicle"})
+            else:
+                page.send({"type": "confirm", "token": token, "action": msg["action"],
+                           "text": CONFIRM_TEXT[msg["action"]]})
+        elif kind == "confirm":
+            action = seat.confirm(client, int(msg["token"]), t)
+            if action is None:
+                page.send({"type": "refused", "text": "confirmation expired or not yours"})
+            else:
+                self.send_action(action)
+                page.send({"type": "sent", "action": action})
+        elif kind == "request_control":
+            if not seat.request_control(client) and seat.pilot in self.pages:
+                self.pages[seat.pilot].send({"type": "handover_request", "from": client})
+            self.broadcast_roles()
+        elif kind == "hand_over":
+            if seat.hand_over(client, str(msg["to"])):
+                _log.info("pilot seat handed over from %s to %s", client, msg["to"])
+            self.broadcast_roles()
+        elif kind == "give_up":
+            seat.give_up(client)
+            self.broadcast_roles()
+        else:
+            raise ValueError(f"unknown message type {kind!r}")
+
+    async def websocket(self, request: web.Request) -> web.WebSocketResponse:
+        ws = web.WebSocketResponse(heartbeat=2.0, max_msg_size=64 * 1024)
+        await ws.prepare(request)
+        client = uuid.uuid4().hex[:8]
+        page = Page(client, ws)
+        self.pages[client] = page
+        role = self.seat.connect(client)
+        _log.info("page %s connected as %s (%d pages)", client, role, len(self.pages))
+        page.send({"type": "hello", "client": client, "role": role,
+                   "actions": list(CONFIRM_TEXT)})
+        sender = asyncio.create_task(page.sender())
+        try:
+            async for msg in ws:
+                if msg.type == WSMsgType.TEXT:
+                    self.on_message(page, msg.data)
+                elif msg.type == WSMsgType.ERROR:
+                    break
+                else:
+                    self.bad_messages += 1
+        finally:
+            self.seat.disconnect(client)
+            self.pages.pop(client, None)
+            page.wake.set()
+            sender.cancel()
+            self.publish_input()           # a lost pilot is zero now, not at the next tick
+            self.broadcast_roles()
+            _log.info("page %s left (%d pages)", client, len(self.pages))
+        return ws
+
+    # ---- periodic tasks --------------------------------------------------------------------
+
+    async def input_loop(self) -> None:
+        period = 1.0 / self.s.input_hz
+        while True:
+            self.publish_input()
+            await asyncio.sleep(period)
+
+    async def status_loop(self) -> None:
+        period = 1.0 / self.s.status_hz
+        while True:
+            for page in list(self.pages.values()):
+                page.status = self.status_text(page)
+                page.wake.set()
+            await asyncio.sleep(period)
+
+    async def image_loop(self) -> None:
+        period = 1.0 / self.s.image_hz
+        while True:
+            await asyncio.sleep(period)
+            with self.lock:
+                image = self.image
+            if image is None or not self.pages or image.header.seq == self.image_seq:
+                continue
+            self.image_seq = image.header.seq
+            data = await asyncio.get_running_loop().run_in_executor(
+                None, jpeg, image, self.s.jpeg_quality)
+            for page in list(self.pages.values()):
+                page.image = data
+                page.wake.set()
+
+
+async def _index(_request: web.Request) -> web.FileResponse:
+    return web.FileResponse(STATIC / "index.html")
+
+
+async def _asset(request: web.Request) -> web.StreamResponse:
+    name = request.match_info["name"]
+    if name not in ASSETS:
+        raise web.HTTPNotFound()
+    return web.FileResponse(STATIC / name, headers={"Content-Type": ASSETS[name]})
+
+
+def application(console: Console) -> web.Application:
+    app = web.Application()
+    app.router.add_get("/", _index)
+    app.router.add_get("/static/{name}", _asset)
+    app.router.add_get("/ws", console.websocket)
+    return app
+
+
+async def serve(s: ConsoleSettings, zn: ZenohNode) -> None:
+    console = Console(s, zn)
+    runner = web.AppRunner(application(console), handle_signals=False)
+    await runner.setup()
+    site = web.TCPSite(runner, s.host, s.port)
+    await site.start()
+    port = runner.addresses[0][1]
+    print(f"operator console: http://{s.host}:{port}/", flush=True)
+    _log.info("serving the console on http://%s:%d/", s.host, port)
+    tasks = [asyncio.create_task(c) for c in
+             (console.input_loop(), console.status_loop(), console.image_loop())]
+    zn.ready()
+    try:
+        while not zn.stop.is_set():
+            await asyncio.sleep(0.1)
+    finally:
+        for task in tasks:
+            task.cancel()
+        for page in list(console.pages.values()):
+            await page.ws.close()
+        console.seat.pilot = None
+        console.publish_input()
+        await runner.cleanup()
+
+
+def main(config: str | None = None) -> int:
+    zenoh_node.configure_logging(SERVICE)
+    try:
+        s = check_settings(load_settings(config, SERVICE, ConsoleSettings()))
+    except ValueError as exc:
+        print(f"activeteleop run {SERVICE}: {exc}", file=sys.stderr)
+        return 2
+    zn = ZenohNode(SERVICE)
+    try:
+        asyncio.run(serve(s, zn))
+    except OSError as exc:
+        print(f"activeteleop run {SERVICE}: cannot serve on {s.host}:{s.port}: {exc}",
+              file=sys.stderr)
+        return 2
+    finally:
+        zn.close()
+    return 0

@@ -1,0 +1,282 @@
+"""The operator console in a real browser: Debian's headless Chromium (installed by the
+Makefile's set-up when missing) driven by playwright-python, against the console and the
+services it talks to as real processes over Zenoh on loopback.
+
+Two small stacks, so that each test can look at the vehicle it drives:
+- uav-sim (the paper's model (8): the UAV flies the commanded velocity) + master (operator =
+  console) + operator-console: the page, the image, dragging the stick, the release, the
+  keyboard, a second page;
+- the MAVLink emulator of a PX4 + mavlink-bridge + master + operator-console: a vehicle
+  action needs the pilot's confirmation, through the path of `activeteleop vehicle`.
+Screenshots are left in each test's tmp_path (pytest prints where).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import shutil
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+
+from activeteleop.protocol import codec, keys, messages
+from activeteleop.protocol.generated import messages_pb2 as pb
+from activeteleop.services.runtime import zenoh_config
+from activeteleop.tools.launcher.stack import load_stack
+from activeteleop.tools.launcher.supervisor import Supervisor
+
+playwright_sync = pytest.importorskip("playwright.sync_api")
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+V = "uav1"
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+                 "--no-first-run", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync"]
+
+SIM_SERVICES = """
+[services.uav-sim]
+command = "{python} -m activeteleop run uav-sim"
+[services.master]
+command = "{python} -m activeteleop run master --config MASTER"
+depends_on = ["uav-sim"]
+[services.operator-console]
+command = "{python} -m activeteleop run operator-console --config CONSOLE"
+"""
+EMULATOR_SERVICES = """
+[services.emulator]
+command = "{python} -m activeteleop.tools.mavlink_emulator EMULATOR_ARGS"
+ready = "started"
+[services.mavlink-bridge]
+command = "{python} -m activeteleop run mavlink-bridge --config BRIDGE"
+[services.master]
+command = "{python} -m activeteleop run master --config MASTER"
+depends_on = ["mavlink-bridge"]
+[services.operator-console]
+command = "{python} -m activeteleop run operator-console --config CONSOLE"
+"""
+
+
+EMULATOR_ARGS = ("--flavour px4 --url udpout:127.0.0.1:UDP --takeoff-speed 6 "
+                 "--state-interval 0")
+
+
+class Bus:
+    """The test's own Zenoh session: the latest messages of a few keys, with arrival times."""
+
+    def __init__(self, endpoints: list[str]) -> None:
+        self.session = zenoh.open(zenoh_config.peer_config(connect=endpoints))
+        self.lock = threading.Lock()
+        self.log: dict[str, list] = {}
+        self._subs = []
+
+    def follow(self, name: str, service: str, topic: str, mtype) -> None:
+        key, decoder = keys.key(V, service, topic), codec.Decoder(mtype)
+        self.log[name] = []
+
+        def on_sample(sample) -> None:
+            msg = decoder(sample.payload, key=key)
+            if msg is not None:
+                with self.lock:
+                    self.log[name].append((time.monotonic(), msg))
+
+        self._subs.append(self.session.declare_subscriber(key, on_sample))
+
+    def since(self, name: str, t: float) -> list:
+        with self.lock:
+            return [(s, m) for s, m in self.log[name] if s >= t]
+
+    def latest(self, name: str):
+        with self.lock:
+            return self.log[name][-1][1] if self.log[name] else None
+
+    def wait(self, name: str, predicate, timeout_s: float):
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            msg = self.latest(name)
+            if msg is not None and predicate(msg):
+                return msg
+            time.sleep(0.02)
+        raise AssertionError(f"{name}: no message satisfied the condition in {timeout_s} s; "
+                             f"last {self.latest(name)}")
+
+    def close(self) -> None:
+        self.session.close()
+
+
+@contextlib.contextmanager
+def stack(tmp: Path, services: str):
+    """The services running (a Supervisor in a thread), with the console's URL and a Bus."""
+    port = zenoh_config.free_port()
+    udp = zenoh_config.free_port()
+    (tmp / "console.toml").write_text(f'[operator-console]\nport = {port}\n')
+    (tmp / "master.toml").write_text('[master]\noperator = "console"\nrealtime = false\n')
+    (tmp / "bridge.toml").write_text(f'[mavlink-bridge]\nurl = "udpin:127.0.0.1:{udp}"\n'
+                                     "flight_height_m = 32.0\n")
+    text = (services.replace("EMULATOR_ARGS", EMULATOR_ARGS)
+            .replace("CONSOLE", str(tmp / "console.toml"))
+            .replace("MASTER", str(tmp / "master.toml"))
+            .replace("BRIDGE", str(tmp / "bridge.toml")).replace("UDP", str(udp)))
+    path = tmp / "stack.toml"
+    path.write_text(f'name = "console-test"\nvehicle = "{V}"\nready_timeout_s = 30.0\n'
+                    f'[env]\nPYTHONUNBUFFERED = "1"\n{text}')
+    lines: list[str] = []
+    sup = Supervisor(load_stack(path), out_dir=tmp / "out", echo=lines.append)
+    runner = threading.Thread(target=lambda: sup.run(240.0), daemon=True)
+    runner.start()
+    bus = None
+    try:
+        deadline = time.monotonic() + 30
+        while not any("operator-console is ready" in line for line in lines):
+            assert time.monotonic() < deadline, "\n".join(lines[-30:])
+            assert runner.is_alive(), "\n".join(lines[-30:])
+            time.sleep(0.05)
+        bus = Bus(sup.connect_endpoints())
+        yield f"http://127.0.0.1:{port}/", bus, lines
+    finally:
+        if bus is not None:
+            bus.close()
+        sup.request_stop("test done")
+        runner.join(timeout=30)
+    assert not runner.is_alive()
+
+
+@contextlib.contextmanager
+def browser():
+    with playwright_sync.sync_playwright() as pw:
+        b = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        try:
+            yield b
+        finally:
+            b.close()
+
+
+def open_page(b, url: str, errors: list[str]):
+    page = b.new_page(viewport={"width": 1280, "height": 800})
+    page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.goto(url)
+    return page
+
+
+def stick_centre(page) -> tuple[float, float, float]:
+    box = page.locator("#stick").bounding_box()
+    return box["x"] + box["width"] / 2, box["y"] + box["height"] / 2, box["width"] / 2 - 10
+
+
+def speed(msg: pb.UavState) -> float:
+    return float(np.hypot(msg.velocity_mps.x, msg.velocity_mps.y))
+
+
+def test_a_pilot_flies_the_simulated_uav_from_the_page(tmp_path):
+    with stack(tmp_path, SIM_SERVICES) as (url, bus, lines), browser() as b:
+        bus.follow("uav", "uav-sim", "state", pb.UavState)
+        bus.follow("command", "master", "command", pb.VelocityCommand)
+        bus.follow("input", "operator", "input", pb.OperatorInput)
+        errors: list[str] = []
+        page = open_page(b, url, errors)
+        # the page shows the image and the status
+        page.wait_for_function("document.getElementById('no-image').hidden", timeout=20000)
+        page.wait_for_function(
+            "document.getElementById('altitude').textContent.includes('m')", timeout=10000)
+        assert page.locator("#role").inner_text() == "PILOT"
+        assert page.locator("#autopilot").inner_text() == "simulated (uav-sim)"
+        page.screenshot(path=str(tmp_path / "console-loaded.png"))
+
+        # a drag east flies the UAV east
+        cx, cy, radius = stick_centre(page)
+        start = messages.vector(bus.wait("uav", lambda m: True, 5).position_m)
+        page.mouse.move(cx, cy)
+        page.mouse.down()
+        page.mouse.move(cx + 0.6 * radius, cy, steps=5)
+        moving = bus.wait("uav", lambda m: m.velocity_mps.x > 1.0, 5)
+        time.sleep(1.0)
+        page.screenshot(path=str(tmp_path / "console-dragging.png"))
+        flying = bus.latest("uav")
+        assert flying.velocity_mps.x > 1.0 and abs(flying.velocity_mps.y) < 0.2
+        assert messages.vector(flying.position_m)[0] - start[0] > 1.0
+        assert bus.latest("input").deadman and bus.latest("input").device == "pointer"
+        assert moving.mode == pb.FLIGHT_MODE_VELOCITY
+
+        # the release brings it to hover within 0.5 s
+        page.mouse.up()
+        released = time.monotonic()
+        time.sleep(0.7)
+        after = bus.since("uav", released + 0.5)
+        assert after and all(speed(m) < 0.05 for _, m in after), [speed(m) for _, m in after]
+        stopped = [s for s, m in bus.since("command", released)
+                   if np.hypot(m.v_s_mps.x, m.v_s_mps.y) < 0.02]
+        assert stopped and stopped[0] - released < 0.2
+
+        # the keyboard drives it (held keys), north
+        page.keyboard.down("ArrowUp")
+        bus.wait("uav", lambda m: m.velocity_mps.y > 0.5, 5)
+        assert bus.latest("input").device == "keyboard"
+        page.keyboard.up("ArrowUp")
+        bus.wait("uav", lambda m: speed(m) < 0.05, 2)
+
+        # a second page is view-only: its drag moves nothing, and it cannot command
+        viewer = open_page(b, url, errors)
+        viewer.wait_for_function(
+            "document.getElementById('role').textContent.startsWith('view only')",
+            timeout=10000)
+        vx, vy, vr = stick_centre(viewer)
+        viewer.mouse.move(vx, vy)
+        viewer.mouse.down()
+        viewer.mouse.move(vx + 0.8 * vr, vy, steps=5)
+        t = time.monotonic()
+        time.sleep(1.0)
+        viewer.mouse.up()
+        assert all(speed(m) < 0.05 for _, m in bus.since("uav", t))
+        assert all(not m.deadman for _, m in bus.since("input", t))
+        assert viewer.locator("#action-arm").is_disabled()
+        viewer.screenshot(path=str(tmp_path / "console-viewer.png"))
+
+        # a hidden pilot page commands zero within 200 ms
+        page.mouse.move(cx, cy)
+        page.mouse.down()
+        page.mouse.move(cx + 0.5 * radius, cy, steps=3)
+        bus.wait("input", lambda m: m.deadman, 3)
+        page.evaluate("document.dispatchEvent(new Event('visibilitychange'))")
+        page.evaluate("window.dispatchEvent(new Event('blur'))")
+        hidden = time.monotonic()
+        time.sleep(0.4)
+        zero = [s for s, m in bus.since("input", hidden) if not m.deadman]
+        assert zero and zero[0] - hidden < 0.2
+        page.mouse.up()
+        assert not errors, errors
+
+
+def test_a_vehicle_action_needs_the_pilots_confirmation(tmp_path):
+    with stack(tmp_path, EMULATOR_SERVICES) as (url, bus, lines), browser() as b:
+        bus.follow("vehicle", "mavlink-bridge", "vehicle", pb.VehicleStatus)
+        bus.follow("commands", "operator", "vehicle-command", pb.VehicleCommand)
+        errors: list[str] = []
+        page = open_page(b, url, errors)
+        page.wait_for_function("document.getElementById('autopilot').textContent === 'px4'",
+                               timeout=20000)
+        arm = page.locator("#action-arm")
+        arm.wait_for(state="visible")
+        page.wait_for_function("!document.getElementById('action-arm').disabled")
+        arm.click()
+        page.locator("#confirm").wait_for(state="visible")
+        assert "Arm" in page.locator("#confirm-text").inner_text()
+        page.screenshot(path=str(tmp_path / "console-confirm.png"))
+        page.locator("#confirm-cancel").click()
+        time.sleep(1.5)
+        assert not bus.since("commands", 0) and not bus.latest("vehicle").armed
+        arm.click()
+        page.locator("#confirm-ok").click()
+        bus.wait("vehicle", lambda m: m.armed, 10)
+        sent = bus.since("commands", 0)
+        assert [m.action for _, m in sent] == [pb.VEHICLE_ACTION_ARM]
+        assert sent[0][1].header.source == "operator-console"
+        page.locator("#action-takeoff").click()
+        page.locator("#confirm-ok").click()
+        bus.wait("vehicle", lambda m: m.armed and "TAKEOFF" in m.mode.upper(), 10)
+        page.wait_for_function(
+            "document.getElementById('armed').textContent === 'armed'", timeout=5000)
+        page.screenshot(path=str(tmp_path / "console-armed.png"))
+        assert not errors, errors
