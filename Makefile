@@ -7,7 +7,7 @@ SEEDS ?= 3
 OUT ?= out
 DURATION ?= 60
 
-.PHONY: run test test-deep mutants lint venv clean proto experiments
+.PHONY: run test test-deep mutants lint venv clean proto experiments console
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -23,7 +23,19 @@ run: $(STAMP)
 experiments: $(STAMP)
 	$(BIN)/activeteleop experiment all --seeds $(SEEDS) --out $(OUT)/experiments
 
-test: $(STAMP)
+# Debian's Chromium for the console's browser tests (tests/test_console_browser.py), installed
+# when missing; playwright drives it and never downloads a browser of its own.
+CHROMIUM := /usr/bin/chromium
+$(CHROMIUM):
+	@echo "installing Debian's chromium for the console's browser tests"
+	DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium || \
+	  (apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium)
+
+# A person flies it: the simulated vehicle with the operator console (open the URL it prints).
+console: $(STAMP)
+	$(BIN)/activeteleop up sim-console
+
+test: $(STAMP) $(CHROMIUM)
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
 

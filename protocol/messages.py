@@ -261,6 +261,12 @@ def feature_truth_arrays(msg: pb.FeatureTruth) -> tuple[np.ndarray, np.ndarray]:
             np.asarray(msg.positions_m, dtype=np.float64).reshape(-1, 3))
 
 
+#: The operator's vehicle actions by name (`activeteleop vehicle ACTION`, the console's buttons).
+VEHICLE_ACTIONS = {"arm": pb.VEHICLE_ACTION_ARM, "disarm": pb.VEHICLE_ACTION_DISARM,
+                   "takeoff": pb.VEHICLE_ACTION_TAKEOFF, "engage": pb.VEHICLE_ACTION_ENGAGE,
+                   "hold": pb.VEHICLE_ACTION_HOLD, "land": pb.VEHICLE_ACTION_LAND}
+
+
 def vehicle_command(header: pb.Header, action: int, takeoff_altitude_m: float = 0.0
                     ) -> pb.VehicleCommand:
     """action: a pb.VEHICLE_ACTION_* value."""

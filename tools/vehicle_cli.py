@@ -18,9 +18,7 @@ from activeteleop.protocol import codec, keys, messages
 from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.runtime import zenoh_config, zenoh_node
 
-ACTIONS = {"arm": pb.VEHICLE_ACTION_ARM, "disarm": pb.VEHICLE_ACTION_DISARM,
-           "takeoff": pb.VEHICLE_ACTION_TAKEOFF, "engage": pb.VEHICLE_ACTION_ENGAGE,
-           "hold": pb.VEHICLE_ACTION_HOLD, "land": pb.VEHICLE_ACTION_LAND}
+ACTIONS = messages.VEHICLE_ACTIONS
 
 
 def send(session, vehicle: str, action: str, altitude_m: float = 0.0, wait_s: float = 3.0,

@@ -20,10 +20,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from activeteleop.protocol import messages
 from activeteleop.services.operator.virtual_master import unit_disc
 
-#: The actions the console offers (tools/vehicle_cli.py's ACTIONS).
-ACTIONS = ("arm", "disarm", "takeoff", "engage", "hold", "land")
+#: The actions the console offers.
+ACTIONS = tuple(messages.VEHICLE_ACTIONS)
 
 
 @dataclass(frozen=True)

@@ -40,7 +40,6 @@ from activeteleop.services.console.telemetry import ConsoleTelemetry
 from activeteleop.services.runtime import zenoh_node
 from activeteleop.services.runtime.settings import load_settings
 from activeteleop.services.runtime.zenoh_node import ZenohNode, now_ns
-from activeteleop.tools.vehicle_cli import ACTIONS
 
 SERVICE = "operator-console"
 STATIC = Path(__file__).resolve().parent / "static"
@@ -194,7 +193,7 @@ class Console:
     def send_action(self, action: str) -> None:
         altitude = self.s.takeoff_altitude_m if action == "takeoff" else 0.0
         self.command_pub.put(messages.vehicle_command(
-            self.command_pub.header(now_ns()), ACTIONS[action], altitude))
+            self.command_pub.header(now_ns()), messages.VEHICLE_ACTIONS[action], altitude))
         _log.info("vehicle command %s from pilot %s", action, self.seat.pilot)
 
     # ---- the pages -------------------------------------------------------------------------

@@ -1,0 +1,153 @@
+"""The console's pilot seat (one pilot, handover, dead-man, confirmed actions) and what its
+telemetry shows (features as pixels, the cue's state, the chi_tot trend)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from activeteleop.protocol import codec, messages
+from activeteleop.protocol.generated import messages_pb2 as pb
+from activeteleop.services.console.seat import PilotSeat
+from activeteleop.services.console.telemetry import ConsoleTelemetry, project, world_to_camera
+
+H = codec.HeaderStamper("test")
+
+
+def test_the_first_page_flies_and_a_second_one_only_watches():
+    seat = PilotSeat()
+    assert seat.connect("a") == "pilot"
+    assert seat.connect("b") == "viewer"
+    assert seat.set_input("a", 0.0, (0.5, 0.0), True, "pointer")
+    assert not seat.set_input("b", 0.0, (-1.0, 0.0), True, "pointer")
+    assert seat.refused_inputs == 1
+    inp = seat.current_input(0.1)
+    np.testing.assert_allclose(inp.deflection, [0.5, 0.0])
+    assert inp.deadman and inp.pilot == "a" and inp.device == "pointer"
+
+
+def test_handover_is_explicit_and_a_free_seat_is_taken_on_request():
+    seat = PilotSeat()
+    seat.connect("a")
+    seat.connect("b")
+    assert not seat.request_control("b")          # queued: a still flies
+    assert seat.pilot == "a" and seat.requests == ["b"]
+    assert not seat.hand_over("b", "b")            # only the pilot hands over
+    assert not seat.hand_over("a", "c")            # to a page that asked
+    assert seat.hand_over("a", "b")
+    assert seat.pilot == "b" and seat.role("a") == "viewer"
+    assert seat.give_up("b") and seat.pilot is None
+    assert seat.request_control("a") and seat.pilot == "a"
+
+
+@pytest.mark.parametrize("event", ["stale", "released", "hidden", "disconnected"])
+def test_the_input_is_zero_when_the_pilot_lets_go_in_any_way(event):
+    seat = PilotSeat(input_timeout_s=0.2)
+    seat.connect("a")
+    seat.set_input("a", 0.0, (0.0, 1.0), True, "keyboard")
+    t = 0.1
+    if event == "stale":
+        t = 0.25
+    elif event == "released":
+        seat.set_input("a", 0.05, (0.0, 1.0), False, "keyboard")
+    elif event == "hidden":
+        seat.page_hidden("a")
+    else:
+        seat.disconnect("a")
+    inp = seat.current_input(t)
+    assert not inp.deadman and not np.any(inp.deflection) and inp.device == "none"
+
+
+def test_an_input_off_the_disc_is_full_deflection_and_a_non_finite_one_is_refused():
+    seat = PilotSeat()
+    seat.connect("a")
+    seat.set_input("a", 0.0, (3.0, 4.0), True, "gamepad")
+    np.testing.assert_allclose(seat.current_input(0.0).deflection, [0.6, 0.8])
+    assert not seat.set_input("a", 0.0, (np.nan, 0.0), True, "gamepad")
+    assert not seat.set_input("a", 0.0, (1.0,), True, "gamepad")
+
+
+def test_an_action_is_sent_only_once_confirmed_by_the_pilot_in_time():
+    seat = PilotSeat(confirm_timeout_s=10.0)
+    seat.connect("a")
+    seat.connect("b")
+    assert seat.ask("b", "arm", 0.0) is None
+    assert seat.ask("a", "self-destruct", 0.0) is None
+    token = seat.ask("a", "arm", 0.0)
+    assert seat.confirm("b", token, 1.0) is None   # not the pilot's token
+    token = seat.ask("a", "arm", 0.0)
+    assert seat.confirm("a", token, 1.0) == "arm"
+    assert seat.confirm("a", token, 1.0) is None   # once
+    late = seat.ask("a", "land", 0.0)
+    assert seat.confirm("a", late, 10.5) is None
+    pending = seat.ask("a", "takeoff", 0.0)
+    seat.request_control("b")
+    assert seat.hand_over("a", "b")
+    assert seat.confirm("a", pending, 1.0) is None  # the seat changed hands
+
+
+def test_pixels_of_bearings_and_of_world_points():
+    K = np.array([[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]])
+    np.testing.assert_allclose(project(K, np.array([[0.0, 0.0, 1.0], [0.1, -0.2, 1.0]])),
+                               [[160, 120], [190, 60]])
+    # a point 1 m east and 2 m north of a camera 10 m above it: right of and above the centre
+    pc = world_to_camera(np.array([[1.0, 2.0, 0.0]]), np.array([0.0, 0.0, 10.0]))
+    np.testing.assert_allclose(pc, [[1.0, -2.0, 10.0]])
+
+
+def _telemetry_with_camera() -> ConsoleTelemetry:
+    tel = ConsoleTelemetry()
+    tel.on_calibration(messages.camera_calibration(H.header(0), 320, 240, 300, 300, 160, 120))
+    tel.on_uav(messages.uav_state(H.header(0), [0.0, 0.0, 10.0], [0, 0, 0], 10.0,
+                                  hovering=False), 0.0)
+    return tel
+
+
+def test_tracked_features_come_from_the_bearings_and_lost_ones_from_the_map():
+    tel = _telemetry_with_camera()
+    tel.on_bearings(messages.bearings(H.header(0), [4], [[0.0, 0.0, 1.0]]))
+    tel.on_map(messages.feature_map(
+        H.header(0), [4, 7, 9], np.array([[0, 0, 0], [1, 1, 0], [100, 0, 0]], float),
+        np.tile(np.eye(3), (3, 1, 1)), [True, False, False], [0.1, 0.1, 0.1],
+        [1e-4, 1e-4, 1e-4], 0, 0), 0.5)
+    features = {f["id"]: f for f in tel.features()}
+    assert features[4] == {"id": 4, "u": 160.0, "v": 120.0, "tracked": True}
+    assert features[7]["tracked"] is False
+    assert features[7]["u"] == pytest.approx(190.0) and features[7]["v"] == pytest.approx(90.0)
+    assert 9 not in features                       # out of the image
+
+
+def test_the_cue_is_applied_only_while_fresh_and_taken_by_the_master():
+    tel = _telemetry_with_camera()
+    tel.on_force(messages.assistive_force(H.header(0), [0.5, 0.0], [0.0, 0.0], 3), 1.0,
+                 now_ns=20_000_000)
+    tel.on_master(messages.master_state(H.header(0), *[np.zeros(6)] * 4,
+                                        feedback_enabled=True, force_fresh=True), 1.0)
+    force = tel.snapshot(1.1)["force"]
+    assert force["applied"] and not force["stale"] and force["latency_s"] == 0.02
+    assert force["features_in_view"] == 3
+    assert tel.snapshot(1.3)["force"]["stale"]
+    assert not tel.snapshot(1.3)["force"]["applied"]
+
+
+def test_the_chi_error_trend_uses_the_truth_where_there_is_one():
+    tel = _telemetry_with_camera()
+    m = messages.feature_map(H.header(0), [4], np.array([[0.0, 0.0, 0.0]]),
+                             np.eye(3)[None], [True], [0.12], [4e-4], 0, 0)
+    tel.on_map(m, 0.0)
+    assert tel.chi_trend == type(tel.chi_trend)() and tel.sigma_trend[-1][1] == 0.02
+    tel.on_truth(messages.feature_truth(H.header(0), [4], [[0.0, 0.0, 0.0]]))
+    tel.on_map(m, 0.5)
+    assert tel.chi_trend[-1] == (0.5, pytest.approx(0.02))   # |0.12 - 1/10|
+    estimation = tel.snapshot(0.6)["estimation"]
+    assert estimation["tracked"] == 1 and estimation["lost"] == 0
+
+
+def test_the_vehicle_panel_shows_the_autopilot_when_there_is_one():
+    tel = _telemetry_with_camera()
+    assert tel.snapshot(0.0)["vehicle"]["autopilot"] is None
+    tel.on_vehicle(pb.VehicleStatus(header=H.header(0), autopilot="px4", connected=True,
+                                    armed=True, mode="OFFBOARD", heartbeat_age_s=0.3), 0.0)
+    v = tel.snapshot(0.5)["vehicle"]
+    assert (v["autopilot"], v["armed"], v["mode"], v["altitude_m"]) == ("px4", True,
+                                                                         "OFFBOARD", 10.0)
