@@ -134,6 +134,7 @@ SERVICES = {
     "mavlink-bridge": "activeteleop.services.mavlink_bridge.service",
     "link": "activeteleop.services.link.service",
     "operator-console": "activeteleop.services.console.service",
+    "input": "activeteleop.services.input.service",
 }
 
 

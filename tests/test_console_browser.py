@@ -8,28 +8,24 @@ Two small stacks, so that each test can look at the vehicle it drives:
   keyboard, a second page;
 - the MAVLink emulator of a PX4 + mavlink-bridge + master + operator-console: a vehicle
   action needs the pilot's confirmation, through the path of `activeteleop vehicle`.
-Screenshots are left in each test's tmp_path (pytest prints where).
+Screenshots are left in each test's tmp_path (/tmp/pytest-of-<user>/pytest-current/<test>0/).
 """
 
 from __future__ import annotations
 
 import contextlib
 import shutil
-import threading
 import time
 from pathlib import Path
 
 import numpy as np
-import pytest
-import zenoh
+from playwright import sync_api as playwright_sync
+from stack_support import running_stack
 
-from activeteleop.protocol import codec, keys, messages
+from activeteleop.protocol import messages
 from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.runtime import zenoh_config
-from activeteleop.tools.launcher.stack import load_stack
-from activeteleop.tools.launcher.supervisor import Supervisor
 
-playwright_sync = pytest.importorskip("playwright.sync_api")
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 V = "uav1"
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
@@ -63,84 +59,20 @@ EMULATOR_ARGS = ("--flavour px4 --url udpout:127.0.0.1:UDP --takeoff-speed 6 "
                  "--state-interval 0")
 
 
-class Bus:
-    """The test's own Zenoh session: the latest messages of a few keys, with arrival times."""
-
-    def __init__(self, endpoints: list[str]) -> None:
-        self.session = zenoh.open(zenoh_config.peer_config(connect=endpoints))
-        self.lock = threading.Lock()
-        self.log: dict[str, list] = {}
-        self._subs = []
-
-    def follow(self, name: str, service: str, topic: str, mtype) -> None:
-        key, decoder = keys.key(V, service, topic), codec.Decoder(mtype)
-        self.log[name] = []
-
-        def on_sample(sample) -> None:
-            msg = decoder(sample.payload, key=key)
-            if msg is not None:
-                with self.lock:
-                    self.log[name].append((time.monotonic(), msg))
-
-        self._subs.append(self.session.declare_subscriber(key, on_sample))
-
-    def since(self, name: str, t: float) -> list:
-        with self.lock:
-            return [(s, m) for s, m in self.log[name] if s >= t]
-
-    def latest(self, name: str):
-        with self.lock:
-            return self.log[name][-1][1] if self.log[name] else None
-
-    def wait(self, name: str, predicate, timeout_s: float):
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            msg = self.latest(name)
-            if msg is not None and predicate(msg):
-                return msg
-            time.sleep(0.02)
-        raise AssertionError(f"{name}: no message satisfied the condition in {timeout_s} s; "
-                             f"last {self.latest(name)}")
-
-    def close(self) -> None:
-        self.session.close()
-
-
 @contextlib.contextmanager
 def stack(tmp: Path, services: str):
-    """The services running (a Supervisor in a thread), with the console's URL and a Bus."""
+    """The services running, with the console's URL and a Bus."""
     port = zenoh_config.free_port()
     udp = zenoh_config.free_port()
     (tmp / "console.toml").write_text(f'[operator-console]\nport = {port}\n')
     (tmp / "master.toml").write_text('[master]\noperator = "console"\nrealtime = false\n')
     (tmp / "bridge.toml").write_text(f'[mavlink-bridge]\nurl = "udpin:127.0.0.1:{udp}"\n'
                                      "flight_height_m = 32.0\n")
-    text = (services.replace("EMULATOR_ARGS", EMULATOR_ARGS)
-            .replace("CONSOLE", str(tmp / "console.toml"))
-            .replace("MASTER", str(tmp / "master.toml"))
-            .replace("BRIDGE", str(tmp / "bridge.toml")).replace("UDP", str(udp)))
-    path = tmp / "stack.toml"
-    path.write_text(f'name = "console-test"\nvehicle = "{V}"\nready_timeout_s = 30.0\n'
-                    f'[env]\nPYTHONUNBUFFERED = "1"\n{text}')
-    lines: list[str] = []
-    sup = Supervisor(load_stack(path), out_dir=tmp / "out", echo=lines.append)
-    runner = threading.Thread(target=lambda: sup.run(240.0), daemon=True)
-    runner.start()
-    bus = None
-    try:
-        deadline = time.monotonic() + 30
-        while not any("operator-console is ready" in line for line in lines):
-            assert time.monotonic() < deadline, "\n".join(lines[-30:])
-            assert runner.is_alive(), "\n".join(lines[-30:])
-            time.sleep(0.05)
-        bus = Bus(sup.connect_endpoints())
+    words = {"EMULATOR_ARGS": EMULATOR_ARGS, "CONSOLE": str(tmp / "console.toml"),
+             "MASTER": str(tmp / "master.toml"), "BRIDGE": str(tmp / "bridge.toml"),
+             "UDP": str(udp)}
+    with running_stack(tmp, services, "operator-console", words) as (_, bus, lines):
         yield f"http://127.0.0.1:{port}/", bus, lines
-    finally:
-        if bus is not None:
-            bus.close()
-        sup.request_stop("test done")
-        runner.join(timeout=30)
-    assert not runner.is_alive()
 
 
 @contextlib.contextmanager

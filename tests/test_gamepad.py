@@ -15,9 +15,14 @@ from activeteleop.services.operator.gamepad import (
     BTN_TL,
     EV_ABS,
     EV_KEY,
+    EV_REL,
     EV_SYN,
+    MAPPINGS,
+    REL_X,
+    REL_Y,
     AxisRange,
     Gamepad,
+    RelativeAxis,
     StickMapping,
     constant_effect,
     rumble_magnitude,
@@ -104,3 +109,26 @@ def test_the_constant_effect_is_full_scale_at_the_peak_force_and_silent_at_zero(
     assert rumble_magnitude(np.array([3.3, 0.0]), 3.3) == 0xFFFF
     assert rumble_magnitude(np.array([1.65, 0.0]), 3.3) == round(0.5 * 0xFFFF)
     assert rumble_magnitude(np.array([np.inf, 0.0]), 3.3) == 0
+
+
+def test_a_3d_mouse_puck_pushed_forward_and_right_deflects_north_east():
+    pad = Gamepad(MAPPINGS["spacemouse"])
+    assert report(pad, (EV_REL, REL_X, 185), (EV_REL, REL_Y, -185))
+    np.testing.assert_allclose(pad.deflection(), [0.5, 0.5], atol=1e-12)
+    assert report(pad, (EV_REL, REL_X, 10), (EV_REL, REL_Y, 0))   # inside its flat zone
+    np.testing.assert_array_equal(pad.deflection(), [0.0, 0.0])
+    assert RelativeAxis().normalise(-1000) == -1.0
+
+
+@pytest.mark.parametrize("bad", [dict(full_scale=10, flat=10), dict(full_scale=10, flat=-1)])
+def test_a_bad_relative_axis_is_refused(bad):
+    with pytest.raises(ValueError, match="RelativeAxis"):
+        RelativeAxis(**bad)
+    with pytest.raises(ValueError, match="axis_type"):
+        StickMapping(axis_type=EV_KEY)
+
+
+def test_absolute_events_do_not_steer_a_relative_mapping():
+    pad = Gamepad(MAPPINGS["spacemouse"])
+    assert report(pad, (EV_ABS, ABS_X, 30000)) and pad.ignored == 1
+    np.testing.assert_array_equal(pad.deflection(), [0.0, 0.0])

@@ -2,10 +2,12 @@
 
 Linux evdev reports a stick as absolute axes (EV_ABS) with a range and a dead zone (the
 device's absinfo: minimum, maximum, flat) and buttons as keys (EV_KEY); a synchronisation
-event (EV_SYN) closes each report. `Gamepad` turns such events, whatever reads them (python-
-evdev on a real device, a synthetic source in the tests), into the deflection the
-`VirtualMaster` takes: east and north in the unit disc, zero unless the dead-man button is held
-(when one is configured).
+event (EV_SYN) closes each report. A 3D mouse (3Dconnexion's SpaceMouse, through the kernel's
+HID driver) reports its puck's displacement as relative axes (EV_REL) instead, each report
+holding the current displacement; `RelativeAxis` scales it. `Gamepad` turns such events,
+whatever reads them (python-evdev on a real device, a synthetic source in the tests), into the
+deflection the `VirtualMaster` takes: east and north in the unit disc, zero unless the
+dead-man button is held (when one is configured).
 
 Force feedback: a device with FF_CONSTANT is sent F_m as a constant effect, its direction in
 the kernel's encoding (0x0000 down, 0x4000 left, 0x8000 up, 0xC000 right: clockwise from
@@ -23,9 +25,10 @@ import numpy as np
 from activeteleop.services.operator.virtual_master import unit_disc
 
 #: evdev event types and the codes used here (linux/input-event-codes.h)
-EV_SYN, EV_KEY, EV_ABS = 0x00, 0x01, 0x03
+EV_SYN, EV_KEY, EV_REL, EV_ABS = 0x00, 0x01, 0x02, 0x03
 ABS_X, ABS_Y, ABS_RX, ABS_RY = 0x00, 0x01, 0x03, 0x04
-BTN_SOUTH, BTN_TL, BTN_TR = 0x130, 0x136, 0x137
+REL_X, REL_Y = 0x00, 0x01
+BTN_TRIGGER, BTN_SOUTH, BTN_TL, BTN_TR = 0x120, 0x130, 0x136, 0x137
 
 
 @dataclass(frozen=True)
@@ -55,9 +58,31 @@ class AxisRange:
 
 
 @dataclass(frozen=True)
+class RelativeAxis:
+    """A relative axis reporting a displacement: |value| >= full_scale is full deflection,
+    |value| <= flat reads as zero."""
+
+    full_scale: int = 350
+    flat: int = 20
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.flat < self.full_scale:
+            raise ValueError(f"RelativeAxis needs 0 <= flat < full_scale, got {self.flat}, "
+                             f"{self.full_scale}")
+
+    def normalise(self, raw: int) -> float:
+        size = min(abs(raw), self.full_scale)
+        if size <= self.flat:
+            return 0.0
+        return math.copysign((size - self.flat) / (self.full_scale - self.flat), raw)
+
+
+@dataclass(frozen=True)
 class StickMapping:
-    """Which axes steer (x east, y north; evdev's y grows toward the user, hence invert_y) and
-    which button is the dead-man (None: the stick alone, released when centred)."""
+    """Which axes steer (x east, y north; evdev's y grows toward the user, hence invert_y),
+    whether they are absolute (EV_ABS, with x_range and y_range) or relative (EV_REL, with
+    relative), and which button is the dead-man (None: the stick alone, released when
+    centred)."""
 
     x_code: int = ABS_X
     y_code: int = ABS_Y
@@ -65,6 +90,29 @@ class StickMapping:
     deadman_code: int | None = BTN_TL
     x_range: AxisRange = AxisRange()
     y_range: AxisRange = AxisRange()
+    axis_type: int = EV_ABS
+    relative: RelativeAxis = RelativeAxis()
+
+    def __post_init__(self) -> None:
+        if self.axis_type not in (EV_ABS, EV_REL):
+            raise ValueError(f"StickMapping.axis_type must be EV_ABS or EV_REL, got "
+                             f"{self.axis_type}")
+
+    def normalise(self, code: int, raw: int) -> float:
+        """One axis's raw value in [-1, 1] (code: x_code or y_code)."""
+        if self.axis_type == EV_REL:
+            return self.relative.normalise(raw)
+        return (self.x_range if code == self.x_code else self.y_range).normalise(raw)
+
+
+#: Mappings of common devices: a gamepad's left stick with the left shoulder as dead-man, a
+#: joystick with its trigger, a 3D mouse's puck (no dead-man: the puck springs back).
+MAPPINGS = {
+    "gamepad": StickMapping(),
+    "joystick": StickMapping(deadman_code=BTN_TRIGGER),
+    "spacemouse": StickMapping(x_code=REL_X, y_code=REL_Y, deadman_code=None,
+                               axis_type=EV_REL),
+}
 
 
 class Gamepad:
@@ -82,10 +130,10 @@ class Gamepad:
         """One evdev event; True at the EV_SYN that completes a report (the deflection may
         have changed). Events of other axes and buttons are counted in `ignored`."""
         m = self.mapping
-        if ev_type == EV_ABS and code == m.x_code:
-            self._pending["x"] = m.x_range.normalise(value)
-        elif ev_type == EV_ABS and code == m.y_code:
-            y = m.y_range.normalise(value)
+        if ev_type == m.axis_type and code == m.x_code:
+            self._pending["x"] = m.normalise(code, value)
+        elif ev_type == m.axis_type and code == m.y_code:
+            y = m.normalise(code, value)
             self._pending["y"] = -y if m.invert_y else y
         elif ev_type == EV_KEY and m.deadman_code is not None and code == m.deadman_code:
             self._deadman_pending = value != 0
@@ -96,6 +144,12 @@ class Gamepad:
         else:
             self.ignored += 1
         return False
+
+    def held(self) -> bool:
+        """The dead-man is held: its button, or (without one) the stick is off centre."""
+        if self.mapping.deadman_code is not None:
+            return self._deadman
+        return bool(np.any(self._axes))
 
     def deflection(self) -> np.ndarray:
         """East, north in the unit disc; zero while a configured dead-man is not held."""

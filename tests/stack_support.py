@@ -1,0 +1,94 @@
+"""Small stacks of real processes for tests that drive one service against the others: a
+Supervisor in a thread, the test's own Zenoh session (Bus), and clean-up."""
+
+from __future__ import annotations
+
+import contextlib
+import threading
+import time
+from pathlib import Path
+
+import zenoh
+
+from activeteleop.protocol import codec, keys
+from activeteleop.services.runtime import zenoh_config
+from activeteleop.tools.launcher.stack import load_stack
+from activeteleop.tools.launcher.supervisor import Supervisor
+
+V = "uav1"
+
+
+class Bus:
+    """The test's own Zenoh session: the latest messages of a few keys, with arrival times."""
+
+    def __init__(self, endpoints: list[str]) -> None:
+        self.session = zenoh.open(zenoh_config.peer_config(connect=endpoints))
+        self.lock = threading.Lock()
+        self.log: dict[str, list] = {}
+        self._subs = []
+
+    def follow(self, name: str, service: str, topic: str, mtype) -> None:
+        key, decoder = keys.key(V, service, topic), codec.Decoder(mtype)
+        self.log[name] = []
+
+        def on_sample(sample) -> None:
+            msg = decoder(sample.payload, key=key)
+            if msg is not None:
+                with self.lock:
+                    self.log[name].append((time.monotonic(), msg))
+
+        self._subs.append(self.session.declare_subscriber(key, on_sample))
+
+    def since(self, name: str, t: float) -> list:
+        with self.lock:
+            return [(s, m) for s, m in self.log[name] if s >= t]
+
+    def latest(self, name: str):
+        with self.lock:
+            return self.log[name][-1][1] if self.log[name] else None
+
+    def wait(self, name: str, predicate, timeout_s: float):
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            msg = self.latest(name)
+            if msg is not None and predicate(msg):
+                return msg
+            time.sleep(0.02)
+        raise AssertionError(f"{name}: no message satisfied the condition in {timeout_s} s; "
+                             f"last {self.latest(name)}")
+
+    def close(self) -> None:
+        self.session.close()
+
+
+@contextlib.contextmanager
+def running_stack(tmp: Path, services: str, ready: str, replace: dict[str, str] | None = None):
+    """The services (TOML tables, with the words of `replace` replaced) running under a
+    Supervisor until the launcher says `ready` is; yields (Supervisor, Bus, launcher lines)."""
+    text = services
+    for word, value in (replace or {}).items():
+        text = text.replace(word, value)
+    path = tmp / "stack.toml"
+    path.write_text(f'name = "console-test"\nvehicle = "{V}"\nready_timeout_s = 30.0\n'
+                    f'[env]\nPYTHONUNBUFFERED = "1"\n{text}')
+    lines: list[str] = []
+    sup = Supervisor(load_stack(path), out_dir=tmp / "out", echo=lines.append)
+    runner = threading.Thread(target=lambda: sup.run(240.0), daemon=True)
+    runner.start()
+    bus = None
+    try:
+        deadline = time.monotonic() + 30
+        while not any(f"{ready} is ready" in line for line in lines):
+            assert time.monotonic() < deadline, "\n".join(lines[-30:])
+            assert runner.is_alive(), "\n".join(lines[-30:])
+            time.sleep(0.05)
+        bus = Bus(sup.connect_endpoints())
+        yield sup, bus, lines
+    finally:
+        if bus is not None:
+            bus.close()
+        sup.request_stop("test done")
+        runner.join(timeout=30)
+    assert not runner.is_alive()
+
+
