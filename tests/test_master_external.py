@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
+import json
+import time
+
 import numpy as np
 import pytest
+from stack_support import running_stack
 
+from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.common.coupling import DOF
 from activeteleop.services.master.device import DeviceParams, precompensated_r
 from activeteleop.services.master.external import ExternalMasterNode
@@ -96,3 +101,43 @@ def test_bad_master_settings_name_the_field(field, value, match):
         check_settings(MasterSettings(**{field: value}))
     for operator in ("wander", "sim", "released", "console", "evdev", "external"):
         assert check_settings(MasterSettings(operator=operator)).operator == operator
+
+
+SERVICES = """
+[services.uav-sim]
+command = "{python} -m activeteleop run uav-sim"
+[services.master]
+command = "{python} -m activeteleop run master --config MASTER"
+depends_on = ["uav-sim"]
+[services.device]
+command = "{python} -m activeteleop.tools.external_master --hand east --duration 6"
+depends_on = ["master"]
+restart = "never"
+"""
+
+
+def test_the_example_driver_flies_the_uav_through_the_device_contract(tmp_path):
+    """The example driver (tools/external_master.py: a simulated device with a steady push
+    east, 1 kHz) against the master with operator = "external" and uav-sim, as processes."""
+    (tmp_path / "master.toml").write_text('[master]\noperator = "external"\nrealtime = false\n')
+    with running_stack(tmp_path, SERVICES, "device",
+                       {"MASTER": str(tmp_path / "master.toml")}) as (sup, bus, lines):
+        bus.follow("uav", "uav-sim", "state", pb.UavState)
+        bus.follow("force", "master", "device-force", pb.DeviceForce)
+        bus.follow("state", "device", "state", pb.DeviceState)
+        bus.wait("uav", lambda m: m.velocity_mps.x > 0.3, 8)
+        assert bus.latest("force").hold_s == pytest.approx(0.02)
+        # the driver ends after 6 s with its dead-man released: zero at once
+        end = time.monotonic() + 10
+        while not any("exited with code 0" in line and "device" in line for line in lines):
+            assert time.monotonic() < end, "\n".join(lines[-20:])
+            time.sleep(0.05)
+        stopped = time.monotonic()
+        time.sleep(0.5)
+        after = bus.since("uav", stopped + 0.3)
+        assert after and all(np.hypot(m.velocity_mps.x, m.velocity_mps.y) < 0.05
+                             for _, m in after)
+    summary = json.loads(next(line.split("] ", 1)[1].strip() for line in lines
+                              if "round_trip_ms_p50" in line))
+    assert summary["states_sent"] > 4000 and summary["forces_received"] > 0.9 * 4000
+    assert summary["round_trip_ms_p50"] is not None
