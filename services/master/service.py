@@ -149,12 +149,31 @@ def _state_message(pub, stamp: int, node: MasterNode, out: MasterOutput,
         tank_available=0.0 if tank is None else tank.available)
 
 
+class ForceInbox:
+    """Hands each AssistiveForce to the node, stamped with its local time of receipt (see
+    zenoh_node: clocks), and says whether one is fresh."""
+
+    def __init__(self, node: MasterNode, lock: threading.Lock) -> None:
+        self.node = node
+        self.lock = lock
+        self.received_s = -np.inf
+
+    def on_force(self, msg: pb.AssistiveForce) -> None:
+        received_s = zenoh_node.local_time_s()
+        with self.lock:
+            self.node.receive_force(messages.vector(msg.f_a_n), received_s)
+            self.received_s = received_s
+
+    def fresh(self, t: float) -> bool:
+        return t - self.received_s <= self.node.config.force_timeout_s
+
+
 def run_device_loop(s: MasterSettings, node: MasterNode) -> int:
     """The simulated device at s.rate_hz, held by a simulated person or a virtual master."""
     node.feedback_enabled = s.feedback
     lock = threading.Lock()
     uav_xy = np.zeros(2)
-    last_force_s = [-np.inf]
+    forces = ForceInbox(node, lock)
     t0 = time.time_ns()
     if s.operator in INPUT_SOURCES:
         operator: Operator = VirtualMaster()
@@ -162,13 +181,6 @@ def run_device_loop(s: MasterSettings, node: MasterNode) -> int:
         operator = simulated_operator(s, node)
     input_source = INPUT_SOURCES.get(s.operator)
     pilot = [""]
-
-    def on_force(msg: pb.AssistiveForce) -> None:
-        # freshness from the local time of receipt (see zenoh_node: clocks)
-        received_s = zenoh_node.local_time_s()
-        with lock:
-            node.receive_force(messages.vector(msg.f_a_n), received_s)
-            last_force_s[0] = received_s
 
     def on_uav(msg: pb.UavState) -> None:
         xy = messages.vector(msg.position_m)[:2]
@@ -192,7 +204,8 @@ def run_device_loop(s: MasterSettings, node: MasterNode) -> int:
     try:
         cmd_pub = zn.publisher("command")
         state_pub = zn.publisher("state")
-        zn.subscribe("estimator", "force", on_force, max_age_s=node.config.force_timeout_s)
+        zn.subscribe("estimator", "force", forces.on_force,
+                     max_age_s=node.config.force_timeout_s)
         zn.subscribe("uav-sim", "state", on_uav)
         if input_source is not None:
             zn.subscribe("operator", "input", on_input,
@@ -217,7 +230,7 @@ def run_device_loop(s: MasterSettings, node: MasterNode) -> int:
             if tick % s.command_every == 0:
                 cmd_pub.put(messages.velocity_command(cmd_pub.header(stamp), out.v_s))
             if tick % s.state_every == 0:
-                fresh = t - last_force_s[0] <= node.config.force_timeout_s
+                fresh = forces.fresh(t)
                 state_pub.put(_state_message(state_pub, stamp, node, out, fresh))
             tick += 1
             stamp = loop.wait()
@@ -235,14 +248,8 @@ def run_external(s: MasterSettings, node: ExternalMasterNode) -> int:
     loop at s.rate_hz publishes the command and the state."""
     node.feedback_enabled = s.feedback
     lock = threading.Lock()
-    last_force_s = [-np.inf]
+    forces = ForceInbox(node, lock)
     last_out = [MasterOutput(v_s=np.zeros(2), r_m=np.zeros(6), f_m=np.zeros(6))]
-
-    def on_force(msg: pb.AssistiveForce) -> None:
-        received_s = zenoh_node.local_time_s()
-        with lock:
-            node.receive_force(messages.vector(msg.f_a_n), received_s)
-            last_force_s[0] = received_s
 
     zn = ZenohNode(SERVICE)
     force_pub = zn.publisher("device-force")
@@ -259,7 +266,8 @@ def run_external(s: MasterSettings, node: ExternalMasterNode) -> int:
     try:
         cmd_pub = zn.publisher("command")
         state_pub = zn.publisher("state")
-        zn.subscribe("estimator", "force", on_force, max_age_s=node.config.force_timeout_s)
+        zn.subscribe("estimator", "force", forces.on_force,
+                     max_age_s=node.config.force_timeout_s)
         zn.subscribe("device", "state", on_device, max_age_s=s.device_timeout_s)
         zn.ready()
         _log.info("operator: an external master on device/state (silent for %.0f ms: zero)",
@@ -277,7 +285,7 @@ def run_external(s: MasterSettings, node: ExternalMasterNode) -> int:
                 cmd_pub.put(messages.velocity_command(cmd_pub.header(stamp), v_s))
             if tick % s.state_every == 0:
                 with lock:
-                    fresh = t - last_force_s[0] <= node.config.force_timeout_s
+                    fresh = forces.fresh(t)
                     msg = _state_message(state_pub, stamp, node, out, fresh)
                 state_pub.put(msg)
             tick += 1
