@@ -78,6 +78,9 @@ def test_a_missing_file_is_a_settings_error(tmp_path):
     ("[master]\nrate_hz = \"fast\"\n", "master.rate_hz: expected a number, got a string"),
     ("[master]\nrat_hz = 1\n", "master: unknown key 'rat_hz'"),
     ("[mastr]\nrate_hz = 1\n", "unknown table [mastr]"),
+    ("[master]\noperator = \"joystick\"\n", "master.operator must be one of wander, sim, "
+     "released, console, evdev, external, got 'joystick'"),
+    ("[master]\ntank = true\ntank_floor = 1.0\n", "the tank needs 0 <= floor <= initial"),
 ])
 def test_a_service_given_a_bad_file_exits_2_with_one_line(tmp_path, text, message):
     path = tmp_path / "master.toml"
@@ -88,3 +91,17 @@ def test_a_service_given_a_bad_file_exits_2_with_one_line(tmp_path, text, messag
     assert done.stderr.strip() == f"activeteleop run: {path}: {message}" or \
         done.stderr.strip().startswith(f"activeteleop run: {path}: {message}"), done.stderr
     assert "Traceback" not in done.stderr and len(done.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize(("service", "text", "message"), [
+    ("operator-console", "[operator-console]\nport = 70000\n",
+     "operator-console.port must be in 0..65535 (0: any free port), got 70000"),
+    ("input", "[input]\nmapping = \"wheel\"\n",
+     "input.mapping must be one of gamepad, joystick, spacemouse, got 'wheel'"),
+])
+def test_the_pilots_services_name_a_bad_value_and_its_file(tmp_path, service, text, message):
+    path = tmp_path / "s.toml"
+    path.write_text(text)
+    done = subprocess.run([sys.executable, "-m", "activeteleop", "run", service, "--config",
+                           str(path)], capture_output=True, text=True, timeout=60)
+    assert (done.returncode, done.stderr.strip()) == (2, f"activeteleop run: {path}: {message}")

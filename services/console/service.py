@@ -38,7 +38,7 @@ from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.console.seat import PilotSeat
 from activeteleop.services.console.telemetry import ConsoleTelemetry
 from activeteleop.services.runtime import zenoh_node
-from activeteleop.services.runtime.settings import load_settings
+from activeteleop.services.runtime.settings import load_checked
 from activeteleop.services.runtime.zenoh_node import ZenohNode, now_ns
 
 SERVICE = "operator-console"
@@ -370,11 +370,7 @@ async def serve(s: ConsoleSettings, zn: ZenohNode) -> None:
 
 def main(config: str | None = None) -> int:
     zenoh_node.configure_logging(SERVICE)
-    try:
-        s = check_settings(load_settings(config, SERVICE, ConsoleSettings()))
-    except ValueError as exc:
-        print(f"activeteleop run {SERVICE}: {exc}", file=sys.stderr)
-        return 2
+    s = load_checked(config, SERVICE, ConsoleSettings(), check_settings)
     zn = ZenohNode(SERVICE)
     try:
         asyncio.run(serve(s, zn))

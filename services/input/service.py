@@ -36,7 +36,7 @@ from activeteleop.services.operator.gamepad import (
     rumble_magnitude,
 )
 from activeteleop.services.runtime import zenoh_node
-from activeteleop.services.runtime.settings import load_settings
+from activeteleop.services.runtime.settings import load_checked
 from activeteleop.services.runtime.zenoh_node import ZenohNode, now_ns
 
 SERVICE = "input"
@@ -200,10 +200,10 @@ def open_device(s: InputSettings) -> InputDevice:
 
 def main(config: str | None = None) -> int:
     zenoh_node.configure_logging(SERVICE)
+    s = load_checked(config, SERVICE, InputSettings(), check_settings)
     try:
-        s = check_settings(load_settings(config, SERVICE, InputSettings()))
         device = open_device(s)
-    except (ValueError, OSError) as exc:
+    except OSError as exc:
         print(f"activeteleop run {SERVICE}: {exc}", file=sys.stderr)
         return 2
     zn = ZenohNode(SERVICE)

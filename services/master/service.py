@@ -26,7 +26,6 @@ where the system allows it; the log says which.
 from __future__ import annotations
 
 import logging
-import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -48,7 +47,7 @@ from activeteleop.services.operator.arm import (
 from activeteleop.services.operator.virtual_master import VirtualMaster
 from activeteleop.services.runtime import zenoh_node
 from activeteleop.services.runtime.realtime import DEFAULT_PRIORITY, quiet_gc, realtime_thread
-from activeteleop.services.runtime.settings import load_settings
+from activeteleop.services.runtime.settings import SettingsError, load_checked
 from activeteleop.services.runtime.zenoh_node import Periodic, ZenohNode, now_ns
 
 SERVICE = "master"
@@ -119,12 +118,11 @@ def simulated_operator(s: MasterSettings, node: MasterNode) -> Operator:
 
 def main(config: str | None = None) -> int:
     zenoh_node.configure_logging(SERVICE)
+    s = load_checked(config, SERVICE, MasterSettings(), check_settings)
     try:
-        s = check_settings(load_settings(config, SERVICE, MasterSettings()))
         node_config = master_config(s)
     except ValueError as exc:
-        print(f"activeteleop run master: {exc}", file=sys.stderr)
-        return 2
+        raise SettingsError(f"{config}: {exc}") from None
     if s.operator == "external":
         return run_external(s, ExternalMasterNode(node_config, s.device_timeout_s))
     return run_device_loop(s, MasterNode(node_config))

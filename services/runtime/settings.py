@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 import re
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import fields, is_dataclass
 from pathlib import Path
 from typing import Any, TypeVar
@@ -49,6 +49,17 @@ def read_toml(path: str | Path) -> dict[str, Any]:
 
 def _known(cls: type) -> list[str]:
     return [f.name for f in fields(cls)]
+
+
+def load_checked(path: str | Path | None, service: str, defaults: T,
+                 check: Callable[[T], T]) -> T:
+    """`load_settings`, then the service's check of the values; a value it refuses is a
+    SettingsError naming the file (the check's message names the field)."""
+    s = load_settings(path, service, defaults)
+    try:
+        return check(s)
+    except ValueError as exc:
+        raise SettingsError(f"{path}: {exc}" if path is not None else str(exc)) from None
 
 
 def load_settings(path: str | Path | None, service: str, defaults: T) -> T:
