@@ -212,3 +212,62 @@ def test_a_vehicle_action_needs_the_pilots_confirmation(tmp_path):
             "document.getElementById('armed').textContent === 'armed'", timeout=5000)
         page.screenshot(path=str(tmp_path / "console-armed.png"))
         assert not errors, errors
+
+
+FAKE_GAMEPAD = """
+window.__pad = [0, 0];
+navigator.getGamepads = () => [{ axes: window.__pad, buttons: [] }];
+"""
+
+
+def test_a_gamepad_a_handover_a_closed_page_and_a_bad_message(tmp_path):
+    with stack(tmp_path, SIM_SERVICES) as (url, bus, lines), browser() as b:
+        bus.follow("uav", "uav-sim", "state", pb.UavState)
+        bus.follow("input", "operator", "input", pb.OperatorInput)
+        errors: list[str] = []
+        context = b.new_context(viewport={"width": 1280, "height": 800})
+        context.add_init_script(FAKE_GAMEPAD)      # the Gamepad API, as a pad would fill it
+        first = context.new_page()
+        first.on("pageerror", lambda e: errors.append(str(e)))
+        first.goto(url)
+        first.wait_for_function("document.getElementById('role').textContent === 'PILOT'")
+        first.evaluate("window.__pad = [0.7, 0.0]")
+        bus.wait("uav", lambda m: m.velocity_mps.x > 1.0, 5)
+        assert bus.latest("input").device == "gamepad"
+        first.evaluate("window.__pad = [0.05, 0.0]")            # inside the dead zone
+        bus.wait("uav", lambda m: speed(m) < 0.05, 2)
+
+        # handover: the second page asks, the pilot hands over
+        second = open_page(b, url, errors)
+        second.wait_for_function(
+            "document.getElementById('role').textContent.startsWith('view only')")
+        second.locator("#request-control").click()
+        first.locator("#hand-over").wait_for(state="visible")
+        first.locator("#hand-over").click()
+        second.wait_for_function("document.getElementById('role').textContent === 'PILOT'")
+        first.wait_for_function(
+            "document.getElementById('role').textContent.startsWith('view only')")
+        first.evaluate("window.__pad = [0.9, 0.0]")             # the old pilot is ignored now
+        t = time.monotonic()
+        time.sleep(0.5)
+        assert all(speed(m) < 0.05 for _, m in bus.since("uav", t))
+
+        # the new pilot drives, then the page closes mid-drag: zero within 200 ms
+        cx, cy, radius = stick_centre(second)
+        second.mouse.move(cx, cy)
+        second.mouse.down()
+        second.mouse.move(cx, cy - 0.6 * radius, steps=4)
+        bus.wait("uav", lambda m: m.velocity_mps.y > 1.0, 5)
+        second.close()
+        closed = time.monotonic()
+        time.sleep(0.8)
+        zero = [s for s, m in bus.since("input", closed) if not m.deadman]
+        assert zero and zero[0] - closed < 0.2
+        assert all(speed(m) < 0.05 for _, m in bus.since("uav", closed + 0.5))
+
+        # a malformed message from a page is counted and dropped
+        first.evaluate("ws.send('not json'); ws.send(JSON.stringify({type: 'warp'}))")
+        first.wait_for_function(
+            "document.getElementById('drops').textContent.includes('page messages): 2')")
+        assert any("malformed message dropped" in line for line in lines)
+        assert not errors, errors

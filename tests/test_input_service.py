@@ -88,6 +88,7 @@ def test_no_device_is_a_clear_error(monkeypatch):
         open_device(InputSettings())
 
 
+@pytest.mark.slow
 def test_a_synthetic_gamepad_flies_the_uav_and_feels_the_cue(tmp_path, monkeypatch):
     (tmp_path / "master.toml").write_text('[master]\noperator = "evdev"\nrealtime = false\n')
     with running_stack(tmp_path, SERVICES, "master",

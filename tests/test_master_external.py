@@ -116,6 +116,7 @@ restart = "never"
 """
 
 
+@pytest.mark.slow
 def test_the_example_driver_flies_the_uav_through_the_device_contract(tmp_path):
     """The example driver (tools/external_master.py: a simulated device with a steady push
     east, 1 kHz) against the master with operator = "external" and uav-sim, as processes."""
