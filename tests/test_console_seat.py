@@ -151,3 +151,143 @@ def test_the_vehicle_panel_shows_the_autopilot_when_there_is_one():
     v = tel.snapshot(0.5)["vehicle"]
     assert (v["autopilot"], v["armed"], v["mode"], v["altitude_m"]) == ("px4", True,
                                                                          "OFFBOARD", 10.0)
+
+
+def test_the_seats_edges_unknown_pages_boundaries_and_counts():
+    seat = PilotSeat(input_timeout_s=0.25)
+    idle = seat.current_input(0.0)
+    assert (idle.pilot, idle.deadman, idle.device) == ("", False, "none")
+    np.testing.assert_array_equal(idle.deflection, [0.0, 0.0])
+    assert not seat.request_control("ghost") and seat.pilot is None   # not connected
+    seat.disconnect("ghost")                                          # nothing to undo
+    seat.connect("a")
+    assert seat.request_control("a")                                  # already the pilot
+    seat.connect("b")
+    seat.connect("c")
+    assert not seat.hand_over("a", "c")        # connected, but did not ask
+    assert not seat.give_up("b") and seat.pilot == "a"
+    seat.request_control("b")
+    seat.disconnect("b")
+    assert seat.requests == [] and seat.clients == ["a", "c"]
+    seat.set_input("a", 1.0, (0.3, 0.4), True, "k" * 40)
+    held = seat.current_input(1.25)                                    # exactly the time-out
+    assert held.deadman and held.device == "k" * 32 and held.pilot == "a"
+    assert not seat.current_input(1.2501).deadman
+    seat.set_input("c", 1.0, (0.1, 0.0), True, "pointer")
+    seat.set_input("c", 1.0, (0.1, 0.0), True, "pointer")
+    assert seat.refused_inputs == 2
+    seat.disconnect("a")
+    assert seat.pilot is None and not seat.current_input(1.1).deadman
+    assert seat.request_control("c") and seat.pilot == "c"
+
+
+def test_a_confirmation_is_valid_until_its_deadline_and_only_for_its_asker():
+    seat = PilotSeat(confirm_timeout_s=10.0)
+    seat.connect("a")
+    seat.connect("b")
+    token = seat.ask("a", "land", 0.0)
+    assert seat.confirm("a", token, 10.0) == "land"              # exactly at the deadline
+    token = seat.ask("a", "arm", 0.0)
+    seat.request_control("b")
+    seat.hand_over("a", "b")
+    assert seat.confirm("b", token, 1.0) is None                 # b flies, but a asked
+    other = seat.ask("b", "hold", 0.0)
+    assert other is not None and other != token
+    seat.disconnect("b")
+    seat.request_control("a")
+    assert seat.confirm("b", other, 1.0) is None
+
+
+def test_everything_the_page_shows_from_every_message():
+    """Each value of the snapshot, worked out by hand from the messages."""
+    tel = _telemetry_with_camera()
+    tel.on_uav(messages.uav_state(H.header(0), [1.0, 2.0, 30.0], [0.5, -0.25, 0.0], 32.0,
+                                  hovering=False), 10.0)
+    tel.on_gps(messages.gps_fix(H.header(0), [1.0, 2.0, 30.0], 3.0 * np.eye(3)), 9.9)
+    tel.on_vehicle(pb.VehicleStatus(header=H.header(0), autopilot="px4", connected=True,
+                                    armed=True, mode="OFFBOARD", heartbeat_age_s=0.4,
+                                    command_fresh=True, event="ok"), 10.25)
+    tel.on_force(messages.assistive_force(pb.Header(stamp_ns=1_000_000_000, source="e"),
+                                          [0.3, -0.4], [0.0, 0.0], 5), 10.375,
+                 now_ns=1_031_250_000)
+    tel.on_master(messages.master_state(
+        H.header(0), [0.01, -0.02, 0, 0, 0, 0], np.zeros(6), np.zeros(6), np.zeros(6),
+        feedback_enabled=True, force_fresh=True, tank_level=0.002, coupling_energy=1e-4,
+        tank_available=0.003), 10.4375)
+    tel.on_command(messages.velocity_command(H.header(0), [1.5, 0.5]), 10.5)
+    tel.on_truth(messages.feature_truth(H.header(0), [3, 8], [[1.0, 2.0, 0.0], [4, -1, 0]]))
+    tel.on_bearings(messages.bearings(H.header(0), [3], [[0.0, 0.0, 1.0]]))
+    tel.on_map(messages.feature_map(
+        H.header(0), [3, 8], np.array([[1.0, 2.0, 0.0], [4.0, -1.0, 0.0]]),
+        np.tile(np.eye(3), (2, 1, 1)), [True, False], [0.04, 0.05], [1e-4, 4e-4], 2, 1),
+        10.0)
+    tel.on_status("vision", messages.service_status(H.header(0), {"a": 2, "b": 3}))
+    snapshot = tel.snapshot(10.5)
+    assert snapshot["force"] == {"f_a": [0.3, -0.4], "age_s": 0.125, "applied": True,
+                                 "stale": False, "feedback_enabled": True,
+                                 "latency_s": pytest.approx(0.03125), "features_in_view": 5}
+    assert snapshot["command"] == {"v_s": [1.5, 0.5], "speed": pytest.approx(2.5 ** 0.5),
+                                   "age_s": 0.0}
+    assert snapshot["master"] == {"seen": True, "age_s": 0.0625, "tank": True,
+                                  "tank_level": 0.002, "tank_available": 0.003,
+                                  "coupling_energy": 1e-4, "stylus": [0.01, -0.02]}
+    assert snapshot["vehicle"] == {
+        "state_age_s": 0.5, "altitude_m": 30.0, "position_m": [1.0, 2.0],
+        "velocity_mps": [0.5, -0.25], "flight": "velocity",
+        "gps": {"age_s": pytest.approx(0.6), "sigma_m": pytest.approx(3.0 ** 0.5)},
+        "autopilot": "px4", "connected": True, "armed": True, "mode": "OFFBOARD",
+        "heartbeat_age_s": pytest.approx(0.4), "command_fresh": True, "event": "ok",
+        "status_age_s": 0.25}
+    # chi of feature 3: |0.04 - 1/30| over the one tracked feature with a truth
+    assert snapshot["estimation"] == {
+        "map_age_s": 0.5, "sigma_trend": [(0.0, pytest.approx(0.01))],
+        "chi_trend": [(0.0, pytest.approx(0.04 - 1 / 30))], "map_features": 2,
+        "tracked": 1, "lost": 1, "reinit_neighbours": 2, "reinit_gps": 1}
+    assert snapshot["drops"] == {"vision": 5}
+    # feature 8, lost, 3 m east and 3 m south of the camera 30 m above: (190, 150) px
+    assert snapshot["features"] == [
+        {"id": 3, "u": 160.0, "v": 120.0, "tracked": True},
+        {"id": 8, "u": pytest.approx(190.0), "v": pytest.approx(150.0), "tracked": False}]
+    assert snapshot["image_size"] == [320, 240]
+    tel.on_uav(messages.uav_state(H.header(0), [0, 0, 10], [0, 0, 0], 10.0, hovering=True), 11)
+    assert tel.snapshot(11.0)["vehicle"]["flight"] == "hover"
+
+
+def test_a_page_before_any_message_sees_nothing_yet():
+    assert ConsoleTelemetry().snapshot(0.0) == {
+        "force": {"f_a": None}, "command": {"v_s": None}, "master": {"seen": False},
+        "vehicle": {"state_age_s": None, "autopilot": None},
+        "estimation": {"map_age_s": None, "sigma_trend": [], "chi_trend": []},
+        "drops": {}, "features": [], "image_size": None}
+
+
+def test_features_behind_the_camera_outside_the_image_or_tracked_are_not_drawn_as_lost():
+    tel = _telemetry_with_camera()                      # camera at (0, 0, 10), 320 x 240
+    tel.on_bearings(messages.bearings(H.header(0), [1, 2], [[0.0, 0.0, 1.0], [1.0, 0.0, 0.0]]))
+    ids = [1, 5, 6, 7, 9, 11]
+    positions = np.array([[0.0, 0.0, 0.0],      # tracked in this image, lost in the map
+                          [0.0, 0.0, 20.0],     # above the camera
+                          [-5.34, 0.0, 0.0],    # u = -0.2: just left of the image
+                          [-5.33, 0.0, 0.0],    # u = 0.1: the left column
+                          [0.0, 4.0, 0.0],      # v = 0: the top row
+                          [0.0, -4.0, 0.0]])    # v = 240: just below the image
+    tel.on_map(messages.feature_map(H.header(0), ids, positions,
+                                    np.tile(np.eye(3), (6, 1, 1)), [False] * 6, [0.1] * 6,
+                                    [1e-4] * 6, 0, 0), 0.0)
+    drawn = {(f["id"], f["tracked"]) for f in tel.features()}
+    assert drawn == {(1, True), (7, False), (9, False)}   # bearing 2 is sideways (z = 0)
+
+
+def test_no_chi_error_without_a_tracked_feature_of_known_truth():
+    tel = _telemetry_with_camera()
+    tel.on_truth(messages.feature_truth(H.header(0), [4], [[0.0, 0.0, 0.0]]))
+    for tracked, fid in ((False, 4), (True, 5)):
+        tel.on_map(messages.feature_map(H.header(0), [fid], np.zeros((1, 3)), np.eye(3)[None],
+                                        [tracked], [0.1], [1e-4], 0, 0), 0.0)
+    assert len(tel.chi_trend) == 0 and len(tel.sigma_trend) == 2
+    two = messages.feature_map(H.header(0), [4, 5], np.zeros((2, 3)),
+                               np.tile(np.eye(3), (2, 1, 1)), [True, True], [0.15, 0.5],
+                               [1e-4, 1e-4], 0, 0)
+    tel.on_truth(messages.feature_truth(H.header(0), [4, 5], [[0.0, 0.0, 0.0], [0, 0, 5.0]]))
+    tel.on_map(two, 1.0)
+    assert tel.chi_trend[-1] == (1.0, pytest.approx(0.05 + 0.3))     # 1/10 and 1/5

@@ -132,3 +132,26 @@ def test_absolute_events_do_not_steer_a_relative_mapping():
     pad = Gamepad(MAPPINGS["spacemouse"])
     assert report(pad, (EV_ABS, ABS_X, 30000)) and pad.ignored == 1
     np.testing.assert_array_equal(pad.deflection(), [0.0, 0.0])
+
+
+def test_the_edges_of_the_axis_range_and_of_the_effects():
+    AxisRange(-100, 100, 0)                     # no dead zone
+    AxisRange(-100, 100, 50)
+    AxisRange(0, 600, 250)                      # a wide dead zone, under half the range
+    with pytest.raises(ValueError, match="must exceed"):
+        AxisRange(5, 5, 0)
+    # a force pointing down a hair east of south wraps to direction 0, not 0x10000
+    assert constant_effect(np.array([1e-9, -1.0]), 3.3)[0] == 0
+    assert rumble_magnitude(np.array([0.0, 3.3]), 3.3) == 0xFFFF
+    assert rumble_magnitude(np.array([10.0, 0.0]), 3.3) == 0xFFFF
+    assert rumble_magnitude(np.array([np.inf, 0.0]), 3.3) == 0
+
+
+def test_a_report_without_the_dead_man_counts_as_released():
+    pad = Gamepad()
+    assert report(pad, (EV_ABS, ABS_X, 32767))
+    assert not pad.held()
+    np.testing.assert_array_equal(pad.deflection(), [0.0, 0.0])
+    free = Gamepad(StickMapping(deadman_code=None))
+    assert not free.held()
+    assert report(free, (EV_ABS, ABS_X, 32767)) and free.held()

@@ -91,6 +91,44 @@ def test_a_malformed_sample_is_refused_and_changes_nothing():
         node.step(0.0, np.zeros(DOF))
 
 
+def test_the_boundaries_the_first_sample_and_the_counts():
+    with pytest.raises(ValueError, match="state_timeout_s must be > 0"):
+        ExternalMasterNode(MasterConfig(), state_timeout_s=0.0)
+    node = ExternalMasterNode(MasterConfig(), state_timeout_s=0.25)
+    np.testing.assert_array_equal(node.device.x, np.zeros(DOF))     # published before a sample
+    np.testing.assert_array_equal(node.device.xd, np.zeros(DOF))
+    np.testing.assert_array_equal(node.slave_velocity(0.0), [0.0, 0.0])
+    node.measure(1.0, _x(0.01), np.zeros(DOF), True, np.zeros(DOF))
+    assert node.engaged(1.25) and not node.engaged(1.2501)          # exactly the time-out
+    f = np.zeros(DOF)
+    f[1] = 1.0
+    node.measure(1.002, _x(0.0, 0.01), np.zeros(DOF), True, f)
+    node.measure(1.003, _x(0.0, 0.01), np.zeros(DOF), True, np.zeros(DOF))
+    r = precompensated_r(DeviceParams(), _x(0.0, 0.01), np.zeros(DOF))
+    # 1.000-1.002: no force rendered; 1.002-1.003: 1 N north over r_north for 1 ms
+    assert node.energy.coupling == pytest.approx(1.0 * r[1] * 0.001)
+    assert node.samples == 3
+
+
+def test_the_tank_passes_the_first_samples_force_and_judges_the_next_by_its_interval():
+    tank = TankConfig(initial=1e-4, maximum=1e-3, floor=1e-4, ramp=1e-4)
+    node = ExternalMasterNode(MasterConfig(reproject=False, tank=tank))
+    node.receive_force(np.array([1.0, 0.0]), 0.0)
+    first = node.measure(0.0, _x(0.01), np.zeros(DOF), True, np.zeros(DOF))
+    assert first.f_m[0] == 1.0                  # no interval yet: nothing to judge by
+
+
+@pytest.mark.parametrize("name", ["x_m", "x_m_dot", "f_m_rendered"])
+def test_a_malformed_sample_names_its_field(name):
+    node = ExternalMasterNode(MasterConfig())
+    arrays = {"x_m": np.zeros(DOF), "x_m_dot": np.zeros(DOF), "f_m_rendered": np.zeros(DOF)}
+    arrays[name] = np.zeros(3)
+    with pytest.raises(ValueError, match=f"DeviceState.{name} must hold 6 finite values"):
+        node.measure(0.0, arrays["x_m"], arrays["x_m_dot"], True, arrays["f_m_rendered"])
+    with pytest.raises(TypeError, match="measured .measure., not stepped"):
+        node.step(0.0, np.zeros(DOF))
+
+
 @pytest.mark.parametrize("field,value,match", [
     ("operator", "joystick", "master.operator must be one of"),
     ("device_timeout_s", 0.0, "device_timeout_s must be > 0"),

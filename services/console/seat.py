@@ -15,7 +15,6 @@ dead-man, and confirmed vehicle actions (pure logic; the server feeds it, times 
 from __future__ import annotations
 
 import itertools
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -56,12 +55,9 @@ class PilotSeat:
     refused_inputs: int = 0
 
     def __post_init__(self) -> None:
-        self._deflection = np.zeros(2)
-        self._deadman = False
-        self._device = "none"
-        self._input_time = -math.inf
+        self._held: tuple[PilotInput, float] | None = None   # the input, its time
         self._pending: dict[int, _Pending] = {}
-        self._tokens = itertools.count(1)
+        self._tokens = itertools.count()
 
     # ---- clients and the seat --------------------------------------------------------------
 
@@ -82,7 +78,7 @@ class PilotSeat:
         if client == self.pilot:
             self._release_input()
             self.pilot = None
-        self._pending = {k: p for k, p in self._pending.items() if p.client != client}
+            self._pending.clear()
 
     def role(self, client: str) -> str:
         return "pilot" if client == self.pilot else "viewer"
@@ -126,14 +122,13 @@ class PilotSeat:
     def set_input(self, client: str, t: float, deflection, deadman: bool, device: str) -> bool:
         """The page's input at time t; refused (False, counted) unless it is the pilot's and
         finite."""
-        u = np.asarray(deflection, dtype=float)
+        u = np.asarray(deflection)
         if client != self.pilot or u.shape != (2,) or not np.all(np.isfinite(u)):
             self.refused_inputs += 1
             return False
-        self._deflection = unit_disc(u)
-        self._deadman = bool(deadman)
-        self._device = str(device)[:32] or "none"
-        self._input_time = t
+        self._held = None
+        if deadman:
+            self._held = (PilotInput(unit_disc(u), True, client, str(device)[:32]), t)
         return True
 
     def page_hidden(self, client: str) -> None:
@@ -142,16 +137,14 @@ class PilotSeat:
             self._release_input()
 
     def _release_input(self) -> None:
-        self._deflection = np.zeros(2)
-        self._deadman = False
+        self._held = None
 
     def current_input(self, t: float) -> PilotInput:
         """The input to publish at t (zero unless a pilot holds the dead-man with an input no
         older than the time-out)."""
-        live = (self.pilot is not None and self._deadman
-                and t - self._input_time <= self.input_timeout_s)
-        deflection = self._deflection.copy() if live else np.zeros(2)
-        return PilotInput(deflection, live, self.pilot or "", self._device if live else "none")
+        if self._held is not None and t - self._held[1] <= self.input_timeout_s:
+            return self._held[0]
+        return PilotInput(np.zeros(2), False, self.pilot or "", "none")
 
     # ---- confirmed actions -----------------------------------------------------------------
 

@@ -26,24 +26,28 @@ TREND_POINTS = 240
 
 def project(K: np.ndarray, points_c: np.ndarray) -> np.ndarray:
     """Pixels (N, 2) of camera-frame points or bearings (N, 3) with z > 0 (pinhole K)."""
-    p = np.asarray(points_c, dtype=float)
-    uvw = p @ K.T
+    uvw = np.asarray(points_c) @ K.T
     return uvw[:, :2] / uvw[:, 2:3]
 
 
 def world_to_camera(points_w: np.ndarray, camera_w: np.ndarray) -> np.ndarray:
     """World ENU points (N, 3) in the downward camera's frame (x east, y south, z down) at
     camera_w (3,)."""
-    d = np.asarray(points_w, dtype=float) - np.asarray(camera_w, dtype=float)
+    d = np.asarray(points_w) - np.asarray(camera_w)
     return np.stack([d[:, 0], -d[:, 1], -d[:, 2]], axis=1)
 
 
 def _age(t: float, since: float | None) -> float | None:
-    return None if since is None else round(max(0.0, t - since), 3)
+    return None if since is None else max(0.0, t - since)
 
 
 def _xy(v: np.ndarray) -> list[float]:
-    return [round(float(v[0]), 4), round(float(v[1]), 4)]
+    return [float(v[0]), float(v[1])]
+
+
+def _pixels(ids: np.ndarray, uv: np.ndarray, tracked: bool) -> list[dict]:
+    return [{"id": int(ids[i]), "u": float(uv[i, 0]), "v": float(uv[i, 1]), "tracked": tracked}
+            for i in range(ids.size)]
 
 
 class ConsoleTelemetry:
@@ -110,7 +114,7 @@ class ConsoleTelemetry:
 
     def on_truth(self, msg: pb.FeatureTruth) -> None:
         ids, positions = messages.feature_truth_arrays(msg)
-        self.truth = {int(i): p for i, p in zip(ids, positions, strict=True)}
+        self.truth = {int(ids[i]): positions[i] for i in range(ids.size)}
 
     def on_status(self, service: str, msg: pb.ServiceStatus) -> None:
         self.drops[service] = int(sum(msg.drops_by_key.values()))
@@ -119,27 +123,25 @@ class ConsoleTelemetry:
         arrays = messages.feature_map_arrays(msg)
         self.map, self.map_t = arrays, t
         tracked = arrays.tracked
-        clock = round(self._clock(t), 2)
+        clock = self._clock(t)
         sigma = float(np.sqrt(np.maximum(arrays.inverse_depth_var[tracked], 0.0)).sum())
-        self.sigma_trend.append((clock, round(sigma, 5)))
+        self.sigma_trend.append((clock, sigma))
         chi = self._chi_error(arrays)
         if chi is not None:
-            self.chi_trend.append((clock, round(chi, 5)))
+            self.chi_trend.append((clock, chi))
 
     def _chi_error(self, arrays: messages.FeatureMapArrays) -> float | None:
         """chi_tot: the sum of |chi - chi_true| over the tracked features with a known truth,
         chi_true = 1 / ||P_true - p_camera|| (None without truth or a vehicle position)."""
         if not self.truth or self.uav is None:
             return None
-        camera = messages.vector(self.uav.position_m)
-        total, n = 0.0, 0
-        for fid, chi, tracked in zip(arrays.ids, arrays.inverse_depth, arrays.tracked,
-                                     strict=True):
-            true = self.truth.get(int(fid))
-            if tracked and true is not None:
-                total += abs(chi - 1.0 / float(np.linalg.norm(true - camera)))
-                n += 1
-        return total if n else None
+        known = np.array([arrays.tracked[i] and int(fid) in self.truth
+                          for i, fid in enumerate(arrays.ids)], dtype=bool)
+        if not known.any():
+            return None
+        true = np.array([self.truth[int(fid)] for fid in arrays.ids[known]])
+        depth = np.linalg.norm(true - messages.vector(self.uav.position_m), axis=1)
+        return float(np.abs(arrays.inverse_depth[known] - 1.0 / depth).sum())
 
     # ---- output ----------------------------------------------------------------------------
 
@@ -149,25 +151,20 @@ class ConsoleTelemetry:
         if self.K is None or self.image_size is None:
             return []
         out: list[dict] = []
-        tracked_ids: set[int] = set()
-        if self.bearings is not None and self.bearings[0].size:
+        tracked_ids = np.zeros(0, dtype=np.int64)
+        if self.bearings is not None:
             ids, s = self.bearings
-            front = s[:, 2] > 1e-6
-            for fid, (u, v) in zip(ids[front], project(self.K, s[front]), strict=True):
-                out.append({"id": int(fid), "u": round(float(u), 1), "v": round(float(v), 1),
-                            "tracked": True})
-                tracked_ids.add(int(fid))
+            front = s[:, 2] > 0.0
+            tracked_ids = ids[front]
+            out += _pixels(tracked_ids, project(self.K, s[front]), True)
         if self.map is not None and self.uav is not None:
-            lost = ~self.map.tracked
+            lost = ~self.map.tracked & ~np.isin(self.map.ids, tracked_ids)
             pts = world_to_camera(self.map.positions[lost], messages.vector(self.uav.position_m))
+            front = pts[:, 2] > 0.0
+            uv = project(self.K, pts[front])
             w, h = self.image_size
-            front = pts[:, 2] > 1e-6
-            if np.any(front):
-                uv = project(self.K, pts[front])
-                for fid, (u, v) in zip(self.map.ids[lost][front], uv, strict=True):
-                    if 0 <= u < w and 0 <= v < h and int(fid) not in tracked_ids:
-                        out.append({"id": int(fid), "u": round(float(u), 1),
-                                    "v": round(float(v), 1), "tracked": False})
+            inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+            out += _pixels(self.map.ids[lost][front][inside], uv[inside], False)
         return out
 
     def snapshot(self, t: float) -> dict:
@@ -189,15 +186,14 @@ class ConsoleTelemetry:
         return {"f_a": _xy(messages.vector(self.force.f_a_n)), "age_s": age,
                 "applied": applied, "stale": not fresh,
                 "feedback_enabled": bool(self.master and self.master.feedback_enabled),
-                "latency_s": None if self.force_latency_s is None
-                else round(self.force_latency_s, 4),
+                "latency_s": self.force_latency_s,
                 "features_in_view": int(self.force.features_in_view)}
 
     def _command(self, t: float) -> dict:
         if self.command is None:
             return {"v_s": None}
         v = messages.vector(self.command.v_s_mps)
-        return {"v_s": _xy(v), "speed": round(float(np.hypot(*v)), 3),
+        return {"v_s": _xy(v), "speed": float(np.hypot(*v)),
                 "age_s": _age(t, self.command_t)}
 
     def _master(self, t: float) -> dict:
@@ -213,20 +209,20 @@ class ConsoleTelemetry:
         out: dict = {"state_age_s": _age(t, self.uav_t)}
         if self.uav is not None:
             u = self.uav
-            out.update(altitude_m=round(u.position_m.z, 2),
+            out.update(altitude_m=u.position_m.z,
                        position_m=_xy(messages.vector(u.position_m)),
                        velocity_mps=_xy(messages.vector(u.velocity_mps)),
                        flight="hover" if u.mode == pb.FLIGHT_MODE_HOVER else "velocity")
         if self.gps is not None:
             cov = np.asarray(self.gps.position_covariance_m2).reshape(3, 3)
             out["gps"] = {"age_s": _age(t, self.gps_t),
-                          "sigma_m": round(math.sqrt(max(0.0, np.trace(cov) / 3.0)), 2)}
+                          "sigma_m": math.sqrt(max(0.0, np.trace(cov) / 3.0))}
         if self.vehicle is None:
             out["autopilot"] = None
             return out
         v = self.vehicle
         out.update(autopilot=v.autopilot or "?", connected=v.connected, armed=v.armed,
-                   mode=v.mode, heartbeat_age_s=round(v.heartbeat_age_s, 2),
+                   mode=v.mode, heartbeat_age_s=v.heartbeat_age_s,
                    command_fresh=v.command_fresh, event=v.event,
                    status_age_s=_age(t, self.vehicle_t))
         return out

@@ -74,7 +74,7 @@ class ExternalMasterNode(MasterNode):
                 f_rendered: np.ndarray) -> MasterOutput:
         """One DeviceState received at local time t; returns v_s, r_m and the F_m to send.
         A sample with a wrong shape or a non-finite number is refused (ValueError)."""
-        x_m, xd_m, f_rendered = (np.asarray(a, dtype=float) for a in (x_m, xd_m, f_rendered))
+        x_m, xd_m, f_rendered = (np.asarray(a) for a in (x_m, xd_m, f_rendered))
         for name, a in (("x_m", x_m), ("x_m_dot", xd_m), ("f_m_rendered", f_rendered)):
             if a.shape != (DOF,) or not np.all(np.isfinite(a)):
                 raise ValueError(f"DeviceState.{name} must hold {DOF} finite values")
@@ -93,10 +93,10 @@ class ExternalMasterNode(MasterNode):
         self._r_last = r_after
         self._f_rendered_last = f_rendered
         self.samples += 1
-        f_m = self.coupling_force(t) if self.deadman else np.zeros(DOF)
+        f_m = self.coupling_force(t)
         if self.tank is not None and np.any(f_m):
             f_m = f_m * self.tank.scale(float(f_m @ r_after) * self._interval, 0.0)
-        return MasterOutput(v_s=self.slave_velocity(t), r_m=r_after, f_m=f_m)
+        return MasterOutput(v_s=self.slave_velocity(), r_m=r_after, f_m=f_m)
 
     def coupling_force(self, t: float) -> np.ndarray:
         if not self.engaged(t):
