@@ -9,7 +9,12 @@ import pytest
 from activeteleop.protocol import codec, messages
 from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.console.seat import PilotSeat
-from activeteleop.services.console.telemetry import ConsoleTelemetry, project, world_to_camera
+from activeteleop.services.console.telemetry import (
+    TREND_POINTS,
+    ConsoleTelemetry,
+    project,
+    world_to_camera,
+)
 
 H = codec.HeaderStamper("test")
 
@@ -291,3 +296,54 @@ def test_no_chi_error_without_a_tracked_feature_of_known_truth():
     tel.on_truth(messages.feature_truth(H.header(0), [4, 5], [[0.0, 0.0, 0.0], [0, 0, 5.0]]))
     tel.on_map(two, 1.0)
     assert tel.chi_trend[-1] == (1.0, pytest.approx(0.05 + 0.3))     # 1/10 and 1/5
+
+
+def test_a_pilot_who_gave_the_seat_up_cannot_confirm_what_they_asked_before():
+    seat = PilotSeat()
+    seat.connect("a")
+    token = seat.ask("a", "arm", 0.0)
+    seat.give_up("a")
+    assert seat.confirm("a", token, 1.0) is None
+
+
+def test_the_trends_keep_their_last_points_and_need_a_vehicle_for_the_chi_error():
+    tel = ConsoleTelemetry()
+    tel.on_truth(messages.feature_truth(H.header(0), [4], [[0.0, 0.0, 0.0]]))
+    m = messages.feature_map(H.header(0), [4], np.zeros((1, 3)), np.eye(3)[None], [True],
+                             [0.1], [1e-4], 0, 0)
+    for k in range(TREND_POINTS + 10):
+        tel.on_map(m, float(k))
+    assert len(tel.chi_trend) == 0                       # a truth, but no vehicle position
+    assert len(tel.sigma_trend) == TREND_POINTS and tel.sigma_trend[0][0] == 10.0
+
+
+def test_the_cue_state_at_its_time_out_and_without_a_master():
+    tel = ConsoleTelemetry(force_timeout_s=0.25)
+    tel.on_force(messages.assistive_force(H.header(0), [0.1, 0.0], [0.0, 0.0], 1), 1.0,
+                 now_ns=0)
+    force = tel.snapshot(1.25)["force"]                   # exactly the time-out: fresh
+    assert not force["stale"] and not force["feedback_enabled"] and not force["applied"]
+    assert tel.snapshot(1.2501)["force"]["stale"]
+
+
+def test_the_gps_sigma_and_an_unnamed_autopilot():
+    tel = ConsoleTelemetry()
+    tel.on_gps(messages.gps_fix(H.header(0), [0.0, 0.0, 0.0], 0.25 * np.eye(3)), 0.0)
+    tel.on_vehicle(pb.VehicleStatus(header=H.header(0), autopilot=""), 0.0)
+    vehicle = tel.snapshot(0.0)["vehicle"]
+    assert vehicle["gps"]["sigma_m"] == 0.5 and vehicle["autopilot"] == "?"
+
+
+def test_lost_features_on_the_image_border_and_close_below_the_camera():
+    tel = ConsoleTelemetry()
+    tel.on_calibration(messages.camera_calibration(H.header(0), 320, 240, 300, 300, 160, 120))
+    tel.on_uav(messages.uav_state(H.header(0), [0.0, 0.0, 30.0], [0, 0, 0], 30.0,
+                                  hovering=True), 0.0)
+    positions = np.array([[-16.0, 0.0, 0.0],     # u = 0: the first column, drawn
+                          [16.0, 0.0, 0.0],      # u = 320: one past the last, not drawn
+                          [0.0, 0.0, 29.5]])     # 0.5 m below the camera, at the centre
+    tel.on_map(messages.feature_map(H.header(0), [0, 1, 2], positions,
+                                    np.tile(np.eye(3), (3, 1, 1)), [False] * 3, [0.1] * 3,
+                                    [1e-4] * 3, 0, 0), 0.0)
+    drawn = {f["id"]: (f["u"], f["v"]) for f in tel.features()}
+    assert drawn == {0: (0.0, 120.0), 2: (160.0, 120.0)}

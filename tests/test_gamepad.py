@@ -155,3 +155,20 @@ def test_a_report_without_the_dead_man_counts_as_released():
     free = Gamepad(StickMapping(deadman_code=None))
     assert not free.held()
     assert report(free, (EV_ABS, ABS_X, 32767)) and free.held()
+
+
+def test_each_axis_uses_its_own_range_and_y_need_not_be_inverted():
+    mapping = StickMapping(invert_y=False, deadman_code=None, x_range=AxisRange(0, 100, 0),
+                           y_range=AxisRange(-1000, 1000, 0))
+    pad = Gamepad(mapping)
+    np.testing.assert_array_equal(pad.deflection(), [0.0, 0.0])        # before any report
+    assert report(pad, (EV_ABS, ABS_X, 75), (EV_ABS, ABS_Y, 500))
+    np.testing.assert_allclose(pad.deflection(), [0.5, 0.5])
+
+
+def test_only_the_dead_man_button_holds_the_dead_man():
+    pad = Gamepad()
+    assert not pad.held()
+    assert report(pad, (EV_KEY, BTN_SOUTH, 1), (EV_ABS, ABS_X, 32767))
+    assert not pad.held()
+    RelativeAxis(full_scale=10, flat=0)                                 # no flat zone

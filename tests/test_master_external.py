@@ -103,11 +103,12 @@ def test_the_boundaries_the_first_sample_and_the_counts():
     f = np.zeros(DOF)
     f[1] = 1.0
     node.measure(1.002, _x(0.0, 0.01), np.zeros(DOF), True, f)
-    node.measure(1.003, _x(0.0, 0.01), np.zeros(DOF), True, np.zeros(DOF))
+    node.measure(1.003, _x(0.0, 0.01), np.zeros(DOF), True, f)
+    node.measure(1.004, _x(0.0, 0.01), np.zeros(DOF), True, np.zeros(DOF))
     r = precompensated_r(DeviceParams(), _x(0.0, 0.01), np.zeros(DOF))
-    # 1.000-1.002: no force rendered; 1.002-1.003: 1 N north over r_north for 1 ms
-    assert node.energy.coupling == pytest.approx(1.0 * r[1] * 0.001)
-    assert node.samples == 3
+    # 1.000-1.002: no force rendered; then 1 N north over r_north for twice 1 ms
+    assert node.energy.coupling == pytest.approx(2.0 * 1.0 * r[1] * 0.001)
+    assert node.samples == 4
 
 
 def test_the_tank_passes_the_first_samples_force_and_judges_the_next_by_its_interval():
@@ -125,7 +126,7 @@ def test_a_malformed_sample_names_its_field(name):
     arrays[name] = np.zeros(3)
     with pytest.raises(ValueError, match=f"DeviceState.{name} must hold 6 finite values"):
         node.measure(0.0, arrays["x_m"], arrays["x_m_dot"], True, arrays["f_m_rendered"])
-    with pytest.raises(TypeError, match="measured .measure., not stepped"):
+    with pytest.raises(TypeError, match=r"^an external master is measured \(measure\)"):
         node.step(0.0, np.zeros(DOF))
 
 

@@ -161,3 +161,11 @@ def test_the_proposition1_check_catches_an_injecting_coupling_under_the_virtual_
     """Negative control: the peak force along v_s, not re-projected at the master."""
     _, port, _, _, _ = prop1_margins(0, law="parallel", reproject=False)
     assert port.min() < 0.0
+
+
+def test_its_own_parameters_and_the_time_out_boundary():
+    params = VirtualMasterParams(input_timeout_s=0.25, stiffness=800.0)
+    vm = VirtualMaster(params)
+    assert vm.params is params
+    vm.set_input(1.0, np.array([0.2, 0.0]))
+    assert vm.held(1.25) and not vm.held(1.2501)                 # exactly the time-out

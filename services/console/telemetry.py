@@ -27,7 +27,7 @@ TREND_POINTS = 240
 def project(K: np.ndarray, points_c: np.ndarray) -> np.ndarray:
     """Pixels (N, 2) of camera-frame points or bearings (N, 3) with z > 0 (pinhole K)."""
     uvw = np.asarray(points_c) @ K.T
-    return uvw[:, :2] / uvw[:, 2:3]
+    return uvw[:, :2] / uvw[:, 2, None]
 
 
 def world_to_camera(points_w: np.ndarray, camera_w: np.ndarray) -> np.ndarray:
@@ -71,8 +71,7 @@ class ConsoleTelemetry:
         self.map: messages.FeatureMapArrays | None = None
         self.map_t: float | None = None
         self.bearings: tuple[np.ndarray, np.ndarray] | None = None
-        self.K: np.ndarray | None = None
-        self.image_size: tuple[int, int] | None = None
+        self.camera: tuple[np.ndarray, tuple[int, int]] | None = None   # K, (width, height)
         self.truth: dict[int, np.ndarray] = {}
         self.drops: dict[str, int] = {}
         self.sigma_trend: deque[tuple[float, float]] = deque(maxlen=TREND_POINTS)
@@ -109,8 +108,8 @@ class ConsoleTelemetry:
         self.bearings = messages.bearings_arrays(msg)
 
     def on_calibration(self, msg: pb.CameraCalibration) -> None:
-        self.K = messages.intrinsics(msg)[0]
-        self.image_size = (msg.calibration.width, msg.calibration.height)
+        self.camera = (messages.intrinsics(msg)[0],
+                       (msg.calibration.width, msg.calibration.height))
 
     def on_truth(self, msg: pb.FeatureTruth) -> None:
         ids, positions = messages.feature_truth_arrays(msg)
@@ -136,7 +135,7 @@ class ConsoleTelemetry:
         if not self.truth or self.uav is None:
             return None
         known = np.array([arrays.tracked[i] and int(fid) in self.truth
-                          for i, fid in enumerate(arrays.ids)], dtype=bool)
+                          for i, fid in enumerate(arrays.ids)])
         if not known.any():
             return None
         true = np.array([self.truth[int(fid)] for fid in arrays.ids[known]])
@@ -148,24 +147,23 @@ class ConsoleTelemetry:
     def features(self) -> list[dict]:
         """Pixels of the last image's tracked features, and of the map's lost features that
         project into the image, with their ids."""
-        if self.K is None or self.image_size is None:
+        if self.camera is None:
             return []
-        out: list[dict] = []
-        tracked_ids = np.zeros(0, dtype=np.int64)
+        K, (w, h) = self.camera
+        tracked: list[dict] = []
         if self.bearings is not None:
             ids, s = self.bearings
             front = s[:, 2] > 0.0
-            tracked_ids = ids[front]
-            out += _pixels(tracked_ids, project(self.K, s[front]), True)
-        if self.map is not None and self.uav is not None:
-            lost = ~self.map.tracked & ~np.isin(self.map.ids, tracked_ids)
-            pts = world_to_camera(self.map.positions[lost], messages.vector(self.uav.position_m))
-            front = pts[:, 2] > 0.0
-            uv = project(self.K, pts[front])
-            w, h = self.image_size
-            inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
-            out += _pixels(self.map.ids[lost][front][inside], uv[inside], False)
-        return out
+            tracked = _pixels(ids[front], project(K, s[front]), True)
+        if self.map is None or self.uav is None:
+            return tracked
+        drawn = [f["id"] for f in tracked]
+        lost = ~self.map.tracked & ~np.isin(self.map.ids, drawn)
+        pts = world_to_camera(self.map.positions[lost], messages.vector(self.uav.position_m))
+        front = pts[:, 2] > 0.0
+        uv = project(K, pts[front])
+        inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+        return tracked + _pixels(self.map.ids[lost][front][inside], uv[inside], False)
 
     def snapshot(self, t: float) -> dict:
         """Everything the page shows, at local time t."""
@@ -173,7 +171,7 @@ class ConsoleTelemetry:
             "force": self._force(t), "command": self._command(t), "master": self._master(t),
             "vehicle": self._vehicle(t), "estimation": self._estimation(t),
             "drops": dict(sorted(self.drops.items())), "features": self.features(),
-            "image_size": list(self.image_size) if self.image_size else None,
+            "image_size": None if self.camera is None else list(self.camera[1]),
         }
 
     def _force(self, t: float) -> dict:
@@ -203,7 +201,7 @@ class ConsoleTelemetry:
         return {"seen": True, "age_s": _age(t, self.master_t), "tank": bool(m.tank_enabled),
                 "tank_level": m.tank_level, "tank_available": m.tank_available,
                 "coupling_energy": m.coupling_energy,
-                "stylus": _xy(np.asarray(m.x_m[:2]))}
+                "stylus": _xy(m.x_m)}
 
     def _vehicle(self, t: float) -> dict:
         out: dict = {"state_age_s": _age(t, self.uav_t)}

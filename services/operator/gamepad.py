@@ -98,11 +98,11 @@ class StickMapping:
             raise ValueError(f"StickMapping.axis_type must be EV_ABS or EV_REL, got "
                              f"{self.axis_type}")
 
-    def normalise(self, code: int, raw: int) -> float:
-        """One axis's raw value in [-1, 1] (code: x_code or y_code)."""
+    def normalise(self, axis: AxisRange, raw: int) -> float:
+        """One axis's raw value in [-1, 1] (axis: x_range or y_range, for EV_ABS)."""
         if self.axis_type == EV_REL:
             return self.relative.normalise(raw)
-        return (self.x_range if code == self.x_code else self.y_range).normalise(raw)
+        return axis.normalise(raw)
 
 
 #: Mappings of common devices: a gamepad's left stick with the left shoulder as dead-man, a
@@ -131,9 +131,9 @@ class Gamepad:
         have changed). Events of other axes and buttons are counted in `ignored`."""
         m = self.mapping
         if ev_type == m.axis_type and code == m.x_code:
-            self._pending["x"] = m.normalise(code, value)
+            self._pending["x"] = m.normalise(m.x_range, value)
         elif ev_type == m.axis_type and code == m.y_code:
-            y = m.normalise(code, value)
+            y = m.normalise(m.y_range, value)
             self._pending["y"] = -y if m.invert_y else y
         elif ev_type == EV_KEY and m.deadman_code is not None and code == m.deadman_code:
             self._deadman_pending = value != 0

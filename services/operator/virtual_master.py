@@ -77,7 +77,7 @@ class VirtualMaster:
     def set_input(self, t: float, deflection: np.ndarray) -> bool:
         """The device's deflection at time t (east, north; the unit disc is full deflection).
         A malformed or non-finite input is refused (False) and changes nothing."""
-        u = np.asarray(deflection, dtype=float)
+        u = np.asarray(deflection)
         if u.shape != (2,) or not np.all(np.isfinite(u)):
             return False
         self._deflection = unit_disc(u)
@@ -87,7 +87,6 @@ class VirtualMaster:
 
     def release(self) -> None:
         """The dead-man let go: zero deflection from now on, the centring spring."""
-        self._deflection = np.zeros(2)
         self._released = True
 
     def held(self, t: float) -> bool:
