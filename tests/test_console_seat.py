@@ -315,6 +315,10 @@ def test_the_trends_keep_their_last_points_and_need_a_vehicle_for_the_chi_error(
         tel.on_map(m, float(k))
     assert len(tel.chi_trend) == 0                       # a truth, but no vehicle position
     assert len(tel.sigma_trend) == TREND_POINTS and tel.sigma_trend[0][0] == 10.0
+    tel.on_uav(messages.uav_state(H.header(0), [0, 0, 10], [0, 0, 0], 10.0, hovering=True), 0)
+    for k in range(TREND_POINTS + 10):
+        tel.on_map(m, 1000.0 + k)
+    assert len(tel.chi_trend) == TREND_POINTS and tel.chi_trend[0][0] == 1010.0
 
 
 def test_the_cue_state_at_its_time_out_and_without_a_master():

@@ -43,7 +43,7 @@ def test_the_force_is_orthogonal_to_the_command_and_zero_without_the_deadman():
 
 
 def test_a_silent_device_commands_zero():
-    node = ExternalMasterNode(MasterConfig(), state_timeout_s=0.05)
+    node = ExternalMasterNode(MasterConfig())                # 50 ms by default
     node.receive_force(np.array([0.0, 1.0]), 0.0)
     node.measure(0.0, _x(0.01), np.zeros(DOF), True, np.zeros(DOF))
     assert node.slave_velocity(0.04)[0] > 0
