@@ -102,6 +102,10 @@ def _bench(args: argparse.Namespace) -> int:
         from activeteleop.tools.bench import replay_order
 
         return replay_order.main(json_path=args.json)
+    if args.target == "console":
+        from activeteleop.tools.bench import console
+
+        return console.main(json_path=args.json)
     if args.target == "recorder":
         from activeteleop.tools.bench import recorder
 
@@ -296,7 +300,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument(
         "target",
         choices=("estimator", "vision", "latency", "master-loop", "transport", "recorder",
-                 "replay-order"))
+                 "replay-order", "console"))
     bench.add_argument("--json", default=None, help="write the rows to this JSON file")
     bench.add_argument("--duration", type=_positive_float, default=None,
                        help="recorder: seconds of publishing; master-loop: seconds per row "

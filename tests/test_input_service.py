@@ -10,7 +10,6 @@ import time
 
 import numpy as np
 import pytest
-from stack_support import running_stack
 
 from activeteleop.protocol import codec, keys, messages
 from activeteleop.protocol.generated import messages_pb2 as pb
@@ -35,6 +34,7 @@ from activeteleop.services.operator.gamepad import (
 )
 from activeteleop.services.runtime import zenoh_config
 from activeteleop.services.runtime.zenoh_node import ZenohNode, now_ns
+from activeteleop.tools.launcher.background import running_stack
 
 SERVICES = """
 [services.uav-sim]

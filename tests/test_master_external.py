@@ -7,7 +7,6 @@ import time
 
 import numpy as np
 import pytest
-from stack_support import running_stack
 
 from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.common.coupling import DOF
@@ -16,6 +15,7 @@ from activeteleop.services.master.external import ExternalMasterNode
 from activeteleop.services.master.node import MasterConfig
 from activeteleop.services.master.service import MasterSettings, check_settings
 from activeteleop.services.master.tank import TankConfig
+from activeteleop.tools.launcher.background import running_stack
 
 
 def _x(east: float, north: float = 0.0) -> np.ndarray:

@@ -1,11 +1,13 @@
-"""Small stacks of real processes for tests that drive one service against the others: a
-Supervisor in a thread, the test's own Zenoh session (Bus), and clean-up."""
+"""A small stack of real processes in a background thread, for tests and benchmarks that drive
+one service against the others: the Supervisor, a Zenoh session that logs a few keys (Bus),
+and the clean-up."""
 
 from __future__ import annotations
 
 import contextlib
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import zenoh
@@ -19,7 +21,7 @@ V = "uav1"
 
 
 class Bus:
-    """The test's own Zenoh session: the latest messages of a few keys, with arrival times."""
+    """A Zenoh session of its own: the messages of a few keys, with their arrival times."""
 
     def __init__(self, endpoints: list[str]) -> None:
         self.session = zenoh.open(zenoh_config.peer_config(connect=endpoints))
@@ -27,7 +29,7 @@ class Bus:
         self.log: dict[str, list] = {}
         self._subs = []
 
-    def follow(self, name: str, service: str, topic: str, mtype) -> None:
+    def follow(self, name: str, service: str, topic: str, mtype: type) -> None:
         key, decoder = keys.key(V, service, topic), codec.Decoder(mtype)
         self.log[name] = []
 
@@ -54,22 +56,23 @@ class Bus:
             if msg is not None and predicate(msg):
                 return msg
             time.sleep(0.02)
-        raise AssertionError(f"{name}: no message satisfied the condition in {timeout_s} s; "
-                             f"last {self.latest(name)}")
+        raise TimeoutError(f"{name}: no message satisfied the condition in {timeout_s} s; "
+                           f"last {self.latest(name)}")
 
     def close(self) -> None:
         self.session.close()
 
 
 @contextlib.contextmanager
-def running_stack(tmp: Path, services: str, ready: str, replace: dict[str, str] | None = None):
+def running_stack(tmp: Path, services: str, ready: str,
+                  replace: dict[str, str] | None = None) -> Iterator[tuple]:
     """The services (TOML tables, with the words of `replace` replaced) running under a
     Supervisor until the launcher says `ready` is; yields (Supervisor, Bus, launcher lines)."""
     text = services
     for word, value in (replace or {}).items():
         text = text.replace(word, value)
     path = tmp / "stack.toml"
-    path.write_text(f'name = "console-test"\nvehicle = "{V}"\nready_timeout_s = 30.0\n'
+    path.write_text(f'name = "background"\nvehicle = "{V}"\nready_timeout_s = 30.0\n'
                     f'[env]\nPYTHONUNBUFFERED = "1"\n{text}')
     lines: list[str] = []
     sup = Supervisor(load_stack(path), out_dir=tmp / "out", echo=lines.append)
@@ -79,16 +82,17 @@ def running_stack(tmp: Path, services: str, ready: str, replace: dict[str, str] 
     try:
         deadline = time.monotonic() + 30
         while not any(f"{ready} is ready" in line for line in lines):
-            assert time.monotonic() < deadline, "\n".join(lines[-30:])
-            assert runner.is_alive(), "\n".join(lines[-30:])
+            if time.monotonic() > deadline or not runner.is_alive():
+                raise RuntimeError(f"{ready} did not get ready:\n" + "\n".join(lines[-30:]))
             time.sleep(0.05)
         bus = Bus(sup.connect_endpoints())
         yield sup, bus, lines
     finally:
         if bus is not None:
             bus.close()
-        sup.request_stop("test done")
+        sup.request_stop("done")
         runner.join(timeout=30)
-    assert not runner.is_alive()
+    if runner.is_alive():
+        raise RuntimeError("the stack did not stop within 30 s")
 
 
