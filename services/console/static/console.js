@@ -4,6 +4,7 @@
 const INPUT_HZ = 50;
 const KEY_SPEED = 0.5;           // held keys: half deflection, Shift: full
 const GAMEPAD_DEAD_ZONE = 0.12;
+const MAX_FORCE_N = 3.3;         // the master's peak force (DeviceParams.max_force)
 const ACTION_LABELS = { arm: "Arm", takeoff: "Take off", engage: "Engage", hold: "Hold",
                         land: "Land", disarm: "Disarm" };
 const $ = (id) => document.getElementById(id);
@@ -178,9 +179,11 @@ function drawCamera() {
   // image axes: +x east (right), +y south (down), so north is up on the screen
   const cx = camera.width / 2, cy = camera.height / 2;
   const fa = lastStatus.force;
-  if (fa.f_a) {
-    const k = 60;   // pixels per newton
-    arrow(c, cx, cy, cx + fa.f_a[0] * k, cy - fa.f_a[1] * k,
+  const size = fa.f_a ? Math.hypot(fa.f_a[0], fa.f_a[1]) : 0;
+  if (size > 0.005) {
+    // length ~ sqrt(|F_a| / F_max), so that a weak cue still shows its direction
+    const length = Math.max(14, 160 * Math.sqrt(Math.min(size / MAX_FORCE_N, 1)));
+    arrow(c, cx, cy, cx + fa.f_a[0] / size * length, cy - fa.f_a[1] / size * length,
           fa.applied ? "#d29922" : "#8a96a3", 4);
   }
   const v = lastStatus.command.v_s;
