@@ -248,3 +248,38 @@ def test_a_bad_setting_names_the_field(tmp_path):
     assert done.returncode == 2, done.stderr
     assert done.stderr == f"activeteleop run mavlink-bridge: {config}: mavlink-bridge.url: " \
         "expected a string, got an integer (5)\n"
+
+
+def test_a_spoofed_position_from_another_source_is_ignored_and_counted(bridge):
+    """A second sender on the bridge's listening port claims the vehicle's system id with
+    another component, or another system: its LOCAL_POSITION_NED (500 m north) never becomes
+    the UavState, and the bridge counts it per source in its drops."""
+    from pymavlink import mavutil
+
+    bus, mav_port, _ = bridge
+    drops: list[pb.ServiceStatus] = []
+    key = keys.key(V, "mavlink-bridge", "status")
+    decoder = codec.Decoder(pb.ServiceStatus)
+    sub = bus.session.declare_subscriber(
+        key, lambda s: drops.append(m) if (m := decoder(s.payload, key=key)) else None)
+    with EmulatorProcess("px4", f"udpout:127.0.0.1:{mav_port}"):
+        bus.wait_status(lambda s: s.connected and s.autopilot == "px4", 10.0)
+        spoofers = [mavutil.mavlink_connection(f"udpout:127.0.0.1:{mav_port}",
+                                               source_system=sysid, source_component=compid)
+                    for sysid, compid in ((1, 2), (7, 1))]
+        t0 = time.monotonic()
+        try:
+            while time.monotonic() - t0 < 2.5:
+                for spoofer in spoofers:
+                    spoofer.mav.local_position_ned_send(0, 500.0, 0.0, -5.0, 0.0, 0.0, 0.0)
+                time.sleep(0.02)
+        finally:
+            for spoofer in spoofers:
+                spoofer.close()
+        time.sleep(2.5)                       # the next ServiceStatus (every 2 s)
+    sub.undeclare()
+    with bus.lock:
+        states = [m for t, m in bus.states if t >= t0]
+    assert states and all(abs(m.position_m.y) < 50.0 for m in states)
+    counted = drops[-1].drops_by_key
+    assert counted["mavlink/1/2"] > 50 and counted["mavlink/7/1"] > 50

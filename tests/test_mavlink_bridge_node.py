@@ -11,7 +11,7 @@ from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.mavlink_bridge import autopilots as ap
 from activeteleop.services.mavlink_bridge import telemetry
 from activeteleop.services.mavlink_bridge.mavlink import TYPEMASK_VELOCITY_ONLY, mav
-from activeteleop.services.mavlink_bridge.node import BridgeConfig, BridgeNode
+from activeteleop.services.mavlink_bridge.node import BridgeConfig, BridgeNode, SourceLock
 
 OFFBOARD = ap.px4_custom_mode(6)
 LOITER = ap.px4_custom_mode(4, 3)
@@ -411,3 +411,35 @@ def test_a_px4_takeoff_before_any_global_position_leaves_the_altitude_to_px4():
     _px4(node)
     (takeoff,) = node.on_operator(0.0, pb.VEHICLE_ACTION_TAKEOFF, 10.0)
     assert math.isnan(takeoff.params[6])
+
+
+def test_takeoff_above_the_cap_is_refused_with_its_reason():
+    node = BridgeNode(BridgeConfig(max_takeoff_altitude_m=50.0))
+    node.on_heartbeat(0.0, mav.MAV_AUTOPILOT_PX4, 0, 0)
+    assert node.on_operator(0.0, pb.VEHICLE_ACTION_TAKEOFF, 5000.0) == []
+    assert node.event == ("TAKEOFF refused: 5000 m is above the cap of 50 m "
+                          "(max_takeoff_altitude_m)")
+    (takeoff,) = node.on_operator(0.0, pb.VEHICLE_ACTION_TAKEOFF, 50.0)   # at the cap
+    assert takeoff.command == mav.MAV_CMD_NAV_TAKEOFF
+    with pytest.raises(ValueError, match="flight_height_m 60.0 is above max_takeoff"):
+        BridgeConfig(flight_height_m=60.0, max_takeoff_altitude_m=50.0)
+    with pytest.raises(ValueError, match="max_takeoff_altitude_m must be > 0"):
+        BridgeConfig(flight_height_m=0.0, max_takeoff_altitude_m=0.0)
+
+
+def test_the_bridge_listens_to_the_first_vehicle_only_and_counts_the_others():
+    lock = SourceLock()
+    assert not lock.accept((1, 1))                               # nothing before a heartbeat
+    assert not lock.accept((255, 190), mav.MAV_AUTOPILOT_INVALID)   # a ground station
+    assert lock.accept((1, 1), mav.MAV_AUTOPILOT_PX4)            # the vehicle: locked
+    assert lock.accept((1, 1)) and lock.vehicle == (1, 1)
+    assert not lock.accept((1, 2))                               # same system, other component
+    assert not lock.accept((2, 1), mav.MAV_AUTOPILOT_PX4)        # a second vehicle
+    assert not lock.accept((2, 1))
+    assert lock.ignored == {(1, 1): 1, (255, 190): 1, (1, 2): 1, (2, 1): 2}
+
+
+def test_a_target_system_is_waited_for():
+    lock = SourceLock(target_system=3)
+    assert not lock.accept((1, 1), mav.MAV_AUTOPILOT_PX4)
+    assert lock.accept((3, 1), mav.MAV_AUTOPILOT_ARDUPILOTMEGA) and lock.vehicle == (3, 1)

@@ -56,15 +56,45 @@ class BridgeConfig:
     heartbeat_timeout_s: float = 3.0
     setpoint_hz: float = 30.0
     airborne_m: float = 1.0
+    max_takeoff_altitude_m: float = 50.0
 
     def __post_init__(self) -> None:
         if self.setpoint_hz < 20:
             raise ValueError(f"setpoint_hz must be >= 20 (offboard streams), got "
                              f"{self.setpoint_hz}")
         for name in ("command_timeout_s", "heartbeat_timeout_s", "max_speed_mps",
-                     "max_climb_mps", "altitude_gain_per_s", "engage_retry_s"):
+                     "max_climb_mps", "altitude_gain_per_s", "engage_retry_s",
+                     "max_takeoff_altitude_m"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if self.flight_height_m > self.max_takeoff_altitude_m:
+            raise ValueError(f"flight_height_m {self.flight_height_m} is above "
+                             f"max_takeoff_altitude_m {self.max_takeoff_altitude_m}")
+
+
+class SourceLock:
+    """The one vehicle the bridge listens to: the (system, component) of the first HEARTBEAT
+    that names PX4 or ArduPilot (of `target_system`, when one is set). Every message from
+    another (system, component) is refused and counted by source, so that a second sender on
+    the link (a spoofer on a listening UDP port, another vehicle, a ground station) cannot
+    become the vehicle's telemetry."""
+
+    def __init__(self, target_system: int = 0) -> None:
+        self.target_system = target_system
+        self.vehicle: tuple[int, int] | None = None
+        self.ignored: dict[tuple[int, int], int] = {}
+
+    def accept(self, source: tuple[int, int], heartbeat_autopilot: int | None = None) -> bool:
+        """Whether a message from source counts; heartbeat_autopilot: the autopilot field of
+        a HEARTBEAT (None for other messages). The first acceptable heartbeat locks."""
+        if (self.vehicle is None and heartbeat_autopilot is not None
+                and self.target_system in (0, source[0])
+                and ap.flavour(heartbeat_autopilot) is not None):
+            self.vehicle = source
+        if source == self.vehicle:
+            return True
+        self.ignored[source] = self.ignored.get(source, 0) + 1
+        return False
 
 
 @dataclass
@@ -176,6 +206,10 @@ class BridgeNode:
             return [ap.arm(False)]
         if action == pb.VEHICLE_ACTION_TAKEOFF:
             alt = takeoff_altitude_m or self.config.flight_height_m
+            if alt > self.config.max_takeoff_altitude_m:
+                self._say(f"TAKEOFF refused: {alt:g} m is above the cap of "
+                          f"{self.config.max_takeoff_altitude_m:g} m (max_takeoff_altitude_m)")
+                return []
             return [ap.takeoff(flav, alt, self.home_amsl_m)]
         if action == pb.VEHICLE_ACTION_HOLD:
             self._engage = None

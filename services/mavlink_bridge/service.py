@@ -6,7 +6,9 @@ The I/O shell around node.BridgeNode (the rules are there and in docs/mavlink.md
   ``tcp:HOST:PORT``, a serial device ``/dev/ttyUSB0`` with ``baud``), dialect ardupilotmega,
   as an onboard controller: system ``system_id``, component MAV_COMP_ID_ONBOARD_COMPUTER (191),
   a HEARTBEAT at 1 Hz (MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID).
-- The vehicle is the first system whose HEARTBEAT names PX4 or ArduPilot (or ``target_system``).
+- The vehicle is the (system, component) of the first HEARTBEAT that names PX4 or ArduPilot
+  (of ``target_system``, when set); every message from another source is dropped and
+  counted in the status's drops as ``mavlink/<system>/<component>`` (node.SourceLock).
   At its first heartbeat, and again after every reconnection, the bridge asks with
   MAV_CMD_SET_MESSAGE_INTERVAL for LOCAL_POSITION_NED at ``telemetry_hz``,
   GLOBAL_POSITION_INT at ``gps_hz`` and ATTITUDE at 10 Hz, and for GPS_GLOBAL_ORIGIN once.
@@ -47,7 +49,7 @@ from activeteleop.services.mavlink_bridge.mavlink import (
     mav,
     mavutil,
 )
-from activeteleop.services.mavlink_bridge.node import BridgeConfig, BridgeNode
+from activeteleop.services.mavlink_bridge.node import BridgeConfig, BridgeNode, SourceLock
 from activeteleop.services.runtime import zenoh_node
 from activeteleop.services.runtime.settings import load_settings
 from activeteleop.services.runtime.zenoh_node import Periodic, ZenohNode
@@ -75,6 +77,7 @@ class BridgeSettings:
     max_climb_mps: float = BridgeConfig.max_climb_mps
     setpoint_hz: float = BridgeConfig.setpoint_hz
     heartbeat_timeout_s: float = BridgeConfig.heartbeat_timeout_s
+    max_takeoff_altitude_m: float = BridgeConfig.max_takeoff_altitude_m
 
     def bridge_config(self) -> BridgeConfig:
         names = {f.name for f in fields(BridgeConfig)}
@@ -168,7 +171,7 @@ class Bridge:
         self.node = BridgeNode(s.bridge_config())
         self.lock = threading.Lock()
         self.link = MavlinkLink(s)
-        self.target: tuple[int, int] | None = None
+        self.sources = SourceLock(s.target_system)
         self.origin: telemetry.GeoOrigin | None = None
         self.last_local_enu: np.ndarray | None = None
         self.outbox: list = []
@@ -176,6 +179,11 @@ class Bridge:
         self.status_pub = zn.publisher("vehicle")
         self._t0 = time.monotonic()
         self._need_streams = True
+
+    @property
+    def target(self) -> tuple[int, int] | None:
+        """The vehicle's (system, component), once its first heartbeat is heard."""
+        return self.sources.vehicle
 
     # ---- bus inputs --------------------------------------------------------------------------
 
@@ -204,20 +212,21 @@ class Bridge:
     def _on_mavlink(self, msg) -> None:
         kind = msg.get_type()
         t = zenoh_node.local_time_s()
-        if kind == "HEARTBEAT":
-            src = (msg.get_srcSystem(), msg.get_srcComponent())
-            if (self.target is None and self.s.target_system in (0, src[0])
-                    and ap.flavour(msg.autopilot) is not None):
-                self.target = src
-                _log.info("vehicle: system %d component %d", *src)
-            if self.target is not None and src == self.target:
-                with self.lock:
-                    was = self.node.connected
-                    self.node.on_heartbeat(t, msg.autopilot, msg.base_mode, msg.custom_mode)
-                    if not was:
-                        self._need_streams = True
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        locked = self.sources.vehicle
+        if not self.sources.accept(src, msg.autopilot if kind == "HEARTBEAT" else None):
+            self.zn.drops.drop(f"mavlink/{src[0]}/{src[1]}", "source",
+                               f"{kind} from system {src[0]} component {src[1]}, not the "
+                               f"vehicle {self.sources.vehicle}")
             return
-        if self.target is None or msg.get_srcSystem() != self.target[0]:
+        if locked is None:
+            _log.info("vehicle: system %d component %d", *src)
+        if kind == "HEARTBEAT":
+            with self.lock:
+                was = self.node.connected
+                self.node.on_heartbeat(t, msg.autopilot, msg.base_mode, msg.custom_mode)
+                if not was:
+                    self._need_streams = True
             return
         if kind == "COMMAND_ACK":
             with self.lock:
