@@ -161,6 +161,16 @@ def _vehicle(args: argparse.Namespace) -> int:
     return vehicle_cli.main(args)
 
 
+def _pki(args: argparse.Namespace) -> int:
+    from activeteleop.tools import pki
+
+    try:
+        return pki.main(args)
+    except pki.PkiError as exc:
+        print(f"activeteleop pki: {exc}", file=sys.stderr)
+        return 2
+
+
 def _record(args: argparse.Namespace) -> int:
     from activeteleop.services.recorder import service
 
@@ -240,6 +250,22 @@ def build_parser() -> argparse.ArgumentParser:
     veh.add_argument("--wait", type=float, default=3.0, metavar="S",
                      help="print the bridge's vehicle status for S seconds (default 3)")
     veh.set_defaults(func=_vehicle)
+
+    pki = sub.add_parser("pki", help="the CA and certificates of the TLS links "
+                         "(docs/security.md)")
+    pki_sub = pki.add_subparsers(dest="pki_command", required=True)
+    pki_init = pki_sub.add_parser("init", help="make a CA in DIR (ca.pem, ca.key)")
+    pki_init.add_argument("dir")
+    pki_init.add_argument("--days", type=int, default=None, help="validity (default 3650)")
+    pki_issue = pki_sub.add_parser("issue", help="a certificate whose common name is a role")
+    pki_issue.add_argument("name", help="the role: ground, vehicle, ...")
+    pki_issue.add_argument("--dir", required=True, help="the CA's folder (init)")
+    pki_issue.add_argument("--dns", action="append", default=[], metavar="NAME",
+                           help="a DNS name the peer dials (repeatable)")
+    pki_issue.add_argument("--ip", action="append", default=[], metavar="ADDRESS",
+                           help="an IP address the peer dials (repeatable)")
+    pki_issue.add_argument("--days", type=int, default=None, help="validity (default 365)")
+    pki.set_defaults(func=_pki)
 
     rec = sub.add_parser("record", help="record the bus into an MCAP file")
     rec.add_argument("--out", required=True, help="the MCAP file (FILE.mcap)")
