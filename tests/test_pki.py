@@ -97,13 +97,7 @@ def _tls_config(mode: str, pki_dir, name: str, listen=(), connect=()):
     c.insert_json5("scouting/multicast/enabled", "false")
     c.insert_json5("listen/endpoints", json.dumps(list(listen)))
     c.insert_json5("connect/endpoints", json.dumps(list(connect)))
-    c.insert_json5("transport/link/tls", json.dumps({
-        "root_ca_certificate": str(pki_dir / "ca.pem"), "enable_mtls": True,
-        "listen_private_key": str(pki_dir / f"{name}.key"),
-        "listen_certificate": str(pki_dir / f"{name}.pem"),
-        "connect_private_key": str(pki_dir / f"{name}.key"),
-        "connect_certificate": str(pki_dir / f"{name}.pem"),
-        "verify_name_on_connect": True}))
+    c.insert_json5("transport/link/tls", json.dumps(zenoh_config.mutual_tls(pki_dir, name)))
     return c
 
 

@@ -120,6 +120,18 @@ def peer_config(
     return config
 
 
+def mutual_tls(pki_dir: str | Path, role: str) -> dict:
+    """The ``transport/link/tls`` section of a session that listens and connects as `role`
+    with the certificates of `activeteleop pki` in pki_dir (ca.pem, <role>.pem, <role>.key):
+    mutual authentication, the peer's name checked against its certificate."""
+    d = Path(pki_dir)
+    cert, key = str(d / f"{role}.pem"), str(d / f"{role}.key")
+    return {"root_ca_certificate": str(d / "ca.pem"), "enable_mtls": True,
+            "listen_private_key": key, "listen_certificate": cert,
+            "connect_private_key": key, "connect_certificate": cert,
+            "verify_name_on_connect": True}
+
+
 def config_from_env(env: Mapping[str, str] | None = None) -> zenoh.Config:
     """The session configuration of a service, from the variables the launcher sets."""
     env = os.environ if env is None else env

@@ -1,0 +1,145 @@
+"""The role table (protocol/access.py) and the access control it generates, enforced by a real
+Zenoh router (zenoh-python 1.10.2 in router mode) over mutual TLS on loopback: every client
+connects with a certificate of tools/pki.py, and the router lets through only what the
+client's role may put and read."""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+
+import pytest
+import zenoh
+
+from activeteleop.protocol import access, keys
+from activeteleop.services.runtime import zenoh_config
+from activeteleop.tools import pki
+
+V = "uav1"
+
+
+def test_the_table_covers_every_published_topic_once():
+    owned = [s for s in keys.TOPICS if s in access.SERVICE_ROLE]
+    assert sorted(owned) == sorted(keys.TOPICS)          # every publisher has a host
+    ground, vehicle = set(access.puts("ground")), set(access.puts("vehicle"))
+    assert not ground & vehicle
+    assert "activeteleop/v1/*/master/command" in ground
+    assert "activeteleop/v1/*/operator/vehicle-command" in ground
+    assert "activeteleop/v1/*/uav-sim/camera/image" in vehicle
+    assert "activeteleop/v1/*/uav-sim/camera/image" not in access.reads("ground")
+    assert set(access.reads("vehicle")) >= {"activeteleop/v1/*/master/command",
+                                            "activeteleop/v1/*/operator/vehicle-command"}
+    with pytest.raises(ValueError, match="unknown role 'vision'"):
+        access.puts("vision")
+
+
+def _config(mode: str, pki_dir, role: str, listen=(), connect=(), acl=None) -> zenoh.Config:
+    c = zenoh.Config()
+    c.insert_json5("mode", json.dumps(mode))
+    c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    c.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    c.insert_json5("transport/link/tls", json.dumps(zenoh_config.mutual_tls(pki_dir, role)))
+    if acl is not None:
+        c.insert_json5("access_control", json.dumps(acl))
+    return c
+
+
+class Inbox:
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.got: dict[str, list[bytes]] = {}
+
+    def __call__(self, sample) -> None:
+        with self.lock:
+            self.got.setdefault(str(sample.key_expr), []).append(sample.payload.to_bytes())
+
+    def of(self, service: str, topic: str) -> list[bytes]:
+        with self.lock:
+            return list(self.got.get(keys.key(V, service, topic), []))
+
+
+@pytest.fixture
+def router(tmp_path):
+    """(pki folder, endpoint): a router enforcing access.access_control() over mutual TLS."""
+    d = tmp_path / "pki"
+    pki.init(d)
+    for role in ("router", "ground", "vehicle", "vision"):
+        pki.issue(d, role, ips=["127.0.0.1"])
+    endpoint = f"tls/127.0.0.1:{zenoh_config.free_port()}"
+    r = zenoh.open(_config("router", d, "router", listen=[endpoint],
+                           acl=access.access_control()))
+    try:
+        yield d, endpoint
+    finally:
+        r.close()
+
+
+def _put_for(session: zenoh.Session, role: str, pairs, seconds: float = 1.5) -> None:
+    """Put each (service, topic) every 50 ms for `seconds`, the payload naming the sender."""
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        for service, topic in pairs:
+            session.put(keys.key(V, service, topic), role.encode())
+        time.sleep(0.05)
+
+
+def _senders(inbox: Inbox, service: str, topic: str) -> set[bytes]:
+    return set(inbox.of(service, topic))
+
+
+def test_each_role_puts_and_reads_only_its_own_and_a_rogue_role_nothing(router):
+    d, endpoint = router
+    sessions = {role: zenoh.open(_config("client", d, role, connect=[endpoint]))
+                for role in ("ground", "vehicle", "vision")}
+    inboxes = {role: Inbox() for role in sessions}
+    probed = [("master", "command"), ("operator", "vehicle-command"), ("estimator", "force"),
+              ("uav-sim", "state"), ("uav-sim", "camera/image")]
+    # exact keys: a wildcard subscription is refused whole unless the role may read all of it
+    subs = [sessions[role].declare_subscriber(keys.key(V, service, topic), inboxes[role])
+            for role in sessions for service, topic in probed]
+    try:
+        time.sleep(0.5)
+        _put_for(sessions["ground"], "ground", [("master", "command"), ("estimator", "force")])
+        _put_for(sessions["vehicle"], "vehicle", [("uav-sim", "state"),
+                                                  ("uav-sim", "camera/image"),
+                                                  ("estimator", "force")], 1.0)
+        _put_for(sessions["vision"], "vision", [("master", "command"),
+                                                ("operator", "vehicle-command")], 1.0)
+        time.sleep(0.3)
+        ground, vehicle, vision = inboxes["ground"], inboxes["vehicle"], inboxes["vision"]
+        # the authorised path (a session also hears its own puts, locally)
+        assert _senders(vehicle, "master", "command") == {b"ground"}
+        assert _senders(ground, "uav-sim", "state") == {b"vehicle"}
+        assert _senders(ground, "estimator", "force") == {b"ground", b"vehicle"}
+        # the ground cannot spoof the estimator to the vehicle, nor read raw images
+        assert _senders(vehicle, "estimator", "force") == {b"vehicle"}
+        assert _senders(ground, "uav-sim", "camera/image") == set()
+        # a valid certificate of another role commands nothing and reads nothing
+        assert _senders(vehicle, "operator", "vehicle-command") == set()
+        assert {p for payloads in vision.got.values() for p in payloads} == {b"vision"}
+    finally:
+        for sub in subs:
+            sub.undeclare()
+        for s in sessions.values():
+            s.close()
+
+
+def test_ground_forces_do_not_reach_a_ground_reader(router):
+    """A ground client putting estimator/force (spoofing the estimator) reaches nobody: the
+    router drops it at ingress, so the master would never see it."""
+    d, endpoint = router
+    spoofer = zenoh.open(_config("client", d, "ground", connect=[endpoint]))
+    master = zenoh.open(_config("client", d, "ground", connect=[endpoint]))
+    inbox = Inbox()
+    sub = master.declare_subscriber(keys.key(V, "estimator", "force"), inbox)
+    try:
+        time.sleep(0.5)
+        _put_for(spoofer, "ground", [("estimator", "force")], 1.0)
+        time.sleep(0.3)
+        assert not inbox.of("estimator", "force")
+    finally:
+        sub.undeclare()
+        spoofer.close()
+        master.close()
