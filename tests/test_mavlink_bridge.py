@@ -84,15 +84,16 @@ class Bus:
 
 
 @contextlib.contextmanager
-def running_bridge(tmp_path, url: str):
-    """(bus, bridge process): the bridge on `url`, joined to this test's Zenoh session."""
+def running_bridge(tmp_path, url: str, extra: str = ""):
+    """(bus, bridge process): the bridge on `url` (with the `extra` settings lines), joined to
+    this test's Zenoh session."""
     port = zenoh_config.free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     session = zenoh.open(zenoh_config.peer_config(listen=[endpoint]))
     config = tmp_path / "bridge.toml"
     config.write_text(f'[mavlink-bridge]\nurl = "{url}"\n'
                       f"flight_height_m = {HEIGHT}\nheartbeat_timeout_s = 1.5\n"
-                      "reconnect_s = 1.0\n")
+                      "reconnect_s = 1.0\n" + extra)
     env = dict(os.environ, **{zenoh_config.ENV_CONNECT: endpoint,
                               zenoh_config.ENV_LISTEN: "tcp/127.0.0.1:0",
                               zenoh_config.ENV_VEHICLE: V, "ACTIVETELEOP_LOG": "info"})
@@ -283,3 +284,24 @@ def test_a_spoofed_position_from_another_source_is_ignored_and_counted(bridge):
     assert states and all(abs(m.position_m.y) < 50.0 for m in states)
     counted = drops[-1].drops_by_key
     assert counted["mavlink/1/2"] > 50 and counted["mavlink/7/1"] > 50
+
+
+
+@pytest.mark.parametrize("vehicle_key,connects", [("same", True), (None, False),
+                                                  ("other", False)])
+def test_with_signing_only_a_vehicle_signing_with_the_same_key_is_heard(tmp_path, vehicle_key,
+                                                                         connects):
+    (tmp_path / "same.key").write_text("correct horse battery staple\n")
+    (tmp_path / "other.key").write_text("a" * 64 + "\n")
+    mav_port = zenoh_config.free_port()
+    extra = f'signing_key_file = "{tmp_path / "same.key"}"\n'
+    args = [] if vehicle_key is None else ["--signing-key", str(tmp_path / f"{vehicle_key}.key")]
+    with running_bridge(tmp_path, f"udpin:127.0.0.1:{mav_port}", extra) as (bus, _), \
+            EmulatorProcess("px4", f"udpout:127.0.0.1:{mav_port}", extra_args=args):
+        if connects:
+            bus.wait_status(lambda s: s.connected and s.autopilot == "px4", 10.0)
+            bus.operator("arm")
+            bus.wait_status(lambda s: s.armed, 5.0)         # the vehicle heard the signed ARM
+        else:
+            time.sleep(3.0)
+            assert not bus.last_status().connected and bus.last_status().autopilot == ""

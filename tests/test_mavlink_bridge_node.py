@@ -443,3 +443,24 @@ def test_a_target_system_is_waited_for():
     lock = SourceLock(target_system=3)
     assert not lock.accept((1, 1), mav.MAV_AUTOPILOT_PX4)
     assert lock.accept((3, 1), mav.MAV_AUTOPILOT_ARDUPILOTMEGA) and lock.vehicle == (3, 1)
+
+
+def test_a_signing_key_is_64_hex_digits_or_a_passphrase():
+    import hashlib
+
+    from activeteleop.services.mavlink_bridge.mavlink import signing_key
+
+    assert signing_key("ab" * 32 + "\n") == bytes.fromhex("ab" * 32)
+    assert signing_key(" secret phrase \n") == hashlib.sha256(b"secret phrase").digest()
+    with pytest.raises(ValueError, match="empty"):
+        signing_key("\n")
+
+
+def test_a_missing_or_empty_signing_key_file_names_the_field(tmp_path):
+    from activeteleop.services.mavlink_bridge.service import BridgeSettings, check_settings
+
+    with pytest.raises(ValueError, match="mavlink-bridge.signing_key_file: .*No such file"):
+        check_settings(BridgeSettings(signing_key_file=str(tmp_path / "none.key")))
+    (tmp_path / "empty.key").write_text("")
+    with pytest.raises(ValueError, match="mavlink-bridge.signing_key_file: .*empty"):
+        check_settings(BridgeSettings(signing_key_file=str(tmp_path / "empty.key")))

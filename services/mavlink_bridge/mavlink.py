@@ -9,7 +9,10 @@ pymavlink spells them in mavutil: ``PX4_CUSTOM_MAIN_MODE_*``, ``PX4_CUSTOM_SUB_M
 
 from __future__ import annotations
 
+import hashlib
 import os
+import re
+from pathlib import Path
 
 os.environ.setdefault("MAVLINK20", "1")  # mavutil picks the wire version when first imported
 from pymavlink import mavutil  # noqa: E402
@@ -31,6 +34,24 @@ _IGNORE_REST = (mav.POSITION_TARGET_TYPEMASK_AX_IGNORE | mav.POSITION_TARGET_TYP
 TYPEMASK_VELOCITY_ONLY = _IGNORE_POSITION | _IGNORE_REST
 #: The same for x, y, z: ignore velocity, acceleration, yaw and yaw rate.
 TYPEMASK_POSITION_ONLY = _IGNORE_VELOCITY | _IGNORE_REST
+
+
+def signing_key(text: str) -> bytes:
+    """The 32-byte MAVLink 2 signing key of a key file's text: 64 hex digits as they are, any
+    other text as a passphrase hashed with SHA-256 (MAVProxy's `signing setup PASSPHRASE`)."""
+    text = text.strip()
+    if not text:
+        raise ValueError("the signing key file is empty")
+    if re.fullmatch(r"[0-9a-fA-F]{64}", text):
+        return bytes.fromhex(text)
+    return hashlib.sha256(text.encode()).digest()
+
+
+def setup_signing(conn, key_file: str | Path) -> None:
+    """Sign what conn sends and accept only what is signed with the same key (pymavlink drops
+    unsigned and wrongly signed packets as BAD_DATA)."""
+    conn.setup_signing(signing_key(Path(key_file).read_text(encoding="utf-8")),
+                       sign_outgoing=True, allow_unsigned_callback=None)
 
 
 def _named(prefix: str) -> dict[int, str]:

@@ -36,6 +36,7 @@ import sys
 import threading
 import time
 from dataclasses import asdict, dataclass, fields, replace
+from pathlib import Path
 
 import numpy as np
 
@@ -48,6 +49,8 @@ from activeteleop.services.mavlink_bridge.mavlink import (
     TYPEMASK_VELOCITY_ONLY,
     mav,
     mavutil,
+    setup_signing,
+    signing_key,
 )
 from activeteleop.services.mavlink_bridge.node import BridgeConfig, BridgeNode, SourceLock
 from activeteleop.services.runtime import zenoh_node
@@ -70,6 +73,7 @@ class BridgeSettings:
     gps_cov_m2: float = 7.5
     velocity_cov_m2ps2: float = 0.5
     reconnect_s: float = 2.0
+    signing_key_file: str = ""      # MAVLink 2 signing (mavlink.setup_signing); "": unsigned
     # BridgeNode's, settable per stack (bridge_config maps them by name)
     flight_height_m: float = BridgeConfig.flight_height_m
     command_timeout_s: float = BridgeConfig.command_timeout_s
@@ -89,6 +93,11 @@ def check_settings(s: BridgeSettings) -> BridgeSettings:
     settings.load_settings; these are the ranges)."""
     if not s.url:
         raise ValueError(f"{SERVICE}.url must not be empty")
+    if s.signing_key_file:
+        try:
+            signing_key(Path(s.signing_key_file).read_text(encoding="utf-8"))
+        except (OSError, ValueError) as exc:
+            raise ValueError(f"{SERVICE}.signing_key_file: {exc}") from None
     if not 1 <= s.system_id <= 255:
         raise ValueError(f"{SERVICE}.system_id must be in 1..255, got {s.system_id}")
     for name in ("telemetry_hz", "gps_hz", "reconnect_s"):
@@ -120,6 +129,8 @@ class MavlinkLink:
         conn = mavutil.mavlink_connection(s.url, baud=s.baud, source_system=s.system_id,
                                           source_component=mav.MAV_COMP_ID_ONBOARD_COMPUTER,
                                           dialect=DIALECT, autoreconnect=True)
+        if s.signing_key_file:
+            setup_signing(conn, s.signing_key_file)
         with self.lock:
             old, self.conn = self.conn, conn
         self.opened += 1
@@ -212,6 +223,9 @@ class Bridge:
     def _on_mavlink(self, msg) -> None:
         kind = msg.get_type()
         t = zenoh_node.local_time_s()
+        if kind == "BAD_DATA":      # garbage, or unsigned / wrongly signed when signing is on
+            self.zn.drops.drop("mavlink/bad-data", "decode", str(getattr(msg, "reason", "")))
+            return
         src = (msg.get_srcSystem(), msg.get_srcComponent())
         locked = self.sources.vehicle
         if not self.sources.accept(src, msg.autopilot if kind == "HEARTBEAT" else None):

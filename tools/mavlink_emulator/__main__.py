@@ -79,6 +79,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="m/s (default: the flavour's, 1.5); faster for tests")
     p.add_argument("--state-interval", type=float, default=0.1,
                    help="JSON state line period on stdout, s (0: none)")
+    p.add_argument("--signing-key", default=None, metavar="FILE",
+                   help="MAVLink 2 signing with this key file (as the bridge's "
+                        "signing_key_file); unsigned without")
     p.add_argument("--log-level", default="INFO")
     return p
 
@@ -101,7 +104,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                    home=Home(args.home_lat, args.home_lon, args.home_alt), rate_hz=args.rate,
                    guided_timeout_s=args.guided_timeout, state_interval_s=args.state_interval,
                    state_out=_state_out() if args.state_interval > 0 else None,
-                   takeoff_speed=args.takeoff_speed)
+                   takeoff_speed=args.takeoff_speed, signing_key_file=args.signing_key)
     logging.getLogger(__name__).info("%s emulator, system %d, on %s", args.flavour,
                                      args.system_id, args.url)
     try:

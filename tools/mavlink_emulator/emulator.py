@@ -98,7 +98,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-from activeteleop.services.mavlink_bridge.mavlink import DIALECT, mav, mavutil
+from activeteleop.services.mavlink_bridge.mavlink import DIALECT, mav, mavutil, setup_signing
 from activeteleop.tools.mavlink_emulator.flavours import (
     Flavour,
 )
@@ -161,7 +161,8 @@ class Emulator:
                  home: Home | None = None, rate_hz: float = 50.0,
                  guided_timeout_s: float | None = None, state_interval_s: float = 0.1,
                  state_out: LineOut | None = None, takeoff_speed: float | None = None,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic,
+                 signing_key_file: str | None = None) -> None:
         if not 1 <= system_id <= 255:
             raise ValueError(f"system id must be 1..255, got {system_id}")
         if not rate_hz > 0:
@@ -181,6 +182,8 @@ class Emulator:
         self.conn: Any = mavutil.mavlink_connection(url, source_system=system_id,
                                                     source_component=mav.MAV_COMP_ID_AUTOPILOT1,
                                                     dialect=DIALECT)
+        if signing_key_file:
+            setup_signing(self.conn, signing_key_file)
         self.mav: Any = self.conn.mav
         self._bind_loopback_udpout(url)
         self.streams = {mid: _Stream(iv) for mid, iv in DEFAULT_INTERVALS_S.items()}
