@@ -13,8 +13,11 @@ Screenshots are left in each test's tmp_path (/tmp/pytest-of-<user>/pytest-curre
 
 from __future__ import annotations
 
+import asyncio
+import concurrent.futures
 import time
 
+import aiohttp
 import numpy as np
 
 from activeteleop.protocol import messages
@@ -201,4 +204,26 @@ def test_a_gamepad_a_handover_a_closed_page_and_a_bad_message(tmp_path):
         first.wait_for_function(
             "document.getElementById('drops').textContent.includes('page messages): 2')")
         assert any("malformed message dropped" in line for line in lines)
+
+        # a page of another site in the pilot's browser may not open the socket
+        assert websocket_status(url, "http://evil.example") == 403
+        assert websocket_status(url, url.rstrip("/")) == 101
+        first.wait_for_function(
+            "document.getElementById('drops').textContent.includes('page messages): 3')")
+        assert any("'http://evil.example' refused" in line for line in lines)
         assert not errors, errors
+
+
+def websocket_status(url: str, origin: str) -> int:
+    """The HTTP status of a WebSocket handshake to the console with this Origin header."""
+    async def handshake() -> int:
+        async with aiohttp.ClientSession() as session:
+            try:
+                async with session.ws_connect(url.rstrip("/") + "/ws",
+                                              headers={"Origin": origin}) as ws:
+                    await ws.close()
+                    return 101
+            except aiohttp.WSServerHandshakeError as e:
+                return e.status
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:     # playwright's loop runs here
+        return pool.submit(asyncio.run, handshake()).result(timeout=10)

@@ -65,6 +65,19 @@ class ConsoleSettings:
     jpeg_quality: int = 80
     input_timeout_s: float = 0.2
     takeoff_altitude_m: float = 0.0
+    allowed_origins: tuple[str, ...] = ()
+
+
+def allowed_origin(origin: str | None, host: str, port: int, extra: tuple[str, ...]) -> bool:
+    """Whether a WebSocket handshake with this Origin header may open: none (not a browser),
+    the console's own page (by its host, localhost or 127.0.0.1), or one of `extra`. A page of
+    another site in the pilot's browser must not fly the vehicle (cross-site WebSocket
+    hijacking: browsers let any page open a socket to 127.0.0.1, and say where it came from
+    only in Origin)."""
+    if origin is None:
+        return True
+    own = {f"http://{name}:{port}" for name in (host, "localhost", "127.0.0.1")}
+    return origin in own or origin in extra
 
 
 def check_settings(s: ConsoleSettings) -> ConsoleSettings:
@@ -264,6 +277,12 @@ class Console:
             raise ValueError(f"unknown message type {kind!r}")
 
     async def websocket(self, request: web.Request) -> web.WebSocketResponse:
+        origin = request.headers.get("Origin")
+        port = request.url.port or self.s.port
+        if not allowed_origin(origin, self.s.host, port, tuple(self.s.allowed_origins)):
+            self.bad_messages += 1
+            _log.warning("WebSocket from Origin %r refused (allowed_origins)", origin)
+            raise web.HTTPForbidden(text="this page's origin may not open the console\n")
         ws = web.WebSocketResponse(heartbeat=2.0, max_msg_size=64 * 1024)
         await ws.prepare(request)
         client = uuid.uuid4().hex[:8]
