@@ -161,6 +161,12 @@ def _vehicle(args: argparse.Namespace) -> int:
     return vehicle_cli.main(args)
 
 
+def _demo_netns(args: argparse.Namespace) -> int:
+    from activeteleop.tools import demo_netns
+
+    return demo_netns.main(args)
+
+
 def _pki(args: argparse.Namespace) -> int:
     from activeteleop.tools import pki
 
@@ -266,6 +272,20 @@ def build_parser() -> argparse.ArgumentParser:
                            help="an IP address the peer dials (repeatable)")
     pki_issue.add_argument("--days", type=int, default=None, help="validity (default 365)")
     pki.set_defaults(func=_pki)
+
+    demo = sub.add_parser("demo", help="demonstrations across hosts (docs/security.md)")
+    demo_sub = demo.add_subparsers(dest="demo_command", required=True)
+    netns = demo_sub.add_parser("netns", help="ground and vehicle in two network namespaces "
+                                "over mutual TLS, with rogues and an optional shaped or cut link")
+    netns.add_argument("--duration", type=_positive_float, default=60.0,
+                       help="seconds of flow (default 60)")
+    netns.add_argument("--out", required=True, help="folder of the logs, probes, summary.json")
+    netns.add_argument("--rate", default=None, help="shape the link with tbf, e.g. 20mbit")
+    netns.add_argument("--rogue-seconds", type=_positive_float, default=5.0)
+    netns.add_argument("--cut-at", type=_positive_float, default=None, metavar="S",
+                       help="cut the link S seconds into the flow")
+    netns.add_argument("--cut-for", type=_positive_float, default=3.0, metavar="S")
+    netns.set_defaults(func=_demo_netns)
 
     rec = sub.add_parser("record", help="record the bus into an MCAP file")
     rec.add_argument("--out", required=True, help="the MCAP file (FILE.mcap)")

@@ -79,26 +79,48 @@ def liveliness(role: str) -> list[str]:
     return [_key(service, "alive/**") for service in services_of(role)]
 
 
-def access_control(roles: tuple[str, ...] = ROLES) -> dict:
-    """The ``access_control`` section of a router's Zenoh config (module docstring)."""
+CLOCK_TOPIC = "clock"
+EVERYTHING = f"{keys.PREFIX}/**"
+
+
+def clock_key() -> str:
+    """The vehicle's clock (a queryable, services/runtime/clock_sync.py)."""
+    return _key("mavlink-bridge", CLOCK_TOPIC)
+
+
+def access_control(roles: tuple[str, ...] = ROLES, local_role: str | None = None) -> dict:
+    """The ``access_control`` section of a router's Zenoh config (module docstring).
+
+    Puts are checked both ways by key; declarations of subscribers are allowed to every known
+    role on the project's keys, since a subscription is checked as a whole key expression (a
+    service's ``<service>/*`` or the recorder's ``**`` would be refused entirely) and what it
+    may receive is decided by the puts' egress rules. The router's own host (`local_role`)
+    receives everything but still puts only its own topics."""
     rules, policies = [], []
     for role in roles:
         other = [r for r in ROLES if r != role][0]
+        local = role == local_role
         grants = {
-            "puts-in": (["put", "delete"], "ingress", puts(role)),
-            "puts-out": (["put", "delete"], "egress", reads(role)),
-            "subscriptions-in": (["declare_subscriber"], "ingress", reads(role)),
-            "subscriptions-out": (["declare_subscriber"], "egress", puts(role)),
-            "liveliness-in": (["liveliness_token"], "ingress", liveliness(role)),
-            "liveliness-out": (["liveliness_token"], "egress", liveliness(other)),
-            "liveliness-watch": (["declare_liveliness_subscriber", "liveliness_query"],
-                                 "ingress", liveliness(other)),
-            "liveliness-answer": (["reply"], "egress", liveliness(other)),
+            "puts-in": (["put", "delete"], ["ingress"], puts(role)),
+            "puts-out": (["put", "delete"], ["egress"], [EVERYTHING] if local else reads(role)),
+            "subscriptions": (["declare_subscriber", "declare_liveliness_subscriber"],
+                              ["ingress", "egress"], [EVERYTHING]),
+            "liveliness-in": (["liveliness_token"], ["ingress"], liveliness(role)),
+            "liveliness-out": (["liveliness_token"], ["egress"],
+                               [EVERYTHING] if local else liveliness(other)),
+            "liveliness-query": (["liveliness_query"], ["ingress", "egress"], [EVERYTHING]),
+            "replies-in": (["reply"], ["ingress"],
+                           liveliness(role) + ([clock_key()] if role == "vehicle" else [])),
+            "replies-out": (["reply"], ["egress"], [EVERYTHING]),
         }
+        if role == "vehicle":
+            grants["clock-serve"] = (["declare_queryable"], ["ingress", "egress"], [clock_key()])
+        else:
+            grants["clock-ask"] = (["query"], ["ingress", "egress"], [clock_key()])
         ids = []
-        for name, (messages, flow, key_exprs) in grants.items():
+        for name, (messages, flows, key_exprs) in grants.items():
             rule_id = f"{role}-{name}"
-            rules.append({"id": rule_id, "messages": messages, "flows": [flow],
+            rules.append({"id": rule_id, "messages": messages, "flows": flows,
                           "permission": "allow", "key_exprs": key_exprs})
             ids.append(rule_id)
         policies.append({"id": f"{role}-policy", "rules": ids, "subjects": [role]})

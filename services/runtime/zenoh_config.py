@@ -21,6 +21,11 @@ Environment variables read by :func:`config_from_env`:
 ``ACTIVETELEOP_ZENOH_LISTEN``
     comma-separated endpoints to listen on (replace the base's); default ``tcp/127.0.0.1:0``.
 
+``ACTIVETELEOP_ZENOH_ROUTER``, ``ACTIVETELEOP_ROLE``, ``ACTIVETELEOP_PKI``
+    set together by a launcher that is its host's router (runtime/host_router.py): the service
+    is a client of that router over mutual TLS with the role's certificate, and the three
+    variables above are not used.
+
 A service run by hand without any of them still opens a valid (if lonely) loopback peer; set
 ``ACTIVETELEOP_ZENOH_CONNECT`` to the launcher's endpoint (printed at start) to join a running
 stack.
@@ -41,6 +46,9 @@ import zenoh
 ENV_CONFIG = "ACTIVETELEOP_ZENOH_CONFIG"
 ENV_CONNECT = "ACTIVETELEOP_ZENOH_CONNECT"
 ENV_LISTEN = "ACTIVETELEOP_ZENOH_LISTEN"
+ENV_ROUTER = "ACTIVETELEOP_ZENOH_ROUTER"
+ENV_ROLE = "ACTIVETELEOP_ROLE"
+ENV_PKI = "ACTIVETELEOP_PKI"
 #: Set by the launcher for each service: the vehicle id, the service's name, the stack's name and
 #: the output folder (absent when the launcher has none).
 ENV_VEHICLE = "ACTIVETELEOP_VEHICLE"
@@ -135,6 +143,14 @@ def mutual_tls(pki_dir: str | Path, role: str) -> dict:
 def config_from_env(env: Mapping[str, str] | None = None) -> zenoh.Config:
     """The session configuration of a service, from the variables the launcher sets."""
     env = os.environ if env is None else env
+    if env.get(ENV_ROUTER):
+        from activeteleop.services.runtime import host_router
+
+        missing = [name for name in (ENV_ROLE, ENV_PKI) if not env.get(name)]
+        if missing:
+            raise ValueError(f"{ENV_ROUTER} is set but {' and '.join(missing)} is not")
+        return host_router.config(host_router.client_settings(
+            env[ENV_ROLE], env[ENV_PKI], env[ENV_ROUTER]))
     listen = split_endpoints(env.get(ENV_LISTEN)) or None
     return peer_config(listen=listen, connect=split_endpoints(env.get(ENV_CONNECT)),
                        base_file=env.get(ENV_CONFIG) or None)

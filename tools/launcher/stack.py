@@ -20,6 +20,19 @@ A stack file is TOML (read with :mod:`tomllib`). Every field is optional unless 
     service_listen = ["tcp/127.0.0.1:0"]   # each service's own endpoints
     # config = "zenoh/peer.json5"          # base Zenoh config file (relative to this file)
 
+    [zenoh.router]              # a host of a multi-host deployment (runtime/host_router.py):
+    role = "vehicle"            # required: "ground" or "vehicle", the certificate's name
+    pki = "pki"                 # ca.pem, <role>.pem, <role>.key (relative to this file);
+                                # the environment's ACTIVETELEOP_PKI overrides it
+    local_port = 7448           # the router's loopback TLS port for its services (0: free)
+    link_listen = ["tls/0.0.0.0:7447"]      # for the other host's router
+    link_connect = []           # the other host's router (ACTIVETELEOP_LINK_LISTEN and
+                                # ACTIVETELEOP_LINK_CONNECT override these two)
+    acl = true                  # the access control of protocol/access.py
+                                # With a router, listen, connect and service_listen are unused:
+                                # the launcher's session is the router, the services its
+                                # clients.
+
     [shutdown]                  # escalation, each stage waits this long for the processes
     sigint_s = 5.0
     sigterm_s = 3.0
@@ -124,11 +137,22 @@ class ServiceSpec:
 
 
 @dataclass(frozen=True)
+class RouterSpec:
+    role: str
+    pki: Path
+    local_port: int = 7448
+    link_listen: tuple[str, ...] = ()
+    link_connect: tuple[str, ...] = ()
+    acl: bool = True
+
+
+@dataclass(frozen=True)
 class ZenohSpec:
     listen: tuple[str, ...] = zenoh_config.LOOPBACK_LISTEN
     connect: tuple[str, ...] = ()
     service_listen: tuple[str, ...] = zenoh_config.LOOPBACK_LISTEN
     config: Path | None = None
+    router: RouterSpec | None = None
 
 
 @dataclass(frozen=True)
@@ -467,7 +491,9 @@ TOP_FIELDS = ("name", "vehicle", "duration_s", "ready_timeout_s", "env", "zenoh"
               "services")
 #: A service's name: its log file's name, a chunk of its Zenoh keys.
 SERVICE_NAME = re.compile(r"[a-z0-9-]+")
-ZENOH_FIELDS = ("listen", "connect", "service_listen", "config")
+ZENOH_FIELDS = ("listen", "connect", "service_listen", "config", "router")
+ROUTER_FIELDS = ("role", "pki", "local_port", "link_listen", "link_connect", "acl")
+ROLES = ("ground", "vehicle")
 SHUTDOWN_FIELDS = ("sigint_s", "sigterm_s", "sigkill_s")
 SERVICE_FIELDS = ("command", "args", "env", "depends_on", "ready", "ready_timeout_s", "restart",
                   "max_restarts", "backoff", "cwd")
@@ -616,7 +642,8 @@ def parse_stack(text: str, path: Path | str = "<stack>") -> Stack:
     service_listen = c.endpoints(zt, ("zenoh", "service_listen"), zd.service_listen)
     zconfig = c.string(zt, ("zenoh", "config"), None)
     zenoh_spec = ZenohSpec(listen, connect, service_listen,
-                           None if zconfig is None else (path.parent / zconfig).resolve())
+                           None if zconfig is None else (path.parent / zconfig).resolve(),
+                           _router(c, path, zt))
     if zenoh_spec.config is not None and not zenoh_spec.config.is_file():
         c.error(("zenoh", "config"), f"no such file: {zenoh_spec.config}")
 
@@ -649,6 +676,32 @@ def parse_stack(text: str, path: Path | str = "<stack>") -> Stack:
         raise StackError(c.problems)
     return Stack(path=path, name=name, vehicle=vehicle, services=services, order=order, env=env,
                  zenoh=zenoh_spec, shutdown=shutdown, duration_s=duration)
+
+
+def _router(c: _Checker, path: Path, zt: Mapping[str, Any]) -> RouterSpec | None:
+    if "router" not in zt:
+        return None
+    where = ("zenoh", "router")
+    rt = c.table(zt, where)
+    c.known(rt, where, ROUTER_FIELDS)
+    if "role" not in rt:
+        c.error(where + ("role",), f"missing: {' or '.join(ROLES)}")
+    role = c.string(rt, where + ("role",), "ground", choices=ROLES) or "ground"
+    pki_dir = c.string(rt, where + ("pki",), "pki") or "pki"
+    local_port = c.integer(rt, where + ("local_port",), 7448)
+    if local_port > 65535:
+        c.error(where + ("local_port",), f"must be a TCP port (0..65535), got {local_port}")
+    listen = c.endpoints(rt, where + ("link_listen",), ())
+    connect = c.endpoints(rt, where + ("link_connect",), ())
+    for name, endpoints in (("link_listen", listen), ("link_connect", connect)):
+        for endpoint in endpoints:
+            if not endpoint.startswith("tls/"):
+                c.error(where + (name,), f"{endpoint!r}: only tls/ endpoints cross hosts")
+    acl = rt.get("acl", True)
+    if not isinstance(acl, bool):
+        c.error(where + ("acl",), f"must be true or false, got {toml_type(acl)} {_show(acl)}")
+        acl = True
+    return RouterSpec(role, (path.parent / pki_dir).resolve(), local_port, listen, connect, acl)
 
 
 def load_stack(path: Path | str) -> Stack:

@@ -52,12 +52,22 @@ from typing import IO, Any
 import zenoh
 
 from activeteleop.protocol import keys
-from activeteleop.services.runtime import zenoh_config
-from activeteleop.tools.launcher.stack import ServiceSpec, Stack, StackError, load_stack
+from activeteleop.services.runtime import host_router, zenoh_config
+from activeteleop.tools.launcher.stack import (
+    RouterSpec,
+    ServiceSpec,
+    Stack,
+    StackError,
+    load_stack,
+)
 
 LAUNCHER = "launcher"
 EXIT_OK = 0
 EXIT_FAILED = 1
+
+
+ENV_LINK_LISTEN = "ACTIVETELEOP_LINK_LISTEN"
+ENV_LINK_CONNECT = "ACTIVETELEOP_LINK_CONNECT"
 
 
 @dataclass(frozen=True)
@@ -161,6 +171,20 @@ def set_aside_previous_run(out_dir: Path) -> Path | None:
     return kept
 
 
+def resolved_router(spec: RouterSpec, environ: dict[str, str] | os._Environ
+                    ) -> host_router.HostRouter:
+    """The stack's router with the environment's overrides (ACTIVETELEOP_PKI,
+    ACTIVETELEOP_LINK_LISTEN, ACTIVETELEOP_LINK_CONNECT) and a free local port for 0."""
+    pki = Path(environ.get(zenoh_config.ENV_PKI) or spec.pki)
+    listen = zenoh_config.split_endpoints(environ.get(ENV_LINK_LISTEN)) or spec.link_listen
+    connect = zenoh_config.split_endpoints(environ.get(ENV_LINK_CONNECT)) or spec.link_connect
+    port = spec.local_port or zenoh_config.free_port()
+    router = host_router.HostRouter(spec.role, pki, port, tuple(listen), tuple(connect),
+                                    spec.acl)
+    router.check_files()
+    return router
+
+
 class _Service:
     """The supervisor's state of one service."""
 
@@ -220,6 +244,7 @@ class Supervisor:
         self._session: zenoh.Session | None = None
         self._liveliness_sub: Any = None
         self.endpoints: tuple[str, ...] = ()  # where the launcher listens (ports resolved)
+        self.router: host_router.HostRouter | None = None
         self._launcher_log: IO[str] | None = None
         self._events_log: IO[str] | None = None
         self._orphans_checked = 0.0
@@ -332,9 +357,14 @@ class Supervisor:
     # ---- zenoh ------------------------------------------------------------------------------
     def _open_zenoh(self) -> None:
         z = self.stack.zenoh
-        self.endpoints = tuple(zenoh_config.resolve_endpoint(e) for e in z.listen)
-        config = zenoh_config.peer_config(listen=self.endpoints, connect=z.connect,
-                                          base_file=z.config)
+        if z.router is not None:
+            self.router = resolved_router(z.router, os.environ)
+            self.endpoints = (self.router.local_endpoint,)
+            config = host_router.config(self.router.settings())
+        else:
+            self.endpoints = tuple(zenoh_config.resolve_endpoint(e) for e in z.listen)
+            config = zenoh_config.peer_config(listen=self.endpoints, connect=z.connect,
+                                              base_file=z.config)
         self._session = zenoh.open(config)
         self._liveliness_sub = self._session.liveliness().declare_subscriber(
             keys.all_liveliness(self.stack.vehicle), self._on_token, history=True)
@@ -384,6 +414,13 @@ class Supervisor:
         env[zenoh_config.ENV_STACK] = self.stack.name
         env[zenoh_config.ENV_CONNECT] = ",".join(self.connect_endpoints())
         env[zenoh_config.ENV_LISTEN] = ",".join(z.service_listen)
+        if self.router is not None:
+            env[zenoh_config.ENV_ROUTER] = self.router.local_endpoint
+            env[zenoh_config.ENV_ROLE] = self.router.role
+            env[zenoh_config.ENV_PKI] = str(self.router.pki)
+        else:
+            for name in (zenoh_config.ENV_ROUTER, zenoh_config.ENV_ROLE, zenoh_config.ENV_PKI):
+                env.pop(name, None)
         if z.config is not None:
             env[zenoh_config.ENV_CONFIG] = str(z.config)
         else:
@@ -709,6 +746,11 @@ class Supervisor:
                 self._stop_reason, self._exit_code = "no Zenoh session", EXIT_FAILED
                 return EXIT_FAILED
             order = ", ".join(self.stack.order)
+            if self.router is not None:
+                r = self.router
+                self._say(f"router of the {r.role} host: services on {r.local_endpoint}, link "
+                          f"listen {list(r.link_listen)}, connect {list(r.link_connect)}, "
+                          f"access control {'on' if r.acl else 'OFF'}")
             self._say(f"stack {self.stack.name} (vehicle {self.stack.vehicle}): zenoh on "
                       f"{', '.join(self.endpoints)}; services in order: {order}")
             if duration_s is not None:

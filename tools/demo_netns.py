@@ -1,0 +1,279 @@
+"""`activeteleop demo netns`: the ground station and the vehicle on two hosts, network
+namespaces joined by a veth pair (tools/netns.py), each host with its router and stack
+(deploy/ground.toml, deploy/vehicle.toml) over mutual TLS with the access control of
+protocol/access.py. Rogues try to fly, arm and read the vehicle from both hosts; probes log
+what each host receives; optionally the link is shaped (tbf) and cut. Everything it creates is
+removed at exit, also after SIGINT.
+
+Writes in --out: pki/ (this run's CA and certificates, other-ca/ for the rogue), ground/ and
+vehicle/ (the launchers' logs, the ground's recording), the probes' JSON lines, rogues.json
+and summary.json:
+
+- commands received at the vehicle (Hz), forces received at the ground (Hz);
+- image -> force at the ground, p50/p99 (ms): a force's arrival minus its image's stamp;
+- command age at the vehicle, p50/p99 (ms);
+- rogue attempts and deliveries (commands and arms that reached the vehicle, samples read);
+- with --cut-at S: the link cut at S for --cut-for seconds, the time until the UAV hovers
+  (speed < 0.05 m/s) and until the ground's force is zero, and whether the UAV moved again
+  without a fresh command.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from activeteleop.deploy import stack_path
+from activeteleop.tools import pki
+from activeteleop.tools.netns import ADDRESSES, NetnsError, TwoHosts
+
+LINK_PORT = 7447
+LOCAL_PORT = 7448
+VEHICLE_KEYS = ("master/command", "operator/vehicle-command", "uav-sim/state")
+GROUND_KEYS = ("estimator/force", "master/state", "uav-sim/state", "uav-sim/camera/image")
+HOVER_MPS = 0.05
+
+
+def make_pki(out: Path) -> Path:
+    """This run's CA and the certificates of both hosts, a rogue role and another CA."""
+    d = out / "pki"
+    pki.init(d)
+    for role in ("ground", "vehicle"):
+        pki.issue(d, role, ips=["127.0.0.1", ADDRESSES[role]])
+    pki.issue(d, "vision", ips=["127.0.0.1", ADDRESSES["ground"]])
+    other = out / "other-ca"
+    pki.init(other)
+    pki.issue(other, "ground", ips=["127.0.0.1", ADDRESSES["ground"]])
+    return d
+
+
+def read_jsonl(path: Path) -> list[dict]:
+    if not path.is_file():
+        return []
+    lines = []
+    for text in path.read_text(encoding="utf-8").splitlines():
+        try:
+            lines.append(json.loads(text))
+        except json.JSONDecodeError:
+            continue                      # the last line of a probe stopped mid-write
+    return lines
+
+
+def percentiles(values: list[float]) -> dict:
+    if not values:
+        return {"n": 0, "p50": None, "p99": None}
+    a = np.asarray(values)
+    return {"n": int(a.size), "p50": round(float(np.percentile(a, 50)), 2),
+            "p99": round(float(np.percentile(a, 99)), 2)}
+
+
+def rate_hz(samples: list[dict], t0: float, t1: float) -> float:
+    inside = [s for s in samples if t0 <= s["t"] / 1e9 <= t1]
+    return round(len(inside) / max(t1 - t0, 1e-9), 1)
+
+
+def first_time(samples: list[dict], after: float, condition) -> float | None:
+    """Seconds after `after` until a sample meets `condition` and every later one too."""
+    later = [s for s in samples if s["t"] / 1e9 >= after]
+    for i, s in enumerate(later):
+        if all(condition(x) for x in later[i:i + 20]):
+            return round(s["t"] / 1e9 - after, 3)
+    return None
+
+
+def speed(sample: dict) -> float:
+    return float(np.hypot(*sample["v"]))
+
+
+def summarise(out: Path, t_flow: float, t_end: float, rogues: list[dict],
+              cut: tuple[float, float] | None) -> dict:
+    at_vehicle = read_jsonl(out / "vehicle-probe.jsonl")
+    at_ground = read_jsonl(out / "ground-probe.jsonl")
+    commands = [s for s in at_vehicle if s["key"] == "master/command"
+                and s["source"] == "master"]
+    forces = [s for s in at_ground if s["key"] == "estimator/force"]
+    window = (t_flow, cut[0] if cut else t_end)
+    steady = [s for s in forces if window[0] <= s["t"] / 1e9 <= window[1]]
+    steady_cmds = [s for s in commands if window[0] <= s["t"] / 1e9 <= window[1]]
+    summary: dict = {
+        "window_s": round(window[1] - window[0], 1),
+        "commands_at_vehicle_hz": rate_hz(commands, *window),
+        "forces_at_ground_hz": rate_hz(forces, *window),
+        "image_to_force_at_ground_ms": percentiles(
+            [(s["t"] - s["stamp"]) / 1e6 for s in steady]),
+        "command_age_at_vehicle_ms": percentiles(
+            [(s["t"] - s["stamp"]) / 1e6 for s in steady_cmds]),
+        "raw_images_at_ground": sum(s["key"] == "uav-sim/camera/image" for s in at_ground),
+        "rogues": rogue_table(rogues, at_vehicle),
+    }
+    if cut is not None:
+        t_cut, t_back = cut
+        uav = [s for s in at_vehicle if s["key"] == "uav-sim/state"]
+        master = [s for s in at_ground if s["key"] == "master/state"]
+        after_back = [s for s in uav if s["t"] / 1e9 >= t_back]
+        moved_again = next((s for s in after_back if speed(s) > 0.5), None)
+        summary["link_cut"] = {
+            "at_s": round(t_cut - t_flow, 1), "for_s": round(t_back - t_cut, 1),
+            "uav_speed_before_mps": round(float(np.median(
+                [speed(s) for s in uav if t_cut - 2 <= s["t"] / 1e9 < t_cut] or [0.0])), 2),
+            "hover_after_s": first_time(uav, t_cut, lambda s: speed(s) < HOVER_MPS),
+            "ground_force_zero_after_s": first_time(
+                master, t_cut, lambda s: not s["fresh"] and abs(s["f_m"][0]) < 1e-9
+                and abs(s["f_m"][1]) < 1e-9),
+            "commands_again_after_s": first_time(
+                commands, t_back, lambda s: True),
+            "uav_moved_again_after_s": (None if moved_again is None
+                                        else round(moved_again["t"] / 1e9 - t_back, 3)),
+        }
+    return summary
+
+
+def rogue_table(rogues: list[dict], at_vehicle: list[dict]) -> dict:
+    """Attempts and deliveries of the rogues without valid credentials, and apart from them
+    the stolen ground key (which may do what the ground may, and no more)."""
+    delivered: dict[str, int] = {}
+    for s in at_vehicle:
+        if s["source"].startswith("rogue-"):
+            name = s["source"].removeprefix("rogue-")
+            delivered[name] = delivered.get(name, 0) + 1
+    rows = [{"kind": r["kind"], "from": r["from"], "session": r["opened"], "sent": r["sent"],
+             "delivered": delivered.get(f"{r['kind']}@{r['from']}", 0),
+             "read": r["received"]} for r in rogues]
+    unauthorised = [r for r in rows if r["kind"] != "ground-local"]
+    return {
+        "attempts": len(unauthorised),
+        "sessions_opened": sum(r["session"] for r in unauthorised),
+        "commands_sent": sum(r["sent"] for r in unauthorised),
+        "commands_delivered": sum(r["delivered"] for r in unauthorised),
+        "samples_read": sum(sum(r["read"].values()) for r in unauthorised),
+        "stolen_ground_key": next((r for r in rows if r["kind"] == "ground-local"), None),
+        "by_attempt": rows,
+    }
+
+
+def start_probe(hosts: TwoHosts, role: str, pki_dir: Path, keys: tuple[str, ...],
+                seconds: float, out: Path):
+    argv = [sys.executable, "-m", "activeteleop.tools.netns_probe", "listen", "--role", role,
+            "--pki", str(pki_dir), "--router", f"tls/127.0.0.1:{LOCAL_PORT}",
+            "--seconds", f"{seconds:g}", "--out", str(out)]
+    for key in keys:
+        argv += ["--key", key]
+    return hosts.popen(role, argv, stdout=open(os.devnull, "w"))  # noqa: SIM115
+
+
+def run_rogues(hosts: TwoHosts, pki_dir: Path, seconds: float, say) -> list[dict]:
+    """Each rogue from the ground's host (at the vehicle's link listener) and from the
+    vehicle's own host (at its router's loopback listener)."""
+    attempts = []
+    vehicle_link = f"tls/{ADDRESSES['vehicle']}:{LINK_PORT}"
+    local = f"tls/127.0.0.1:{LOCAL_PORT}"
+    plan = [("ground", kind, vehicle_link) for kind in ("plain", "no-certificate", "other-ca",
+                                                       "vision")]
+    plan += [("vehicle", kind, local) for kind in ("plain", "no-certificate", "other-ca",
+                                                  "vision", "ground-local")]
+    procs = []
+    for host, kind, endpoint in plan:
+        argv = [sys.executable, "-m", "activeteleop.tools.netns_probe", "rogue", "--kind", kind,
+                "--pki", str(pki_dir), "--connect", endpoint, "--seconds", f"{seconds:g}",
+                "--name", f"{kind}@{host}"]
+        procs.append((host, kind, endpoint, hosts.popen(host, argv, stdout=-1, stderr=-1)))
+    for host, kind, endpoint, proc in procs:
+        try:
+            stdout, _ = proc.communicate(timeout=seconds + 30)
+            result = json.loads(stdout.decode().strip().splitlines()[-1])
+        except Exception as exc:  # a rogue that crashed or hung is reported, not fatal
+            result = {"kind": kind, "opened": False, "sent": 0, "received": {},
+                      "error": f"probe failed: {exc}"}
+        result["from"] = host
+        attempts.append(result)
+        say(f"rogue {kind} from the {host} host at {endpoint}: "
+            f"{'session opened' if result['opened'] else 'refused'}, read "
+            f"{sum(result['received'].values())} samples")
+    return attempts
+
+
+def main(args: argparse.Namespace) -> int:
+    out = Path(args.out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+
+    def say(text: str) -> None:
+        print(f"[demo netns] {text}", flush=True)
+
+    def interrupted(signum, frame):  # SIGTERM as SIGINT: the finally clauses clean up
+        raise KeyboardInterrupt
+    signal.signal(signal.SIGTERM, interrupted)
+    pki_dir = make_pki(out)
+    cut = None
+    try:
+        with TwoHosts("at") as hosts:
+            say(f"hosts {hosts.names['ground']} ({ADDRESSES['ground']}) and "
+                f"{hosts.names['vehicle']} ({ADDRESSES['vehicle']}), veth {hosts.veth}")
+            if args.rate:
+                hosts.shape(args.rate)
+                say(f"link shaped to {args.rate} each way (tbf)")
+            env = dict(os.environ, ACTIVETELEOP_PKI=str(pki_dir), PYTHONUNBUFFERED="1")
+            total = args.duration + 25.0
+            up = [sys.executable, "-m", "activeteleop", "up"]
+            vehicle = hosts.popen("vehicle", [*up, str(stack_path("vehicle")), "--out",
+                                              str(out / "vehicle"), "--duration", f"{total:g}"],
+                                  env=env, stdout=open(out / "vehicle.log", "w"),  # noqa: SIM115
+                                  stderr=-2)
+            ground_env = dict(env, ACTIVETELEOP_LINK_CONNECT=(
+                f"tls/{ADDRESSES['vehicle']}:{LINK_PORT}"))
+            ground = hosts.popen("ground", [*up, str(stack_path("ground")), "--out",
+                                            str(out / "ground"), "--duration", f"{total:g}"],
+                                 env=ground_env, stdout=open(out / "ground.log", "w"),  # noqa: SIM115
+                                 stderr=-2)
+            probes = [start_probe(hosts, "vehicle", pki_dir, VEHICLE_KEYS, total,
+                                  out / "vehicle-probe.jsonl"),
+                      start_probe(hosts, "ground", pki_dir, GROUND_KEYS, total,
+                                  out / "ground-probe.jsonl")]
+            say(f"stacks starting (logs in {out}/vehicle.log, ground.log)")
+            t_flow = wait_for_forces(out / "ground-probe.jsonl", 60.0)
+            if t_flow is None:
+                say("no force reached the ground within 60 s: see the logs")
+                return 1
+            say("forces reach the ground; rogues try for "
+                f"{args.rogue_seconds:g} s from both hosts")
+            rogues = run_rogues(hosts, pki_dir, args.rogue_seconds, say)
+            (out / "rogues.json").write_text(json.dumps(rogues, indent=2) + "\n")
+            t_cut = t_flow + args.cut_at if args.cut_at is not None else None
+            end = t_flow + args.duration
+            while time.time() < end:
+                if t_cut is not None and cut is None and time.time() >= t_cut:
+                    hosts.cut()
+                    say(f"link cut for {args.cut_for:g} s")
+                    time.sleep(args.cut_for)
+                    hosts.restore()
+                    cut = (t_cut, time.time())
+                    say("link restored")
+                time.sleep(0.1)
+            t_end = time.time()
+            for proc in (*probes, ground, vehicle):
+                hosts.stop(proc, timeout_s=15.0)
+    except KeyboardInterrupt:
+        say("interrupted: the namespaces and processes are removed")
+        return 130
+    except NetnsError as exc:
+        say(f"cannot make the hosts: {exc}")
+        return 2
+    summary = summarise(out, t_flow, t_end, rogues, cut)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+def wait_for_forces(path: Path, timeout_s: float) -> float | None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if any(s["key"] == "estimator/force" for s in read_jsonl(path)):
+            return time.time()
+        time.sleep(0.5)
+    return None
