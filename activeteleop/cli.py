@@ -139,6 +139,7 @@ SERVICES = {
     "link": "activeteleop.services.link.service",
     "operator-console": "activeteleop.services.console.service",
     "input": "activeteleop.services.input.service",
+    "preview": "activeteleop.services.preview.service",
 }
 
 

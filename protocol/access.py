@@ -25,6 +25,7 @@ SERVICE_ROLE: dict[str, str] = {
     "vision": "vehicle",
     "estimator": "vehicle",
     "mavlink-bridge": "vehicle",
+    "preview": "vehicle",
 }
 
 #: What each role's services read from the other host, by (service, topic).
@@ -32,7 +33,7 @@ READS: dict[str, tuple[tuple[str, str], ...]] = {
     "ground": (
         ("estimator", "force"), ("estimator", "map"), ("uav-sim", "state"), ("uav-sim", "gps"),
         ("uav-sim", "camera/calibration"), ("uav-sim", "truth"), ("vision", "bearings"),
-        ("mavlink-bridge", "vehicle"),
+        ("mavlink-bridge", "vehicle"), ("preview", "image"),
     ),
     "vehicle": (("master", "command"), ("operator", "vehicle-command")),
 }

@@ -53,6 +53,8 @@ SYMMETRY_TOL = 1e-9
 MAX_SOURCE_LEN = 128
 #: Largest image side (pixels) accepted.
 MAX_IMAGE_SIDE = 16384
+#: A preview JPEG larger than this (bytes) is refused.
+MAX_JPEG_BYTES = 2 * 1024 * 1024
 #: Payloads larger than this (bytes) are dropped unparsed (a 4K RGBA image is 33 MB).
 MAX_PAYLOAD_BYTES = 64 * 1024 * 1024
 #: Zenoh encoding of our payloads: this prefix and the message's full name.
@@ -68,6 +70,7 @@ TOPIC_TYPES: dict[tuple[str, str], type[Message]] = {
     ("uav-sim", "gps"): pb.GpsFix,
     ("uav-sim", "velocity"): pb.VelocityMeasurement,
     ("uav-sim", "camera/image"): pb.CameraImage,
+    ("preview", "image"): pb.CameraJpeg,
     ("uav-sim", "camera/calibration"): pb.CameraCalibration,
     ("vision", "bearings"): pb.Bearings,
     ("estimator", "force"): pb.AssistiveForce,
@@ -91,6 +94,7 @@ MESSAGE_TYPES: tuple[type[Message], ...] = (
     pb.Bearings,
     pb.CameraCalibration,
     pb.CameraImage,
+    pb.CameraJpeg,
     pb.FeatureMap,
     pb.FeatureTruth,
     pb.VehicleCommand,
@@ -324,6 +328,21 @@ def _camera_image(m: pb.CameraImage) -> str | None:
     return None
 
 
+def _camera_jpeg(m: pb.CameraJpeg) -> str | None:
+    if not m.HasField("image"):
+        return "missing image"
+    im = m.image
+    if im.format != "jpeg":
+        return f"image.format must be 'jpeg', got {im.format!r}"
+    if not 4 <= len(im.data) <= MAX_JPEG_BYTES or im.data[:2] != b"\xff\xd8":
+        return "image.data is not a JPEG (FF D8 ..., at most 2 MB)"
+    if im.frame_id != "camera":
+        return f"image.frame_id must be 'camera', got {im.frame_id!r}"
+    if im.HasField("timestamp"):
+        return _timestamp(im.timestamp, m.header.stamp_ns, "image.timestamp")
+    return None
+
+
 def _feature_map(m: pb.FeatureMap) -> str | None:
     ids, reason = _feature_ids(m.feature_ids)
     if reason:
@@ -418,6 +437,7 @@ _VALIDATORS: dict[str, Callable[[Message], str | None]] = {
     pb.Bearings.DESCRIPTOR.full_name: _bearings,
     pb.CameraCalibration.DESCRIPTOR.full_name: _camera_calibration,
     pb.CameraImage.DESCRIPTOR.full_name: _camera_image,
+    pb.CameraJpeg.DESCRIPTOR.full_name: _camera_jpeg,
     pb.FeatureMap.DESCRIPTOR.full_name: _feature_map,
     pb.FeatureTruth.DESCRIPTOR.full_name: _feature_truth,
     pb.VehicleCommand.DESCRIPTOR.full_name: _vehicle_command,

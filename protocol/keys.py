@@ -21,6 +21,7 @@ TOPICS: dict[str, tuple[str, ...]] = {
     "operator": ("vehicle-command", "input"),
     "device": ("state",),
     "mavlink-bridge": ("vehicle",),
+    "preview": ("image",),
 }
 
 SERVICES = tuple(TOPICS) + ("recorder", "camera", "viz", "link", "operator-console", "input")
@@ -54,6 +55,7 @@ QOS: dict[tuple[str, str], Qos] = {
     ("device", "state"): CONTROL_QOS,
     ("master", "device-force"): CONTROL_QOS,
     ("uav-sim", "camera/image"): IMAGE_QOS,
+    ("preview", "image"): IMAGE_QOS,
 }
 
 

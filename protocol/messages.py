@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
+from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from google.protobuf.timestamp_pb2 import Timestamp
 
@@ -188,6 +189,13 @@ def camera_image(header: pb.Header, pixels: np.ndarray, encoding: str) -> pb.Cam
         data=arr.tobytes(),
     )
     return pb.CameraImage(header=header, image=image)
+
+
+def camera_jpeg(header: pb.Header, jpeg: bytes) -> pb.CameraJpeg:
+    """A JPEG of the camera image stamped with its exposure time (preview/image)."""
+    image = CompressedImage(timestamp=timestamp(header.stamp_ns), frame_id=CAMERA_FRAME_ID,
+                            format="jpeg", data=bytes(jpeg))
+    return pb.CameraJpeg(header=header, image=image)
 
 
 def image_array(msg: pb.CameraImage) -> np.ndarray:

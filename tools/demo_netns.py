@@ -37,7 +37,8 @@ from activeteleop.tools.netns import ADDRESSES, NetnsError, TwoHosts
 LINK_PORT = 7447
 LOCAL_PORT = 7448
 VEHICLE_KEYS = ("master/command", "operator/vehicle-command", "uav-sim/state")
-GROUND_KEYS = ("estimator/force", "master/state", "uav-sim/state", "uav-sim/camera/image")
+GROUND_KEYS = ("estimator/force", "master/state", "uav-sim/state", "uav-sim/camera/image",
+               "preview/image")
 HOVER_MPS = 0.05
 
 
@@ -99,6 +100,7 @@ def summarise(out: Path, t_flow: float, t_end: float, rogues: list[dict],
     commands = [s for s in at_vehicle if s["key"] == "master/command"
                 and s["source"] == "master"]
     forces = [s for s in at_ground if s["key"] == "estimator/force"]
+    previews = [s for s in at_ground if s["key"] == "preview/image"]
     window = (t_flow, cut[0] if cut else t_end)
     steady = [s for s in forces if window[0] <= s["t"] / 1e9 <= window[1]]
     steady_cmds = [s for s in commands if window[0] <= s["t"] / 1e9 <= window[1]]
@@ -111,6 +113,10 @@ def summarise(out: Path, t_flow: float, t_end: float, rogues: list[dict],
         "command_age_at_vehicle_ms": percentiles(
             [(s["t"] - s["stamp"]) / 1e6 for s in steady_cmds]),
         "raw_images_at_ground": sum(s["key"] == "uav-sim/camera/image" for s in at_ground),
+        "previews_at_ground_hz": rate_hz(previews, *window),
+        "preview_kbit_per_s": round(sum(s["bytes"] for s in previews
+                                        if window[0] <= s["t"] / 1e9 <= window[1])
+                                    * 8e-3 / max(window[1] - window[0], 1e-9), 1),
         "rogues": rogue_table(rogues, at_vehicle),
     }
     if cut is not None:

@@ -42,6 +42,8 @@ def _numbers(msg) -> dict:
         return {"f": [msg.f_a_n.x, msg.f_a_n.y]}
     if isinstance(msg, pb.MasterState):
         return {"f_m": list(msg.f_m)[:2], "fresh": msg.force_fresh}
+    if isinstance(msg, pb.CameraJpeg):
+        return {"bytes": len(msg.image.data)}
     if isinstance(msg, pb.VehicleCommand):
         return {"action": int(msg.action)}
     return {}

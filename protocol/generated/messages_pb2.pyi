@@ -1,5 +1,6 @@
 # ruff: noqa
 from foxglove_schemas_protobuf import CameraCalibration_pb2 as _CameraCalibration_pb2
+from foxglove_schemas_protobuf import CompressedImage_pb2 as _CompressedImage_pb2
 from foxglove_schemas_protobuf import RawImage_pb2 as _RawImage_pb2
 from google.protobuf.internal import containers as _containers
 from google.protobuf.internal import enum_type_wrapper as _enum_type_wrapper
@@ -180,6 +181,14 @@ class CameraImage(_message.Message):
     header: Header
     image: _RawImage_pb2.RawImage
     def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., image: _Optional[_Union[_RawImage_pb2.RawImage, _Mapping]] = ...) -> None: ...
+
+class CameraJpeg(_message.Message):
+    __slots__ = ("header", "image")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    IMAGE_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    image: _CompressedImage_pb2.CompressedImage
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., image: _Optional[_Union[_CompressedImage_pb2.CompressedImage, _Mapping]] = ...) -> None: ...
 
 class FeatureMap(_message.Message):
     __slots__ = ("header", "feature_ids", "positions_m", "covariances_m2", "status", "inverse_depth_per_m", "inverse_depth_var_per_m2", "reinitialisations_neighbours", "reinitialisations_gps")

@@ -6,7 +6,9 @@ internet) and one WebSocket per page at ``/ws``:
 
 - to the page: its role (``hello``), the status at ``status_hz`` (ConsoleTelemetry.snapshot,
   the seat and the input being sent), the camera image as JPEG at up to ``image_hz`` (binary
-  frames; a slow page gets the newest, never a queue), confirmation requests;
+  frames; the raw image encoded here, or the vehicle's preview JPEG as it came when the raw
+  image does not cross the link; a slow page gets the newest, never a queue), confirmation
+  requests;
 - from the page, JSON: ``input`` (x east, y north in the unit disc, the dead-man, the device),
   ``hidden``, ``action`` / ``confirm`` (the two steps of a vehicle action), ``request_control``,
   ``hand_over``, ``give_up``. A malformed message is counted (the status's drops) and dropped.
@@ -30,11 +32,11 @@ import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 from aiohttp import WSMsgType, web
 
 from activeteleop.protocol import messages
 from activeteleop.protocol.generated import messages_pb2 as pb
+from activeteleop.services.common.jpeg import jpeg
 from activeteleop.services.console.seat import PilotSeat
 from activeteleop.services.console.telemetry import ConsoleTelemetry
 from activeteleop.services.runtime import zenoh_node
@@ -96,22 +98,6 @@ def check_settings(s: ConsoleSettings) -> ConsoleSettings:
     return s
 
 
-def jpeg(msg: pb.CameraImage, quality: int) -> bytes:
-    """The image as JPEG (mono or colour; RGB orders are converted for OpenCV)."""
-    pixels = messages.image_array(msg)
-    encoding = msg.image.encoding
-    if pixels.dtype != "uint8":
-        pixels = cv2.normalize(pixels, None, 0, 255, cv2.NORM_MINMAX).astype("uint8")
-    if encoding == "rgb8":
-        pixels = cv2.cvtColor(pixels, cv2.COLOR_RGB2BGR)
-    elif encoding == "rgba8":
-        pixels = cv2.cvtColor(pixels, cv2.COLOR_RGBA2BGR)
-    elif encoding == "bgra8":
-        pixels = cv2.cvtColor(pixels, cv2.COLOR_BGRA2BGR)
-    ok, data = cv2.imencode(".jpg", pixels, [cv2.IMWRITE_JPEG_QUALITY, quality])
-    return data.tobytes() if ok else b""
-
-
 class Page:
     """One connected page: its socket and the newest status and image still to send."""
 
@@ -155,7 +141,7 @@ class Console:
         self.telemetry = ConsoleTelemetry()
         self.seat = PilotSeat(input_timeout_s=s.input_timeout_s)
         self.pages: dict[str, Page] = {}
-        self.image: pb.CameraImage | None = None
+        self.image: pb.CameraImage | pb.CameraJpeg | None = None
         self.image_seq = -1
         self.bad_messages = 0
         self.input_pub = zn.publisher("input", service="operator")
@@ -174,7 +160,7 @@ class Console:
                     fn(msg)
             return handler
 
-        def on_image(msg: pb.CameraImage) -> None:
+        def on_image(msg: pb.CameraImage | pb.CameraJpeg) -> None:
             with self.lock:
                 self.image = msg
 
@@ -184,6 +170,7 @@ class Console:
             ("uav-sim", "truth"): locked(tel.on_truth),
             ("uav-sim", "camera/calibration"): locked(tel.on_calibration),
             ("uav-sim", "camera/image"): on_image,
+            ("preview", "image"): on_image,     # across a thin link, the raw image is not
             ("vision", "bearings"): locked(tel.on_bearings),
             ("estimator", "force"): locked(lambda m: tel.on_force(m, t(), now_ns())),
             ("estimator", "map"): locked(lambda m: tel.on_map(m, t())),
@@ -336,8 +323,11 @@ class Console:
             if image is None or not self.pages or image.header.seq == self.image_seq:
                 continue
             self.image_seq = image.header.seq
-            data = await asyncio.get_running_loop().run_in_executor(
-                None, jpeg, image, self.s.jpeg_quality)
+            if isinstance(image, pb.CameraJpeg):
+                data = image.image.data
+            else:
+                data = await asyncio.get_running_loop().run_in_executor(
+                    None, jpeg, image, self.s.jpeg_quality)
             for page in list(self.pages.values()):
                 page.image = data
                 page.wake.set()

@@ -1,0 +1,1 @@
+"""The `preview` service: the camera image as JPEG for a thin link."""
