@@ -80,13 +80,13 @@ def liveliness(role: str) -> list[str]:
     return [_key(service, "alive/**") for service in services_of(role)]
 
 
-CLOCK_TOPIC = "clock"
+CLOCK = "clock"
 EVERYTHING = f"{keys.PREFIX}/**"
 
 
-def clock_key() -> str:
-    """The vehicle's clock (a queryable, services/runtime/clock_sync.py)."""
-    return _key("mavlink-bridge", CLOCK_TOPIC)
+def clock_key(role: str, vehicle: str = _ANY_VEHICLE) -> str:
+    """A host's clock, answered by its router (services/runtime/clock_sync.py)."""
+    return f"{keys.PREFIX}/{keys.VERSION}/{vehicle}/{CLOCK}/{role}"
 
 
 def access_control(roles: tuple[str, ...] = ROLES, local_role: str | None = None) -> dict:
@@ -110,14 +110,12 @@ def access_control(roles: tuple[str, ...] = ROLES, local_role: str | None = None
             "liveliness-out": (["liveliness_token"], ["egress"],
                                [EVERYTHING] if local else liveliness(other)),
             "liveliness-query": (["liveliness_query"], ["ingress", "egress"], [EVERYTHING]),
-            "replies-in": (["reply"], ["ingress"],
-                           liveliness(role) + ([clock_key()] if role == "vehicle" else [])),
+            "replies-in": (["reply"], ["ingress"], liveliness(role) + [clock_key(role)]),
             "replies-out": (["reply"], ["egress"], [EVERYTHING]),
+            "clock-serve-in": (["declare_queryable"], ["ingress"], [clock_key(role)]),
+            "clock-serve-out": (["declare_queryable"], ["egress"], [clock_key("*")]),
+            "clock-ask": (["query"], ["ingress", "egress"], [clock_key("*")]),
         }
-        if role == "vehicle":
-            grants["clock-serve"] = (["declare_queryable"], ["ingress", "egress"], [clock_key()])
-        else:
-            grants["clock-ask"] = (["query"], ["ingress", "egress"], [clock_key()])
         ids = []
         for name, (messages, flows, key_exprs) in grants.items():
             rule_id = f"{role}-{name}"

@@ -464,3 +464,70 @@ def test_a_missing_or_empty_signing_key_file_names_the_field(tmp_path):
     (tmp_path / "empty.key").write_text("")
     with pytest.raises(ValueError, match="mavlink-bridge.signing_key_file: .*empty"):
         check_settings(BridgeSettings(signing_key_file=str(tmp_path / "empty.key")))
+
+
+# ---- the ground link (issue 13: two hosts) ----------------------------------------------
+
+def _linked_px4(timeout_s: float = 1.0) -> BridgeNode:
+    """A PX4 vehicle whose bridge needs a fresh ground link, with master commands until
+    t = 1.3 s."""
+    node = BridgeNode(BridgeConfig(ground_link_timeout_s=timeout_s))
+    _px4(node)
+    for k in range(40):
+        node.on_master_command(k / 30.0, np.zeros(3))
+        node.tick(k / 30.0)
+    return node
+
+
+def test_operator_actions_need_a_fresh_ground_link():
+    node = BridgeNode(BridgeConfig(ground_link_timeout_s=1.0))
+    _px4(node)
+    assert node.on_operator(0.5, pb.VEHICLE_ACTION_ARM) == []
+    assert "ARM refused: no fresh link to the ground (no master command for ever" in node.event
+    node.on_master_command(1.0, np.zeros(3))
+    (arm,) = node.on_operator(1.5, pb.VEHICLE_ACTION_ARM)          # 0.5 s after a command
+    assert arm.command == mav.MAV_CMD_COMPONENT_ARM_DISARM
+    assert node.on_operator(2.1, pb.VEHICLE_ACTION_ARM) == []      # 1.1 s after it
+    assert "no master command for 1.1 s" in node.event
+    # one host (the default): no link to judge
+    one = BridgeNode()
+    _px4(one)
+    assert one.on_operator(0.5, pb.VEHICLE_ACTION_ARM)
+
+
+def test_engage_is_refused_with_the_clocks_reason():
+    node = _linked_px4()
+    assert node.on_operator(1.35, pb.VEHICLE_ACTION_ENGAGE,
+                            clock_refusal="the ground's clock offset is unknown") == []
+    assert node.event == "ENGAGE refused: the ground's clock offset is unknown"
+    (cmd,) = node.on_operator(1.35, pb.VEHICLE_ACTION_ENGAGE, clock_refusal=None)
+    assert cmd.command == mav.MAV_CMD_DO_SET_MODE
+    # a clock refusal holds back only ENGAGE
+    assert node.on_operator(1.36, pb.VEHICLE_ACTION_HOLD, clock_refusal="x")
+
+
+def test_a_lost_ground_link_holds_an_engaged_vehicle_which_is_not_re_engaged():
+    node = _linked_px4()
+    node.on_operator(1.35, pb.VEHICLE_ACTION_ENGAGE)
+    _px4(node, 1.4, OFFBOARD)
+    assert node.engaged
+    # the link is lost after t = 1.3 s: HOLD once, 1 s later
+    held = [(t, c) for k in range(60) for t in [1.4 + k / 30.0]
+            for c in node.tick(t).commands]
+    assert len(held) == 1
+    t_hold, hold = held[0]
+    assert hold.command == mav.MAV_CMD_DO_SET_MODE and 2.3 < t_hold < 2.4
+    assert "link to the ground lost" in " ".join(node.take_events())
+    _px4(node, 3.5, LOITER)
+    # the link comes back: commands flow again, the vehicle stays in hold
+    for k in range(60):
+        node.on_master_command(3.5 + k / 30.0, np.array([1.0, 0.0, 0.0]))
+        assert not node.tick(3.5 + k / 30.0).commands
+    assert not node.engaged
+    # a new ENGAGE over the fresh link engages again
+    assert node.on_operator(5.6, pb.VEHICLE_ACTION_ENGAGE)
+
+
+def test_an_unengaged_vehicle_is_not_switched_by_a_lost_link():
+    node = _linked_px4()
+    assert all(not node.tick(1.4 + k / 30.0).commands for k in range(90))

@@ -118,6 +118,9 @@ def summarise(out: Path, t_flow: float, t_end: float, rogues: list[dict],
                                         if window[0] <= s["t"] / 1e9 <= window[1])
                                     * 8e-3 / max(window[1] - window[0], 1e-9), 1),
         "rogues": rogue_table(rogues, at_vehicle),
+        "clock_offset_vehicle_minus_ground": next(
+            ({k: s[k] for k in ("offset_ms", "round_trip_ms", "answers")}
+             for s in at_ground if s["key"] == "clock"), None),
     }
     if cut is not None:
         t_cut, t_back = cut

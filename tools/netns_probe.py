@@ -26,7 +26,7 @@ import zenoh
 
 from activeteleop.protocol import codec, keys, messages
 from activeteleop.protocol.generated import messages_pb2 as pb
-from activeteleop.services.runtime import host_router, zenoh_config
+from activeteleop.services.runtime import clock_sync, host_router, zenoh_config
 
 VEHICLE = "uav1"
 ROGUE_KINDS = ("plain", "no-certificate", "other-ca", "vision", "ground-local")
@@ -82,16 +82,25 @@ def listen(args: argparse.Namespace) -> int:
             with lock:
                 out.write(json.dumps(line) + "\n")
         subs.append(session.declare_subscriber(key, on_sample))
+    other = "vehicle" if args.role == "ground" else "ground"
+    watch = clock_sync.ClockWatch(session, VEHICLE, other)
     print("listening", flush=True)
     try:
         time.sleep(args.seconds)
     except KeyboardInterrupt:
         pass
     finally:
+        watch.close()
         for sub in subs:
             sub.undeclare()
+        best = watch.offset.best(time.monotonic())
+        clock = {"t": time.time_ns(), "key": "clock", "stamp": 0, "source": other,
+                 "answers": watch.answers,
+                 "offset_ms": None if best is None else round(best.offset_ns * 1e-6, 3),
+                 "round_trip_ms": None if best is None else round(best.round_trip_ns * 1e-6, 3)}
         session.close()
         with lock:
+            out.write(json.dumps(clock) + "\n")
             out.close()
     return 0
 

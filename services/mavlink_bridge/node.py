@@ -57,6 +57,10 @@ class BridgeConfig:
     setpoint_hz: float = 30.0
     airborne_m: float = 1.0
     max_takeoff_altitude_m: float = 50.0
+    #: 0: off (one host). Else the ground link is fresh while a master command came within
+    #: this time: operator actions need it, and an engaged vehicle without it is put in HOLD
+    #: (the link's loss), not re-engaged when the link comes back.
+    ground_link_timeout_s: float = 0.0
 
     def __post_init__(self) -> None:
         if self.setpoint_hz < 20:
@@ -67,6 +71,9 @@ class BridgeConfig:
                      "max_takeoff_altitude_m"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if not self.ground_link_timeout_s >= 0:
+            raise ValueError(f"ground_link_timeout_s must be >= 0, got "
+                             f"{self.ground_link_timeout_s}")
         if self.flight_height_m > self.max_takeoff_altitude_m:
             raise ValueError(f"flight_height_m {self.flight_height_m} is above "
                              f"max_takeoff_altitude_m {self.max_takeoff_altitude_m}")
@@ -130,6 +137,7 @@ class BridgeNode:
         self._stream_since: float | None = None
         self._last_tick: float | None = None
         self._engage: dict | None = None                        # pending ENGAGE
+        self._held_for_link = False
         self.lost_reported = False
 
     # ---- inputs ---------------------------------------------------------------------------
@@ -191,12 +199,26 @@ class BridgeNode:
         """The master's v_s (world ENU, the flight plane), received at local time t."""
         self._command = (np.asarray(v_s_enu, dtype=float)[:2].copy(), t)
 
-    def on_operator(self, t: float, action: int, takeoff_altitude_m: float = 0.0
-                    ) -> list[ap.Command]:
-        """An operator VehicleCommand: the commands to send now (ENGAGE may wait)."""
+    def ground_link_fresh(self, t: float) -> bool:
+        timeout = self.config.ground_link_timeout_s
+        return timeout == 0 or self.command_age(t) <= timeout
+
+    def on_operator(self, t: float, action: int, takeoff_altitude_m: float = 0.0,
+                    clock_refusal: str | None = None) -> list[ap.Command]:
+        """An operator VehicleCommand: the commands to send now (ENGAGE may wait).
+        `clock_refusal`: why the clocks do not allow an ENGAGE now (clock_sync), or None."""
         name = ACTION_NAMES.get(int(action), str(action))
         if self.autopilot is None:
             self._say(f"{name} refused: no vehicle heartbeat yet")
+            return []
+        if not self.ground_link_fresh(t):
+            age = self.command_age(t)
+            since = "ever" if math.isinf(age) else f"{age:.1f} s"
+            self._say(f"{name} refused: no fresh link to the ground (no master command for "
+                      f"{since}, ground_link_timeout_s {self.config.ground_link_timeout_s:g})")
+            return []
+        if action == pb.VEHICLE_ACTION_ENGAGE and clock_refusal is not None:
+            self._say(f"ENGAGE refused: {clock_refusal}")
             return []
         flav = self.autopilot
         self._say(f"operator: {name}")
@@ -218,6 +240,7 @@ class BridgeNode:
             self._engage = None
             return [ap.land(flav)]
         if action == pb.VEHICLE_ACTION_ENGAGE:
+            self._held_for_link = False
             self._engage = {"tries": 0, "next": t}
             return self._engage_step(t)
         return []
@@ -276,7 +299,14 @@ class BridgeNode:
             self.connected = False
             self.lost_reported = True
             self._say(f"vehicle heartbeat lost ({t - self.last_heartbeat:.1f} s)")
-        return Tick(frames.enu_ned(self.setpoint_enu(t)), self._engage_step(t))
+        commands = self._engage_step(t)
+        if self.engaged and not self.ground_link_fresh(t) and not self._held_for_link:
+            self._held_for_link = True
+            self._engage = None
+            self._say(f"link to the ground lost (no master command for "
+                      f"{self.command_age(t):.1f} s): HOLD; a new ENGAGE is needed")
+            commands = [*commands, ap.set_mode(self.autopilot, ap.HOLD_MODE[self.autopilot])]
+        return Tick(frames.enu_ned(self.setpoint_enu(t)), commands)
 
     @property
     def engaged(self) -> bool:

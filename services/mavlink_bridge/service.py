@@ -82,6 +82,7 @@ class BridgeSettings:
     setpoint_hz: float = BridgeConfig.setpoint_hz
     heartbeat_timeout_s: float = BridgeConfig.heartbeat_timeout_s
     max_takeoff_altitude_m: float = BridgeConfig.max_takeoff_altitude_m
+    ground_link_timeout_s: float = BridgeConfig.ground_link_timeout_s
 
     def bridge_config(self) -> BridgeConfig:
         names = {f.name for f in fields(BridgeConfig)}
@@ -205,8 +206,9 @@ class Bridge:
 
     def on_operator(self, msg: pb.VehicleCommand) -> None:
         with self.lock:
-            self.outbox += self.node.on_operator(zenoh_node.local_time_s(), msg.action,
-                                                 msg.takeoff_altitude_m)
+            t = zenoh_node.local_time_s()
+            self.outbox += self.node.on_operator(t, msg.action, msg.takeoff_altitude_m,
+                                                 self.zn.clock.engage_refusal(t))
 
     # ---- MAVLink receive thread ----------------------------------------------------------
 

@@ -31,9 +31,9 @@ from typing import Any
 import zenoh
 from google.protobuf.message import Message
 
-from activeteleop.protocol import codec, keys, messages
+from activeteleop.protocol import access, codec, keys, messages
 from activeteleop.protocol.generated import messages_pb2 as pb
-from activeteleop.services.runtime import zenoh_config
+from activeteleop.services.runtime import clock_sync, zenoh_config
 
 _log = logging.getLogger(__name__)
 DEFAULT_VEHICLE = "uav1"
@@ -138,6 +138,14 @@ class ZenohNode:
         self.stop = threading.Event()
         self.drops = codec.DropCounters(interval_s=5.0)
         self.session = zenoh_config.open_session()
+        self.role = os.environ.get(zenoh_config.ENV_ROLE) or None
+        self._clock_watch: clock_sync.ClockWatch | None = None
+        if self.role in access.ROLES and os.environ.get(zenoh_config.ENV_ROUTER):
+            other = next(r for r in access.ROLES if r != self.role)
+            self._clock_watch = clock_sync.ClockWatch(self.session, self.vehicle, other)
+            self.clock: clock_sync.ClockOffset = self._clock_watch.offset
+        else:
+            self.clock = clock_sync.SameHost()
         self._publishers: list[Publisher] = []
         self._subscribers: list[Any] = []
         self._token: Any = None
@@ -191,6 +199,8 @@ class ZenohNode:
         routes = {self.key(t, service): (h, codec.decoder_for_key(self.key(t, service),
                                                                     self.drops))
                   for t, h in handlers.items()}
+        remote = self.role is not None and access.SERVICE_ROLE.get(service) not in (
+            None, self.role)
 
         def on_sample(sample: zenoh.Sample) -> None:
             key = str(sample.key_expr)
@@ -201,7 +211,11 @@ class ZenohNode:
             msg = decoder(sample.payload, key=key, encoding=str(sample.encoding))
             if msg is None:
                 return
-            verdict = arrival_verdict(msg.header.stamp_ns, now_ns(), max_age_s)
+            arrival = now_ns()
+            if remote:       # stamped by the other host's clock: compare with its time
+                offset = self.clock.offset_s(local_time_s())
+                arrival += int((offset or 0.0) * 1e9)
+            verdict = arrival_verdict(msg.header.stamp_ns, arrival, max_age_s)
             if verdict is not None:
                 self.drops.drop(key, *verdict)
                 return
@@ -247,6 +261,8 @@ class ZenohNode:
 
     def close(self) -> None:
         self.stop.set()
+        if self._clock_watch is not None:
+            self._clock_watch.close()
         if self._status_thread is not None:
             self._status_thread.join(timeout=2.0)
         self.unsubscribe()

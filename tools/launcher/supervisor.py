@@ -52,7 +52,7 @@ from typing import IO, Any
 import zenoh
 
 from activeteleop.protocol import keys
-from activeteleop.services.runtime import host_router, zenoh_config
+from activeteleop.services.runtime import clock_sync, host_router, zenoh_config
 from activeteleop.tools.launcher.stack import (
     RouterSpec,
     ServiceSpec,
@@ -366,6 +366,8 @@ class Supervisor:
             config = zenoh_config.peer_config(listen=self.endpoints, connect=z.connect,
                                               base_file=z.config)
         self._session = zenoh.open(config)
+        if self.router is not None:
+            self._clock = clock_sync.serve(self._session, self.stack.vehicle, self.router.role)
         self._liveliness_sub = self._session.liveliness().declare_subscriber(
             keys.all_liveliness(self.stack.vehicle), self._on_token, history=True)
 
