@@ -320,6 +320,16 @@ def test_viz_process_serves_the_bus_to_a_foxglove_websocket_client(viz_process):
     force_key = keys.key(V, "estimator", "force")
     wanted = {"/tf", f"/{V}/scene", image_topic, f"/{V}/camera/calibration", force_key,
               keys.key(V, "master", "state"), keys.key(V, "uav-sim", "state")}
+    from websockets.exceptions import InvalidStatus
+
+    # a page of another site in the operator's browser may not open the server (origin_gate)
+    with pytest.raises(InvalidStatus) as refused:
+        connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL], open_timeout=10,
+                origin="http://evil.example", proxy=None)
+    assert refused.value.response.status_code == 403
+    with connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL], open_timeout=10,
+                 origin="https://app.foxglove.dev", proxy=None) as web_app:
+        assert _recv_json(web_app, 10.0)["op"] == "serverInfo"   # Foxglove's web app may
     publisher = _Publisher(session)
     try:
         with connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL], open_timeout=10,
@@ -373,3 +383,14 @@ def test_viz_process_serves_the_bus_to_a_foxglove_websocket_client(viz_process):
     proc.send_signal(signal.SIGTERM)
     assert proc.wait(timeout=20) == 0, stderr.read_text()[-2000:]
     assert lines.wait_for(r"viz: \d+ samples, \d+ dropped", 5.0)
+    assert "Origin 'http://evil.example' not allowed" in stderr.read_text()
+
+
+def test_only_native_clients_and_listed_origins_may_open_the_viz_server():
+    from activeteleop.services.viz.origin_gate import DEFAULT_ALLOWED, origin_allowed
+
+    assert origin_allowed(None, DEFAULT_ALLOWED)                     # a desktop app, a script
+    assert origin_allowed("https://app.foxglove.dev", DEFAULT_ALLOWED)
+    for origin in ("http://evil.example", "null", "", "https://app.foxglove.dev.evil.example"):
+        assert not origin_allowed(origin, DEFAULT_ALLOWED), origin
+    assert origin_allowed("http://localhost:8080", ("http://localhost:8080",))

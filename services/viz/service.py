@@ -58,6 +58,7 @@ from activeteleop.services.recorder.recorder import channel_spec
 from activeteleop.services.runtime import zenoh_node
 from activeteleop.services.runtime.settings import load_settings
 from activeteleop.services.runtime.zenoh_node import ZenohNode
+from activeteleop.services.viz import origin_gate
 from activeteleop.services.viz.scene import IMAGE_FORMATS, FoxgloveScenes, SceneConfig
 
 SERVICE = "viz"
@@ -80,6 +81,7 @@ class VizSettings:
     queue_messages: int = 1024
     queue_bytes: int = 64 * 1024 * 1024
     image_format: str = "jpeg"
+    allowed_origins: tuple[str, ...] = origin_gate.DEFAULT_ALLOWED
 
 
 def check_settings(s: VizSettings) -> VizSettings:
@@ -302,17 +304,22 @@ def serve(s: VizSettings, stop: threading.Event | None = None) -> int:
     bridge = VizBridge(context, zn.drops, raw=s.raw, scene=s.scene, image_format=s.image_format,
                        queue_messages=s.queue_messages, queue_bytes=s.queue_bytes)
     server = None
+    gate: origin_gate.OriginGate | None = None
     try:
         try:
-            server = foxglove.start_server(name=SERVER_NAME, host=s.host, port=s.port,
+            server = foxglove.start_server(name=SERVER_NAME, host="127.0.0.1", port=0,
                                            context=context)
-        except RuntimeError as exc:  # FoxgloveError, e.g. the port is taken
+            gate = origin_gate.OriginGate(
+                s.host, s.port, server.port, tuple(s.allowed_origins),
+                on_refused=lambda origin: zn.drops.drop(
+                    "websocket/origin", "refused", f"Origin {origin!r} not allowed"))
+            port = gate.start()
+        except (RuntimeError, OSError) as exc:  # FoxgloveError; the port is taken
             _log.error("cannot start the Foxglove WebSocket server on %s:%d: %s", s.host,
                        s.port, exc)
             print(f"viz: cannot listen on {s.host}:{s.port}: {exc}", file=sys.stderr,
                   flush=True)
             return 1
-        port = server.port
         bridge.start()
         for pattern in s.keys:
             zn.subscribe_raw(pattern, bridge.on_sample)
@@ -325,6 +332,8 @@ def serve(s: VizSettings, stop: threading.Event | None = None) -> int:
     finally:
         zn.unsubscribe()
         bridge.close()
+        if gate is not None:
+            gate.stop()
         if server is not None:
             server.stop()
         zn.close()
