@@ -286,6 +286,9 @@ def build_parser() -> argparse.ArgumentParser:
     netns.add_argument("--cut-at", type=_positive_float, default=None, metavar="S",
                        help="cut the link S seconds into the flow")
     netns.add_argument("--cut-for", type=_positive_float, default=3.0, metavar="S")
+    netns.add_argument("--latency-rounds", type=int, default=3, metavar="N",
+                       help="blocks of 200 round trips over TCP and over TLS, interleaved, "
+                            "before the stacks start (0: none)")
     netns.set_defaults(func=_demo_netns)
 
     rec = sub.add_parser("record", help="record the bus into an MCAP file")

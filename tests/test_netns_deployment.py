@@ -27,7 +27,8 @@ def demo(tmp_path_factory):
     done = subprocess.run(
         [sys.executable, "-m", "activeteleop", "demo", "netns", "--duration", f"{FLOW_S:g}",
          "--out", str(out), "--rogue-seconds", "3", "--cut-at", f"{CUT_AT_S:g}",
-         "--cut-for", "3"], capture_output=True, text=True, timeout=240)
+         "--cut-for", "3", "--latency-rounds", "1"], capture_output=True, text=True,
+        timeout=240)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     return out, json.loads((out / "summary.json").read_text()), done.stdout
 
@@ -40,9 +41,19 @@ def test_the_authorised_path_flows_at_its_normal_rates(demo):
     assert s["command_age_at_vehicle_ms"]["p50"] < 20
 
 
-def test_raw_images_do_not_cross_the_link(demo):
+def test_raw_images_do_not_cross_the_link_and_previews_do(demo):
     _, s, _ = demo
     assert s["raw_images_at_ground"] == 0
+    assert s["previews_at_ground_hz"] > 2               # the vehicle's 5 Hz JPEG
+
+
+def test_the_clocks_are_compared_and_tls_is_timed_beside_tcp(demo):
+    _, s, _ = demo
+    clock = s["clock_offset_vehicle_minus_ground"]
+    assert clock["answers"] > 5 and abs(clock["offset_ms"]) < 5     # one machine, one clock
+    for size in ("64_bytes", "30000_bytes"):
+        assert s["link_round_trip_ms"][size]["tcp"]["n"] > 150
+        assert s["link_round_trip_ms"][size]["tls"]["n"] > 150
 
 
 def test_rogues_neither_fly_nor_arm_nor_read_the_vehicle(demo):

@@ -208,6 +208,35 @@ def run_rogues(hosts: TwoHosts, pki_dir: Path, seconds: float, say) -> list[dict
     return attempts
 
 
+def link_latency(hosts: TwoHosts, pki_dir: Path, rounds: int, say) -> dict:
+    """Round trips ground -> vehicle -> ground over plain TCP and mutual TLS in the same run
+    (interleaved blocks), for a command-sized and an image-sized payload."""
+    vehicle = ADDRESSES["vehicle"]
+    endpoints = {"tcp": f"tcp/{vehicle}:7450", "tls": f"tls/{vehicle}:7451"}
+    probe = [sys.executable, "-m", "activeteleop.tools.netns_probe"]
+    echo = hosts.popen("vehicle", [*probe, "echo", "--pki", str(pki_dir), "--seconds", "120",
+                                   *[a for e in endpoints.values() for a in ("--listen", e)]],
+                       stdout=open(os.devnull, "w"))  # noqa: SIM115
+    out: dict = {}
+    try:
+        for size in (64, 30_000):
+            done = hosts.run("ground", [*probe, "ping", "--pki", str(pki_dir), "--size",
+                                        str(size), "--rounds", str(rounds), *[a for e in endpoints.values()
+                                                     for a in ("--connect", e)]], timeout=120)
+            try:
+                times = json.loads(done.stdout.strip().splitlines()[-1])
+            except (IndexError, json.JSONDecodeError):
+                say(f"link latency ({size} B) failed: {done.stderr[-500:]}")
+                continue
+            out[f"{size}_bytes"] = {name: percentiles(times[e]) for name, e in endpoints.items()}
+            row = out[f"{size}_bytes"]
+            say(f"round trip of {size} B: tcp p50 {row['tcp']['p50']} ms, tls p50 "
+                f"{row['tls']['p50']} ms")
+    finally:
+        hosts.stop(echo)
+    return out
+
+
 def main(args: argparse.Namespace) -> int:
     out = Path(args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
@@ -227,6 +256,8 @@ def main(args: argparse.Namespace) -> int:
             if args.rate:
                 hosts.shape(args.rate)
                 say(f"link shaped to {args.rate} each way (tbf)")
+            latency = link_latency(hosts, pki_dir, args.latency_rounds, say) \
+                if args.latency_rounds else {}
             env = dict(os.environ, ACTIVETELEOP_PKI=str(pki_dir), PYTHONUNBUFFERED="1")
             total = args.duration + 25.0
             up = [sys.executable, "-m", "activeteleop", "up"]
@@ -274,6 +305,7 @@ def main(args: argparse.Namespace) -> int:
         say(f"cannot make the hosts: {exc}")
         return 2
     summary = summarise(out, t_flow, t_end, rogues, cut)
+    summary["link_round_trip_ms"] = latency
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     print(json.dumps(summary, indent=2))
     return 0

@@ -175,6 +175,70 @@ def rogue(args: argparse.Namespace) -> int:
     return 0
 
 
+PING_KEY = "activeteleop/bench/ping"
+PONG_KEY = "activeteleop/bench/pong"
+
+
+def _bench_config(mode: str, pki: Path, role: str, listen=(), connect=()) -> zenoh.Config:
+    c = zenoh.Config()
+    for path, value in (("mode", mode), ("scouting/multicast/enabled", False),
+                        ("scouting/gossip/enabled", False),
+                        ("transport/shared_memory/enabled", False),
+                        ("listen/endpoints", list(listen)), ("connect/endpoints", list(connect)),
+                        ("transport/link/tls", zenoh_config.mutual_tls(pki, role))):
+        c.insert_json5(path, json.dumps(value))
+    return c
+
+
+def echo(args: argparse.Namespace) -> int:
+    """Answer every ping with its payload, on a TCP and a mutual-TLS listener."""
+    session = zenoh.open(_bench_config("peer", Path(args.pki), "vehicle", listen=args.listen))
+    def on_ping(sample) -> None:          # ping/<n> -> pong/<n>: each pinger hears its own
+        n = str(sample.key_expr).rsplit("/", 1)[1]
+        session.put(f"{PONG_KEY}/{n}", sample.payload, express=True)
+    sub = session.declare_subscriber(f"{PING_KEY}/*", on_ping)
+    print("echoing", flush=True)
+    try:
+        time.sleep(args.seconds)
+    except KeyboardInterrupt:
+        pass
+    sub.undeclare()
+    session.close()
+    return 0
+
+
+def ping(args: argparse.Namespace) -> int:
+    """Round trips to the echo over each endpoint in turn, blocks of --count, --rounds
+    times (ABAB: both see the same machine); prints {endpoint: [ms, ...]} as JSON."""
+    sessions = {}
+    for endpoint in args.connect:
+        sessions[endpoint] = open_when_up(
+            _bench_config("client", Path(args.pki), "ground", connect=[endpoint]), 20.0)
+    got = threading.Event()
+    results: dict[str, list[float]] = {e: [] for e in args.connect}
+    payload = b"\0" * args.size
+    try:
+        for n, session in enumerate(sessions.values()):
+            session.declare_subscriber(f"{PONG_KEY}/{n}", lambda s: got.set())
+        time.sleep(0.5)
+        for _ in range(args.rounds):
+            for n, (endpoint, session) in enumerate(sessions.items()):
+                pub = session.declare_publisher(f"{PING_KEY}/{n}", express=True)
+                for _ in range(args.count):
+                    got.clear()
+                    t0 = time.perf_counter_ns()
+                    pub.put(payload)
+                    if got.wait(1.0):
+                        results[endpoint].append((time.perf_counter_ns() - t0) * 1e-6)
+                    time.sleep(0.002)
+                pub.undeclare()
+    finally:
+        for session in sessions.values():
+            session.close()
+    print(json.dumps(results), flush=True)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="netns_probe", description=__doc__.split("\n\n")[0])
     sub = p.add_subparsers(dest="what", required=True)
@@ -192,8 +256,18 @@ def main(argv: list[str] | None = None) -> int:
     rp.add_argument("--seconds", type=float, default=5.0)
     rp.add_argument("--name", default="", help="the source in its headers: rogue-NAME "
                     "(default: the kind)")
+    ep = sub.add_parser("echo")
+    ep.add_argument("--pki", required=True)
+    ep.add_argument("--listen", action="append", required=True)
+    ep.add_argument("--seconds", type=float, default=60.0)
+    pp = sub.add_parser("ping")
+    pp.add_argument("--pki", required=True)
+    pp.add_argument("--connect", action="append", required=True)
+    pp.add_argument("--count", type=int, default=200)
+    pp.add_argument("--rounds", type=int, default=3)
+    pp.add_argument("--size", type=int, default=64)
     args = p.parse_args(argv)
-    return listen(args) if args.what == "listen" else rogue(args)
+    return {"listen": listen, "rogue": rogue, "echo": echo, "ping": ping}[args.what](args)
 
 
 if __name__ == "__main__":
