@@ -220,9 +220,10 @@ def link_latency(hosts: TwoHosts, pki_dir: Path, rounds: int, say) -> dict:
     out: dict = {}
     try:
         for size in (64, 30_000):
+            connect = [a for e in endpoints.values() for a in ("--connect", e)]
             done = hosts.run("ground", [*probe, "ping", "--pki", str(pki_dir), "--size",
-                                        str(size), "--rounds", str(rounds), *[a for e in endpoints.values()
-                                                     for a in ("--connect", e)]], timeout=120)
+                                        str(size), "--rounds", str(rounds), *connect],
+                             timeout=120)
             try:
                 times = json.loads(done.stdout.strip().splitlines()[-1])
             except (IndexError, json.JSONDecodeError):

@@ -16,6 +16,7 @@ whether its session opened, what it sent, and what it received of the vehicle's 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 import threading
@@ -198,10 +199,8 @@ def echo(args: argparse.Namespace) -> int:
         session.put(f"{PONG_KEY}/{n}", sample.payload, express=True)
     sub = session.declare_subscriber(f"{PING_KEY}/*", on_ping)
     print("echoing", flush=True)
-    try:
+    with contextlib.suppress(KeyboardInterrupt):
         time.sleep(args.seconds)
-    except KeyboardInterrupt:
-        pass
     sub.undeclare()
     session.close()
     return 0
