@@ -28,8 +28,8 @@ def _cli(*args: str, cwd=None) -> subprocess.CompletedProcess:
      "(see activeteleop experiment --help)"),
     (("up", "nowhere/sim.toml"),
      "activeteleop up: no stack file 'nowhere/sim.toml'; the shipped stacks are "
-     "ardupilot-sitl, px4-emulator, px4-sitl, replay-estimator, sim, sim-console, sim-delay "
-     "(activeteleop up NAME)"),
+     "ardupilot-sitl, ground, px4-emulator, px4-sitl, replay-estimator, sim, sim-console, "
+     "sim-delay, vehicle (activeteleop up NAME)"),
     (("run", "estimator", "--config", "/nonexistent.toml"),
      "activeteleop run: /nonexistent.toml: cannot read the settings file: "
      "No such file or directory"),

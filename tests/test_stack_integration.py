@@ -293,8 +293,11 @@ def test_the_recording_reads_back_and_every_channel_decodes_with_its_schema(stac
                     undecodable_after_garbage += 1
                     continue
             decoded[channel.topic] = decoded.get(channel.topic, 0) + 1
+    # what the sim stack publishes (the master's device-force only answers an external
+    # master's DeviceState; the garbage test's random bytes on it decode only by chance)
     bus_topics = {keys.key(VEHICLE, s, t) for (s, t) in codec.TOPIC_TYPES
-                  if s in ("uav-sim", "vision", "estimator", "master")}
+                  if s in ("uav-sim", "vision", "estimator", "master")
+                  and (s, t) != ("master", "device-force")}
     foxglove = {"/tf", "/uav1/scene", "/uav1/camera/image", "/uav1/camera/calibration",
                 "/uav1/estimation"}
     assert bus_topics | foxglove <= set(decoded), sorted(set(decoded))
