@@ -286,6 +286,10 @@ def build_parser() -> argparse.ArgumentParser:
     netns.add_argument("--cut-at", type=_positive_float, default=None, metavar="S",
                        help="cut the link S seconds into the flow")
     netns.add_argument("--cut-for", type=_positive_float, default=3.0, metavar="S")
+    netns.add_argument("--vehicle", choices=("sim", "px4"), default="sim",
+                       help="the vehicle host: uav-sim (deploy/vehicle.toml) or the PX4 "
+                            "emulator behind the MAVLink bridge (deploy/vehicle-px4.toml), "
+                            "armed, taken off and engaged from the ground")
     netns.add_argument("--latency-rounds", type=int, default=3, metavar="N",
                        help="blocks of 200 round trips over TCP and over TLS, interleaved, "
                             "before the stacks start (0: none)")

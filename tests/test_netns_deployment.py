@@ -1,9 +1,10 @@
-"""The ground station and the vehicle on two hosts (issue 13): `activeteleop demo netns` makes
-two network namespaces joined by a veth pair, runs deploy/ground.toml and deploy/vehicle.toml
-in them (each host its router, the routers over mutual TLS with the access control of
-protocol/access.py), sends rogues at both hosts' listeners, cuts the link for 3 s, and removes
-everything at exit. One run of the real processes; the assertions read its summary.json and
-the probes' logs."""
+"""The ground station and the vehicle on two hosts (issue 13): `activeteleop demo netns
+--vehicle px4` makes two network namespaces joined by a veth pair, runs deploy/ground.toml and
+deploy/vehicle-px4.toml in them (each host its router, the routers over mutual TLS with the
+access control of protocol/access.py; the PX4 emulator behind the MAVLink bridge), sends rogues
+at every listener while the vehicle is disarmed, arms, takes off and engages from the ground,
+cuts the link for 3 s, and removes everything at exit. One run of the real processes; the
+assertions read its summary.json."""
 
 from __future__ import annotations
 
@@ -17,8 +18,8 @@ import pytest
 
 from activeteleop.tools.netns import leftover_namespaces
 
-FLOW_S = 16.0
-CUT_AT_S = 9.0
+FLOW_S = 12.0
+CUT_AT_S = 6.0
 
 
 @pytest.fixture(scope="module")
@@ -26,7 +27,8 @@ def demo(tmp_path_factory):
     out = tmp_path_factory.mktemp("netns")
     done = subprocess.run(
         [sys.executable, "-m", "activeteleop", "demo", "netns", "--duration", f"{FLOW_S:g}",
-         "--out", str(out), "--rogue-seconds", "3", "--cut-at", f"{CUT_AT_S:g}",
+         "--out", str(out), "--vehicle", "px4", "--rogue-seconds", "2",
+         "--cut-at", f"{CUT_AT_S:g}",
          "--cut-for", "3", "--latency-rounds", "1"], capture_output=True, text=True,
         timeout=240)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
@@ -37,7 +39,7 @@ def test_the_authorised_path_flows_at_its_normal_rates(demo):
     _, s, _ = demo
     assert s["commands_at_vehicle_hz"] > 100          # the master's 200 Hz commands
     assert s["forces_at_ground_hz"] > 5               # the estimator's per-frame forces
-    assert s["image_to_force_at_ground_ms"]["p50"] < 100
+    assert s["image_to_force_at_ground_ms"]["p50"] < 250   # 2 cores for both hosts
     assert s["command_age_at_vehicle_ms"]["p50"] < 20
 
 
@@ -62,7 +64,8 @@ def test_rogues_neither_fly_nor_arm_nor_read_the_vehicle(demo):
     kinds = {(r["kind"], r["from"]) for r in rogues["by_attempt"]}
     assert kinds >= {(k, h) for k in ("plain", "no-certificate", "other-ca", "vision")
                      for h in ("ground", "vehicle")}
-    assert rogues["attempts"] == 8
+    assert rogues["attempts"] == 12
+    assert {r["from"] for r in rogues["by_attempt"]} == {"ground", "vehicle", "ground-router"}
     assert rogues["commands_delivered"] == 0         # no command, no arm at the vehicle
     assert rogues["samples_read"] == 0               # no image, no command, no state read
     # a client without a certificate of this CA is refused at the handshake, on both hosts
@@ -76,16 +79,29 @@ def test_rogues_neither_fly_nor_arm_nor_read_the_vehicle(demo):
     # never reads the raw images
     stolen = rogues["stolen_ground_key"]
     assert stolen["session"] and stolen["read"]["uav-sim/camera/image"] == 0
+    # the autopilot stayed disarmed while they tried (the bridge's own report)
+    autopilot = s["autopilot"]
+    assert autopilot["statuses_while_rogues_tried"] > 3
+    assert autopilot["armed_while_rogues_tried"] is False
 
 
-def test_a_cut_link_gives_hover_and_a_zero_force_then_recovers(demo):
+def test_a_cut_link_gives_hover_and_a_zero_force_then_recovers_without_re_engaging(demo):
     _, s, _ = demo
     cut = s["link_cut"]
     assert cut["uav_speed_before_mps"] > 0.1         # it was flying
-    assert cut["hover_after_s"] is not None and cut["hover_after_s"] < 1.0
+    # hover is commanded within 1 s (the bridge's zero setpoints after its 0.5 s time-out);
+    # the emulated vehicle then brakes to a standstill
+    assert cut["hover_commanded_after_s"] is not None and cut["hover_commanded_after_s"] < 1.0
+    assert cut["hover_after_s"] is not None and cut["hover_after_s"] < 3.0
     assert cut["ground_force_zero_after_s"] is not None
     assert cut["ground_force_zero_after_s"] < 0.5
+    # the link comes back: commands flow again, and the vehicle stays in hold
     assert cut["commands_again_after_s"] is not None and cut["commands_again_after_s"] < 5.0
+    autopilot = s["autopilot"]
+    assert autopilot["mode_before_cut"] == "OFFBOARD"
+    assert autopilot["mode_after_link_back"] not in (None, "OFFBOARD")
+    assert cut["uav_moved_again_after_s"] is None
+    assert any("link to the ground lost" in e for e in autopilot["events"])
 
 
 def test_the_hosts_are_removed_at_exit(demo):

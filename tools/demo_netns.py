@@ -12,7 +12,10 @@ and summary.json:
 - commands received at the vehicle (Hz), forces received at the ground (Hz);
 - image -> force at the ground, p50/p99 (ms): a force's arrival minus its image's stamp;
 - command age at the vehicle, p50/p99 (ms);
-- rogue attempts and deliveries (commands and arms that reached the vehicle, samples read);
+- rogue attempts and deliveries (commands and arms that reached the vehicle, samples read),
+  from the ground's host at the vehicle's listener and at each host's own router;
+- with --vehicle px4: the bridge's report (armed while the rogues tried, the modes around
+  the cut link, its events); the ground arms, takes off and engages as an operator would;
 - with --cut-at S: the link cut at S for --cut-for seconds, the time until the UAV hovers
   (speed < 0.05 m/s) and until the ground's force is zero, and whether the UAV moved again
   without a fresh command.
@@ -122,6 +125,9 @@ def summarise(out: Path, t_flow: float, t_end: float, rogues: list[dict],
             ({k: s[k] for k in ("offset_ms", "round_trip_ms", "answers")}
              for s in at_ground if s["key"] == "clock"), None),
     }
+    statuses = [s for s in at_vehicle if s["key"] == "mavlink-bridge/vehicle"]
+    if statuses:
+        summary["autopilot"] = autopilot_summary(statuses, rogues, cut)
     if cut is not None:
         t_cut, t_back = cut
         uav = [s for s in at_vehicle if s["key"] == "uav-sim/state"]
@@ -132,6 +138,7 @@ def summarise(out: Path, t_flow: float, t_end: float, rogues: list[dict],
             "at_s": round(t_cut - t_flow, 1), "for_s": round(t_back - t_cut, 1),
             "uav_speed_before_mps": round(float(np.median(
                 [speed(s) for s in uav if t_cut - 2 <= s["t"] / 1e9 < t_cut] or [0.0])), 2),
+            "hover_commanded_after_s": first_time(uav, t_cut, lambda s: s["hover"]),
             "hover_after_s": first_time(uav, t_cut, lambda s: speed(s) < HOVER_MPS),
             "ground_force_zero_after_s": first_time(
                 master, t_cut, lambda s: not s["fresh"] and abs(s["f_m"][0]) < 1e-9
@@ -142,6 +149,27 @@ def summarise(out: Path, t_flow: float, t_end: float, rogues: list[dict],
                                         else round(moved_again["t"] / 1e9 - t_back, 3)),
         }
     return summary
+
+
+def autopilot_summary(statuses: list[dict], rogues: list[dict], cut) -> dict:
+    """What the bridge reported: armed while only the rogues spoke, the modes around the cut
+    link, its events."""
+    window = [r["window"] for r in rogues if "window" in r and r["kind"] != "ground-local"]
+    t0 = min((w[0] for w in window), default=None)
+    t1 = max((w[1] for w in window), default=None)
+    stolen = [r["window"][0] for r in rogues if r["kind"] == "ground-local" and "window" in r]
+    until = min([t1 + 1.0, *stolen]) if t1 is not None else None
+    during = [s for s in statuses if t0 is not None and t0 <= s["t"] / 1e9 <= until]
+    events = list(dict.fromkeys(s["event"] for s in statuses if s["event"]))
+    out = {"armed_while_rogues_tried": any(s["armed"] for s in during),
+           "statuses_while_rogues_tried": len(during), "events": events[-12:]}
+    if cut is not None:
+        t_cut, t_back = cut
+        after = [s for s in statuses if s["t"] / 1e9 > t_back + 2.0]
+        out["mode_before_cut"] = next((s["mode"] for s in reversed(statuses)
+                                       if s["t"] / 1e9 < t_cut), None)
+        out["mode_after_link_back"] = after[-1]["mode"] if after else None
+    return out
 
 
 def rogue_table(rogues: list[dict], at_vehicle: list[dict]) -> dict:
@@ -178,21 +206,34 @@ def start_probe(hosts: TwoHosts, role: str, pki_dir: Path, keys: tuple[str, ...]
 
 
 def run_rogues(hosts: TwoHosts, pki_dir: Path, seconds: float, say) -> list[dict]:
-    """Each rogue from the ground's host (at the vehicle's link listener) and from the
-    vehicle's own host (at its router's loopback listener)."""
+    """Each rogue from the ground's host at the vehicle's link listener (from "ground"), on
+    the vehicle's host at its router's loopback listener ("vehicle"), and on the ground's
+    host at its own router's ("ground-router"); then, alone, the ground's stolen key on the
+    vehicle's host."""
     attempts = []
     vehicle_link = f"tls/{ADDRESSES['vehicle']}:{LINK_PORT}"
     local = f"tls/127.0.0.1:{LOCAL_PORT}"
-    plan = [("ground", kind, vehicle_link) for kind in ("plain", "no-certificate", "other-ca",
-                                                       "vision")]
-    plan += [("vehicle", kind, local) for kind in ("plain", "no-certificate", "other-ca",
-                                                  "vision", "ground-local")]
+    ground_local = f"tls/127.0.0.1:{LOCAL_PORT}"
+    kinds = ("plain", "no-certificate", "other-ca", "vision")
+    unauthorised = ([("ground", k, vehicle_link) for k in kinds]
+                    + [("vehicle", k, local) for k in kinds]
+                    + [("ground-router", k, ground_local) for k in kinds])
+    # the stolen ground key last, on its own: it may do what the ground may
+    for plan in (unauthorised, [("vehicle", "ground-local", local)]):
+        attempts += _rogue_batch(hosts, pki_dir, seconds, plan, say)
+    return attempts
+
+
+def _rogue_batch(hosts: TwoHosts, pki_dir: Path, seconds: float, plan, say) -> list[dict]:
+    attempts = []
     procs = []
-    for host, kind, endpoint in plan:
+    t_start = time.time()
+    for where, kind, endpoint in plan:
+        host = "ground" if where == "ground-router" else where
         argv = [sys.executable, "-m", "activeteleop.tools.netns_probe", "rogue", "--kind", kind,
                 "--pki", str(pki_dir), "--connect", endpoint, "--seconds", f"{seconds:g}",
-                "--name", f"{kind}@{host}"]
-        procs.append((host, kind, endpoint, hosts.popen(host, argv, stdout=-1, stderr=-1)))
+                "--name", f"{kind}@{where}"]
+        procs.append((where, kind, endpoint, hosts.popen(host, argv, stdout=-1, stderr=-1)))
     for host, kind, endpoint, proc in procs:
         try:
             stdout, _ = proc.communicate(timeout=seconds + 30)
@@ -201,6 +242,7 @@ def run_rogues(hosts: TwoHosts, pki_dir: Path, seconds: float, say) -> list[dict
             result = {"kind": kind, "opened": False, "sent": 0, "received": {},
                       "error": f"probe failed: {exc}"}
         result["from"] = host
+        result["window"] = (t_start, time.time())
         attempts.append(result)
         say(f"rogue {kind} from the {host} host at {endpoint}: "
             f"{'session opened' if result['opened'] else 'refused'}, read "
@@ -262,7 +304,8 @@ def main(args: argparse.Namespace) -> int:
             env = dict(os.environ, ACTIVETELEOP_PKI=str(pki_dir), PYTHONUNBUFFERED="1")
             total = args.duration + 25.0
             up = [sys.executable, "-m", "activeteleop", "up"]
-            vehicle = hosts.popen("vehicle", [*up, str(stack_path("vehicle")), "--out",
+            stack = "vehicle-px4" if args.vehicle == "px4" else "vehicle"
+            vehicle = hosts.popen("vehicle", [*up, str(stack_path(stack)), "--out",
                                               str(out / "vehicle"), "--duration", f"{total:g}"],
                                   env=env, stdout=open(out / "vehicle.log", "w"),  # noqa: SIM115
                                   stderr=-2)
@@ -272,19 +315,27 @@ def main(args: argparse.Namespace) -> int:
                                             str(out / "ground"), "--duration", f"{total:g}"],
                                  env=ground_env, stdout=open(out / "ground.log", "w"),  # noqa: SIM115
                                  stderr=-2)
-            probes = [start_probe(hosts, "vehicle", pki_dir, VEHICLE_KEYS, total,
+            vehicle_keys = VEHICLE_KEYS + (("mavlink-bridge/vehicle",) if args.vehicle == "px4"
+                                           else ())
+            probes = [start_probe(hosts, "vehicle", pki_dir, vehicle_keys, total,
                                   out / "vehicle-probe.jsonl"),
                       start_probe(hosts, "ground", pki_dir, GROUND_KEYS, total,
                                   out / "ground-probe.jsonl")]
             say(f"stacks starting (logs in {out}/vehicle.log, ground.log)")
+            if args.vehicle == "px4":
+                if not wait_for(out / "vehicle-probe.jsonl", "mavlink-bridge/vehicle",
+                                lambda s: s["connected"], 60.0):
+                    say("the bridge never heard the autopilot within 60 s: see the logs")
+                    return 1
+                rogues = attack(hosts, pki_dir, args.rogue_seconds, out, say)
+                if not fly_px4(hosts, pki_dir, out, say):
+                    return 1
             t_flow = wait_for_forces(out / "ground-probe.jsonl", 60.0)
             if t_flow is None:
                 say("no force reached the ground within 60 s: see the logs")
                 return 1
-            say("forces reach the ground; rogues try for "
-                f"{args.rogue_seconds:g} s from both hosts")
-            rogues = run_rogues(hosts, pki_dir, args.rogue_seconds, say)
-            (out / "rogues.json").write_text(json.dumps(rogues, indent=2) + "\n")
+            if args.vehicle != "px4":
+                rogues = attack(hosts, pki_dir, args.rogue_seconds, out, say)
             t_cut = t_flow + args.cut_at if args.cut_at is not None else None
             end = t_flow + args.duration
             while time.time() < end:
@@ -310,6 +361,51 @@ def main(args: argparse.Namespace) -> int:
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     print(json.dumps(summary, indent=2))
     return 0
+
+
+def attack(hosts: TwoHosts, pki_dir: Path, seconds: float, out: Path, say) -> list[dict]:
+    say(f"rogues try for {seconds:g} s from both hosts")
+    rogues = run_rogues(hosts, pki_dir, seconds, say)
+    (out / "rogues.json").write_text(json.dumps(rogues, indent=2) + "\n")
+    return rogues
+
+
+def wait_for(path: Path, key: str, condition, timeout_s: float) -> dict | None:
+    """The first sample of `key` in a probe's log that meets `condition`, waiting for it."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        for s in read_jsonl(path):
+            if s["key"] == key and condition(s):
+                return s
+        time.sleep(0.2)
+    return None
+
+
+def operator(hosts: TwoHosts, pki_dir: Path, action: str, say) -> None:
+    """`activeteleop vehicle ACTION` on the ground host, a client of its router."""
+    env = dict(os.environ, ACTIVETELEOP_ZENOH_ROUTER=f"tls/127.0.0.1:{LOCAL_PORT}",
+               ACTIVETELEOP_ROLE="ground", ACTIVETELEOP_PKI=str(pki_dir))
+    extra = ["--altitude", "32"] if action == "takeoff" else []
+    done = hosts.run("ground", [sys.executable, "-m", "activeteleop", "vehicle", action,
+                                *extra, "--wait", "1"], env=env, timeout=60)
+    events = [line.strip() for line in done.stdout.splitlines() if "vehicle:" in line]
+    say(f"ground: vehicle {action}" + (f" -> {events[-1]}" if events else ""))
+
+
+def fly_px4(hosts: TwoHosts, pki_dir: Path, out: Path, say) -> bool:
+    """Arm, take off and engage from the ground, as its operator would."""
+    probe = out / "vehicle-probe.jsonl"
+    start = time.time_ns()
+    for action, key, condition, timeout_s in (
+            ("arm", "mavlink-bridge/vehicle", lambda s: s["armed"], 15.0),
+            ("takeoff", "uav-sim/state", lambda s: s.get("z", 0.0) > 31.0, 40.0),
+            ("engage", "mavlink-bridge/vehicle", lambda s: s["mode"] == "OFFBOARD", 20.0)):
+        operator(hosts, pki_dir, action, say)
+        if wait_for(probe, key, lambda s, c=condition: s["t"] > start and c(s),
+                    timeout_s) is None:
+            say(f"{action} did not take effect within {timeout_s:g} s: see the logs")
+            return False
+    return True
 
 
 def wait_for_forces(path: Path, timeout_s: float) -> float | None:

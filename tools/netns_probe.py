@@ -36,7 +36,11 @@ READ_TARGETS = (("uav-sim", "camera/image"), ("master", "command"), ("uav-sim", 
 
 def _numbers(msg) -> dict:
     if isinstance(msg, pb.UavState):
-        return {"v": [msg.velocity_mps.x, msg.velocity_mps.y]}
+        return {"v": [msg.velocity_mps.x, msg.velocity_mps.y], "z": msg.position_m.z,
+                "hover": msg.mode == pb.FLIGHT_MODE_HOVER}
+    if isinstance(msg, pb.VehicleStatus):
+        return {"connected": msg.connected, "armed": msg.armed, "mode": msg.mode,
+                "event": msg.event}
     if isinstance(msg, pb.VelocityCommand):
         return {"v": [msg.v_s_mps.x, msg.v_s_mps.y]}
     if isinstance(msg, pb.AssistiveForce):
