@@ -143,11 +143,14 @@ def test_explore_maps_honestly_and_better_than_the_raw_gps_referenced_map(tmp_pa
 
 
 def test_cli_runs_an_experiment_and_rejects_bad_arguments(tmp_path):
-    cmd = [sys.executable, "-m", "activeteleop", "experiment", "fig3", "--seeds", "1",
+    """Through the command line (the shortest experiment, hover: fig3's own run is tested in
+    process above)."""
+    cmd = [sys.executable, "-m", "activeteleop", "experiment", "hover", "--seeds", "1",
            "--out", str(tmp_path), "--quiet"]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
-    assert "k_plus" in done.stdout
+    assert f"hover: summary and plots in {tmp_path}" in done.stdout
+    assert "navigation" in done.stdout and "measured" in done.stdout
     assert json.loads((tmp_path / "summary.json").read_text())["seeds"] == 1
     bad = subprocess.run(cmd[:-4] + ["--seeds", "0", "--out", str(tmp_path)],
                          capture_output=True, text=True, timeout=60)
