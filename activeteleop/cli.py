@@ -286,6 +286,12 @@ def build_parser() -> argparse.ArgumentParser:
     netns.add_argument("--cut-at", type=_positive_float, default=None, metavar="S",
                        help="cut the link S seconds into the flow")
     netns.add_argument("--cut-for", type=_positive_float, default=3.0, metavar="S")
+    netns.add_argument("--delay-ms", type=_non_negative_float, default=0.0, metavar="MS",
+                       help="round-trip delay through the project's link relay (services/link, "
+                            "split at the link: the ground runs as uav1-ground)")
+    netns.add_argument("--jitter-ms", type=_non_negative_float, default=0.0, metavar="MS")
+    netns.add_argument("--loss", type=_unit_interval, default=0.0,
+                       help="the relay's loss per direction, 0..1")
     netns.add_argument("--vehicle", choices=("sim", "px4"), default="sim",
                        help="the vehicle host: uav-sim (deploy/vehicle.toml) or the PX4 "
                             "emulator behind the MAVLink bridge (deploy/vehicle-px4.toml), "

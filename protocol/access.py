@@ -84,9 +84,11 @@ CLOCK = "clock"
 EVERYTHING = f"{keys.PREFIX}/**"
 
 
-def clock_key(role: str, vehicle: str = _ANY_VEHICLE) -> str:
-    """A host's clock, answered by its router (services/runtime/clock_sync.py)."""
-    return f"{keys.PREFIX}/{keys.VERSION}/{vehicle}/{CLOCK}/{role}"
+def clock_key(role: str) -> str:
+    """A host's clock, answered by its router (services/runtime/clock_sync.py). Of the host,
+    not of a vehicle: a ground station that runs under a vehicle id of its own behind the link
+    relay (services/link) has the same clock."""
+    return f"{keys.PREFIX}/{keys.VERSION}/hosts/{role}/{CLOCK}"
 
 
 def access_control(roles: tuple[str, ...] = ROLES, local_role: str | None = None) -> dict:

@@ -58,9 +58,9 @@ def test_a_clock_ahead_is_measured_over_zenoh(ahead_ms, refused):
     endpoint = f"tcp/127.0.0.1:{zenoh_config.free_port()}"
     vehicle = _peer(listen=[endpoint])
     ground = _peer(connect=[endpoint])
-    served = clock_sync.serve(vehicle, "uav1", "vehicle",
+    served = clock_sync.serve(vehicle, "vehicle",
                               clock=lambda: time.time_ns() + ahead_ms * MS)
-    watch = clock_sync.ClockWatch(ground, "uav1", "vehicle", period_s=0.1)
+    watch = clock_sync.ClockWatch(ground, "vehicle", period_s=0.1)
     try:
         deadline = time.monotonic() + 5.0
         while watch.answers < 5 and time.monotonic() < deadline:

@@ -37,12 +37,48 @@ from activeteleop.deploy import stack_path
 from activeteleop.tools import pki
 from activeteleop.tools.netns import ADDRESSES, NetnsError, TwoHosts
 
+VEHICLE = "uav1"
+GROUND_ID = "uav1-ground"            # the ground's vehicle id behind the link relay
 LINK_PORT = 7447
 LOCAL_PORT = 7448
 VEHICLE_KEYS = ("master/command", "operator/vehicle-command", "uav-sim/state")
 GROUND_KEYS = ("estimator/force", "master/state", "uav-sim/state", "uav-sim/camera/image",
                "preview/image")
 HOVER_MPS = 0.05
+#: What the link relay carries when the link is impaired: up on the ground's host, down on
+#: the vehicle's (each relay puts only what its host's role may put).
+RELAY_UP = ("master/*", "operator/*")
+RELAY_DOWN = ("estimator/*", "uav-sim/state", "uav-sim/gps", "uav-sim/camera/calibration",
+              "uav-sim/truth", "vision/bearings", "mavlink-bridge/vehicle", "preview/image")
+
+
+def impaired(args: argparse.Namespace) -> bool:
+    return bool(args.delay_ms or args.jitter_ms or args.loss)
+
+
+def client_env(role: str, pki_dir: Path, vehicle: str) -> dict[str, str]:
+    """The environment of a client of a host's router (as the launcher gives its services)."""
+    return dict(os.environ, ACTIVETELEOP_ZENOH_ROUTER=f"tls/127.0.0.1:{LOCAL_PORT}",
+                ACTIVETELEOP_ROLE=role, ACTIVETELEOP_PKI=str(pki_dir),
+                ACTIVETELEOP_VEHICLE=vehicle, PYTHONUNBUFFERED="1")
+
+
+def start_relays(hosts: TwoHosts, pki_dir: Path, args: argparse.Namespace, out: Path) -> list:
+    """The project's link relay (services/link) between the ground's vehicle id and the
+    vehicle's, split at the link: half the round trip, jitter and loss each way."""
+    procs = []
+    for role, up, down in (("ground", RELAY_UP, ()), ("vehicle", (), RELAY_DOWN)):
+        config = out / f"link-{role}.toml"
+        config.write_text("[link]\n" + "\n".join([
+            f'ground = "{GROUND_ID}"', f"up = {json.dumps(list(up))}",
+            f"down = {json.dumps(list(down))}", f"delay_ms = {args.delay_ms:g}",
+            f"jitter_ms = {args.jitter_ms:g}", f"loss = {args.loss:g}",
+            f"seed = {1 if role == 'ground' else 2}"]) + "\n")
+        procs.append(hosts.popen(role, [sys.executable, "-m", "activeteleop", "run", "link",
+                                        "--config", str(config)],
+                                 env=client_env(role, pki_dir, VEHICLE),
+                                 stdout=open(out / f"link-{role}.log", "w"), stderr=-2))  # noqa: SIM115
+    return procs
 
 
 def make_pki(out: Path) -> Path:
@@ -196,10 +232,10 @@ def rogue_table(rogues: list[dict], at_vehicle: list[dict]) -> dict:
 
 
 def start_probe(hosts: TwoHosts, role: str, pki_dir: Path, keys: tuple[str, ...],
-                seconds: float, out: Path):
+                seconds: float, out: Path, vehicle: str = VEHICLE):
     argv = [sys.executable, "-m", "activeteleop.tools.netns_probe", "listen", "--role", role,
             "--pki", str(pki_dir), "--router", f"tls/127.0.0.1:{LOCAL_PORT}",
-            "--seconds", f"{seconds:g}", "--out", str(out)]
+            "--seconds", f"{seconds:g}", "--out", str(out), "--vehicle", vehicle]
     for key in keys:
         argv += ["--key", key]
     return hosts.popen(role, argv, stdout=open(os.devnull, "w"))  # noqa: SIM115
@@ -311,7 +347,12 @@ def main(args: argparse.Namespace) -> int:
                                   stderr=-2)
             ground_env = dict(env, ACTIVETELEOP_LINK_CONNECT=(
                 f"tls/{ADDRESSES['vehicle']}:{LINK_PORT}"))
-            ground = hosts.popen("ground", [*up, str(stack_path("ground")), "--out",
+            ground_id = GROUND_ID if impaired(args) else VEHICLE
+            relays = start_relays(hosts, pki_dir, args, out) if impaired(args) else []
+            if relays:
+                say(f"link relay: round trip {args.delay_ms:g} ms, jitter {args.jitter_ms:g} "
+                    f"ms, loss {100 * args.loss:g} % (the ground runs as {GROUND_ID})")
+            ground = hosts.popen("ground", [*up, str(ground_stack(out, ground_id)), "--out",
                                             str(out / "ground"), "--duration", f"{total:g}"],
                                  env=ground_env, stdout=open(out / "ground.log", "w"),  # noqa: SIM115
                                  stderr=-2)
@@ -320,7 +361,7 @@ def main(args: argparse.Namespace) -> int:
             probes = [start_probe(hosts, "vehicle", pki_dir, vehicle_keys, total,
                                   out / "vehicle-probe.jsonl"),
                       start_probe(hosts, "ground", pki_dir, GROUND_KEYS, total,
-                                  out / "ground-probe.jsonl")]
+                                  out / "ground-probe.jsonl", ground_id)]
             say(f"stacks starting (logs in {out}/vehicle.log, ground.log)")
             if args.vehicle == "px4":
                 if not wait_for(out / "vehicle-probe.jsonl", "mavlink-bridge/vehicle",
@@ -328,7 +369,7 @@ def main(args: argparse.Namespace) -> int:
                     say("the bridge never heard the autopilot within 60 s: see the logs")
                     return 1
                 rogues = attack(hosts, pki_dir, args.rogue_seconds, out, say)
-                if not fly_px4(hosts, pki_dir, out, say):
+                if not fly_px4(hosts, pki_dir, out, ground_id, say):
                     return 1
             t_flow = wait_for_forces(out / "ground-probe.jsonl", 60.0)
             if t_flow is None:
@@ -348,7 +389,7 @@ def main(args: argparse.Namespace) -> int:
                     say("link restored")
                 time.sleep(0.1)
             t_end = time.time()
-            for proc in (*probes, ground, vehicle):
+            for proc in (*probes, *relays, ground, vehicle):
                 hosts.stop(proc, timeout_s=15.0)
     except KeyboardInterrupt:
         say("interrupted: the namespaces and processes are removed")
@@ -358,6 +399,8 @@ def main(args: argparse.Namespace) -> int:
         return 2
     summary = summarise(out, t_flow, t_end, rogues, cut)
     summary["link_round_trip_ms"] = latency
+    summary["link"] = {"rate": args.rate, "relay_round_trip_ms": args.delay_ms,
+                       "relay_jitter_ms": args.jitter_ms, "relay_loss": args.loss}
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     print(json.dumps(summary, indent=2))
     return 0
@@ -381,10 +424,21 @@ def wait_for(path: Path, key: str, condition, timeout_s: float) -> dict | None:
     return None
 
 
-def operator(hosts: TwoHosts, pki_dir: Path, action: str, say) -> None:
+def ground_stack(out: Path, ground_id: str) -> Path:
+    """deploy/ground.toml, run under the ground's own vehicle id behind the link relay."""
+    path = stack_path("ground")
+    if ground_id == VEHICLE:
+        return path
+    text = path.read_text(encoding="utf-8").replace(f'vehicle = "{VEHICLE}"',
+                                                    f'vehicle = "{ground_id}"', 1)
+    copy = out / "ground.toml"
+    copy.write_text(text, encoding="utf-8")
+    return copy
+
+
+def operator(hosts: TwoHosts, pki_dir: Path, action: str, ground_id: str, say) -> None:
     """`activeteleop vehicle ACTION` on the ground host, a client of its router."""
-    env = dict(os.environ, ACTIVETELEOP_ZENOH_ROUTER=f"tls/127.0.0.1:{LOCAL_PORT}",
-               ACTIVETELEOP_ROLE="ground", ACTIVETELEOP_PKI=str(pki_dir))
+    env = client_env("ground", pki_dir, ground_id)
     extra = ["--altitude", "32"] if action == "takeoff" else []
     done = hosts.run("ground", [sys.executable, "-m", "activeteleop", "vehicle", action,
                                 *extra, "--wait", "1"], env=env, timeout=60)
@@ -392,7 +446,7 @@ def operator(hosts: TwoHosts, pki_dir: Path, action: str, say) -> None:
     say(f"ground: vehicle {action}" + (f" -> {events[-1]}" if events else ""))
 
 
-def fly_px4(hosts: TwoHosts, pki_dir: Path, out: Path, say) -> bool:
+def fly_px4(hosts: TwoHosts, pki_dir: Path, out: Path, ground_id: str, say) -> bool:
     """Arm, take off and engage from the ground, as its operator would."""
     probe = out / "vehicle-probe.jsonl"
     start = time.time_ns()
@@ -400,7 +454,7 @@ def fly_px4(hosts: TwoHosts, pki_dir: Path, out: Path, say) -> bool:
             ("arm", "mavlink-bridge/vehicle", lambda s: s["armed"], 15.0),
             ("takeoff", "uav-sim/state", lambda s: s.get("z", 0.0) > 31.0, 40.0),
             ("engage", "mavlink-bridge/vehicle", lambda s: s["mode"] == "OFFBOARD", 20.0)):
-        operator(hosts, pki_dir, action, say)
+        operator(hosts, pki_dir, action, ground_id, say)
         if wait_for(probe, key, lambda s, c=condition: s["t"] > start and c(s),
                     timeout_s) is None:
             say(f"{action} did not take effect within {timeout_s:g} s: see the logs")

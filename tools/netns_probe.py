@@ -74,7 +74,7 @@ def listen(args: argparse.Namespace) -> int:
     subs = []
     for short in args.key:
         service, _, topic = short.partition("/")
-        key = keys.key(VEHICLE, service, topic)
+        key = keys.key(args.vehicle, service, topic)
         decoder = codec.decoder_for_key(key)
 
         def on_sample(sample, key=key, decoder=decoder) -> None:
@@ -88,7 +88,7 @@ def listen(args: argparse.Namespace) -> int:
                 out.write(json.dumps(line) + "\n")
         subs.append(session.declare_subscriber(key, on_sample))
     other = "vehicle" if args.role == "ground" else "ground"
-    watch = clock_sync.ClockWatch(session, VEHICLE, other)
+    watch = clock_sync.ClockWatch(session, other)
     print("listening", flush=True)
     try:
         time.sleep(args.seconds)
@@ -250,6 +250,7 @@ def main(argv: list[str] | None = None) -> int:
     lp.add_argument("--pki", required=True)
     lp.add_argument("--router", default=f"tls/{host_router.LOCAL_HOST}:7448")
     lp.add_argument("--key", action="append", required=True)
+    lp.add_argument("--vehicle", default=VEHICLE, help="the vehicle id of the keys")
     lp.add_argument("--seconds", type=float, default=30.0)
     lp.add_argument("--out", required=True)
     rp = sub.add_parser("rogue")

@@ -1,8 +1,8 @@
 """The other host's clock, compared over the link (docs/security.md, "Clocks").
 
-Each host's router answers queries on ``clock/<role>`` with its wall clock (ns since the epoch,
-decimal). A node of a multi-host deployment asks the other host's router once a second: with
-t0 and t1 its own clock before and after, and t_r the answer,
+Each host's router answers queries on ``hosts/<role>/clock`` with its wall clock (ns since
+the epoch, decimal). A node of a multi-host deployment asks the other host's router once a
+second: with t0 and t1 its own clock before and after, and t_r the answer,
 
     offset = t_r - (t0 + t1) / 2,      uncertainty = (t1 - t0) / 2,
 
@@ -97,10 +97,10 @@ class SameHost(ClockOffset):
         return None
 
 
-def serve(session: zenoh.Session, vehicle: str, role: str,
+def serve(session: zenoh.Session, role: str,
           clock: Callable[[], int] = time.time_ns) -> zenoh.Queryable:
-    """Answer ``clock/<role>`` queries with this host's clock (the router does it)."""
-    key = access.clock_key(role, vehicle)
+    """Answer queries on the role's clock key with this host's clock (the router does it)."""
+    key = access.clock_key(role)
 
     def on_query(query: zenoh.Query) -> None:
         query.reply(key, str(clock()).encode())
@@ -111,10 +111,9 @@ class ClockWatch:
     """Asks the other host's clock every `period_s` on a daemon thread; `offset` holds the
     estimate."""
 
-    def __init__(self, session: zenoh.Session, vehicle: str, other_role: str,
+    def __init__(self, session: zenoh.Session, other_role: str,
                  period_s: float = PERIOD_S) -> None:
-        self.session, self.key, self.period_s = session, access.clock_key(other_role, vehicle), \
-            period_s
+        self.session, self.key, self.period_s = session, access.clock_key(other_role), period_s
         self.offset = ClockOffset()
         self.answers = 0
         self._stop = threading.Event()

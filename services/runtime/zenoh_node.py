@@ -142,7 +142,7 @@ class ZenohNode:
         self._clock_watch: clock_sync.ClockWatch | None = None
         if self.role in access.ROLES and os.environ.get(zenoh_config.ENV_ROUTER):
             other = next(r for r in access.ROLES if r != self.role)
-            self._clock_watch = clock_sync.ClockWatch(self.session, self.vehicle, other)
+            self._clock_watch = clock_sync.ClockWatch(self.session, other)
             self.clock: clock_sync.ClockOffset = self._clock_watch.offset
         else:
             self.clock = clock_sync.SameHost()

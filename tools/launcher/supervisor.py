@@ -367,7 +367,7 @@ class Supervisor:
                                               base_file=z.config)
         self._session = zenoh.open(config)
         if self.router is not None:
-            self._clock = clock_sync.serve(self._session, self.stack.vehicle, self.router.role)
+            self._clock = clock_sync.serve(self._session, self.router.role)
         self._liveliness_sub = self._session.liveliness().declare_subscriber(
             keys.all_liveliness(self.stack.vehicle), self._on_token, history=True)
 
