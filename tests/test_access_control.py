@@ -143,3 +143,48 @@ def test_ground_forces_do_not_reach_a_ground_reader(router):
         sub.undeclare()
         spoofer.close()
         master.close()
+
+
+def _grants(section: dict, role: str) -> dict[str, dict]:
+    return {r["id"].removeprefix(f"{role}-"): r for r in section["rules"]
+            if r["id"].startswith(f"{role}-")}
+
+
+def test_a_hosts_router_lets_its_own_role_receive_everything_and_puts_only_its_own():
+    section = access.access_control(local_role="vehicle")
+    vehicle, ground = _grants(section, "vehicle"), _grants(section, "ground")
+    everything = ["activeteleop/**"]
+    assert vehicle["puts-out"]["key_exprs"] == everything
+    assert vehicle["liveliness-out"]["key_exprs"] == everything
+    assert vehicle["puts-in"]["key_exprs"] == access.puts("vehicle")
+    assert ground["puts-out"]["key_exprs"] == access.reads("ground")
+    assert ground["liveliness-out"]["key_exprs"] == access.liveliness("vehicle")
+    assert ground["liveliness-in"]["key_exprs"] == access.liveliness("ground")
+    for grants in (vehicle, ground):
+        assert grants["subscriptions"]["key_exprs"] == everything
+        assert grants["subscriptions"]["flows"] == ["ingress", "egress"]
+        assert grants["liveliness-query"]["key_exprs"] == everything
+        assert grants["replies-out"]["key_exprs"] == everything
+        assert grants["clock-ask"]["key_exprs"] == ["activeteleop/v1/hosts/*/clock"]
+        assert grants["clock-serve-out"]["key_exprs"] == ["activeteleop/v1/hosts/*/clock"]
+    assert vehicle["clock-serve-in"]["key_exprs"] == ["activeteleop/v1/hosts/vehicle/clock"]
+    assert ground["replies-in"]["key_exprs"] == (access.liveliness("ground")
+                                                + ["activeteleop/v1/hosts/ground/clock"])
+    policies = {p["id"]: p for p in section["policies"]}
+    assert policies["vehicle-policy"]["rules"] == [f"vehicle-{g}" for g in vehicle]
+    assert policies["vehicle-policy"]["subjects"] == ["vehicle"]
+    # without a local role (one router for both, as in the tests above) neither gets all
+    plain = _grants(access.access_control(), "vehicle")
+    assert plain["puts-out"]["key_exprs"] == access.reads("vehicle")
+
+
+def test_status_and_liveliness_keys_name_each_service():
+    assert "activeteleop/v1/*/uav-sim/alive/**" in access.liveliness("vehicle")
+    assert "activeteleop/v1/*/master/alive/**" in access.liveliness("ground")
+    assert "activeteleop/v1/*/estimator/status" in access.puts("vehicle")
+    assert "activeteleop/v1/*/estimator/status" in access.reads("ground")
+    assert "activeteleop/v1/*/master/status" in access.reads("vehicle")
+    for fn in (access.reads, access.services_of):
+        with pytest.raises(ValueError, match=r"^unknown role 'vision' \(roles: ground, "
+                                             r"vehicle\)$"):
+            fn("vision")

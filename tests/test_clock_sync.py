@@ -74,3 +74,46 @@ def test_a_clock_ahead_is_measured_over_zenoh(ahead_ms, refused):
         served.undeclare()
         ground.close()
         vehicle.close()
+
+
+def test_the_edges_of_the_estimate():
+    clock = ClockOffset(window=2, stale_s=10.0)
+    clock.add(Exchange(5 * MS, 9 * MS, 5 * MS, at_s=0.0))        # a zero round trip counts
+    assert clock.offset_s(10.0) == pytest.approx(0.004)          # exactly stale_s old: fresh
+    clock.add(Exchange(0, 0, 30 * MS, at_s=1.0))
+    clock.add(Exchange(0, 0, 20 * MS, at_s=2.0))                 # the window of 2 drops the first
+    assert clock.best(2.0).round_trip_ns == 20 * MS
+
+
+def test_the_engage_bound_is_the_offset_plus_half_the_round_trip():
+    def refusal(offset_ms: float, rtt_ms: float) -> str | None:
+        clock = ClockOffset()
+        clock.add(Exchange(0, int((offset_ms + rtt_ms / 2) * MS), int(rtt_ms * MS), at_s=0.0))
+        return clock.engage_refusal(0.0)
+    assert refusal(48.0, 4.0) is None                             # 50 ms exactly: allowed
+    assert refusal(40.0, 16.0) is None                            # 48 ms
+    assert refusal(45.0, 12.0) == (
+        "the clocks differ by +45.0 ms (+-6.0 ms), over 50 ms: synchronise them (chrony or PTP, "
+        "docs/security.md)")
+    assert refusal(-60.0, 2.0).startswith("the clocks differ by -60.0 ms")
+    assert ClockOffset().engage_refusal(0.0) == (
+        "the ground's clock offset is unknown (no answer over the link yet)")
+
+
+def test_a_watch_counts_its_answers_and_says_when_none_came():
+    endpoint = f"tcp/127.0.0.1:{zenoh_config.free_port()}"
+    vehicle = _peer(listen=[endpoint])
+    ground = _peer(connect=[endpoint])
+    watch = clock_sync.ClockWatch(ground, "vehicle", period_s=60.0)   # asks once, at start
+    try:
+        time.sleep(0.3)
+        assert watch.ask() is False and watch.answers == 0          # nobody serves the clock
+        served = clock_sync.serve(vehicle, "vehicle")
+        time.sleep(0.3)
+        assert watch.ask() is True and watch.ask() is True
+        assert watch.answers == 2
+        served.undeclare()
+    finally:
+        watch.close()
+        ground.close()
+        vehicle.close()

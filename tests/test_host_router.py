@@ -6,9 +6,14 @@ from __future__ import annotations
 
 import json
 import textwrap
+import threading
+import time
+from pathlib import Path
 
 import pytest
+import zenoh
 
+from activeteleop.protocol import access
 from activeteleop.services.runtime import host_router, zenoh_config
 from activeteleop.tools import pki
 from activeteleop.tools.launcher.stack import StackError, parse_stack
@@ -83,3 +88,78 @@ def test_a_bad_router_table_names_the_field(table, expect):
     text = f"[zenoh.router]\n{table}\n\n[services.a]\ncommand = \"true\"\n"
     with pytest.raises(StackError, match=expect.replace("(", r"\(").replace(")", r"\)")):
         parse_stack(text, "bad.toml")
+
+
+def test_the_router_settings_are_zenohs_own_keys_with_these_values():
+    r = host_router.HostRouter("ground", Path("/pki"), 7448, ("tls/0.0.0.0:7447",),
+                               ("tls/10.0.0.2:7447",), acl=True)
+    s = r.settings()
+    assert s == host_router.router_settings("ground", Path("/pki"), 7448,
+                                            ("tls/0.0.0.0:7447",), ("tls/10.0.0.2:7447",), True)
+    config = host_router.config(s)               # zenoh refuses a key it does not know
+    got = {path: json.loads(config.get_json(path)) for path in (
+        "mode", "connect/endpoints", "connect/timeout_ms", "connect/exit_on_failure",
+        "connect/retry", "transport/link/tx/lease", "transport/link/tx/keep_alive")}
+    assert got == {
+        "mode": "router", "connect/endpoints": ["tls/10.0.0.2:7447"],
+        "connect/timeout_ms": -1, "connect/exit_on_failure": False,
+        "connect/retry": {"period_init_ms": 200, "period_max_ms": 1000,
+                          "period_increase_factor": 2.0},
+        "transport/link/tx/lease": host_router.LEASE_MS,
+        "transport/link/tx/keep_alive": host_router.KEEP_ALIVE}
+    assert s["transport/link/tls"]["listen_certificate"] == "/pki/ground.pem"
+    assert s["access_control"] == access.access_control(local_role="ground")
+    assert "access_control" not in host_router.router_settings("ground", "/pki", 7448,
+                                                               acl=False)
+    assert r.local_endpoint == "tls/127.0.0.1:7448"
+
+
+class _Inbox:
+    def __init__(self) -> None:
+        self.got: list[str] = []
+        self.lock = threading.Lock()
+
+    def __call__(self, sample) -> None:
+        with self.lock:
+            self.got.append(str(sample.key_expr).split("/", 3)[3])
+
+    def keys(self) -> set[str]:
+        with self.lock:
+            return set(self.got)
+
+
+def test_a_hosts_router_gives_its_own_services_everything_and_the_other_host_its_share(
+        tmp_path):
+    d = tmp_path / "pki"
+    pki.init(d)
+    for role in ("vehicle", "ground", "vision"):
+        pki.issue(d, role, ips=["127.0.0.1"])
+    router = host_router.HostRouter("vehicle", d, zenoh_config.free_port())
+    r = zenoh.open(host_router.config(router.settings()))
+    clients = {name: zenoh.open(host_router.config(host_router.client_settings(
+        role, d, router.local_endpoint))) for name, role in (
+        ("camera", "vehicle"), ("vision", "vehicle"), ("ground", "ground"))}
+    inboxes = {name: _Inbox() for name in ("vision", "ground")}
+    subs = [clients[n].declare_subscriber("activeteleop/v1/uav1/**", inboxes[n])
+            for n in inboxes]
+    try:
+        time.sleep(0.5)
+        for _ in range(20):
+            for topic in ("uav-sim/camera/image", "uav-sim/state"):
+                clients["camera"].put(f"activeteleop/v1/uav1/{topic}", b"x")
+            time.sleep(0.02)
+        time.sleep(0.3)
+        # the vehicle's own services get everything its router carries, raw images included
+        assert inboxes["vision"].keys() == {"uav-sim/camera/image", "uav-sim/state"}
+        # the ground gets its share, not the raw image
+        assert inboxes["ground"].keys() == {"uav-sim/state"}
+        with pytest.raises(zenoh.ZError):          # no certificate, no session
+            zenoh.open(host_router.config({**host_router.client_settings(
+                "vehicle", d, router.local_endpoint), "transport/link/tls": {
+                    "root_ca_certificate": str(d / "ca.pem")}}))
+    finally:
+        for sub in subs:
+            sub.undeclare()
+        for c in clients.values():
+            c.close()
+        r.close()
