@@ -112,6 +112,8 @@ def test_the_router_settings_are_zenohs_own_keys_with_these_values():
     assert "access_control" not in host_router.router_settings("ground", "/pki", 7448,
                                                                acl=False)
     assert r.local_endpoint == "tls/127.0.0.1:7448"
+    open_door = host_router.HostRouter("ground", Path("/pki"), 7448, acl=False)
+    assert "access_control" not in open_door.settings()
 
 
 class _Inbox:

@@ -396,7 +396,7 @@ def test_speed_at_the_limit_is_kept_and_a_vehicle_at_the_airborne_height_flies()
 @pytest.mark.parametrize("field,value", [
     ("setpoint_hz", 19.9), ("command_timeout_s", 0.0), ("heartbeat_timeout_s", -1.0),
     ("max_speed_mps", 0.0), ("max_climb_mps", 0.0), ("altitude_gain_per_s", 0.0),
-    ("engage_retry_s", 0.0)])
+    ("engage_retry_s", 0.0), ("ground_link_timeout_s", -0.5)])
 def test_bridge_config_names_the_bad_field(field, value):
     with pytest.raises(ValueError, match=f"^{field} must be >=? ?[0-9]+.*got {value}"):
         BridgeConfig(**{field: value})
@@ -531,3 +531,20 @@ def test_a_lost_ground_link_holds_an_engaged_vehicle_which_is_not_re_engaged():
 def test_an_unengaged_vehicle_is_not_switched_by_a_lost_link():
     node = _linked_px4()
     assert all(not node.tick(1.4 + k / 30.0).commands for k in range(90))
+
+
+def test_the_ground_link_is_fresh_up_to_its_time_out_and_a_flight_height_at_the_cap_is_allowed():
+    node = BridgeNode(BridgeConfig(ground_link_timeout_s=1.0))
+    node.on_master_command(1.0, np.zeros(3))
+    assert node.ground_link_fresh(2.0) and not node.ground_link_fresh(2.001)
+    with pytest.raises(ValueError, match=r"^ground_link_timeout_s must be >= 0, got -0.5$"):
+        BridgeConfig(ground_link_timeout_s=-0.5)
+    assert BridgeConfig(flight_height_m=50.0, max_takeoff_altitude_m=50.0)
+
+
+def test_a_vehicle_the_pilot_put_in_offboard_is_held_too_when_the_link_is_lost():
+    """Engaged without an ENGAGE (the pilot's own switch to OFFBOARD): the loss still holds."""
+    node = _linked_px4()
+    _px4(node, 1.35, OFFBOARD)
+    held = [c for k in range(60) for c in node.tick(1.4 + k / 30.0).commands]
+    assert [c.command for c in held] == [mav.MAV_CMD_DO_SET_MODE]

@@ -41,7 +41,15 @@ def test_each_image_is_sent_once_as_a_jpeg_of_its_exposure():
     assert preview.sent == 2 and preview.bytes == sum(len(m.image.data) for m in sent)
 
 
-@pytest.mark.parametrize("field, value", [("rate_hz", 0.0), ("quality", 101), ("scale", 2.0)])
+@pytest.mark.parametrize("field, value", [
+    ("rate_hz", 0.0), ("rate_hz", 60.5), ("quality", 0), ("quality", 101), ("scale", 0.04),
+    ("scale", 1.01)])
 def test_a_bad_setting_names_its_field(field, value):
     with pytest.raises(ValueError, match=f"preview.{field} must be"):
         check_settings(PreviewSettings(**{field: value}))
+
+
+def test_the_edges_of_the_settings_are_allowed():
+    for s in (PreviewSettings(rate_hz=60.0, quality=1, scale=0.05),
+              PreviewSettings(rate_hz=0.1, quality=100, scale=1.0)):
+        assert check_settings(s) == s
