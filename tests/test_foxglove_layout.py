@@ -24,7 +24,7 @@ def test_the_generator_is_deterministic(tmp_path):
     first = out.read_text()
     assert fl_tool.main(["--out", str(out)]) == 0
     assert out.read_text() == first == fl_tool.layout_text()
-    assert first.endswith("}\n") and json.loads(first)["version"] == 1
+    assert first.endswith("}\n") and json.loads(first)["playbackConfig"] == {"speed": 1.0}
     out.write_text(first.replace("uav1", "uav2"))
     assert fl_tool.main(["--check", "--out", str(out)]) == 1
 
@@ -50,28 +50,44 @@ def test_every_topic_of_the_layout_is_produced_by_the_recorder_or_viz():
             "activeteleop/v1/uav1/master/state.f_m[1]"} <= refs
 
 
-def test_the_panels_are_there():
+def test_the_panels_are_there_in_the_format_foxglove_and_lichtblick_import():
     data = json.loads(fl_tool.LAYOUT_FILE.read_text())
-
-    def panels(node):
-        if isinstance(node, dict):
-            if node.get("type") == "panel":
-                yield node
-            for value in node.values():
-                yield from panels(value)
-        elif isinstance(node, list):
-            for item in node:
-                yield from panels(item)
-
-    found = list(panels(data["content"]))
-    kinds = sorted(p["panelType"] for p in found)
-    assert kinds == ["Image", "Plot", "Plot", "Plot", "Plot", "ThreeDee"]
-    three_d = next(p for p in found if p["panelType"] == "ThreeDee")["config"]
+    # Lichtblick refused the typed format: "missing or invalid fields: configById,
+    # globalVariables, playbackConfig" and "Unknown panel type: ThreeDee"
+    assert set(data) == {"configById", "globalVariables", "userNodes", "playbackConfig",
+                         "layout"}
+    assert fl_tool.format_problems(data) == []
+    ids = fl_tool.panel_ids(data["layout"])
+    assert sorted(i.split("!")[0] for i in ids) == ["3D", "Image", "Plot", "Plot", "Plot",
+                                                     "Plot"]
+    assert sorted(ids) == sorted(data["configById"])
+    three_d = data["configById"]["3D!scene"]
     assert three_d["followTf"] == "uav1" and three_d["fixedFrame"] == "world"
     assert three_d["layers"]["grid"]["layerId"] == "foxglove.Grid"
-    image = next(p for p in found if p["panelType"] == "Image")["config"]["imageMode"]
+    assert three_d["foxglovePanelTitle"] == "Scene"
+    image = data["configById"]["Image!camera"]["imageMode"]
     assert image == {"imageTopic": "/uav1/camera/image",
                      "calibrationTopic": "/uav1/camera/calibration"}
+    # the top row is the 3D panel and the camera, 2 : 1; below them the four plots
+    top = data["layout"]["first"]
+    assert (top["first"], top["second"], top["splitPercentage"]) == (
+        "3D!scene", "Image!camera", 66.667)
+    assert data["layout"]["direction"] == "column" and data["layout"]["splitPercentage"] == 60
+
+
+@pytest.mark.parametrize(("mutate", "why"), [
+    (lambda d: d.pop("configById"), "missing field 'configById'"),
+    (lambda d: d.pop("playbackConfig"), "missing field 'playbackConfig'"),
+    (lambda d: d["configById"].pop("Image!camera"), "panel 'Image!camera' has no config"),
+    (lambda d: d["layout"]["first"].update(first="ThreeDee!scene"), "unknown panel type"),
+    (lambda d: d["layout"].update(direction="diagonal"), "direction row or column"),
+    (lambda d: d["layout"].update(splitPercentage=100), "splitPercentage must be in (0, 100)"),
+    (lambda d: d["configById"].update({"Plot!orphan": {}}), "'Plot!orphan' is not in the layout"),
+])
+def test_a_layout_the_import_would_refuse_is_a_problem(mutate, why):
+    data = json.loads(fl_tool.LAYOUT_FILE.read_text())
+    mutate(data)
+    assert any(why in p for p in fl_tool.format_problems(data)), fl_tool.format_problems(data)
 
 
 @pytest.mark.parametrize(("path", "topic", "parts"), [

@@ -156,6 +156,11 @@ def test_a_flight_becomes_transforms_scene_image_and_estimates(stamper):
     assert est["timestamp"] == {"sec": 0, "nsec": 995 * MS}
     schema = json.loads(by_topic["/uav1/estimation"][0].schema_data)
     assert set(est) <= set(schema["properties"])
+    # plain JSON Schema types: Lichtblick could not decode ["number", "null"]; an unknown
+    # figure is left out, never null
+    types = [p.get("type") for p in schema["properties"].values()]
+    assert all(isinstance(t, str) for t in types), types
+    assert None not in est.values()
 
 
 def test_invalid_payloads_are_counted_other_vehicles_and_keys_ignored(stamper):
@@ -187,3 +192,14 @@ def test_raw_images_are_passed_through_exactly(stamper, fmt, encoding):
 def test_a_bad_image_format_is_refused():
     with pytest.raises(ValueError, match="image_format"):
         SceneConfig(image_format="png")
+
+
+def test_an_unknown_figure_is_left_out_of_the_estimation_message(stamper):
+    """No truth yet: chi_tot and the map RMSE are unknown, so absent (not null)."""
+    sc = FoxgloveScene(V)
+    out = _feed(sc, "estimator", "map", messages.feature_map(
+        stamper.header(MS * 995), [0, 1], np.zeros((2, 3)), np.tile(np.eye(3), (2, 1, 1)),
+        [True, False], [0.03, 0.03], [1e-4, 1e-4], 0, 0))
+    (est,) = [json.loads(m.payload) for m in out if m.topic == "/uav1/estimation"]
+    assert "chi_tot_per_m" not in est and "map_rmse_m" not in est
+    assert est["features"] == 2 and est["tracked"] == 1

@@ -6,8 +6,10 @@ a topic or field that nothing produces). In Foxglove: "Layouts" -> "Import from 
 open the live `viz` service (``ws://127.0.0.1:8765``) or a recording made by the recorder;
 both serve the same channels.
 
-Built with foxglove-sdk's ``foxglove.layouts`` (the typed, programmatic layout format), for one
-vehicle (``uav1``):
+Built with foxglove-sdk's ``foxglove.layouts`` (the typed, programmatic layout format) and
+written in the layout-file format that both Foxglove and Lichtblick import (`classic_layout`:
+``configById``, ``globalVariables``, ``userNodes``, ``playbackConfig``, a mosaic ``layout``;
+panel ids ``3D!scene``, ``Image!camera``, ``Plot!...``), for one vehicle (``uav1``):
 
 - a 3D panel following the UAV frame (``uav1``, fixed frame ``world``) with the scene
   (``/uav1/scene``: body, path, footprint, force arrow, map ellipsoids, truth), the transforms
@@ -164,9 +166,89 @@ def build_layout(vehicle: str = VEHICLE) -> fl.Layout:
         fl.SplitItem(proportion=3, content=top), fl.SplitItem(proportion=2, content=bottom)]))
 
 
+#: Panel types of the typed layout -> the panel ids of the layout file that Foxglove and
+#: Lichtblick import ("Layouts" -> "Import from file").
+CLASSIC_PANEL_TYPES = {"ThreeDee": "3D", "Image": "Image", "Plot": "Plot"}
+#: The fields Lichtblick requires of an imported layout.
+REQUIRED_FIELDS = ("configById", "globalVariables", "playbackConfig", "layout")
+
+
+def _slug(title: str) -> str:
+    return re.sub(r"[^a-z0-9]+", "-", title.lower()).strip("-") or "panel"
+
+
+def _mosaic(node: dict[str, Any], config_by_id: dict[str, Any]) -> Any:
+    """The mosaic tree (a panel id, or a binary split with splitPercentage) of a typed
+    layout node; each panel's config goes into config_by_id under its id."""
+    if node.get("type") == "split":
+        items = node["items"]
+        if len(items) == 1:
+            return _mosaic(items[0]["content"], config_by_id)
+        total = sum(item["proportion"] for item in items)
+        rest = {"type": "split", "direction": node["direction"], "items": items[1:]}
+        return {"direction": node["direction"],
+                "first": _mosaic(items[0]["content"], config_by_id),
+                "second": _mosaic(rest, config_by_id),
+                "splitPercentage": round(100.0 * items[0]["proportion"] / total, 3)}
+    kind = CLASSIC_PANEL_TYPES.get(node["panelType"])
+    if kind is None:
+        raise ValueError(f"no panel type of the layout file for {node['panelType']!r}")
+    panel_id = f"{kind}!{_slug(node.get('title', kind))}"
+    if panel_id in config_by_id:
+        raise ValueError(f"two panels would share the id {panel_id!r}")
+    config_by_id[panel_id] = {**node.get("config", {}), "foxglovePanelTitle": node["title"]}
+    return panel_id
+
+
+def classic_layout(typed: dict[str, Any]) -> dict[str, Any]:
+    """The typed layout of foxglove-sdk (``content``, ``version``) in the layout-file format
+    that both Foxglove and Lichtblick import: ``configById`` (panel id ``<type>!<name>`` ->
+    config), ``globalVariables``, ``userNodes``, ``playbackConfig`` and a mosaic ``layout``."""
+    config_by_id: dict[str, Any] = {}
+    mosaic = _mosaic(typed["content"], config_by_id)
+    return {"configById": config_by_id, "globalVariables": {}, "userNodes": {},
+            "playbackConfig": {"speed": 1.0}, "layout": mosaic}
+
+
 def layout_dict(vehicle: str = VEHICLE) -> dict[str, Any]:
-    """The layout as plain JSON data."""
-    return json.loads(build_layout(vehicle).to_json())
+    """The layout as plain JSON data, in the layout-file format (classic_layout)."""
+    return classic_layout(json.loads(build_layout(vehicle).to_json()))
+
+
+def panel_ids(mosaic: Any) -> list[str]:
+    """The panel ids of a mosaic tree, left to right."""
+    if isinstance(mosaic, str):
+        return [mosaic]
+    return panel_ids(mosaic["first"]) + panel_ids(mosaic["second"])
+
+
+def format_problems(data: dict[str, Any]) -> list[str]:
+    """What Lichtblick's and Foxglove's import would refuse: a missing required field, a
+    panel of the mosaic without its config or of an unknown type, a split without a valid
+    direction or percentage."""
+    out = [f"missing field {name!r}" for name in REQUIRED_FIELDS if name not in data]
+    if out:
+        return out
+
+    def check(node: Any, where: str) -> None:
+        if isinstance(node, str):
+            if node not in data["configById"]:
+                out.append(f"{where}: panel {node!r} has no config in configById")
+            if node.split("!", 1)[0] not in CLASSIC_PANEL_TYPES.values():
+                out.append(f"{where}: unknown panel type in {node!r}")
+            return
+        if not isinstance(node, dict) or node.get("direction") not in ("row", "column"):
+            out.append(f"{where}: a split needs direction row or column")
+            return
+        pct = node.get("splitPercentage", 50)
+        if not (isinstance(pct, int | float) and 0 < pct < 100):
+            out.append(f"{where}: splitPercentage must be in (0, 100), got {pct!r}")
+        check(node.get("first"), where + ".first")
+        check(node.get("second"), where + ".second")
+    check(data["layout"], "layout")
+    unused = set(data["configById"]) - set(panel_ids(data["layout"])) if not out else set()
+    out += [f"configById: {p!r} is not in the layout" for p in sorted(unused)]
+    return out
 
 
 def layout_text(vehicle: str = VEHICLE) -> str:
@@ -286,7 +368,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     out = Path(args.out)
     text = layout_text()
-    bad = problems(json.loads(text))
+    bad = format_problems(json.loads(text)) + problems(json.loads(text))
     for line in bad:
         print(f"foxglove_layout: {line}", file=sys.stderr)
     if args.check:

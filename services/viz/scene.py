@@ -93,9 +93,10 @@ ESTIMATION_SCHEMA = {
                                                        "nsec": {"type": "integer"}}},
         "features": {"type": "integer", "description": "features in the map"},
         "tracked": {"type": "integer", "description": "features in the last image"},
-        "chi_tot_per_m": {"type": ["number", "null"],
+        # plain types (Lichtblick decodes no ["number", "null"]): an unknown figure is absent
+        "chi_tot_per_m": {"type": "number",
                           "description": "sum over tracked features of |chi_hat - chi|, 1/m"},
-        "map_rmse_m": {"type": ["number", "null"],
+        "map_rmse_m": {"type": "number",
                        "description": "RMS world position error of the mapped features, m"},
         "reinitialisations_neighbours": {"type": "integer"},
         "reinitialisations_gps": {"type": "integer"},
@@ -425,7 +426,8 @@ class FoxgloveScene:
             p_uav = interpolate_position(stamps, np.array([q for _, q in self._uav]), t)
         figures = estimation_figures(fmap, self._truth, p_uav)
         ts = messages.timestamp(t)
-        figures = {"timestamp": {"sec": ts.seconds, "nsec": ts.nanos}, **figures}
+        figures = {"timestamp": {"sec": ts.seconds, "nsec": ts.nanos},
+                   **{k: v for k, v in figures.items() if v is not None}}
         return [_message(self.topics["scene"], scene),
                 FoxgloveMessage(self.topics["estimation"], *estimation_channel(),
                                 json.dumps(figures).encode())]
