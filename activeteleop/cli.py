@@ -1,4 +1,13 @@
-"""The `activeteleop` command: experiments and benchmarks (more subcommands land with services)."""
+"""activeteleop: shared-control teleoperation of a camera quadrotor with active structure from
+motion. Run a stack of services (up), one service (run), the paper's experiments, the
+operator's vehicle commands, recordings (record, replay, plot, report), two-host demos and
+benchmarks.
+
+examples:
+  activeteleop up sim --duration 60 --out out/run     the simulated system (deploy/sim.toml)
+  activeteleop report --out out/sim --duration 60     the main job (make run)
+  activeteleop plot out/run/recording.mcap --out out/plots
+  activeteleop demo netns --duration 60 --out out/netns   (as root)"""
 
 from __future__ import annotations
 
@@ -7,6 +16,15 @@ import sys
 from pathlib import Path
 
 EXPERIMENTS = ("fig3", "fig4", "explore", "hover")
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("activeteleop")
+    except PackageNotFoundError:  # run from a source tree that was never installed
+        return "unknown (not installed)"
 
 
 def _positive_int(text: str) -> int:
@@ -216,7 +234,9 @@ def _report(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="activeteleop", description=__doc__)
+    parser = _Parser(prog="activeteleop", description=__doc__,
+                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--version", action="version", version=f"activeteleop {_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     exp = sub.add_parser("experiment", help="run one of the paper's experiments, or delay")

@@ -41,7 +41,33 @@ def test_a_user_error_is_one_line_and_exit_2(args, line):
 
 def test_a_path_that_cannot_be_read_is_a_user_error(tmp_path):
     done = _cli("plot", str(tmp_path), "--out", str(tmp_path / "plots"))
-    assert (done.returncode, done.stderr) == (2, f"activeteleop plot: {tmp_path}: Is a directory\n")
+    assert (done.returncode, done.stderr) == (
+        2, f"activeteleop plot: {tmp_path} is a folder, not an MCAP file\n")
+
+
+@pytest.mark.parametrize("content, what", [
+    (b"hello, not a recording\n", "is not an MCAP file (no MCAP magic at its start)"),
+    (b"\x89MCAP1\r\n", "is not an MCAP file (no MCAP magic at its start)")])
+@pytest.mark.parametrize("command", [
+    ("plot", "{file}", "--out", "{tmp}/plots"),
+    ("replay", "{file}", "--offline", "--out", "{tmp}/x.mcap"),
+    ("replay", "{file}", "--rate", "2")])
+def test_a_file_that_is_not_mcap_is_refused_as_such(tmp_path, content, what, command):
+    """Before: plot drew empty plots and replay --offline printed '-> x.mcap', both exit 0."""
+    path = tmp_path / "notes.mcap"
+    path.write_bytes(content)
+    args = [a.format(file=path, tmp=tmp_path) for a in command]
+    done = _cli(*args)
+    assert (done.returncode, done.stderr) == (2, f"activeteleop {command[0]}: {path} {what}\n")
+    assert not (tmp_path / "x.mcap").exists() and not (tmp_path / "plots").exists()
+
+
+def test_version_and_help_with_examples():
+    done = _cli("--version")
+    assert done.returncode == 0 and done.stdout.startswith("activeteleop 0.")
+    done = _cli("--help")
+    assert done.returncode == 0 and "examples:" in done.stdout
+    assert "more subcommands land" not in done.stdout
 
 
 def test_a_bad_stack_file_names_its_line_and_key(tmp_path):

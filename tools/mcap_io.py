@@ -66,17 +66,38 @@ class ReadReport:
         return text
 
 
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+class NotMcapError(ValueError):
+    """A path given as a recording that is a folder or a file of another kind."""
+
+
+def require_mcap(path: Path) -> Path:
+    """path, or NotMcapError saying why it is not an MCAP file. A file cut before its magic
+    was whole (a recorder killed at its start: empty, or part of the magic) is a truncated
+    recording, read as such."""
+    if path.is_dir():
+        raise NotMcapError(f"{path} is a folder, not an MCAP file")
+    with open(path, "rb") as fh:
+        head = fh.read(len(MCAP_MAGIC))
+    if not MCAP_MAGIC.startswith(head):
+        raise NotMcapError(f"{path} is not an MCAP file (no MCAP magic at its start)")
+    return path
+
+
 def recording_files(path: str | Path) -> list[Path]:
-    """The files of a recording: path if it exists, else its rotated parts in order."""
+    """The files of a recording: path if it exists, else its rotated parts in order; each
+    checked to be MCAP (NotMcapError)."""
     path = Path(path)
     if path.exists():
-        return [path]
+        return [require_mcap(path)]
     pattern = re.compile(re.escape(path.stem) + r"-(\d{4,})" + re.escape(path.suffix) + "$")
     parts = [(int(m.group(1)), p) for p in path.parent.glob(f"{path.stem}-*{path.suffix}")
              if (m := pattern.match(p.name))]
     if not parts:
         raise FileNotFoundError(f"no recording at {path} (nor {path.stem}-0000{path.suffix})")
-    return [p for _, p in sorted(parts)]
+    return [require_mcap(p) for _, p in sorted(parts)]
 
 
 def _is_finished(path: Path) -> bool:

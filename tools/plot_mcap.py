@@ -23,6 +23,7 @@ DIR/summary.json and DIR/report.md.
 from __future__ import annotations
 
 from collections.abc import Sequence
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -129,6 +130,8 @@ def plot_recording(path: str | Path | Sequence[str | Path], out_dir: str | Path,
                    truth: str = "recorded") -> dict[str, Any]:
     """Write the plots and summary.json of a recording into out_dir; returns the summary."""
     out = Path(out_dir)
+    for each in [path] if isinstance(path, str | Path) else path:
+        mcap_io.recording_files(each)            # not there or not MCAP: before any output
     out.mkdir(parents=True, exist_ok=True)
     rec, read, dropped, recorded = recording_tables(path, out / RECORD_DIR)
     true, truth_note = truth_features(truth, recorded)
@@ -214,8 +217,8 @@ def main(args) -> int:
     out = Path(args.out)
     try:
         summary = plot_recording(args.file, out, truth=args.truth)
-    except FileNotFoundError as exc:
-        print(f"activeteleop plot: {exc}")
+    except (FileNotFoundError, ValueError) as exc:       # mcap_io.NotMcapError among them
+        print(f"activeteleop plot: {exc}", file=sys.stderr)
         return 2
     print(f"read: {summary['read']['summary']}")
     print(f"truth: {summary['truth']}")
