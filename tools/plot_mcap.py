@@ -22,8 +22,8 @@ DIR/summary.json and DIR/report.md.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
