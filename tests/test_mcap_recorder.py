@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -231,6 +232,17 @@ def test_recorder_process_records_the_bus_and_finishes_on_sigint(tmp_path):
     schemas = mcap_io.channel_schemas(out)
     name, _, data = schemas[force_key]
     assert embedded_message_class(name, data).FromString(forces[0].payload).header.source == "test"
+    # the profile and what ran, as MCAP metadata (Foxglove and Lichtblick show it)
+    from mcap.reader import make_reader
+
+    with open(out, "rb") as fh:
+        reader = make_reader(fh)
+        assert reader.get_header().profile == "activeteleop"
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+    assert meta["activeteleop"]["vehicle"] == V
+    assert meta["activeteleop"]["version"].startswith("0.")
+    assert json.loads(meta["recorder.settings"]["keys"]) == [
+        f"activeteleop/v1/{V}/estimator/**", RAW_KEY.rsplit("/", 1)[0] + "/**"]
 
 
 def test_an_existing_recording_is_never_overwritten(tmp_path):

@@ -36,7 +36,9 @@ from mcap.writer import CompressionType, Writer
 from activeteleop.protocol import codec
 
 RAW_ENCODING = "application/octet-stream"
-PROFILE = ""
+#: The MCAP profile of our recordings: protobuf payloads on bus keys (not ROS 2's, whose
+#: recordings tools such as rosbags expect CDR; `activeteleop export ros2` is for those).
+PROFILE = "activeteleop"
 LIBRARY = "activeteleop-recorder"
 DEFAULT_CHUNK_SIZE = 1024 * 1024
 
@@ -88,7 +90,9 @@ class McapRecorder:
         max_bytes: int | None = None,
         max_duration_s: float | None = None,
         compression: CompressionType = CompressionType.ZSTD,
+        metadata: dict[str, dict[str, str]] | None = None,
     ) -> None:
+        """metadata: MCAP Metadata records (name -> string map) written into every file."""
         if chunk_size < 1:
             raise ValueError("chunk_size must be >= 1")
         if max_bytes is not None and max_bytes < 1:
@@ -100,6 +104,8 @@ class McapRecorder:
         self.max_bytes = max_bytes
         self.max_duration_ns = None if max_duration_s is None else round(max_duration_s * 1e9)
         self.compression = compression
+        self.metadata = {name: {k: str(v) for k, v in values.items()}
+                         for name, values in (metadata or {}).items()}
         self.rotating = max_bytes is not None or max_duration_s is not None
         self.files: list[Path] = []     # every file started, in order
         self.messages = 0               # messages written, all files
@@ -118,6 +124,8 @@ class McapRecorder:
         stream = open(path, "wb")  # noqa: SIM115 - closed in _finish
         writer = Writer(stream, chunk_size=self.chunk_size, compression=self.compression)
         writer.start(profile=PROFILE, library=LIBRARY)
+        for name, values in self.metadata.items():
+            writer.add_metadata(name, values)
         self.files.append(path)
         return _File(path, stream, writer)
 

@@ -25,6 +25,7 @@ existing recording is never overwritten: the file becomes ``<stem>.1<suffix>`` (
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import queue
@@ -135,6 +136,24 @@ class SampleWriter:
         self.recorder.close()
 
 
+def run_metadata(s: RecorderSettings, env: dict[str, str] | None = None) -> dict[str, dict]:
+    """The MCAP metadata of a recording: what ran (``activeteleop``: version, stack, vehicle,
+    host role, start time) and the recorder's settings (``recorder.settings``)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    env = dict(os.environ) if env is None else env
+    try:
+        ours = version("activeteleop")
+    except PackageNotFoundError:
+        ours = "unknown"
+    run = {"version": ours, "stack": env.get(zenoh_config.ENV_STACK, ""),
+           "vehicle": env.get(zenoh_config.ENV_VEHICLE, zenoh_node.DEFAULT_VEHICLE),
+           "role": env.get(zenoh_config.ENV_ROLE, ""),
+           "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    settings = {name: json.dumps(getattr(s, name)) for name in s.__dataclass_fields__}
+    return {"activeteleop": run, "recorder.settings": settings}
+
+
 def record(s: RecorderSettings, stop: threading.Event | None = None) -> int:
     """Record until SIGINT/SIGTERM, `stop` or s.duration_s; returns the exit code."""
     wanted = out_path(s)
@@ -142,7 +161,7 @@ def record(s: RecorderSettings, stop: threading.Event | None = None) -> int:
     if path != wanted:
         _log.warning("%s exists: recording into %s", wanted, path)
     rec = McapRecorder(path, chunk_size=s.chunk_size, max_bytes=s.max_bytes or None,
-                       max_duration_s=s.max_duration_s or None)
+                       max_duration_s=s.max_duration_s or None, metadata=run_metadata(s))
     writer = SampleWriter(rec, foxglove=s.foxglove, foxglove_image=s.foxglove_image)
     zn = ZenohNode(SERVICE)
     try:
