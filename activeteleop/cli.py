@@ -213,6 +213,12 @@ def _replay(args: argparse.Namespace) -> int:
     return replay.main(args)
 
 
+def _info(args: argparse.Namespace) -> int:
+    from activeteleop.tools import mcap_info
+
+    return mcap_info.main(args)
+
+
 def _plot(args: argparse.Namespace) -> int:
     from activeteleop.tools import plot_mcap
 
@@ -359,6 +365,12 @@ def build_parser() -> argparse.ArgumentParser:
                      help="offline: FeatureMap rate in recording time (default: every image)")
     rpl.add_argument("--quiet", action="store_true", help="no progress bar")
     rpl.set_defaults(func=_replay)
+
+    inf = sub.add_parser("info", help="what a recording holds: channels, counts, rates, "
+                         "duration, schemas, metadata")
+    inf.add_argument("file", help="the MCAP file")
+    inf.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    inf.set_defaults(func=_info)
 
     plot = sub.add_parser("plot", help="PNG plots and summary.json of an MCAP recording")
     plot.add_argument("file", help="the MCAP file (or the base name of a rotated recording)")
