@@ -199,7 +199,8 @@ def _pki(args: argparse.Namespace) -> int:
 def _record(args: argparse.Namespace) -> int:
     from activeteleop.services.recorder import service
 
-    return service.main(args.config, out=args.out, keys=tuple(args.keys) if args.keys else None,
+    return service.main(args.config, require_peer=True, out=args.out,
+                        keys=tuple(args.keys) if args.keys else None,
                         duration_s=args.duration, foxglove=False if args.no_foxglove else None)
 
 
@@ -211,6 +212,12 @@ def _replay(args: argparse.Namespace) -> int:
     from activeteleop.tools import replay
 
     return replay.main(args)
+
+
+def _topic(args: argparse.Namespace) -> int:
+    from activeteleop.tools import topic_cli
+
+    return topic_cli.main(args)
 
 
 def _info(args: argparse.Namespace) -> int:
@@ -282,6 +289,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="takeoff: metres above home (default: the bridge's flight height)")
     veh.add_argument("--wait", type=float, default=3.0, metavar="S",
                      help="print the bridge's vehicle status for S seconds (default 3)")
+    veh.add_argument("--stack", dest="attach", default=None, metavar="NAME",
+                     help="the running stack to join when several run")
     veh.set_defaults(func=_vehicle)
 
     pki = sub.add_parser("pki", help="the CA and certificates of the TLS links "
@@ -336,6 +345,8 @@ def build_parser() -> argparse.ArgumentParser:
                      "rotation (max_bytes, max_duration_s)")
     rec.add_argument("--no-foxglove", action="store_true",
                      help="record only the bus (no Foxglove scene, image and tf channels)")
+    rec.add_argument("--stack", dest="attach", default=None, metavar="NAME",
+                     help="the running stack to join when several run")
     rec.set_defaults(func=_record)
 
     rpl = sub.add_parser("replay", help="replay an MCAP recording onto Zenoh, or offline into "
@@ -365,6 +376,23 @@ def build_parser() -> argparse.ArgumentParser:
                      help="offline: FeatureMap rate in recording time (default: every image)")
     rpl.add_argument("--quiet", action="store_true", help="no progress bar")
     rpl.set_defaults(func=_replay)
+
+    top = sub.add_parser("topic", help="a running stack's bus: list its keys, echo or time one")
+    top_sub = top.add_subparsers(dest="topic_command", required=True)
+    t_list = top_sub.add_parser("list", help="the keys heard, with counts and rates")
+    t_list.add_argument("--seconds", type=_positive_float, default=2.0)
+    t_echo = top_sub.add_parser("echo", help="print the messages of KEY")
+    t_echo.add_argument("key", help="a bus key, or service/topic (estimator/force)")
+    t_echo.add_argument("--count", type=_positive_int, default=1)
+    t_echo.add_argument("--seconds", type=_positive_float, default=5.0,
+                        help="give up after S seconds (default 5)")
+    t_hz = top_sub.add_parser("hz", help="the rate of KEY")
+    t_hz.add_argument("key", help="a bus key, or service/topic (uav-sim/state)")
+    t_hz.add_argument("--seconds", type=_positive_float, default=5.0)
+    for p in (t_list, t_echo, t_hz):
+        p.add_argument("--stack", dest="attach", default=None, metavar="NAME",
+                       help="the running stack to join when several run")
+    top.set_defaults(func=_topic)
 
     inf = sub.add_parser("info", help="what a recording holds: channels, counts, rates, "
                          "duration, schemas, metadata")
@@ -412,6 +440,10 @@ def main(argv: list[str] | None = None) -> None:
     from activeteleop.services.runtime.settings import SettingsError
 
     args = build_parser().parse_args(argv)
+    if getattr(args, "attach", None):
+        import os
+
+        os.environ["ACTIVETELEOP_ATTACH"] = args.attach      # runtime/run_state.py
     try:
         code = args.func(args)
     except SettingsError as exc:  # a file to fix: its message says where, no traceback

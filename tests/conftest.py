@@ -17,8 +17,13 @@ a profile scales them too.
 from __future__ import annotations
 
 import os
+import tempfile
 
 from hypothesis import HealthCheck, settings
+
+# The stacks the tests start announce themselves here, not in the user's run folder, so that a
+# tool a test runs by hand never joins a stack the user runs (runtime/run_state.py).
+os.environ["ACTIVETELEOP_RUN_DIR"] = tempfile.mkdtemp(prefix="activeteleop-run-tests-")
 
 settings.register_profile("local", deadline=None)
 settings.register_profile("fresh", deadline=None, database=None)

@@ -437,6 +437,8 @@ def test_the_bridge_listens_to_the_first_vehicle_only_and_counts_the_others():
     assert not lock.accept((2, 1), mav.MAV_AUTOPILOT_PX4)        # a second vehicle
     assert not lock.accept((2, 1))
     assert lock.ignored == {(1, 1): 1, (255, 190): 1, (1, 2): 1, (2, 1): 2}
+    any_id = SourceLock()                                        # no target: any system id
+    assert any_id.accept((7, 1), mav.MAV_AUTOPILOT_ARDUPILOTMEGA) and any_id.vehicle == (7, 1)
 
 
 def test_a_target_system_is_waited_for():

@@ -10,13 +10,13 @@ bridge answered.
 
 from __future__ import annotations
 
-import os
+import sys
 import threading
 import time
 
 from activeteleop.protocol import codec, keys, messages
 from activeteleop.protocol.generated import messages_pb2 as pb
-from activeteleop.services.runtime import zenoh_config, zenoh_node
+from activeteleop.services.runtime import zenoh_node
 
 ACTIONS = messages.VEHICLE_ACTIONS
 
@@ -64,8 +64,16 @@ def send(session, vehicle: str, action: str, altitude_m: float = 0.0, wait_s: fl
 
 
 def main(args) -> int:
-    vehicle = os.environ.get(zenoh_config.ENV_VEHICLE) or zenoh_node.DEFAULT_VEHICLE
-    session = zenoh_config.open_session()
+    from activeteleop.tools.topic_cli import joined_session, vehicle_id
+
+    try:
+        vehicle = vehicle_id()
+    except ValueError as exc:
+        print(f"activeteleop vehicle: {exc}", file=sys.stderr)
+        return 2
+    session, code = joined_session("vehicle")
+    if session is None:
+        return code
     try:
         return send(session, vehicle, args.action, args.altitude, args.wait)
     finally:

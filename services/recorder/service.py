@@ -29,6 +29,7 @@ import json
 import logging
 import os
 import queue
+import sys
 import threading
 import time
 from dataclasses import dataclass, replace
@@ -154,8 +155,20 @@ def run_metadata(s: RecorderSettings, env: dict[str, str] | None = None) -> dict
     return {"activeteleop": run, "recorder.settings": settings}
 
 
-def record(s: RecorderSettings, stop: threading.Event | None = None) -> int:
-    """Record until SIGINT/SIGTERM, `stop` or s.duration_s; returns the exit code."""
+def record(s: RecorderSettings, stop: threading.Event | None = None,
+           require_peer: bool = False) -> int:
+    """Record until SIGINT/SIGTERM, `stop` or s.duration_s; returns the exit code (1, and
+    nothing written, when require_peer and no other Zenoh node is reached within 3 s)."""
+    if require_peer:
+        from activeteleop.tools.topic_cli import NO_STACK, wait_for_peer
+
+        probe = zenoh_config.open_session()
+        try:
+            if not wait_for_peer(probe):
+                print(f"activeteleop record: {NO_STACK}", file=sys.stderr, flush=True)
+                return 1
+        finally:
+            probe.close()
     wanted = out_path(s)
     path = unused_path(wanted)
     if path != wanted:
@@ -187,9 +200,11 @@ def record(s: RecorderSettings, stop: threading.Event | None = None) -> int:
     return 0 if writer.failed == 0 else 1
 
 
-def main(config: str | None = None, **overrides) -> int:
+def main(config: str | None = None, require_peer: bool = False, **overrides) -> int:
+    """require_peer: `activeteleop record` by hand, which must find a stack to record (a
+    launcher's recorder always has its launcher)."""
     zenoh_node.configure_logging(SERVICE)
     s = load_settings(config, SERVICE, RecorderSettings())
     s = replace(s, **{k: v for k, v in overrides.items() if v is not None})
     s = replace(s, keys=tuple(s.keys))
-    return record(s)
+    return record(s, require_peer=require_peer)

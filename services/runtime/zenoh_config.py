@@ -26,9 +26,9 @@ Environment variables read by :func:`config_from_env`:
     is a client of that router over mutual TLS with the role's certificate, and the three
     variables above are not used.
 
-A service run by hand without any of them still opens a valid (if lonely) loopback peer; set
-``ACTIVETELEOP_ZENOH_CONNECT`` to the launcher's endpoint (printed at start) to join a running
-stack.
+A service or tool run by hand without any of them joins the running stack that a launcher
+announced in the user's run folder (runtime/run_state.py; ``ACTIVETELEOP_ATTACH=NAME``, the
+CLI's ``--stack NAME``, chooses among several), or else opens a valid (if lonely) loopback peer.
 
 This module depends only on the standard library and ``zenoh`` so that services can import it.
 """
@@ -151,9 +151,27 @@ def config_from_env(env: Mapping[str, str] | None = None) -> zenoh.Config:
             raise ValueError(f"{ENV_ROUTER} is set but {' and '.join(missing)} is not")
         return host_router.config(host_router.client_settings(
             env[ENV_ROLE], env[ENV_PKI], env[ENV_ROUTER]))
+    if not any(env.get(name) for name in (ENV_CONNECT, ENV_LISTEN, ENV_CONFIG)):
+        from activeteleop.services.runtime import run_state
+
+        record = run_state.attach(env)
+        if record is not None:
+            return attached_config(record)
     listen = split_endpoints(env.get(ENV_LISTEN)) or None
     return peer_config(listen=listen, connect=split_endpoints(env.get(ENV_CONNECT)),
                        base_file=env.get(ENV_CONFIG) or None)
+
+
+def attached_config(record: Mapping) -> zenoh.Config:
+    """The configuration that joins a running stack of its run-state record: a peer of the
+    launcher's endpoints, or a client of a host's router with its role's certificate."""
+    router = record.get("router")
+    if router:
+        from activeteleop.services.runtime import host_router
+
+        return host_router.config(host_router.client_settings(
+            router["role"], router["pki"], router["endpoint"]))
+    return peer_config(listen=LOOPBACK_LISTEN, connect=record["endpoints"])
 
 
 def open_session(env: Mapping[str, str] | None = None) -> zenoh.Session:

@@ -52,7 +52,7 @@ from typing import IO, Any
 import zenoh
 
 from activeteleop.protocol import keys
-from activeteleop.services.runtime import clock_sync, host_router, zenoh_config
+from activeteleop.services.runtime import clock_sync, host_router, run_state, zenoh_config
 from activeteleop.tools.launcher.stack import (
     RouterSpec,
     ServiceSpec,
@@ -245,6 +245,7 @@ class Supervisor:
         self._liveliness_sub: Any = None
         self.endpoints: tuple[str, ...] = ()  # where the launcher listens (ports resolved)
         self.router: host_router.HostRouter | None = None
+        self._run_file: Path | None = None
         self._launcher_log: IO[str] | None = None
         self._events_log: IO[str] | None = None
         self._orphans_checked = 0.0
@@ -389,6 +390,18 @@ class Supervisor:
             with contextlib.suppress(Exception):
                 self._session.close()
             self._session = None
+
+    def _announce(self) -> None:
+        """The run-state file that tools started by hand find (runtime/run_state.py)."""
+        record = {"stack": self.stack.name, "vehicle": self.stack.vehicle, "pid": os.getpid(),
+                  "endpoints": self.connect_endpoints(), "started": time.time(), "router": None}
+        if self.router is not None:
+            record["router"] = {"endpoint": self.router.local_endpoint,
+                                "role": self.router.role, "pki": str(self.router.pki)}
+        try:
+            self._run_file = run_state.write(run_state.run_dir(), record)
+        except OSError as exc:  # a read-only run folder: tools then need the environment
+            self._say(f"cannot write the run-state file: {exc}")
 
     def connect_endpoints(self) -> list[str]:
         """What a service connects to: the launcher's endpoints (wildcard hosts made loopback)."""
@@ -755,6 +768,7 @@ class Supervisor:
                           f"access control {'on' if r.acl else 'OFF'}")
             self._say(f"stack {self.stack.name} (vehicle {self.stack.vehicle}): zenoh on "
                       f"{', '.join(self.endpoints)}; services in order: {order}")
+            self._announce()
             if duration_s is not None:
                 self._say(f"running for {duration_s:g} s")
             try:
@@ -773,6 +787,8 @@ class Supervisor:
                 self._shutdown()
             return self._exit_code
         finally:
+            run_state.remove(self._run_file)
+            self._run_file = None
             self._release_watchdog()
             self._close_zenoh()
             for f in (self._launcher_log, self._events_log):

@@ -1,0 +1,98 @@
+"""Where the running stacks are, so that a tool started by hand finds one (issue 14).
+
+A launcher leaves one file per run in the user's run folder, ``<stack>-<pid>.json`` (mode
+0600): the stack's name and vehicle, the launcher's pid and the Zenoh endpoints its services
+connect to (or, on a host of a two-host deployment, its router's local endpoint, role and
+certificate folder). It removes the file at exit; a file whose launcher is gone is stale and
+is removed by the next reader.
+
+A tool with none of the Zenoh environment variables set (``ACTIVETELEOP_ZENOH_CONNECT``, ...)
+attaches to the one running stack, or to the one named by ``ACTIVETELEOP_ATTACH`` (the CLI's
+``--stack NAME``) when several run.
+
+The run folder: ``ACTIVETELEOP_RUN_DIR``, else ``$XDG_RUNTIME_DIR/activeteleop``, else
+``<tmp>/activeteleop-<uid>``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Mapping
+from pathlib import Path
+
+ENV_RUN_DIR = "ACTIVETELEOP_RUN_DIR"
+ENV_ATTACH = "ACTIVETELEOP_ATTACH"
+
+
+def run_dir(env: Mapping[str, str] | None = None) -> Path:
+    env = os.environ if env is None else env
+    if env.get(ENV_RUN_DIR):
+        return Path(env[ENV_RUN_DIR])
+    if env.get("XDG_RUNTIME_DIR"):
+        return Path(env["XDG_RUNTIME_DIR"]) / "activeteleop"
+    return Path(tempfile.gettempdir()) / f"activeteleop-{os.getuid()}"
+
+
+def write(folder: Path, record: dict) -> Path:
+    """The run's file (record holds at least stack and pid), readable by this user only."""
+    folder.mkdir(parents=True, exist_ok=True, mode=0o700)
+    path = folder / f"{record['stack']}-{record['pid']}.json"
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w", encoding="utf-8") as fh:
+        json.dump(record, fh)
+    return path
+
+
+def remove(path: Path | None) -> None:
+    if path is not None:
+        path.unlink(missing_ok=True)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:           # another user's process: alive, not ours to judge
+        return True
+    return True
+
+
+def live(folder: Path) -> list[dict]:
+    """The records of running launchers, by stack name; stale and unreadable files removed."""
+    out = []
+    for path in sorted(folder.glob("*.json")) if folder.is_dir() else ():
+        try:
+            record = json.loads(path.read_text(encoding="utf-8"))
+            pid = int(record["pid"])
+        except (OSError, ValueError, KeyError, TypeError):
+            remove(path)
+            continue
+        if _alive(pid):
+            out.append(record)
+        else:
+            remove(path)
+    return sorted(out, key=lambda r: (r["stack"], r["pid"]))
+
+
+def choose(records: list[dict], name: str | None) -> dict | None:
+    """The record to attach to: the one named, or the only one; None when none runs;
+    ValueError when the name matches none or several run and none is named."""
+    if name:
+        named = [r for r in records if r["stack"] == name]
+        if not named:
+            running = ", ".join(r["stack"] for r in records) or "none"
+            raise ValueError(f"no running stack {name!r} (running: {running})")
+        return named[-1]
+    if len(records) > 1:
+        names = ", ".join(f"{r['stack']} (pid {r['pid']})" for r in records)
+        raise ValueError(f"several stacks run ({names}): choose one with --stack NAME")
+    return records[0] if records else None
+
+
+def attach(env: Mapping[str, str] | None = None) -> dict | None:
+    """The running stack a tool should join (module docstring), or None."""
+    env = os.environ if env is None else env
+    return choose(live(run_dir(env)), env.get(ENV_ATTACH) or None)
