@@ -78,10 +78,10 @@ def test_tools_started_by_hand_find_the_running_stack_and_say_when_there_is_none
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline and not sup.events_of("uav-sim", "ready"):
             time.sleep(0.1)
-        listed = _cli("topic", "list", "--seconds", "1.5", env=env)
+        listed = _cli("topic", "list", "--seconds", "1", env=env)
         assert listed.returncode == 0, listed.stderr
         assert "activeteleop/v1/uav1/uav-sim/state" in listed.stdout
-        hz = _cli("topic", "hz", "uav-sim/state", "--seconds", "2", env=env)
+        hz = _cli("topic", "hz", "uav-sim/state", "--seconds", "1.5", env=env)
         assert hz.returncode == 0 and "activeteleop/v1/uav1/uav-sim/state:" in hz.stdout
         rate = float(hz.stdout.split(",")[-1].split()[0])
         assert 100 < rate < 300                              # uav-sim's 200 Hz state

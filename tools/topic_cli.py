@@ -23,18 +23,8 @@ from google.protobuf import text_format
 from activeteleop.protocol import codec, keys
 from activeteleop.services.runtime import run_state, zenoh_config
 
-NO_STACK = ("no running stack found: start one (activeteleop up ...), or set "
-            "ACTIVETELEOP_ZENOH_CONNECT to a launcher's endpoint")
-
-
-def wait_for_peer(session: zenoh.Session, timeout_s: float = 3.0) -> bool:
-    """Whether the session reaches another Zenoh node (a peer or a router) within timeout_s."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if list(session.info.peers_zid()) or list(session.info.routers_zid()):
-            return True
-        time.sleep(0.05)
-    return False
+NO_STACK = run_state.NO_STACK
+wait_for_peer = run_state.wait_for_peer
 
 
 def vehicle_id() -> str:

@@ -160,12 +160,12 @@ def record(s: RecorderSettings, stop: threading.Event | None = None,
     """Record until SIGINT/SIGTERM, `stop` or s.duration_s; returns the exit code (1, and
     nothing written, when require_peer and no other Zenoh node is reached within 3 s)."""
     if require_peer:
-        from activeteleop.tools.topic_cli import NO_STACK, wait_for_peer
+        from activeteleop.services.runtime import run_state
 
         probe = zenoh_config.open_session()
         try:
-            if not wait_for_peer(probe):
-                print(f"activeteleop record: {NO_STACK}", file=sys.stderr, flush=True)
+            if not run_state.wait_for_peer(probe):
+                print(f"activeteleop record: {run_state.NO_STACK}", file=sys.stderr, flush=True)
                 return 1
         finally:
             probe.close()

@@ -19,11 +19,26 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+import time
 from collections.abc import Mapping
 from pathlib import Path
 
+import zenoh
+
 ENV_RUN_DIR = "ACTIVETELEOP_RUN_DIR"
 ENV_ATTACH = "ACTIVETELEOP_ATTACH"
+NO_STACK = ("no running stack found: start one (activeteleop up ...), or set "
+            "ACTIVETELEOP_ZENOH_CONNECT to a launcher's endpoint")
+
+
+def wait_for_peer(session: zenoh.Session, timeout_s: float = 3.0) -> bool:
+    """Whether the session reaches another Zenoh node (a peer or a router) within timeout_s."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if list(session.info.peers_zid()) or list(session.info.routers_zid()):
+            return True
+        time.sleep(0.05)
+    return False
 
 
 def run_dir(env: Mapping[str, str] | None = None) -> Path:
