@@ -214,6 +214,11 @@ def _replay(args: argparse.Namespace) -> int:
     return replay.main(args)
 
 
+def _stack_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--stack", dest="attach", default=None, metavar="NAME",
+                        help="the running stack to join when several run (run_state.py)")
+
+
 def _topic(args: argparse.Namespace) -> int:
     from activeteleop.tools import topic_cli
 
@@ -289,8 +294,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="takeoff: metres above home (default: the bridge's flight height)")
     veh.add_argument("--wait", type=float, default=3.0, metavar="S",
                      help="print the bridge's vehicle status for S seconds (default 3)")
-    veh.add_argument("--stack", dest="attach", default=None, metavar="NAME",
-                     help="the running stack to join when several run")
+    _stack_option(veh)
     veh.set_defaults(func=_vehicle)
 
     pki = sub.add_parser("pki", help="the CA and certificates of the TLS links "
@@ -345,8 +349,7 @@ def build_parser() -> argparse.ArgumentParser:
                      "rotation (max_bytes, max_duration_s)")
     rec.add_argument("--no-foxglove", action="store_true",
                      help="record only the bus (no Foxglove scene, image and tf channels)")
-    rec.add_argument("--stack", dest="attach", default=None, metavar="NAME",
-                     help="the running stack to join when several run")
+    _stack_option(rec)
     rec.set_defaults(func=_record)
 
     rpl = sub.add_parser("replay", help="replay an MCAP recording onto Zenoh, or offline into "
@@ -390,8 +393,7 @@ def build_parser() -> argparse.ArgumentParser:
     t_hz.add_argument("key", help="a bus key, or service/topic (uav-sim/state)")
     t_hz.add_argument("--seconds", type=_positive_float, default=5.0)
     for p in (t_list, t_echo, t_hz):
-        p.add_argument("--stack", dest="attach", default=None, metavar="NAME",
-                       help="the running stack to join when several run")
+        _stack_option(p)
     top.set_defaults(func=_topic)
 
     inf = sub.add_parser("info", help="what a recording holds: channels, counts, rates, "

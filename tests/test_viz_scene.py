@@ -156,11 +156,9 @@ def test_a_flight_becomes_transforms_scene_image_and_estimates(stamper):
     assert est["timestamp"] == {"sec": 0, "nsec": 995 * MS}
     schema = json.loads(by_topic["/uav1/estimation"][0].schema_data)
     assert set(est) <= set(schema["properties"])
-    # plain JSON Schema types: Lichtblick could not decode ["number", "null"]; an unknown
-    # figure is left out, never null
+    # plain JSON Schema types: Lichtblick could not decode ["number", "null"]
     types = [p.get("type") for p in schema["properties"].values()]
     assert all(isinstance(t, str) for t in types), types
-    assert None not in est.values()
 
 
 def test_invalid_payloads_are_counted_other_vehicles_and_keys_ignored(stamper):

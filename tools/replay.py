@@ -48,6 +48,7 @@ import numpy as np
 
 from activeteleop.protocol import codec, keys, messages
 from activeteleop.protocol.generated import messages_pb2 as pb
+from activeteleop.services.runtime import run_state
 from activeteleop.tools import mcap_io
 
 _log = logging.getLogger(__name__)
@@ -237,17 +238,11 @@ def replay_online(
 
 
 def _wait_for_peer(session, wait_s: float) -> None:
-    if wait_s <= 0:
-        return
-    deadline = time.monotonic() + wait_s
-    while time.monotonic() < deadline:
-        try:
-            if list(session.info.peers_zid()) or list(session.info.routers_zid()):
-                time.sleep(min(0.5, max(0.0, deadline - time.monotonic())))
-                return
-        except Exception:
-            return
-        time.sleep(0.05)
+    """Up to wait_s for a peer (run_state.wait_for_peer), then up to 0.5 s more of that time
+    for the routes to settle."""
+    start = time.monotonic()
+    if wait_s > 0 and run_state.wait_for_peer(session, wait_s):
+        time.sleep(min(0.5, max(0.0, wait_s - (time.monotonic() - start))))
 
 
 # ---- offline ---------------------------------------------------------------------------------

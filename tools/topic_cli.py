@@ -23,9 +23,6 @@ from google.protobuf import text_format
 from activeteleop.protocol import codec, keys
 from activeteleop.services.runtime import run_state, zenoh_config
 
-NO_STACK = run_state.NO_STACK
-wait_for_peer = run_state.wait_for_peer
-
 
 def vehicle_id() -> str:
     """The vehicle of the keys: the environment's, the attached stack's, or uav1."""
@@ -78,8 +75,8 @@ def joined_session(tool: str) -> tuple[zenoh.Session | None, int]:
     except ValueError as exc:
         print(f"activeteleop {tool}: {exc}", file=sys.stderr)
         return None, 2
-    if not wait_for_peer(session):
-        print(f"activeteleop {tool}: {NO_STACK}", file=sys.stderr)
+    if not run_state.wait_for_peer(session):
+        print(f"activeteleop {tool}: {run_state.NO_STACK}", file=sys.stderr)
         session.close()
         return None, 1
     return session, 0

@@ -42,7 +42,7 @@ from activeteleop.services.recorder.recorder import (
     McapRecorder,
     part_path,
 )
-from activeteleop.services.runtime import zenoh_config, zenoh_node
+from activeteleop.services.runtime import run_state, zenoh_config, zenoh_node
 from activeteleop.services.runtime.settings import load_settings
 from activeteleop.services.runtime.zenoh_node import ZenohNode
 from activeteleop.services.viz.scene import FoxgloveScenes, SceneConfig
@@ -159,16 +159,11 @@ def record(s: RecorderSettings, stop: threading.Event | None = None,
            require_peer: bool = False) -> int:
     """Record until SIGINT/SIGTERM, `stop` or s.duration_s; returns the exit code (1, and
     nothing written, when require_peer and no other Zenoh node is reached within 3 s)."""
-    if require_peer:
-        from activeteleop.services.runtime import run_state
-
-        probe = zenoh_config.open_session()
-        try:
-            if not run_state.wait_for_peer(probe):
-                print(f"activeteleop record: {run_state.NO_STACK}", file=sys.stderr, flush=True)
-                return 1
-        finally:
-            probe.close()
+    zn = ZenohNode(SERVICE)
+    if require_peer and not run_state.wait_for_peer(zn.session):
+        print(f"activeteleop record: {run_state.NO_STACK}", file=sys.stderr, flush=True)
+        zn.close()
+        return 1
     wanted = out_path(s)
     path = unused_path(wanted)
     if path != wanted:
@@ -176,7 +171,6 @@ def record(s: RecorderSettings, stop: threading.Event | None = None,
     rec = McapRecorder(path, chunk_size=s.chunk_size, max_bytes=s.max_bytes or None,
                        max_duration_s=s.max_duration_s or None, metadata=run_metadata(s))
     writer = SampleWriter(rec, foxglove=s.foxglove, foxglove_image=s.foxglove_image)
-    zn = ZenohNode(SERVICE)
     try:
         for pattern in s.keys:
             zn.subscribe_raw(pattern, writer.on_sample)
