@@ -1,12 +1,13 @@
 """activeteleop: shared-control teleoperation of a camera quadrotor with active structure from
 motion. Run a stack of services (up), one service (run), the paper's experiments, the
-operator's vehicle commands, recordings (record, replay, plot, report), two-host demos and
-benchmarks.
+operator's vehicle commands, recordings (record, replay, plot, report, info, export), the
+running bus (topic), two-host demos and benchmarks.
 
 examples:
   activeteleop up sim --duration 60 --out out/run     the simulated system (deploy/sim.toml)
   activeteleop report --out out/sim --duration 60     the main job (make run)
   activeteleop plot out/run/recording.mcap --out out/plots
+  activeteleop export ros2 out/run/recording.mcap --out out/run/flight_ros2.mcap
   activeteleop demo netns --duration 60 --out out/netns   (as root)"""
 
 from __future__ import annotations
@@ -15,16 +16,9 @@ import argparse
 import sys
 from pathlib import Path
 
+from activeteleop import installed_version
+
 EXPERIMENTS = ("fig3", "fig4", "explore", "hover")
-
-
-def _version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("activeteleop")
-    except PackageNotFoundError:  # run from a source tree that was never installed
-        return "unknown (not installed)"
 
 
 def _positive_int(text: str) -> int:
@@ -60,6 +54,16 @@ class _Parser(argparse.ArgumentParser):
 
     def error(self, message: str):  # type: ignore[override]
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _quality(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if not 1 <= value <= 100:
+        raise argparse.ArgumentTypeError(f"must be in 1..100, got {value}")
+    return value
 
 
 def _unit_interval(text: str) -> float:
@@ -231,6 +235,12 @@ def _info(args: argparse.Namespace) -> int:
     return mcap_info.main(args)
 
 
+def _export(args: argparse.Namespace) -> int:
+    from activeteleop.tools import export_ros2
+
+    return export_ros2.main(args)
+
+
 def _plot(args: argparse.Namespace) -> int:
     from activeteleop.tools import plot_mcap
 
@@ -254,7 +264,8 @@ def _report(args: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="activeteleop", description=__doc__,
                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--version", action="version", version=f"activeteleop {_version()}")
+    parser.add_argument("--version", action="version",
+                        version=f"activeteleop {installed_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     exp = sub.add_parser("experiment", help="run one of the paper's experiments, or delay")
@@ -401,6 +412,30 @@ def build_parser() -> argparse.ArgumentParser:
     inf.add_argument("file", help="the MCAP file")
     inf.add_argument("--json", action="store_true", help="print JSON instead of a table")
     inf.set_defaults(func=_info)
+
+    exp_ = sub.add_parser(
+        "export", help="a recording in another ecosystem's format (ros2: a ROS 2 bag)",
+        description="Write a recording as a ROS 2 bag: one MCAP file, profile ros2, CDR "
+                    "(docs/ros2.md).\n\nexample:\n  activeteleop export ros2 "
+                    "out/sim/recording.mcap --out out/sim/flight_ros2.mcap\n"
+                    "  ros2 bag play out/sim/flight_ros2.mcap",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    exp_.add_argument("format", choices=("ros2",),
+                      help="ros2: nav_msgs/Odometry, tf, camera images and camera_info, "
+                           "cmd_vel, forces, the feature map as markers")
+    exp_.add_argument("file", help="the MCAP recording (or the base name of a rotated one)")
+    exp_.add_argument("--out", required=True, help="the bag to write, e.g. flight_ros2.mcap")
+    exp_.add_argument("--distro", choices=("humble", "jazzy", "kilted"), default="jazzy",
+                      help="the ROS 2 distribution whose message definitions are written "
+                           "(default jazzy)")
+    exp_.add_argument("--images", choices=("raw", "compressed"), default="raw",
+                      help="camera images as sensor_msgs/Image (raw, the default) or JPEG "
+                           "sensor_msgs/CompressedImage on image_raw/compressed")
+    exp_.add_argument("--jpeg-quality", type=_quality, default=90,
+                      help="JPEG quality of --images compressed, 1..100 (default 90)")
+    exp_.add_argument("--json", action="store_true", help="print the summary as JSON")
+    exp_.add_argument("--quiet", action="store_true", help="no progress bar")
+    exp_.set_defaults(func=_export)
 
     plot = sub.add_parser("plot", help="PNG plots and summary.json of an MCAP recording")
     plot.add_argument("file", help="the MCAP file (or the base name of a rotated recording)")

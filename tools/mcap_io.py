@@ -101,12 +101,7 @@ def recording_files(path: str | Path) -> list[Path]:
 
 
 def _is_finished(path: Path) -> bool:
-    try:
-        with open(path, "rb") as fh:
-            summary = make_reader(fh).get_summary()
-    except Exception:  # bad magic at the end, a footer cut short, ...
-        return False
-    return summary is not None and summary.statistics is not None
+    return _summary(path) is not None
 
 
 def _message(schema: Schema | None, channel: Channel, msg: Message) -> RecordedMessage:
@@ -211,4 +206,38 @@ def channel_schemas(path: str | Path) -> dict[str, tuple[str, str, bytes]]:
         schema = summary.schemas.get(channel.schema_id)
         out[channel.topic] = ((schema.name, schema.encoding, schema.data) if schema
                               else ("", "", b""))
+    return out
+
+
+def _summary(path: Path):
+    """A finished file's summary with statistics, or None (a truncated file)."""
+    try:
+        with open(path, "rb") as fh:
+            summary = make_reader(fh).get_summary()
+    except Exception:  # bad magic at the end, a footer cut short, ...
+        return None
+    return summary if summary is not None and summary.statistics is not None else None
+
+
+def expected_count(files: Sequence[Path]) -> int | None:
+    """Messages in the files by their statistics, or None when a file has none (truncated)."""
+    total = 0
+    for path in files:
+        summary = _summary(path)
+        if summary is None:
+            return None
+        total += summary.statistics.message_count
+    return total
+
+
+def topics(files: Sequence[Path]) -> set[str]:
+    """The channel topics of the files: from the summary of a finished file, by reading
+    through a truncated one."""
+    out: set[str] = set()
+    for path in files:
+        summary = _summary(path)
+        if summary is not None:
+            out.update(c.topic for c in summary.channels.values())
+        else:
+            out.update(m.key for m in _recover(path, ReadReport()))
     return out

@@ -117,23 +117,6 @@ class KeyFilter:
 
 # ---- reading ---------------------------------------------------------------------------------
 
-def _expected_count(files: Sequence[Path]) -> int | None:
-    """Messages in the files by their statistics, or None when a file has none (truncated)."""
-    from mcap.reader import make_reader
-
-    total = 0
-    for path in files:
-        try:
-            with open(path, "rb") as fh:
-                summary = make_reader(fh).get_summary()
-        except Exception:
-            return None
-        if summary is None or summary.statistics is None:
-            return None
-        total += summary.statistics.message_count
-    return total
-
-
 def _selected(msgs: Iterator[mcap_io.RecordedMessage], keep: Callable[[str], bool],
               start_offset_s: float, on_read: Callable[[int], object] | None = None
               ) -> Iterator[mcap_io.RecordedMessage]:
@@ -201,7 +184,7 @@ def replay_online(
 
     try:
         _wait_for_peer(session, wait_s)
-        total = _expected_count(files)
+        total = mcap_io.expected_count(files)
         while True:
             report = mcap_io.ReadReport()
             bar = tqdm(total=total, unit="msg", desc="replay", file=out, disable=not progress,

@@ -140,14 +140,10 @@ class SampleWriter:
 def run_metadata(s: RecorderSettings, env: dict[str, str] | None = None) -> dict[str, dict]:
     """The MCAP metadata of a recording: what ran (``activeteleop``: version, stack, vehicle,
     host role, start time) and the recorder's settings (``recorder.settings``)."""
-    from importlib.metadata import PackageNotFoundError, version
+    from activeteleop import installed_version
 
     env = dict(os.environ) if env is None else env
-    try:
-        ours = version("activeteleop")
-    except PackageNotFoundError:
-        ours = "unknown"
-    run = {"version": ours, "stack": env.get(zenoh_config.ENV_STACK, ""),
+    run = {"version": installed_version(), "stack": env.get(zenoh_config.ENV_STACK, ""),
            "vehicle": env.get(zenoh_config.ENV_VEHICLE, zenoh_node.DEFAULT_VEHICLE),
            "role": env.get(zenoh_config.ENV_ROLE, ""),
            "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
