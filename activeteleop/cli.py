@@ -56,14 +56,17 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
-def _quality(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if not 1 <= value <= 100:
-        raise argparse.ArgumentTypeError(f"must be in 1..100, got {value}")
-    return value
+def _int_in(low: int, high: int, what: str = "an integer"):
+    """An argparse type: an integer in low..high."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not {what}: {text!r}") from None
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"must be in {low}..{high}, got {value}")
+        return value
+    return parse
 
 
 def _unit_interval(text: str) -> float:
@@ -388,6 +391,12 @@ def build_parser() -> argparse.ArgumentParser:
                      help="offline: the MCAP file of the estimates; --into: the output folder")
     rpl.add_argument("--map-hz", type=float, default=None,
                      help="offline: FeatureMap rate in recording time (default: every image)")
+    rpl.add_argument("--foxglove", action="store_true",
+                     help="also serve the replay to Foxglove or Lichtblick, whose playback bar "
+                          "then pauses, seeks and sets its speed (docs/recording.md)")
+    rpl.add_argument("--foxglove-port", type=_int_in(0, 65535, "a port number"), default=8766,
+                     metavar="PORT",
+                     help="the port of --foxglove (default 8766; 0: any free port, printed)")
     rpl.add_argument("--quiet", action="store_true", help="no progress bar")
     rpl.set_defaults(func=_replay)
 
@@ -431,7 +440,7 @@ def build_parser() -> argparse.ArgumentParser:
     exp_.add_argument("--images", choices=("raw", "compressed"), default="raw",
                       help="camera images as sensor_msgs/Image (raw, the default) or JPEG "
                            "sensor_msgs/CompressedImage on image_raw/compressed")
-    exp_.add_argument("--jpeg-quality", type=_quality, default=90,
+    exp_.add_argument("--jpeg-quality", type=_int_in(1, 100), default=90,
                       help="JPEG quality of --images compressed, 1..100 (default 90)")
     exp_.add_argument("--json", action="store_true", help="print the summary as JSON")
     exp_.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -57,3 +57,18 @@ def examples(n: int) -> int:
     from hypothesis import settings
 
     return max(1, round(n * settings.default.max_examples / 100))
+
+
+def interrupt(proc, timeout_s: float = 10.0) -> None:
+    """Stop a test's process as a user would (SIGINT), killing it if it does not exit."""
+    import signal
+    import subprocess
+
+    if proc.poll() is not None:
+        return
+    proc.send_signal(signal.SIGINT)
+    try:
+        proc.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(timeout=timeout_s)

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import signal
 import subprocess
 import sys
 import threading
@@ -21,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
+from support import interrupt
 
 from activeteleop.protocol import codec, keys, messages
 from activeteleop.protocol.generated import messages_pb2 as pb
@@ -107,13 +107,7 @@ def running_bridge(tmp_path, url: str, extra: str = ""):
         bus.wait_status(lambda st: True, 20.0)
         yield bus, proc
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-            try:
-                proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(timeout=10)
+        interrupt(proc)
         for sub in bus.subs:
             sub.undeclare()
         session.close()
@@ -167,11 +161,12 @@ def test_px4_offboard_after_the_stream_moves_east_and_north_holds_and_recovers(b
         assert enu[-1][0] - enu[0][0] > 1.0 and abs(enu[-1][1] - enu[0][1]) < 0.2
         assert enu[-1][2] == pytest.approx(HEIGHT, abs=0.5)           # ENU up = altitude
 
-        # north: NED +x
+        # north: NED +x; the vehicle still carries the east velocity while it turns (up to
+        # about 0.4 m of east drift, measured 0.30-0.41 m), a wrong axis would give 2 m
         p1 = _ned(emu.state())
         bus.command(0.0, 1.0, 2.0)
         d = _ned(emu.state()) - p1
-        assert d[0] > 1.0 and abs(d[1]) < 0.4, d
+        assert d[0] > 1.0 and abs(d[1]) < 0.6, d
 
         # the master stops: zero setpoints, still streamed: it stops and stays OFFBOARD
         time.sleep(1.5)

@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import base64
 import json
-import os
-import queue
 import re
 import signal
 import struct
@@ -26,9 +24,9 @@ from pathlib import Path
 import foxglove
 import numpy as np
 import pytest
-import zenoh
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from google.protobuf import descriptor_pb2
+from viz_process import running_viz
 
 from activeteleop.protocol import codec, keys, messages
 from activeteleop.protocol.generated import messages_pb2 as pb
@@ -190,41 +188,6 @@ def test_the_cli_reports_a_bad_setting_and_exits_2(tmp_path):
 
 # ---- a real viz process, a publisher and a Foxglove WebSocket client ---------------------------
 
-def _wait_alive(session, timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
-    key = keys.liveliness_key(V, service.SERVICE)
-    while time.monotonic() < deadline:
-        if list(session.liveliness().get(key, timeout=0.5)):
-            return True
-        time.sleep(0.1)
-    return False
-
-
-class _Lines:
-    """The stdout of a process, line by line, read by a thread (so waits can time out)."""
-
-    def __init__(self, stream) -> None:
-        self.lines: queue.Queue[str] = queue.Queue()
-        self.seen: list[str] = []
-        threading.Thread(target=self._read, args=(stream,), daemon=True).start()
-
-    def _read(self, stream) -> None:
-        for line in iter(stream.readline, ""):
-            self.lines.put(line)
-
-    def wait_for(self, pattern: str, timeout_s: float) -> re.Match | None:
-        deadline = time.monotonic() + timeout_s
-        while (left := deadline - time.monotonic()) > 0:
-            try:
-                line = self.lines.get(timeout=min(left, 0.5))
-            except queue.Empty:
-                continue
-            self.seen.append(line)
-            if m := re.search(pattern, line):
-                return m
-        return None
-
-
 class _Publisher:
     """Publishes a small stack's worth of messages at 20 Hz until stopped."""
 
@@ -270,35 +233,9 @@ class _Publisher:
 def viz_process(tmp_path):
     """(process, WebSocket port, stdout lines, Zenoh session, stderr file) of `activeteleop run viz`
     joined to a session of this process on loopback; the process is killed at teardown."""
-    from activeteleop.services.runtime import zenoh_config
-
-    endpoint = f"tcp/127.0.0.1:{zenoh_config.free_port()}"
-    session = zenoh.open(zenoh_config.peer_config(listen=[endpoint]))
-    config = tmp_path / "viz.toml"
     # raw images: the exact pixels through the whole pipe (JPEG is scene.py's, tested there)
-    config.write_text('[viz]\nhost = "127.0.0.1"\nport = 0\nimage_format = "raw"\n')
-    env = dict(os.environ, **{zenoh_config.ENV_CONNECT: endpoint,
-                              zenoh_config.ENV_LISTEN: "tcp/127.0.0.1:0",
-                              zenoh_config.ENV_VEHICLE: V, "ACTIVETELEOP_LOG": "warning"})
-    env.pop(zenoh_config.ENV_CONFIG, None)
-    stderr = tmp_path / "viz.stderr"
-    with open(stderr, "w") as err:
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "activeteleop", "run", "viz", "--config", str(config)],
-            cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=err, text=True)
-    try:
-        lines = _Lines(proc.stdout)
-        m = lines.wait_for(r"viz: Foxglove WebSocket server on ws://127\.0\.0\.1:(\d+)", 30.0)
-        assert m, f"no port: {lines.seen}, rc {proc.poll()}, {stderr.read_text()[-2000:]}"
-        port = int(m.group(1))
-        assert port > 0
-        assert _wait_alive(session, 20.0), "viz did not declare its liveliness token"
-        yield proc, port, lines, session, stderr
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-        proc.wait(timeout=10)
-        session.close()
+    with running_viz(tmp_path, 'image_format = "raw"\n') as running:
+        yield running
 
 
 def _recv_json(ws, timeout_s: float) -> dict:

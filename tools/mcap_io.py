@@ -241,3 +241,22 @@ def topics(files: Sequence[Path]) -> set[str]:
         else:
             out.update(m.key for m in _recover(path, ReadReport()))
     return out
+
+
+def time_range(files: Sequence[Path]) -> tuple[int, int] | None:
+    """(first, last) log time of the files' messages, ns; None if they hold none. From the
+    statistics of finished files, by reading through truncated ones."""
+    spans = []
+    for path in files:
+        summary = _summary(path)
+        if summary is not None:
+            if summary.statistics.message_count:
+                spans.append((summary.statistics.message_start_time,
+                              summary.statistics.message_end_time))
+        else:
+            times = [m.log_time_ns for m in _recover(path, ReadReport())]
+            if times:
+                spans.append((min(times), max(times)))
+    if not spans:
+        return None
+    return min(s for s, _ in spans), max(e for _, e in spans)

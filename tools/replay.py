@@ -39,6 +39,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -50,6 +51,8 @@ from activeteleop.protocol import codec, keys, messages
 from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.runtime import run_state
 from activeteleop.tools import mcap_io
+from activeteleop.tools.playback import PlaybackClock
+from activeteleop.tools.replay_foxglove import ServeError
 
 _log = logging.getLogger(__name__)
 NS = 1_000_000_000
@@ -154,6 +157,8 @@ def replay_online(
     wait_s: float = 1.0,
     session=None,
     out=sys.stderr,
+    foxglove_port: int | None = None,
+    stop: threading.Event | None = None,
 ) -> ReplayResult:
     """Publish the recording onto Zenoh (see module doc); the session from the environment
     (zenoh_config.open_session) unless given. wait_s: before the first message, wait up to
@@ -182,42 +187,107 @@ def replay_online(
             pub = publishers[key] = session.declare_publisher(key, **kwargs)
         return pub
 
+    cond = threading.Condition()
+    served = None
     try:
         _wait_for_peer(session, wait_s)
         total = mcap_io.expected_count(files)
+        clock = PlaybackClock(*(mcap_io.time_range(files) or (0, 0)), rate=rate)
+        if foxglove_port is not None:
+            from activeteleop.tools.replay_foxglove import FoxglovePlayback
+
+            served = FoxglovePlayback(clock, cond, files, port=foxglove_port)
+            print(f"replay: Foxglove WebSocket server on ws://127.0.0.1:{served.port} "
+                  "(its playback bar pauses, seeks and sets the speed)", file=out, flush=True)
+        from_ns: int | None = None
         while True:
             report = mcap_io.ReadReport()
             bar = tqdm(total=total, unit="msg", desc="replay", file=out, disable=not progress,
                        leave=False)
-            t0_wall: float | None = None
-            t0_log = 0
+            sought: int | None = None
             try:
                 for m in _selected(mcap_io.iter_messages(files, report), keep, start_offset_s,
                                    bar.update):
-                    if t0_wall is None:
-                        t0_wall, t0_log = time.monotonic(), m.log_time_ns
-                    delay = t0_wall + (m.log_time_ns - t0_log) / NS / rate - time.monotonic()
-                    if delay > 0:
-                        time.sleep(delay)
+                    if from_ns is not None and m.log_time_ns < from_ns:
+                        continue
+                    sought = _pace(clock, cond, m.log_time_ns, stop)
+                    if sought is not None:
+                        break
                     key = remap_key(m.key, remaps)
                     publisher(key, m.schema_name).put(m.payload)
+                    if served is not None:
+                        served.log(m)
                     result.published += 1
             finally:
                 bar.close()
+            if sought == _STOPPED:
+                break
+            if sought is not None:          # a seek: read again from there
+                from_ns = sought
+                continue
             result.passes += 1
             result.report = report
             if not report.complete:
                 print(f"replay: recovered {report.summary()}", file=out)
-            if not loop or report.messages == 0:
+            if report.messages == 0:
+                break
+            from_ns = None
+            if loop:
+                with cond:
+                    clock.restart()
+                continue
+            if served is None:
+                break
+            with cond:
+                clock.end(time.monotonic())
+            served.broadcast_state()
+            from_ns = _wait_for_seek(clock, cond, stop)
+            if from_ns is None:
                 break
         time.sleep(0.2)  # let the last messages leave before the session closes
     finally:
+        if served is not None:
+            served.stop()
         for pub in publishers.values():
             with contextlib.suppress(Exception):
                 pub.undeclare()
         if own:
             session.close()
     return result
+
+
+#: What _pace returns when the replay was stopped.
+_STOPPED = -1
+
+
+def _pace(clock: PlaybackClock, cond: threading.Condition, log_ns: int,
+          stop: threading.Event | None) -> int | None:
+    """Wait until the message at log_ns is due: None then, a seek's target if one came first,
+    _STOPPED if stop was set. Paused, waits until played, sought or stopped."""
+    with cond:
+        while True:
+            if stop is not None and stop.is_set():
+                return _STOPPED
+            target = clock.take_seek()
+            if target is not None:
+                return target
+            wait = clock.wait_s(log_ns, time.monotonic())
+            if wait == 0.0:
+                return None
+            cond.wait(0.1 if wait is None else min(wait, 0.1))
+
+
+def _wait_for_seek(clock: PlaybackClock, cond: threading.Condition,
+                   stop: threading.Event | None) -> int | None:
+    """At the end of a controlled replay: the target of the next seek (or of a play, which
+    starts again), or None once stopped (SIGINT ends the wait too)."""
+    with cond:
+        while stop is None or not stop.is_set():
+            target = clock.take_seek()
+            if target is not None:
+                return target
+            cond.wait(0.1)
+    return None
 
 
 def _wait_for_peer(session, wait_s: float) -> None:
@@ -383,12 +453,16 @@ def main(args) -> int:
         else:
             res = replay_online(args.file, rate=args.rate, loop=args.loop, patterns=args.keys,
                                 start_offset_s=args.start_offset, remaps=remaps,
-                                progress=progress, wait_s=args.wait)
+                                progress=progress, wait_s=args.wait,
+                                foxglove_port=args.foxglove_port if args.foxglove else None)
             print(f"replay: published {res.published} messages in {res.passes} pass(es)")
             report = res.report
     except KeyboardInterrupt:
         print("replay: interrupted", file=sys.stderr)
         return 130
+    except ServeError as exc:
+        print(f"activeteleop replay: {exc}", file=sys.stderr)
+        return 1
     print(f"read: {report.summary()}")
     if not report.complete:
         print(f"replay: the recording is truncated; replayed what was recovered "

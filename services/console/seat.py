@@ -24,6 +24,12 @@ from activeteleop.services.operator.virtual_master import unit_disc
 
 #: The actions the console offers.
 ACTIONS = tuple(messages.VEHICLE_ACTIONS)
+#: The question each action's confirmation asks.
+CONFIRM_TEXT = {
+    "arm": "Arm the motors?", "disarm": "Disarm the motors?",
+    "takeoff": "Take off to the flight height?", "engage": "Hand the vehicle to the master "
+    "(offboard velocity control)?", "hold": "Hold position?", "land": "Land where it is?",
+}
 
 
 @dataclass(frozen=True)

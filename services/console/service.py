@@ -37,7 +37,7 @@ from aiohttp import WSMsgType, web
 from activeteleop.protocol import messages
 from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.common.jpeg import jpeg
-from activeteleop.services.console.seat import PilotSeat
+from activeteleop.services.console.seat import CONFIRM_TEXT, PilotSeat
 from activeteleop.services.console.telemetry import ConsoleTelemetry
 from activeteleop.services.runtime import zenoh_node
 from activeteleop.services.runtime.settings import load_checked
@@ -46,11 +46,6 @@ from activeteleop.services.runtime.zenoh_node import ZenohNode, now_ns
 SERVICE = "operator-console"
 STATIC = Path(__file__).resolve().parent / "static"
 ASSETS = {"console.js": "text/javascript", "console.css": "text/css"}
-CONFIRM_TEXT = {
-    "arm": "Arm the motors?", "disarm": "Disarm the motors?",
-    "takeoff": "Take off to the flight height?", "engage": "Hand the vehicle to the master "
-    "(offboard velocity control)?", "hold": "Hold position?", "land": "Land where it is?",
-}
 #: The services whose drop counters the console shows.
 STATUS_OF = ("uav-sim", "vision", "estimator", "master", "mavlink-bridge", "camera",
              "recorder", "link")

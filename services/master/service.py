@@ -4,9 +4,10 @@ The 1 kHz device loop (sleep until each deadline). ``operator`` says who holds t
 
 - ``"wander"`` (or ``"sim"``): the simulated person, HumanArm with a seeded WanderIntention;
   ``"released"``: nobody (the stylus let go);
-- ``"console"`` / ``"evdev"``: a pilot through a virtual master (services/operator/
-  virtual_master.py), from the OperatorInput on ``operator/input`` whose header.source is
-  ``operator-console`` or ``input`` (the other source is ignored, so two inputs never fight);
+- ``"console"`` / ``"evdev"`` / ``"foxglove"``: a pilot through a virtual master
+  (services/operator/virtual_master.py), from the OperatorInput on ``operator/input`` whose
+  header.source is ``operator-console``, ``input`` or ``viz`` (Foxglove's Teleop panel,
+  services/viz/operator_station.py; the other sources are ignored, so two inputs never fight);
   an input older than 200 ms or a released dead-man is zero;
 - ``"external"``: a haptic master with its own driver (docs/operator.md, external.py): each
   DeviceState on ``device/state`` is answered at once with its DeviceForce on
@@ -80,7 +81,7 @@ class MasterSettings:
 
 #: The operator settings, and the header.source of the OperatorInput each takes.
 SIMULATED_OPERATORS = ("wander", "sim", "released")
-INPUT_SOURCES = {"console": "operator-console", "evdev": "input"}
+INPUT_SOURCES = {"console": "operator-console", "evdev": "input", "foxglove": "viz"}
 OPERATORS = (*SIMULATED_OPERATORS, *INPUT_SOURCES, "external")
 
 

@@ -52,6 +52,7 @@ from pathlib import Path
 from typing import Any
 
 import foxglove
+from foxglove.websocket import Capability, ServerListener
 
 from activeteleop.protocol import codec, keys
 from activeteleop.services.recorder.recorder import channel_spec
@@ -59,6 +60,7 @@ from activeteleop.services.runtime import zenoh_node
 from activeteleop.services.runtime.settings import load_settings
 from activeteleop.services.runtime.zenoh_node import ZenohNode
 from activeteleop.services.viz import origin_gate
+from activeteleop.services.viz.operator_station import OperatorStation
 from activeteleop.services.viz.scene import IMAGE_FORMATS, FoxgloveScenes, SceneConfig
 
 SERVICE = "viz"
@@ -82,6 +84,10 @@ class VizSettings:
     queue_bytes: int = 64 * 1024 * 1024
     image_format: str = "jpeg"
     allowed_origins: tuple[str, ...] = origin_gate.DEFAULT_ALLOWED
+    operator: bool = False
+    input_hz: float = 50.0
+    idle_release_s: float = 30.0
+    takeoff_altitude_m: float = 0.0
 
 
 def check_settings(s: VizSettings) -> VizSettings:
@@ -100,6 +106,12 @@ def check_settings(s: VizSettings) -> VizSettings:
     for name in ("queue_messages", "queue_bytes"):
         if getattr(s, name) < 1:
             fail(name, "at least 1")
+    if not 1.0 <= s.input_hz <= 1000.0:
+        fail("input_hz", "in 1..1000 Hz")
+    if not s.idle_release_s > 0:
+        fail("idle_release_s", "above 0 s")
+    if not s.takeoff_altitude_m >= 0:
+        fail("takeoff_altitude_m", "at least 0 m (0: the vehicle's own take-off height)")
     if s.image_format not in IMAGE_FORMATS:
         fail("image_format", f"one of {', '.join(IMAGE_FORMATS)}")
     if not (s.raw or s.scene):
@@ -297,18 +309,43 @@ class VizBridge:
                 _log.warning("the viz worker did not finish within %.1f s", timeout_s)
 
 
+class VizListener(ServerListener):
+    """foxglove-sdk's callbacks: the Teleop panel to the operator station (if any)."""
+
+    def __init__(self, station: OperatorStation | None) -> None:
+        self.station = station
+
+    def on_client_advertise(self, client, channel) -> None:
+        if self.station is not None:
+            self.station.on_client_advertise(client, channel)
+
+    def on_client_unadvertise(self, client, client_channel_id: int) -> None:
+        if self.station is not None:
+            self.station.on_client_unadvertise(client, client_channel_id)
+
+    def on_message_data(self, client, client_channel_id: int, data: bytes) -> None:
+        if self.station is not None:
+            self.station.on_message_data(client, client_channel_id, data)
+
+
 def serve(s: VizSettings, stop: threading.Event | None = None) -> int:
     """Serve the bus until SIGINT/SIGTERM or `stop`; returns the exit code."""
     context = foxglove.Context()
     zn = ZenohNode(SERVICE)
     bridge = VizBridge(context, zn.drops, raw=s.raw, scene=s.scene, image_format=s.image_format,
                        queue_messages=s.queue_messages, queue_bytes=s.queue_bytes)
+    station = OperatorStation(zn, idle_release_s=s.idle_release_s,
+                              takeoff_altitude_m=s.takeoff_altitude_m) if s.operator else None
+    capabilities = [Capability.Services, Capability.ClientPublish] if station else []
     server = None
     gate: origin_gate.OriginGate | None = None
     try:
         try:
-            server = foxglove.start_server(name=SERVER_NAME, host="127.0.0.1", port=0,
-                                           context=context)
+            server = foxglove.start_server(
+                name=SERVER_NAME, host="127.0.0.1", port=0, context=context,
+                capabilities=capabilities, server_listener=VizListener(station),
+                supported_encodings=["json"] if station else None,
+                services=station.services() if station else None)
             gate = origin_gate.OriginGate(
                 s.host, s.port, server.port, tuple(s.allowed_origins),
                 on_refused=lambda origin: zn.drops.drop(
@@ -323,12 +360,16 @@ def serve(s: VizSettings, stop: threading.Event | None = None) -> int:
         bridge.start()
         for pattern in s.keys:
             zn.subscribe_raw(pattern, bridge.on_sample)
-        _log.info("serving %s to Foxglove on ws://%s:%d (raw %s, scene %s)",
-                  ", ".join(s.keys), s.host, port, s.raw, s.scene)
-        print(f"viz: Foxglove WebSocket server on ws://{s.host}:{port}", flush=True)
+        _log.info("serving %s to Foxglove on ws://%s:%d (raw %s, scene %s, operator %s)",
+                  ", ".join(s.keys), s.host, port, s.raw, s.scene, s.operator)
+        print(f"viz: Foxglove WebSocket server on ws://{s.host}:{port}"
+              + (" (vehicle services and the Teleop panel on)" if station else ""), flush=True)
         zn.ready()
+        period = 1.0 / s.input_hz if station else 0.2
         while not zn.stop.is_set() and not (stop is not None and stop.is_set()):
-            zn.stop.wait(0.2)
+            if station is not None:
+                station.publish_input()
+            zn.stop.wait(period)
     finally:
         zn.unsubscribe()
         bridge.close()
