@@ -80,6 +80,12 @@ def liveliness(role: str) -> list[str]:
     return [_key(service, "alive/**") for service in services_of(role)]
 
 
+def settings_keys(role: str) -> list[str]:
+    """The settings queryables of a role's services (services/runtime/live_settings.py)."""
+    return [_key(service, keys.SETTINGS_TOPIC) for service in services_of(role)]
+
+
+ALL_SETTINGS = _key("*", keys.SETTINGS_TOPIC)
 CLOCK = "clock"
 EVERYTHING = f"{keys.PREFIX}/**"
 
@@ -112,11 +118,15 @@ def access_control(roles: tuple[str, ...] = ROLES, local_role: str | None = None
             "liveliness-out": (["liveliness_token"], ["egress"],
                                [EVERYTHING] if local else liveliness(other)),
             "liveliness-query": (["liveliness_query"], ["ingress", "egress"], [EVERYTHING]),
-            "replies-in": (["reply"], ["ingress"], liveliness(role) + [clock_key(role)]),
+            "replies-in": (["reply"], ["ingress"],
+                           liveliness(role) + [clock_key(role)] + settings_keys(role)),
             "replies-out": (["reply"], ["egress"], [EVERYTHING]),
             "clock-serve-in": (["declare_queryable"], ["ingress"], [clock_key(role)]),
             "clock-serve-out": (["declare_queryable"], ["egress"], [clock_key("*")]),
             "clock-ask": (["query"], ["ingress", "egress"], [clock_key("*")]),
+            "settings-serve-in": (["declare_queryable"], ["ingress"], settings_keys(role)),
+            "settings-serve-out": (["declare_queryable"], ["egress"], [ALL_SETTINGS]),
+            "settings-ask": (["query"], ["ingress", "egress"], [ALL_SETTINGS]),
         }
         ids = []
         for name, (messages, flows, key_exprs) in grants.items():

@@ -28,6 +28,8 @@ SERVICES = tuple(TOPICS) + ("recorder", "camera", "viz", "link", "operator-conso
 
 #: Topic on which every service publishes its ServiceStatus (drop counters and health).
 STATUS_TOPIC = "status"
+#: Key under a service that answers queries with its settings (runtime/live_settings.py).
+SETTINGS_TOPIC = "settings"
 
 
 @dataclass(frozen=True)

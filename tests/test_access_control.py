@@ -126,6 +126,37 @@ def test_each_role_puts_and_reads_only_its_own_and_a_rogue_role_nothing(router):
             s.close()
 
 
+def test_a_host_serves_its_own_services_settings_and_either_host_may_ask(router):
+    """The live settings (runtime/live_settings.py) through the router: the ground reads the
+    vehicle's estimator settings; a ground client cannot answer for the estimator."""
+    from activeteleop.services.runtime import live_settings
+
+    d, endpoint = router
+    vehicle = zenoh.open(_config("client", d, "vehicle", connect=[endpoint]))
+    ground = zenoh.open(_config("client", d, "ground", connect=[endpoint]))
+    key = keys.key(V, "estimator", keys.SETTINGS_TOPIC)
+    served = [live_settings.serve(vehicle, key, {"k_a": 1.5, "by": "vehicle"}),
+              live_settings.serve(ground, key, {"k_a": 99.0, "by": "ground"}),
+              live_settings.serve(ground, keys.key(V, "master", keys.SETTINGS_TOPIC),
+                                  {"velocity_scale": 2.0})]
+    try:
+        time.sleep(0.5)
+        vehicle_sees = live_settings.ask(vehicle, timeout_s=2.0)
+        assert vehicle_sees[(V, "master", "")] == {"velocity_scale": 2.0}
+
+        def answers(session) -> list[str]:
+            return sorted(json.loads(r.ok.payload.to_bytes())["settings"]["by"]
+                          for r in session.get(key, timeout=2.0) if r.ok is not None)
+
+        assert answers(vehicle) == ["vehicle"]            # the spoofed estimator never routed
+        assert "vehicle" in answers(ground)               # the real one answers the ground
+    finally:
+        for q in served:
+            q.undeclare()
+        vehicle.close()
+        ground.close()
+
+
 def test_ground_forces_do_not_reach_a_ground_reader(router):
     """A ground client putting estimator/force (spoofing the estimator) reaches nobody: the
     router drops it at ingress, so the master would never see it."""
@@ -169,7 +200,11 @@ def test_a_hosts_router_lets_its_own_role_receive_everything_and_puts_only_its_o
         assert grants["clock-serve-out"]["key_exprs"] == ["activeteleop/v1/hosts/*/clock"]
     assert vehicle["clock-serve-in"]["key_exprs"] == ["activeteleop/v1/hosts/vehicle/clock"]
     assert ground["replies-in"]["key_exprs"] == (access.liveliness("ground")
-                                                + ["activeteleop/v1/hosts/ground/clock"])
+                                                + ["activeteleop/v1/hosts/ground/clock"]
+                                                + access.settings_keys("ground"))
+    assert "activeteleop/v1/*/estimator/settings" in vehicle["settings-serve-in"]["key_exprs"]
+    assert "activeteleop/v1/*/estimator/settings" not in ground["settings-serve-in"][
+        "key_exprs"]
     policies = {p["id"]: p for p in section["policies"]}
     assert policies["vehicle-policy"]["rules"] == [f"vehicle-{g}" for g in vehicle]
     assert policies["vehicle-policy"]["subjects"] == ["vehicle"]

@@ -193,3 +193,31 @@ def test_the_playback_bar_pauses_seeks_and_sets_the_speed_of_a_replay(replay_pro
             times.append(client.wait_time())
         assert times[-1] <= target + 3_000 * MS
     assert proc.poll() is None                            # still serving until interrupted
+
+
+# ---- parameters: the live settings ---------------------------------------------------------
+
+def test_parameters_are_the_running_services_settings_and_read_only(tmp_path):
+    from activeteleop.services.runtime import live_settings
+
+    with running_viz(tmp_path, "queue_messages = 512\n") as (_, port, _, session, _):
+        estimator = live_settings.serve(session, keys.key(V, "estimator", keys.SETTINGS_TOPIC),
+                                        {"k_a": 2.0, "keys": ["a", "b"], "sizes": [1, 2.5]})
+        try:
+            with FoxgloveClient(port) as client:
+                assert "parameters" in client.server_info()["capabilities"]
+                values = {p["name"]: p.get("value")
+                          for p in client.get_parameters([], request_id="all")}
+                assert values[f"{V}/viz/queue_messages"] == 512.0        # the file's value
+                assert values[f"{V}/viz/operator"] is False
+                assert values[f"{V}/estimator/k_a"] == 2.0
+                assert values[f"{V}/estimator/keys"] == ["a", "b"]
+                assert values[f"{V}/estimator/sizes"] == [1.0, 2.5]
+                one = client.get_parameters([f"{V}/estimator/k_a"], request_id="one")
+                assert [p["name"] for p in one] == [f"{V}/estimator/k_a"]
+                client.send_json("setParameters", id="set",
+                                 parameters=[{"name": f"{V}/estimator/k_a", "value": 9.0}])
+                reply = client.wait_op("parameterValues", id="set")
+                assert [p["value"] for p in reply["parameters"]] == [2.0]   # unchanged
+        finally:
+            estimator.undeclare()

@@ -331,6 +331,7 @@ def run_capture(setup: CameraSetup) -> int:
     except SourceError as exc:
         return _error(str(exc))
     zn = ZenohNode(SERVICE)
+    zn.serve_settings(setup.settings)
     try:
         out = ImageOutput(zn, setup.calibration, s.scale_calibration, s.publish_calibration_hz)
         zn.ready()
@@ -366,6 +367,7 @@ def run_render(setup: CameraSetup) -> int:
                       zenoh_node.local_time_s())
 
     zn = ZenohNode(SERVICE)
+    zn.serve_settings(setup.settings)
     try:
         out = ImageOutput(zn, pinhole(cam, f"the rendered {cam.width}x{cam.height} pinhole"),
                           False, s.publish_calibration_hz)

@@ -376,6 +376,7 @@ def main(config: str | None = None) -> int:
     zenoh_node.configure_logging(SERVICE)
     s = load_checked(config, SERVICE, ConsoleSettings(), check_settings)
     zn = ZenohNode(SERVICE)
+    zn.serve_settings(s)
     try:
         asyncio.run(serve(s, zn))
     except OSError as exc:

@@ -86,6 +86,7 @@ def main(config: str | None = None) -> int:
             cond.notify()
 
     zn = ZenohNode(SERVICE)
+    zn.serve_settings(s)
     try:
         force_pub = zn.publisher("force")
         map_pub = zn.publisher("map")

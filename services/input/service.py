@@ -207,6 +207,7 @@ def main(config: str | None = None) -> int:
         print(f"activeteleop run {SERVICE}: {exc}", file=sys.stderr)
         return 2
     zn = ZenohNode(SERVICE)
+    zn.serve_settings(s)
     try:
         service = InputService(s, device, zn)
         zn.ready()

@@ -122,6 +122,7 @@ def main(config: str | None = None) -> int:
         except ValueError as exc:
             print(f"activeteleop run {SERVICE}: {exc}", file=sys.stderr, flush=True)
             return 2
+        zn.serve_settings(s)
         cfg = round_trip(s.delay_ms * 1e-3, s.jitter_ms * 1e-3, s.loss, s.reorder)
         up_rng, down_rng = np.random.default_rng(s.seed).spawn(2)
         relays = [Relay(zn, "up", s.ground, zn.vehicle, s.up, ImpairedLink(cfg, up_rng)),

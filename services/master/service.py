@@ -200,6 +200,7 @@ def run_device_loop(s: MasterSettings, node: MasterNode) -> int:
             _log.info("input from %s: %s", input_source, who)
 
     zn = ZenohNode(SERVICE)
+    zn.serve_settings(s)
     try:
         cmd_pub = zn.publisher("command")
         state_pub = zn.publisher("state")
@@ -251,6 +252,7 @@ def run_external(s: MasterSettings, node: ExternalMasterNode) -> int:
     last_out = [MasterOutput(v_s=np.zeros(2), r_m=np.zeros(6), f_m=np.zeros(6))]
 
     zn = ZenohNode(SERVICE)
+    zn.serve_settings(s)
     force_pub = zn.publisher("device-force")
 
     def on_device(msg: pb.DeviceState) -> None:

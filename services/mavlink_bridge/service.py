@@ -381,6 +381,7 @@ def main(config: str | None = None, url: str | None = None) -> int:
         print(f"activeteleop run {SERVICE}: {exc}", file=sys.stderr, flush=True)
         return 2
     zn = ZenohNode(SERVICE)
+    zn.serve_settings(s)
     try:
         bridge = Bridge(s, zn)
         zn.subscribe("master", "command", bridge.on_command, max_age_s=s.command_timeout_s)

@@ -85,6 +85,7 @@ def main(config: str | None = None) -> int:
         print(f"activeteleop run {SERVICE}: {exc}", file=sys.stderr, flush=True)
         return 2
     zn = ZenohNode(SERVICE)
+    zn.serve_settings(s)
     try:
         pub = zn.publisher("image")
         preview = Preview(s, lambda stamp, data: pub.put(

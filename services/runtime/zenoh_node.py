@@ -33,7 +33,7 @@ from google.protobuf.message import Message
 
 from activeteleop.protocol import access, codec, keys, messages
 from activeteleop.protocol.generated import messages_pb2 as pb
-from activeteleop.services.runtime import clock_sync, zenoh_config
+from activeteleop.services.runtime import clock_sync, live_settings, zenoh_config
 
 _log = logging.getLogger(__name__)
 DEFAULT_VEHICLE = "uav1"
@@ -149,6 +149,7 @@ class ZenohNode:
         self._publishers: list[Publisher] = []
         self._subscribers: list[Any] = []
         self._token: Any = None
+        self._settings_queryable: Any = None
         self._status_pub = self.publisher(keys.STATUS_TOPIC, service=service)
         self._status_thread: threading.Thread | None = None
         self.source = f"{service}@{os.getpid()}"
@@ -238,6 +239,14 @@ class ZenohNode:
             with contextlib.suppress(Exception):
                 sub.undeclare()
 
+    def serve_settings(self, settings: Any) -> None:
+        """Answer queries of this service's settings key with settings (live_settings.py)."""
+        if self._settings_queryable is not None:
+            self._settings_queryable.undeclare()
+        self._settings_queryable = live_settings.serve(
+            self.session, self.key(keys.SETTINGS_TOPIC), settings,
+            os.environ.get(zenoh_config.ENV_INSTANCE) or None)
+
     def ready(self) -> None:
         """Declare the liveliness token and start the periodic ServiceStatus."""
         instance = os.environ.get(zenoh_config.ENV_INSTANCE) or None
@@ -266,9 +275,10 @@ class ZenohNode:
         if self._status_thread is not None:
             self._status_thread.join(timeout=2.0)
         self.unsubscribe()
-        if self._token is not None:
-            with contextlib.suppress(Exception):
-                self._token.undeclare()
+        for declared in (self._token, self._settings_queryable):
+            if declared is not None:
+                with contextlib.suppress(Exception):
+                    declared.undeclare()
         for pub in self._publishers:
             pub.undeclare()
         with contextlib.suppress(Exception):

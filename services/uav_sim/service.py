@@ -74,6 +74,7 @@ def main(config: str | None = None) -> int:
             pending[:] = [(messages.vector(msg.v_s_mps), zenoh_node.local_time_s())]
 
     zn = ZenohNode(SERVICE)
+    zn.serve_settings(s)
     try:
         pubs = {t: zn.publisher(t) for t in
                 ("state", "gps", "velocity", "camera/image", "camera/calibration", "truth")}

@@ -53,6 +53,7 @@ def main(config: str | None = None) -> int:
             latest["calibration"] = msg
 
     zn = ZenohNode(SERVICE)
+    zn.serve_settings(s)
     node: VisionNode | None = None
     calibration_key: tuple | None = None
     skipped = 0

@@ -52,15 +52,17 @@ from pathlib import Path
 from typing import Any
 
 import foxglove
+from foxglove import Parameter
 from foxglove.websocket import Capability, ServerListener
 
 from activeteleop.protocol import codec, keys
 from activeteleop.services.recorder.recorder import channel_spec
-from activeteleop.services.runtime import zenoh_node
+from activeteleop.services.runtime import live_settings, zenoh_node
 from activeteleop.services.runtime.settings import load_settings
 from activeteleop.services.runtime.zenoh_node import ZenohNode
 from activeteleop.services.viz import origin_gate
 from activeteleop.services.viz.operator_station import OperatorStation
+from activeteleop.services.viz.parameters import settings_parameters
 from activeteleop.services.viz.scene import IMAGE_FORMATS, FoxgloveScenes, SceneConfig
 
 SERVICE = "viz"
@@ -310,10 +312,25 @@ class VizBridge:
 
 
 class VizListener(ServerListener):
-    """foxglove-sdk's callbacks: the Teleop panel to the operator station (if any)."""
+    """foxglove-sdk's callbacks: the live settings as parameters, the Teleop panel to the
+    operator station (if any)."""
 
-    def __init__(self, station: OperatorStation | None) -> None:
+    def __init__(self, station: OperatorStation | None, session=None,
+                 settings_timeout_s: float = 1.0) -> None:
         self.station = station
+        self.session = session
+        self.settings_timeout_s = settings_timeout_s
+
+    def on_get_parameters(self, client, param_names: list[str],
+                          request_id: str | None = None) -> list[Parameter]:
+        answers = live_settings.ask(self.session, timeout_s=self.settings_timeout_s)
+        return settings_parameters(answers, param_names)
+
+    def on_set_parameters(self, client, parameters: list[Parameter],
+                          request_id: str | None = None) -> list[Parameter]:
+        _log.warning("Foxglove client %d tried to set %s: the settings are read-only",
+                     client.id, ", ".join(p.name for p in parameters))
+        return self.on_get_parameters(client, [p.name for p in parameters], request_id)
 
     def on_client_advertise(self, client, channel) -> None:
         if self.station is not None:
@@ -332,18 +349,21 @@ def serve(s: VizSettings, stop: threading.Event | None = None) -> int:
     """Serve the bus until SIGINT/SIGTERM or `stop`; returns the exit code."""
     context = foxglove.Context()
     zn = ZenohNode(SERVICE)
+    zn.serve_settings(s)
     bridge = VizBridge(context, zn.drops, raw=s.raw, scene=s.scene, image_format=s.image_format,
                        queue_messages=s.queue_messages, queue_bytes=s.queue_bytes)
     station = OperatorStation(zn, idle_release_s=s.idle_release_s,
                               takeoff_altitude_m=s.takeoff_altitude_m) if s.operator else None
-    capabilities = [Capability.Services, Capability.ClientPublish] if station else []
+    capabilities = [Capability.Parameters]
+    if station is not None:
+        capabilities += [Capability.Services, Capability.ClientPublish]
     server = None
     gate: origin_gate.OriginGate | None = None
     try:
         try:
             server = foxglove.start_server(
                 name=SERVER_NAME, host="127.0.0.1", port=0, context=context,
-                capabilities=capabilities, server_listener=VizListener(station),
+                capabilities=capabilities, server_listener=VizListener(station, zn.session),
                 supported_encodings=["json"] if station else None,
                 services=station.services() if station else None)
             gate = origin_gate.OriginGate(
