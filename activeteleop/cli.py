@@ -16,7 +16,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from activeteleop import installed_version
+from activeteleop.services.runtime.package import installed_version
 
 EXPERIMENTS = ("fig3", "fig4", "explore", "hover")
 

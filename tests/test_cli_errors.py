@@ -29,7 +29,7 @@ def _cli(*args: str, cwd=None) -> subprocess.CompletedProcess:
     (("up", "nowhere/sim.toml"),
      "activeteleop up: no stack file 'nowhere/sim.toml'; the shipped stacks are "
      "ardupilot-sitl, ground, px4-emulator, px4-sitl, replay-estimator, sim, sim-console, "
-     "sim-delay, vehicle, vehicle-px4 (activeteleop up NAME)"),
+     "sim-delay, sim-foxglove, vehicle, vehicle-px4 (activeteleop up NAME)"),
     (("run", "estimator", "--config", "/nonexistent.toml"),
      "activeteleop run: /nonexistent.toml: cannot read the settings file: "
      "No such file or directory"),

@@ -221,3 +221,15 @@ def test_parameters_are_the_running_services_settings_and_read_only(tmp_path):
                 assert [p["value"] for p in reply["parameters"]] == [2.0]   # unchanged
         finally:
             estimator.undeclare()
+
+
+def test_parameter_names_leave_out_the_instance_unless_two_runs_answer():
+    from activeteleop.services.viz.parameters import settings_parameters
+
+    one = settings_parameters({(V, "master", "88f1"): {"operator": "foxglove"}})
+    assert [(p.name, p.get_value()) for p in one] == [(f"{V}/master/operator", "foxglove")]
+    two = settings_parameters({(V, "camera", "a"): {"rate_hz": 30}, (V, "camera", "b"): {}})
+    assert [p.name for p in two] == [f"{V}/camera@a/rate_hz"]
+    mixed = settings_parameters({(V, "x", ""): {"table": {"a": 1}, "mixed": [1, "a"]}})
+    assert {p.name: p.get_value() for p in mixed} == {f"{V}/x/mixed": '[1, "a"]',
+                                                      f"{V}/x/table": '{"a": 1}'}

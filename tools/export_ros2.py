@@ -26,8 +26,8 @@ from typing import Any
 
 from mcap.writer import CompressionType, Writer
 
-from activeteleop import installed_version
 from activeteleop.protocol import codec, keys
+from activeteleop.services.runtime.package import installed_version
 from activeteleop.tools import mcap_io
 from activeteleop.tools.ros2_messages import Ros2Converter, frames_for
 

@@ -140,7 +140,7 @@ class SampleWriter:
 def run_metadata(s: RecorderSettings, env: dict[str, str] | None = None) -> dict[str, dict]:
     """The MCAP metadata of a recording: what ran (``activeteleop``: version, stack, vehicle,
     host role, start time) and the recorder's settings (``recorder.settings``)."""
-    from activeteleop import installed_version
+    from activeteleop.services.runtime.package import installed_version
 
     env = dict(os.environ) if env is None else env
     run = {"version": installed_version(), "stack": env.get(zenoh_config.ENV_STACK, ""),
