@@ -6,8 +6,8 @@ names each setting ``<vehicle>/<service>/<field>``, e.g. ``uav1/estimator/gain``
 names each run of a service, and a name should not change with a restart). Numbers are
 float64 (an integer-valued float stays a float), lists of numbers float64 arrays, booleans,
 strings and lists of strings as they are; other values (tables, mixed lists) are their JSON
-text. Settings are what a service started
-with: a Set Parameters request changes nothing and is answered with the values in effect.
+text. Settings are what a service started with: a Set Parameters request changes nothing
+and is answered with the values in effect.
 """
 
 from __future__ import annotations
