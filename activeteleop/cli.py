@@ -379,7 +379,9 @@ def build_parser() -> argparse.ArgumentParser:
     rpl.add_argument("--remap", nargs="+", default=None, metavar="FROM=TO",
                      help="replace key prefix FROM by TO")
     rpl.add_argument("--wait", type=float, default=1.0, metavar="S",
-                     help="wait up to S seconds for a peer before publishing (default 1)")
+                     help="wait up to S seconds for a peer before publishing (default 1); with "
+                          "none, 'no running stack found' and exit 1; 0: publish without "
+                          "looking")
     rpl.add_argument("--offline", action="store_true",
                      help="no Zenoh: feed the recording into a fresh estimator, as fast as it "
                           "goes, and write the estimates to --out")

@@ -11,6 +11,7 @@ import time
 
 import pytest
 
+from activeteleop.services.recorder.recorder import McapRecorder
 from activeteleop.services.runtime import run_state
 from activeteleop.tools.launcher.stack import parse_stack
 from activeteleop.tools.launcher.supervisor import Supervisor
@@ -92,8 +93,12 @@ def test_tools_started_by_hand_find_the_running_stack_and_say_when_there_is_none
         runner.join(timeout=30)
     assert run_state.live(tmp_path / "run") == []             # removed at exit
     no_stack = "no running stack found"
+    recording = tmp_path / "flight.mcap"
+    rec = McapRecorder(recording)
+    rec.write("activeteleop/v1/uav1/master/command", b"", log_time_ns=1)
+    rec.close()
     for args in (("topic", "list"), ("record", "--out", str(tmp_path / "x.mcap")),
-                 ("vehicle", "arm", "--wait", "0.1")):
+                 ("vehicle", "arm", "--wait", "0.1"), ("replay", str(recording), "--wait", "1")):
         done = _cli(*args, env=env)
         assert done.returncode == 1 and no_stack in done.stderr, (args, done.stderr)
     assert not (tmp_path / "x.mcap").exists()

@@ -162,7 +162,8 @@ def replay_online(
 ) -> ReplayResult:
     """Publish the recording onto Zenoh (see module doc); the session from the environment
     (zenoh_config.open_session) unless given. wait_s: before the first message, wait up to
-    that long for a peer, then a little for its subscriptions to arrive."""
+    that long for a peer, then a little for its subscriptions to arrive; NoPeerError if none
+    came (unless serving Foxglove; wait_s = 0 publishes without looking)."""
     import zenoh
     from tqdm import tqdm
 
@@ -190,7 +191,8 @@ def replay_online(
     cond = threading.Condition()
     served = None
     try:
-        _wait_for_peer(session, wait_s)
+        if not _wait_for_peer(session, wait_s) and foxglove_port is None:
+            raise NoPeerError(run_state.NO_STACK)
         total = mcap_io.expected_count(files)
         clock = PlaybackClock(*(mcap_io.time_range(files) or (0, 0)), rate=rate)
         if foxglove_port is not None:
@@ -290,12 +292,20 @@ def _wait_for_seek(clock: PlaybackClock, cond: threading.Condition,
     return None
 
 
-def _wait_for_peer(session, wait_s: float) -> None:
+class NoPeerError(RuntimeError):
+    """Nothing on the bus to replay to (and no Foxglove server to serve)."""
+
+
+def _wait_for_peer(session, wait_s: float) -> bool:
     """Up to wait_s for a peer (run_state.wait_for_peer), then up to 0.5 s more of that time
-    for the routes to settle."""
+    for the routes to settle; whether one came (True without waiting when wait_s is 0)."""
     start = time.monotonic()
-    if wait_s > 0 and run_state.wait_for_peer(session, wait_s):
-        time.sleep(min(0.5, max(0.0, wait_s - (time.monotonic() - start))))
+    if wait_s <= 0:
+        return True
+    if not run_state.wait_for_peer(session, wait_s):
+        return False
+    time.sleep(min(0.5, max(0.0, wait_s - (time.monotonic() - start))))
+    return True
 
 
 # ---- offline ---------------------------------------------------------------------------------
@@ -460,7 +470,7 @@ def main(args) -> int:
     except KeyboardInterrupt:
         print("replay: interrupted", file=sys.stderr)
         return 130
-    except ServeError as exc:
+    except (ServeError, NoPeerError) as exc:
         print(f"activeteleop replay: {exc}", file=sys.stderr)
         return 1
     print(f"read: {report.summary()}")
