@@ -79,7 +79,7 @@ def test_a_missing_file_is_a_settings_error(tmp_path):
     ("[master]\nrat_hz = 1\n", "master: unknown key 'rat_hz'"),
     ("[mastr]\nrate_hz = 1\n", "unknown table [mastr]"),
     ("[master]\noperator = \"joystick\"\n", "master.operator must be one of wander, sim, "
-     "released, console, evdev, external, got 'joystick'"),
+     "released, console, evdev, foxglove, external, got 'joystick'"),
     ("[master]\ntank = true\ntank_floor = 1.0\n", "the tank needs 0 <= floor <= initial"),
 ])
 def test_a_service_given_a_bad_file_exits_2_with_one_line(tmp_path, text, message):

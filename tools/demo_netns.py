@@ -201,7 +201,9 @@ def autopilot_summary(statuses: list[dict], rogues: list[dict], cut) -> dict:
            "statuses_while_rogues_tried": len(during), "events": events[-12:]}
     if cut is not None:
         t_cut, t_back = cut
-        after = [s for s in statuses if s["t"] / 1e9 > t_back + 2.0]
+        # the newest status of the run after the link came back (the link takes a while to
+        # reconnect under load, so a fixed settling time could leave none)
+        after = [s for s in statuses if s["t"] / 1e9 > t_back]
         out["mode_before_cut"] = next((s["mode"] for s in reversed(statuses)
                                        if s["t"] / 1e9 < t_cut), None)
         out["mode_after_link_back"] = after[-1]["mode"] if after else None
