@@ -131,6 +131,11 @@ def _bench(args: argparse.Namespace) -> int:
         from activeteleop.tools.bench import console
 
         return console.main(json_path=args.json)
+    if args.target == "stack":
+        from activeteleop.tools.bench import stack
+
+        return stack.main(json_path=args.json, duration_s=args.duration, stack=args.stack,
+                          viz=not args.no_viz, out=args.out)
     if args.target == "recorder":
         from activeteleop.tools.bench import recorder
 
@@ -468,11 +473,19 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument(
         "target",
         choices=("estimator", "vision", "latency", "master-loop", "transport", "recorder",
-                 "replay-order", "console"))
+                 "replay-order", "console", "stack"))
     bench.add_argument("--json", default=None, help="write the rows to this JSON file")
     bench.add_argument("--duration", type=_positive_float, default=None,
                        help="recorder: seconds of publishing; master-loop: seconds per row "
-                            "(default 10)")
+                            "(default 10); stack: seconds measured after every service is "
+                            "ready (default 60)")
+    bench.add_argument("--stack", default="sim",
+                       help="stack: the shipped stack to measure (default sim)")
+    bench.add_argument("--no-viz", action="store_true",
+                       help="stack: without the viz service (it runs by default)")
+    bench.add_argument("--out", default=None,
+                       help="stack: folder for the logs, recording and report (default: a "
+                            "new temporary folder)")
     bench.add_argument("--load", action="store_true",
                        help="master-loop: a CPU hog on every core, and the loop as is, with a "
                             "quiet collector, in SCHED_FIFO, and with both")

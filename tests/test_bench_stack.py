@@ -1,0 +1,75 @@
+"""`activeteleop bench stack` (tools/bench/stack.py): the /proc reading, the loop counts of
+the logs, the summary and its goals, and the command's JSON at a reduced duration (its
+figures are measured, never asserted)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from activeteleop.tools.bench import stack
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_a_stat_line_is_read_past_a_name_with_spaces_and_parentheses():
+    line = ("4242 (python (worker) 1) S 1 4200 4200 0 -1 4194560 100 0 0 0 "
+            "150 30 0 0 20 0 3 0 1000 123456789 2048 18446744073709551615")
+    assert stack.parse_stat(line) == (4200, 180, 2048)
+    pgrp, ticks, rss = stack.parse_stat(Path("/proc/self/stat").read_text())
+    assert pgrp == os.getpgrp() and ticks >= 0 and rss > 0
+
+
+def test_the_meter_gives_a_share_of_one_core_between_its_samples(monkeypatch):
+    usage = iter([{7: (100, 4096)}, {7: (150, 8192)}])
+    monkeypatch.setattr(stack, "group_usage", lambda groups: next(usage))
+    meter = stack.CpuMeter()
+    meter.sample({"uav-sim": 7}, 10.0)
+    meter.sample({"uav-sim": 7}, 12.0)
+    assert meter.cpu_percent("uav-sim") == 100.0 * 50 / stack.CLOCK_TICKS / 2.0
+    assert meter.rss_peak["uav-sim"] == 8192 and meter.cpu_percent("vision") is None
+
+
+def test_loop_counts_come_from_the_services_last_stop_line(tmp_path):
+    (tmp_path / "uav-sim.log").write_text("x stopping after 10 ticks (1 overruns)\n"
+                                          "y stopping after 2000 ticks (5 overruns)\n")
+    (tmp_path / "master.log").write_text("nothing\n")
+    assert stack.loop_counts(tmp_path) == {
+        "uav-sim": {"ticks": 2000, "overruns": 5, "overrun_percent": 0.25}}
+
+
+def test_the_goals_say_met_missed_or_unknown():
+    s = {"paths": {"image_to_force": {"p99_ms": 12.0}}, "total": {}}
+    assert stack.goal_row(s, "a", ("paths", "image_to_force", "p99_ms"), "<", 20.0)["met"]
+    assert stack.goal_row(s, "b", ("paths", "image_to_force", "p99_ms"), "<", 10.0)["met"] \
+        is False
+    assert stack.goal_row(s, "c", ("total", "cpu_percent_of_machine"), "<", 70.0)["met"] is None
+
+
+def test_the_bench_runs_the_stack_and_writes_its_json(tmp_path):
+    out = tmp_path / "run"
+    done = subprocess.run(
+        [sys.executable, "-m", "activeteleop", "bench", "stack", "--duration", "3", "--json",
+         str(tmp_path / "stack.json"), "--out", str(out)], cwd=ROOT, capture_output=True,
+        text=True, timeout=240)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    s = json.loads((tmp_path / "stack.json").read_text())
+    assert set(s) == {"stack", "duration_s", "viz", "cores", "services", "total", "loops",
+                      "rates", "paths", "goals"}
+    assert set(s["services"]) == {"uav-sim", "vision", "estimator", "master", "recorder", "viz"}
+    for v in s["services"].values():
+        assert set(v) == {"cpu_percent_of_core", "rss_mb", "restarts"}
+        assert v["cpu_percent_of_core"] > 0 and v["rss_mb"] > 10
+    assert set(s["loops"]) >= {"uav-sim", "master"}
+    assert set(s["paths"]) == {"image_to_bearings", "image_to_force", "force_to_applied",
+                               "image_to_applied"}
+    assert s["paths"]["image_to_force"]["n"] > 0
+    assert s["rates"]["uav_state_hz"] > 0
+    assert [g["goal"] for g in s["goals"]] == [g[0] for g in stack.GOALS]
+    assert "| goal | measured | met |" in done.stdout
+    again = subprocess.run([sys.executable, "-m", "activeteleop", "bench", "stack", "--out",
+                            str(out)], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert again.returncode == 2 and "holds an earlier run" in again.stderr

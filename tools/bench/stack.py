@@ -1,0 +1,294 @@
+"""`activeteleop bench stack`: the live stack's CPU and latency budget on this machine.
+
+Runs a shipped stack (``sim`` by default) with the recorder and, unless ``--no-viz``, a viz
+service (any free port) for ``--duration`` seconds after every service is ready, and reports:
+
+- per service: CPU (percent of one core, the service's whole process group, from
+  /proc/<pid>/stat between the first and the last sample) and peak RSS (MB);
+- per loop: ticks, overruns and their share, from the service's own count at its stop (the
+  uav-sim 200 Hz loop, the master 1 kHz loop, the camera's frame ticker), and the rates of
+  the topics they publish, from the recording;
+- per path, p50 / p99 / max in ms on the bus clock (one host): image -> bearings and image ->
+  force at the recorder (arrival minus the image stamp), force -> applied and image -> applied
+  at the master (tools/report.py's matching, an upper bound by the 20 ms MasterState period);
+- the goals of the budget and whether each is met.
+
+Printed as tables and written as JSON (``--json F``); the stack's logs, recording and report
+stay in ``--out`` (a temporary folder by default). Timings are measured, never asserted.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+#: The budget's goals: (name, summary key path, comparison, limit).
+GOALS = (
+    ("image -> force p99 < 20 ms", ("paths", "image_to_force", "p99_ms"), "<", 20.0),
+    ("image -> force applied p99 < 30 ms", ("paths", "image_to_applied", "p99_ms"), "<", 30.0),
+    ("uav-sim overruns < 1 %", ("loops", "uav-sim", "overrun_percent"), "<", 1.0),
+    ("telemetry at 200 Hz within 2 %", ("rates", "uav_state_hz"), ">=", 196.0),
+    ("master overruns < 0.1 %", ("loops", "master", "overrun_percent"), "<", 0.1),
+    ("total CPU < 70 % of the cores", ("total", "cpu_percent_of_machine"), "<", 70.0),
+)
+#: The loop counts the services log when they stop.
+_LOOP_LINES = {
+    "uav-sim": re.compile(r"stopping after (\d+) ticks \((\d+) overruns\)"),
+    "master": re.compile(r"stopping after (\d+) ticks \((\d+) overruns\)"),
+    "camera": re.compile(r"published (\d+) images \((\d+) late ticks\)"),
+}
+VIZ_SERVICE = '''
+[services.viz]
+command = "{python} -m activeteleop run viz --config {viz_config}"
+restart = "on-failure"
+max_restarts = 3
+'''
+
+
+# ---- /proc -------------------------------------------------------------------------------
+
+CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
+PAGE_BYTES = os.sysconf("SC_PAGE_SIZE")
+
+
+def parse_stat(text: str) -> tuple[int, int, int]:
+    """(process group, utime + stime in clock ticks, rss in pages) of a /proc/<pid>/stat."""
+    rest = text[text.rindex(")") + 2:].split()       # the name may hold spaces and ')'
+    # fields after the name, from 3 (state): pgrp is 5, utime 14, stime 15, rss 24
+    return int(rest[5 - 3]), int(rest[14 - 3]) + int(rest[15 - 3]), int(rest[24 - 3])
+
+
+def group_usage(pgids: set[int]) -> dict[int, tuple[int, int]]:
+    """pgid -> (CPU ticks, RSS bytes) summed over the live processes of each group."""
+    out = {g: (0, 0) for g in pgids}
+    for entry in os.scandir("/proc"):
+        if not entry.name.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry.name}/stat") as fh:
+                pgrp, ticks, rss = parse_stat(fh.read())
+        except (OSError, ValueError, IndexError):
+            continue                                    # gone meanwhile
+        if pgrp in out:
+            t, r = out[pgrp]
+            out[pgrp] = (t + ticks, r + rss * PAGE_BYTES)
+    return out
+
+
+@dataclass
+class CpuMeter:
+    """CPU and RSS of each service's process group between the first and last samples."""
+
+    first: dict[str, tuple[float, int]] = field(default_factory=dict)   # name -> (t, ticks)
+    last: dict[str, tuple[float, int]] = field(default_factory=dict)
+    rss_peak: dict[str, int] = field(default_factory=dict)
+
+    def sample(self, groups: dict[str, int], now: float) -> None:
+        usage = group_usage(set(groups.values()))
+        for name, pgid in groups.items():
+            ticks, rss = usage.get(pgid, (0, 0))
+            if not ticks and not rss:
+                continue
+            self.first.setdefault(name, (now, ticks))
+            self.last[name] = (now, ticks)
+            self.rss_peak[name] = max(self.rss_peak.get(name, 0), rss)
+
+    def cpu_percent(self, name: str) -> float | None:
+        """Percent of one core over the sampled interval."""
+        if name not in self.first:
+            return None
+        (t0, k0), (t1, k1) = self.first[name], self.last[name]
+        return 100.0 * (k1 - k0) / CLOCK_TICKS / (t1 - t0) if t1 > t0 else None
+
+
+# ---- the run ------------------------------------------------------------------------------
+
+def loop_counts(logs: Path) -> dict[str, dict[str, Any]]:
+    """The loop counts the services logged at their stop (module doc)."""
+    out = {}
+    for service, pattern in _LOOP_LINES.items():
+        log = logs / f"{service}.log"
+        if not log.exists():
+            continue
+        found = pattern.findall(log.read_text(errors="replace"))
+        if found:
+            ticks, overruns = (int(v) for v in found[-1])
+            out[service] = {"ticks": ticks, "overruns": overruns,
+                            "overrun_percent": 100.0 * overruns / ticks if ticks else None}
+    return out
+
+
+def _stack_text(stack_path: Path, out: Path, viz: bool) -> str:
+    text = stack_path.read_text()
+    if viz:
+        viz_config = out / "viz-bench.toml"
+        viz_config.write_text('[viz]\nport = 0\n')
+        text += VIZ_SERVICE.replace("{viz_config}", str(viz_config))
+    return text
+
+
+def run_stack(stack: str, duration_s: float, out: Path, viz: bool = True,
+              ready_timeout_s: float = 60.0, progress=sys.stderr) -> dict[str, Any]:
+    """Run the stack (module doc) and measure it; returns the summary."""
+    from activeteleop import deploy
+    from activeteleop.tools import plot_mcap, report
+    from activeteleop.tools.launcher.stack import parse_stack
+    from activeteleop.tools.launcher.supervisor import Supervisor
+
+    stack_path = deploy.stack_path(stack)
+    if (out / "recording.mcap").exists():
+        raise ValueError(f"{out} holds an earlier run; give a new folder")
+    out.mkdir(parents=True, exist_ok=True)
+    spec = parse_stack(_stack_text(stack_path, out, viz), stack_path)
+    sup = Supervisor(spec, out_dir=out, echo=lambda _line: None)
+    code: list[int] = []
+    runner = threading.Thread(target=lambda: code.append(sup.run(None)), daemon=True)
+    runner.start()
+    meter = CpuMeter()
+    try:
+        deadline = time.monotonic() + ready_timeout_s
+
+        def waiting() -> list[str]:
+            return [name for name in spec.order if not sup.events_of(name, "ready")]
+
+        while time.monotonic() < deadline and waiting():
+            if not runner.is_alive():
+                raise RuntimeError(f"the stack stopped: {sup.stop_reason}")
+            time.sleep(0.2)
+        if waiting():
+            raise RuntimeError(f"not ready in {ready_timeout_s:.0f} s: {', '.join(waiting())}")
+        t_start = time.monotonic()
+        next_print = t_start
+        while (now := time.monotonic()) < t_start + duration_s:
+            groups = {name: pids[-1] for name, pids in sup.pids.items() if pids}
+            meter.sample(groups, now)
+            if now >= next_print:
+                print(f"bench stack: {now - t_start:5.1f} / {duration_s:.0f} s", file=progress,
+                      flush=True)
+                next_print += 10.0
+            time.sleep(0.5)
+        meter.sample({name: pids[-1] for name, pids in sup.pids.items() if pids},
+                     time.monotonic())
+    finally:
+        sup.request_stop("bench done")
+        runner.join(timeout=60)
+    summary = plot_mcap.plot_recording(out / "recording.mcap", out / "report")
+    record = report.read_record(out / "report" / report.RECORD_DIR)
+    return measured(stack, duration_s, viz, meter, loop_counts(out / "logs"), summary, record,
+                    sup.restart_counts)
+
+
+def _percentiles_ms(values_ns) -> dict[str, Any]:
+    import numpy as np
+
+    v = np.asarray(values_ns, dtype=np.float64) * 1e-6
+    if v.size == 0:
+        return {"n": 0}
+    return {"n": int(v.size), "p50_ms": float(np.percentile(v, 50)),
+            "p99_ms": float(np.percentile(v, 99)), "max_ms": float(v.max())}
+
+
+def measured(stack: str, duration_s: float, viz: bool, meter: CpuMeter,
+             loops: dict[str, dict[str, Any]], summary: dict[str, Any],
+             record: dict[str, dict], restarts: dict[str, int]) -> dict[str, Any]:
+    """The bench's summary from what the run gave (pure; see the module doc)."""
+    services = {}
+    for name in sorted(meter.rss_peak):
+        services[name] = {"cpu_percent_of_core": meter.cpu_percent(name),
+                          "rss_mb": meter.rss_peak[name] / 2**20,
+                          "restarts": restarts.get(name, 0)}
+    cores = os.cpu_count() or 1
+    total = sum(s["cpu_percent_of_core"] or 0.0 for s in services.values())
+    bearings = record.get("bearings", {})
+    lat = summary.get("latency", {})
+
+    def from_report(key: str) -> dict[str, Any]:
+        p = lat.get(key, {})
+        return {"n": p.get("n", 0), "p50_ms": p.get("p50_ms"), "p99_ms": p.get("p99_ms"),
+                "max_ms": p.get("max_ms")}
+
+    rates = summary.get("rates", {})
+    out = {
+        "stack": stack, "duration_s": duration_s, "viz": viz, "cores": cores,
+        "services": services,
+        "total": {"cpu_percent_of_core": total, "cpu_percent_of_machine": total / cores},
+        "loops": loops,
+        "rates": {f"{name}_hz": info.get("rate_hz") for name, info in rates.items()},
+        "paths": {
+            "image_to_bearings": _percentiles_ms(
+                bearings.get("recv_ns", []) - bearings.get("stamp_ns", 0)
+                if len(bearings.get("recv_ns", [])) else []),
+            "image_to_force": from_report("image_to_force_at_recorder"),
+            "force_to_applied": from_report("force_to_master_applied"),
+            "image_to_applied": from_report("image_to_master_applied"),
+        },
+    }
+    out["goals"] = [goal_row(out, *g) for g in GOALS]
+    return out
+
+
+def goal_row(s: dict[str, Any], name: str, path: tuple[str, ...], op: str, limit: float
+             ) -> dict[str, Any]:
+    value: Any = s
+    for part in path:
+        value = value.get(part) if isinstance(value, dict) else None
+    met = None if value is None else (value < limit if op == "<" else value >= limit)
+    return {"goal": name, "measured": value, "met": met}
+
+
+def _fmt(v: Any, spec: str = ".1f") -> str:
+    return "-" if v is None else format(v, spec)
+
+
+def tables(s: dict[str, Any]) -> str:
+    lines = [f"stack {s['stack']} ({'with' if s['viz'] else 'without'} viz), "
+             f"{s['duration_s']:.0f} s, {s['cores']} cores",
+             "", "| service | CPU % of a core | RSS MB | restarts |", "|---|---:|---:|---:|"]
+    for name, v in s["services"].items():
+        lines.append(f"| {name} | {_fmt(v['cpu_percent_of_core'])} | {_fmt(v['rss_mb'], '.0f')}"
+                     f" | {v['restarts']} |")
+    t = s["total"]
+    lines.append(f"| total | {_fmt(t['cpu_percent_of_core'])} "
+                 f"({_fmt(t['cpu_percent_of_machine'])} % of the machine) | | |")
+    lines += ["", "| loop | ticks | overruns | % |", "|---|---:|---:|---:|"]
+    for name, v in s["loops"].items():
+        lines.append(f"| {name} | {v['ticks']} | {v['overruns']} | "
+                     f"{_fmt(v['overrun_percent'], '.2f')} |")
+    lines += ["", "| path | n | p50 ms | p99 ms | max ms |", "|---|---:|---:|---:|---:|"]
+    for name, v in s["paths"].items():
+        lines.append(f"| {name.replace('_', ' ')} | {v.get('n', 0)} | {_fmt(v.get('p50_ms'))} "
+                     f"| {_fmt(v.get('p99_ms'))} | {_fmt(v.get('max_ms'))} |")
+    lines += ["", "| topic | Hz |", "|---|---:|"]
+    lines += [f"| {name.removesuffix('_hz')} | {_fmt(v)} |" for name, v in s["rates"].items()]
+    lines += ["", "| goal | measured | met |", "|---|---:|---|"]
+    for g in s["goals"]:
+        met = {True: "yes", False: "NO", None: "-"}[g["met"]]
+        lines.append(f"| {g['goal']} | {_fmt(g['measured'], '.2f')} | {met} |")
+    return "\n".join(lines)
+
+
+def main(json_path: str | None, duration_s: float | None, stack: str = "sim",
+         viz: bool = True, out: str | None = None) -> int:
+    folder = Path(out) if out else Path(tempfile.mkdtemp(prefix="bench-stack-"))
+    try:
+        s = run_stack(stack, 60.0 if duration_s is None else duration_s, folder, viz=viz)
+    except (FileNotFoundError, ValueError) as exc:     # a stack or folder to fix
+        print(f"activeteleop bench stack: {exc}", file=sys.stderr)
+        return 2
+    except RuntimeError as exc:                         # the stack did not run
+        print(f"activeteleop bench stack: {exc}", file=sys.stderr)
+        return 1
+    print(tables(s))
+    print(f"logs, recording and report in {folder}")
+    if json_path:
+        Path(json_path).write_text(json.dumps(s, indent=2) + "\n")
+        print(f"rows written to {json_path}")
+    return 0
