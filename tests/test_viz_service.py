@@ -115,6 +115,35 @@ def test_bridge_makes_channels_lazily_raw_and_scene():
     assert bridge.logged == 4 + 1
 
 
+def test_the_camera_image_is_converted_only_while_someone_views_it(monkeypatch):
+    import cv2
+
+    encoded = []
+    real = cv2.imencode
+    monkeypatch.setattr(cv2, "imencode", lambda *a, **k: (encoded.append(1), real(*a, **k))[1])
+    bridge = VizBridge(foxglove.Context(), codec.DropCounters(), raw=False)
+    st = _stamper()
+    image_key = keys.key(V, "uav-sim", "camera/image")
+    image = codec.encode(messages.camera_image(st.header(T0), _pixels(), "rgb8"))
+    bridge.handle(image_key, image, T0)        # the first one advertises the channel
+    assert f"/{V}/camera/image" in bridge.channels and len(encoded) == 1
+    for i in range(5):                         # no client subscribed: no JPEG
+        bridge.handle(image_key, image, T0 + i + 1)
+    assert len(encoded) == 1
+    channel = bridge.channels[f"/{V}/camera/image"]
+
+    class Subscribed:                          # the channel once a client subscribed
+        def has_sinks(self) -> bool:
+            return True
+
+        def log(self, *args, **kwargs) -> None:
+            channel.log(*args, **kwargs)
+
+    bridge.channels[f"/{V}/camera/image"] = Subscribed()
+    bridge.handle(image_key, image, T0 + 10)
+    assert len(encoded) == 2
+
+
 def test_bridge_raw_or_scene_only():
     st = _stamper()
     uav_key = keys.key(V, "uav-sim", "state")

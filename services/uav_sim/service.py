@@ -5,7 +5,8 @@ received VelocityCommand (its stamp is the command time: with none newer than 50
 hovers), publish one velocity sample per tick with its covariance N_v (every sample is
 published, so the estimator averages them per image as in the lockstep runtime, with N_v / n),
 UavState every tick, a GPS fix at `gps_hz` and, at `camera_hz`, the rendered downward camera
-image (pybullet MarkerWorld, `width` x `height`) with its CameraCalibration, and the true
+image (pybullet MarkerWorld, `width` x `height`, rendered off the loop by render_worker.py at
+the pose and stamp of the tick that asked for it) with its CameraCalibration, and the true
 features (FeatureTruth, the ground truth of recordings and of the Foxglove scene) at TRUTH_HZ.
 The features are `world.feature_cluster(default_rng(world_seed), n_features, half_width)` with
 ids 0..N-1 (`features()` rebuilds them for a test's ground truth).
@@ -27,6 +28,7 @@ from activeteleop.services.runtime.zenoh_node import Periodic, ZenohNode
 from activeteleop.services.uav_sim import world
 from activeteleop.services.uav_sim.camera import CameraConfig
 from activeteleop.services.uav_sim.kinematics import UAV, UAVConfig
+from activeteleop.services.uav_sim.render_worker import RenderWorker
 
 SERVICE = "uav-sim"
 TRUTH_HZ = 1.0
@@ -75,11 +77,19 @@ def main(config: str | None = None) -> int:
 
     zn = ZenohNode(SERVICE)
     zn.serve_settings(s)
+    camera: RenderWorker | None = None
     try:
         pubs = {t: zn.publisher(t) for t in
                 ("state", "gps", "velocity", "camera/image", "camera/calibration", "truth")}
         zn.subscribe("master", "command", on_command,
                      max_age_s=uav.config.command_timeout_s)
+        image_pub = pubs["camera/image"]
+
+        def publish_image(pixels: np.ndarray, stamp_ns: int) -> None:
+            image_pub.put(messages.camera_image(image_pub.header(stamp_ns), pixels, "rgb8"))
+
+        camera = RenderWorker(lambda position: scene.render(position, cam),
+                              publish_image).start()
         zn.ready()
         loop = Periodic(s.step_hz, zn.stop)
         # GPS and camera on their own deadlines (bus time), not tick counts: a tick that the
@@ -119,12 +129,14 @@ def main(config: str | None = None) -> int:
                 p = pubs["camera/calibration"]
                 p.put(messages.camera_calibration(p.header(stamp), cam.width, cam.height,
                                                   K[0, 0], K[1, 1], K[0, 2], K[1, 2], D))
-                pixels = scene.render(uav.position, cam)
-                p = pubs["camera/image"]
-                p.put(messages.camera_image(p.header(stamp), pixels, "rgb8"))
+                camera.request(uav.position, stamp)
             stamp = loop.wait()
-        _log.info("stopping after %d ticks (%d overruns)", loop.ticks, loop.overruns)
+        _log.info("stopping after %d ticks (%d overruns); %d images rendered, %d poses "
+                  "replaced by a newer one before their render", loop.ticks, loop.overruns,
+                  camera.rendered, camera.replaced)
     finally:
+        if camera is not None:
+            camera.close()
         zn.close()
         scene.close()
     return 0

@@ -35,7 +35,9 @@ WebSocket server). Channels (``V`` the vehicle id):
   |chi_hat_i - 1/|p_i - p_uav|| (p_uav interpolated at the map's stamp) and the map's RMSE.
 
 Every Foxglove message carries the source message's header stamp; the caller logs it at the
-source message's log time.
+source message's log time. `wanted(topic)` says whether anybody takes a channel: the camera
+image, the one costly conversion (a JPEG or a copy of the pixels), is made only then (the viz
+service asks whether a Foxglove client subscribed; a recorder always wants it).
 """
 
 from __future__ import annotations
@@ -44,6 +46,7 @@ import functools
 import json
 import math
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
@@ -241,8 +244,10 @@ class FoxgloveScene:
     """Bus messages of one vehicle -> Foxglove messages (see the module doc)."""
 
     def __init__(self, vehicle: str = "uav1", config: SceneConfig | None = None,
-                 counters: codec.DropCounters | None = None) -> None:
+                 counters: codec.DropCounters | None = None,
+                 wanted: Callable[[str], bool] = lambda topic: True) -> None:
         self.vehicle = vehicle
+        self.wanted = wanted
         self.config = config or SceneConfig()
         self.body_frame = vehicle
         self.camera_frame = f"{vehicle}/camera"
@@ -376,6 +381,8 @@ class FoxgloveScene:
         return [_message(self.topics["camera/calibration"], out)]
 
     def _on_image(self, msg: pb.CameraImage) -> list[FoxgloveMessage]:
+        if not self.wanted(self.topics["camera/image"]):
+            return []                   # nobody views it: no JPEG, no copy
         c = self.config
         conversion = _JPEG_CONVERSIONS.get(msg.image.encoding, ...)
         if c.image_format == "jpeg" and conversion is not ...:
@@ -448,9 +455,11 @@ class FoxgloveScenes:
     that do not decode are counted in `counters` (shared by every vehicle's scene)."""
 
     def __init__(self, config: SceneConfig | None = None,
-                 counters: codec.DropCounters | None = None) -> None:
+                 counters: codec.DropCounters | None = None,
+                 wanted: Callable[[str], bool] = lambda topic: True) -> None:
         self.config = config
         self.counters = codec.DropCounters() if counters is None else counters
+        self.wanted = wanted
         self.scenes: dict[str, FoxgloveScene] = {}
 
     def on_payload(self, key: str, payload: bytes) -> list[FoxgloveMessage]:
@@ -460,7 +469,8 @@ class FoxgloveScenes:
             return []
         scene = self.scenes.get(vehicle)
         if scene is None:
-            scene = self.scenes[vehicle] = FoxgloveScene(vehicle, self.config, self.counters)
+            scene = self.scenes[vehicle] = FoxgloveScene(vehicle, self.config, self.counters,
+                                                         self.wanted)
         return scene.on_payload(key, payload)
 
     def drops(self) -> int:

@@ -207,8 +207,8 @@ class VizBridge:
         self.context = context
         self.drops = drops
         self.raw = raw
-        self.scenes = FoxgloveScenes(SceneConfig(image_format=image_format), drops) \
-            if scene else None
+        self.scenes = FoxgloveScenes(SceneConfig(image_format=image_format), drops,
+                                     self.has_viewers) if scene else None
         self.clock = clock
         self.queue = SampleQueue(queue_messages, queue_bytes)
         #: topic -> its channel, or None for a topic that is not served (no schema, error).
@@ -219,6 +219,12 @@ class VizBridge:
         self.logged = 0       # messages logged to Foxglove channels (raw and scene)
         self._lock = threading.Lock()
         self._thread: threading.Thread | None = None
+
+    def has_viewers(self, topic: str) -> bool:
+        """Whether a Foxglove client takes topic (True before its channel exists, so that its
+        first message advertises it)."""
+        channel = self.channels.get(topic, ...)
+        return channel is ... or (channel is not None and channel.has_sinks())
 
     # ---- Zenoh side (callback threads) ---------------------------------------------------
 
