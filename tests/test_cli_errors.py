@@ -77,4 +77,4 @@ def test_a_bad_stack_file_names_its_line_and_key(tmp_path):
     assert done.stderr.splitlines() == [
         "activeteleop up: s.toml, line 3: services.a.restart: must be a string, got integer 3",
         "s.toml, line 4: services.a.foo: unknown field (known fields: command, args, env, "
-        "depends_on, ready, ready_timeout_s, restart, max_restarts, backoff, cwd)"]
+        "depends_on, ready, ready_timeout_s, restart, max_restarts, backoff, cwd, nice)"]

@@ -167,6 +167,8 @@ def test_unknown_dependency():
     ('command = "x"\nenv = { X = [1] }', "services.a.env.X", "string or a number"),
     ('command = "x"\nargs = ["{pyton}"]', "services.a.args", "unknown placeholder {pyton}"),
     ('command = "x"\ncwd = true', "services.a.cwd", "must be a string, got boolean true"),
+    ('command = "x"\nnice = 20', "services.a.nice", "must be at most 19, got 20"),
+    ('command = "x"\nnice = -5', "services.a.nice", "at least 0"),
 ])
 def test_wrong_types_name_field_and_line(line, field, expect):
     text = "name = \"t\"\n\n[services.a]\n" + line + "\n"

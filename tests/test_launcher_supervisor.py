@@ -60,7 +60,7 @@ if a.odd:
                             + b"x" * 70000 + b"\n")
     sys.stdout.flush()
 if a.where:
-    print(f"cwd {os.getcwd()} stdin {sys.stdin.read()!r}", flush=True)
+    print(f"cwd {os.getcwd()} stdin {sys.stdin.read()!r} nice {os.nice(0)}", flush=True)
 name = os.environ["ACTIVETELEOP_SERVICE"]
 print(f"hello from {name} pid {os.getpid()} "
       f"connect {os.environ['ACTIVETELEOP_ZENOH_CONNECT']}", flush=True)
@@ -525,7 +525,18 @@ def test_a_service_runs_in_its_folder_and_never_reads_the_launchers_stdin(tmp_pa
         os.dup2(saved_stdin, 0)
         os.close(saved_stdin)
         os.close(read_end)
-    assert f"cwd {tmp_path / 'work'} stdin ''" in lines.of("a")
+    assert f"cwd {tmp_path / 'work'} stdin '' nice {os.nice(0)}" in lines.of("a")
+
+
+def test_a_service_with_nice_runs_at_that_much_lower_priority(tmp_path):
+    """The recorder and viz of a stack yield the cores to the loops (nice = 10)."""
+    path = write_stack(tmp_path, service("a", "--no-token", "--where", "--exit", "0", extra="""
+        ready = "started"
+        nice = 7
+    """))
+    lines = Lines()
+    assert Supervisor(load_stack(path), echo=lines).run(10.0) == 0
+    assert any(line.endswith(f" nice {min(19, os.nice(0) + 7)}") for line in lines.of("a"))
 
 
 def test_shutdown_escalates_sigint_sigterm_sigkill_to_the_process_group(tmp_path):

@@ -59,6 +59,8 @@ A stack file is TOML (read with :mod:`tomllib`). Every field is optional unless 
                                 # a run longer than reset_after_s resets the count
     cwd = "."                   # working directory, relative to this file (default: the
                                 # launcher's own working directory)
+    nice = 10                   # 0 (default) .. 19: a lower CPU priority than the loops'
+                                # (the recorder, viz), for the service and what it starts
 
 Placeholders in command, args, env values and cwd: ``{python}`` (the launcher's interpreter),
 ``{stack_dir}`` (the folder of this file), ``{out}`` (the launcher's output folder; an error when
@@ -130,6 +132,7 @@ class ServiceSpec:
     max_restarts: int = 5
     backoff: Backoff = field(default_factory=Backoff)
     cwd: str | None = None
+    nice: int = 0           # added to the launcher's niceness (0..19: only lower priority)
     line: int | None = None  # of the service's table in the stack file
 
     def liveliness_key(self, vehicle: str, instance: str | None = None) -> str:
@@ -496,8 +499,10 @@ ROUTER_FIELDS = ("role", "pki", "local_port", "link_listen", "link_connect", "ac
 ROLES = ("ground", "vehicle")
 SHUTDOWN_FIELDS = ("sigint_s", "sigterm_s", "sigkill_s")
 SERVICE_FIELDS = ("command", "args", "env", "depends_on", "ready", "ready_timeout_s", "restart",
-                  "max_restarts", "backoff", "cwd")
+                  "max_restarts", "backoff", "cwd", "nice")
 BACKOFF_FIELDS = ("initial_s", "factor", "max_s", "reset_after_s")
+#: The largest niceness (the lowest priority) a service may be given.
+MAX_NICE = 19
 
 
 def _vehicle_problem(value: str) -> str | None:
@@ -565,13 +570,17 @@ def _service(c: _Checker, name: str, table: Any, default_timeout: float) -> Serv
     cwd = c.string(table, path + ("cwd",), None)
     if cwd is not None:
         c.placeholders(path + ("cwd",), cwd)
+    nice = c.integer(table, path + ("nice",), 0)
+    if nice > MAX_NICE:
+        c.error(path + ("nice",), f"must be at most {MAX_NICE}, got {nice}")
+        nice = 0
     if not ok:
         return None
     return ServiceSpec(
         name=name, command=tuple(argv), env=env, depends_on=tuple(depends or ()), ready=ready,
         ready_timeout_s=timeout or default_timeout, restart=restart, max_restarts=max_restarts,
         backoff=Backoff(initial or 0.0, factor or 1.0, max_s or 0.0, reset or 0.0),
-        cwd=cwd, line=c.index.line_of(path),
+        cwd=cwd, nice=nice, line=c.index.line_of(path),
     )
 
 

@@ -477,6 +477,12 @@ class Supervisor:
             s.proc = None
             self._after_exit(s, 127)
             return
+        if spec.nice:
+            try:
+                os.setpriority(os.PRIO_PROCESS, proc.pid, os.getpriority(os.PRIO_PROCESS, 0)
+                               + spec.nice)
+            except OSError as exc:      # it exited at once; its exit is handled as any other
+                self._say(f"cannot lower the priority of {spec.name}: {exc}")
         if log is not None:
             log.write(f"--- pid {proc.pid}: {' '.join(argv)}\n")
             log.flush()
