@@ -9,7 +9,9 @@ image (pybullet MarkerWorld, `width` x `height`, rendered off the loop by render
 the pose and stamp of the tick that asked for it) with its CameraCalibration, and the true
 features (FeatureTruth, the ground truth of recordings and of the Foxglove scene) at TRUTH_HZ.
 The features are `world.feature_cluster(default_rng(world_seed), n_features, half_width)` with
-ids 0..N-1 (`features()` rebuilds them for a test's ground truth).
+ids 0..N-1 (`features()` rebuilds them for a test's ground truth). ``realtime`` (true): the
+loop's thread in SCHED_FIFO at ``realtime_priority`` (45, below the master's loop) and the
+collector quieted, as the master does (services/runtime/realtime.py; logged where refused).
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import numpy as np
 from activeteleop.protocol import messages
 from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.runtime import zenoh_node
+from activeteleop.services.runtime.realtime import quiet_gc, realtime_thread
 from activeteleop.services.runtime.settings import load_settings
 from activeteleop.services.runtime.zenoh_node import Periodic, ZenohNode
 from activeteleop.services.uav_sim import world
@@ -47,6 +50,8 @@ class UavSimSettings:
     width: int = 320
     height: int = 240
     hfov_deg: float = 90.0
+    realtime: bool = True
+    realtime_priority: int = 45     # below the master's 49
 
 
 def features(s: UavSimSettings) -> np.ndarray:
@@ -90,6 +95,11 @@ def main(config: str | None = None) -> int:
 
         camera = RenderWorker(lambda position: scene.render(position, cam),
                               publish_image).start()
+        if s.realtime:              # the loop's thread only: the camera thread exists already
+            refused = realtime_thread(s.realtime_priority)
+            quiet_gc()
+            _log.info("loop: %s, collector quieted",
+                      refused or f"SCHED_FIFO priority {s.realtime_priority}")
         zn.ready()
         loop = Periodic(s.step_hz, zn.stop)
         # GPS and camera on their own deadlines (bus time), not tick counts: a tick that the
