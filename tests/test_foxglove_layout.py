@@ -75,6 +75,19 @@ def test_the_panels_are_there_in_the_format_foxglove_and_lichtblick_import():
     assert data["layout"]["direction"] == "column" and data["layout"]["splitPercentage"] == 60
 
 
+def test_what_lichtblick_1_28_needs_to_show_every_panel():
+    """From a run of a Lichtblick 1.28.1 build on a recording (docs/recording.md): it reads its
+    own title key, never redraws a plot with a following window over a preloaded file, and
+    advises preloading the transforms of a 3D or Image panel."""
+    configs = fl_tool.layout_dict()["configById"]
+    for panel_id, config in configs.items():
+        assert config["lichtblickPanelTitle"] == config["foxglovePanelTitle"], panel_id
+        if panel_id.startswith("Plot!"):
+            assert "followingViewWidth" not in config, panel_id
+        if panel_id.split("!")[0] in ("3D", "Image"):
+            assert config["scene"]["transforms"]["enablePreloading"] is True, panel_id
+
+
 @pytest.mark.parametrize(("mutate", "why"), [
     (lambda d: d.pop("configById"), "missing field 'configById'"),
     (lambda d: d.pop("playbackConfig"), "missing field 'playbackConfig'"),

@@ -19,7 +19,15 @@ panel ids ``3D!scene``, ``Image!camera``, ``Plot!...``), for one vehicle (``uav1
   there, is projected into the image);
 - four Plot panels: the assistive force F_a (x, y) and the master's force f_m[0], f_m[1] from
   the raw bus channels, chi_tot and the map RMSE from ``/uav1/estimation``, and the UAV's
-  velocity.
+  velocity, over the whole recording.
+
+Checked in a Lichtblick 1.28.1 web build from source, with a 15 s recording of the sim stack:
+every channel decodes; each panel carries both title keys (``foxglovePanelTitle`` and
+Lichtblick's ``lichtblickPanelTitle``); the plots have no following window
+(``followingViewWidth``: with a preloaded file Lichtblick never redraws a following plot, its
+issue 960); the 3D and Image panels preload the transforms (``enablePreloading``, which
+Lichtblick advises for transform topics). Its one remaining alert is a performance warning,
+"High frequency topics detected" (the 200 Hz telemetry and commands are above its 60 Hz hint).
 
 Message paths (Foxglove's FoxQL, the grammar of its message-path parser): ``topic.field.sub``,
 a repeated field indexed as ``field[i]``. A topic needs no leading slash (``topicName -> id
@@ -112,7 +120,6 @@ def _plot(title: str, y_label: str, series: list[fl.PlotSeries]) -> fl.PlotPanel
         paths=series, y_axis_label=y_label, x_axis_val="timestamp", show_legend=True,
         legend_display="floating", floating_legend_position="top-left",
         show_plot_values_in_legend=True, show_x_axis_labels=True, show_y_axis_labels=True,
-        time_window_mode="sliding", following_view_width=30.0, playback_bar_position="right",
         is_synced=True))
 
 
@@ -125,7 +132,8 @@ def build_layout(vehicle: str = VEHICLE) -> fl.Layout:
                                             theta_offset=45.0, target_offset=(0.0, 0.0, 0.0),
                                             fovy=45.0, near=0.5, far=5000.0),
         scene=fl.BaseRendererSceneSettings(transforms=fl.BaseRendererTransforms(
-            visible=True, show_label=True, axis_size=1.5, label_size=0.5)),
+            visible=True, show_label=True, axis_size=1.5, label_size=0.5,
+            enable_preloading=True)),
         layers={"grid": fl.BaseRendererGridLayerSettings(
             instance_id="grid", label="Grid (10 m)", visible=True, frame_id=WORLD_FRAME,
             size=200.0, divisions=20, line_width=1.0, color="#248effcc",
@@ -138,6 +146,8 @@ def build_layout(vehicle: str = VEHICLE) -> fl.Layout:
                 visible=True, distance=3.0, width=2.0, color="#ffff33ff"),
         }))
     image = fl.ImagePanel(title="Camera", config=fl.ImageConfig(
+        scene=fl.BaseRendererSceneSettings(transforms=fl.BaseRendererTransforms(
+            enable_preloading=True)),
         image_mode=fl.ImageModeConfig(image_topic=t["camera/image"],
                                       calibration_topic=t["camera/calibration"]),
         topics={t["scene"]: fl.BaseRendererSceneUpdateTopicSettings(visible=True)}))
@@ -196,7 +206,9 @@ def _mosaic(node: dict[str, Any], config_by_id: dict[str, Any]) -> Any:
     panel_id = f"{kind}!{_slug(node.get('title', kind))}"
     if panel_id in config_by_id:
         raise ValueError(f"two panels would share the id {panel_id!r}")
-    config_by_id[panel_id] = {**node.get("config", {}), "foxglovePanelTitle": node["title"]}
+    # Foxglove reads its own title key, Lichtblick (1.11 and later) its own
+    config_by_id[panel_id] = {**node.get("config", {}), "foxglovePanelTitle": node["title"],
+                              "lichtblickPanelTitle": node["title"]}
     return panel_id
 
 
