@@ -135,7 +135,8 @@ def _bench(args: argparse.Namespace) -> int:
         from activeteleop.tools.bench import stack
 
         return stack.main(json_path=args.json, duration_s=args.duration, stack=args.stack,
-                          viz=not args.no_viz, out=args.out)
+                          viz=not args.no_viz, out=args.out, features=args.features,
+                          image=args.image)
     if args.target == "recorder":
         from activeteleop.tools.bench import recorder
 
@@ -481,6 +482,10 @@ def build_parser() -> argparse.ArgumentParser:
                             "ready (default 60)")
     bench.add_argument("--stack", default="sim",
                        help="stack: the shipped stack to measure (default sim)")
+    bench.add_argument("--features", type=int, default=None, metavar="N",
+                       help="stack: N markers in the simulated world (225: the explore field)")
+    bench.add_argument("--image", default=None, metavar="WxH",
+                       help="stack: the simulated camera's image size, e.g. 640x480")
     bench.add_argument("--no-viz", action="store_true",
                        help="stack: without the viz service (it runs by default)")
     bench.add_argument("--out", default=None,

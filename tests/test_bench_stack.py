@@ -10,6 +10,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from activeteleop.tools.bench import stack
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -49,6 +51,18 @@ def test_the_goals_say_met_missed_or_unknown():
     assert stack.goal_row(s, "c", ("total", "cpu_percent_of_machine"), "<", 70.0)["met"] is None
 
 
+def test_world_options_become_uav_sim_settings(tmp_path):
+    assert stack.world_settings(225, "640x480") == {"n_features": 225, "half_width": 70.0,
+                                                    "width": 640, "height": 480}
+    assert stack.world_settings(None, None) == {}
+    for bad in ((0, None), (None, "640")):
+        with pytest.raises(ValueError, match="--features|--image"):
+            stack.world_settings(*bad)
+    text = stack._stack_text(ROOT / "deploy" / "sim.toml", tmp_path, False, {"width": 640})
+    assert f"run uav-sim --config {tmp_path / 'uav-sim-bench.toml'}" in text
+    assert (tmp_path / "uav-sim-bench.toml").read_text() == "[uav-sim]\nwidth = 640\n"
+
+
 def test_the_bench_runs_the_stack_and_writes_its_json(tmp_path):
     out = tmp_path / "run"
     done = subprocess.run(
@@ -58,7 +72,7 @@ def test_the_bench_runs_the_stack_and_writes_its_json(tmp_path):
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     s = json.loads((tmp_path / "stack.json").read_text())
     assert set(s) == {"stack", "duration_s", "viz", "cores", "services", "total", "loops",
-                      "rates", "paths", "goals"}
+                      "rates", "paths", "goals", "uav_sim"}
     assert set(s["services"]) == {"uav-sim", "vision", "estimator", "master", "recorder", "viz"}
     for v in s["services"].values():
         assert set(v) == {"cpu_percent_of_core", "rss_mb", "restarts"}

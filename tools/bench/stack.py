@@ -126,8 +126,20 @@ def loop_counts(logs: Path) -> dict[str, dict[str, Any]]:
     return out
 
 
-def _stack_text(stack_path: Path, out: Path, viz: bool) -> str:
+UAV_SIM_COMMAND = "{python} -m activeteleop run uav-sim"
+
+
+def _stack_text(stack_path: Path, out: Path, viz: bool, uav_sim: dict[str, Any] | None = None
+                ) -> str:
+    """The stack file's text, with a viz service and the uav-sim settings given (a world of
+    more features, larger images) in a settings file of the run."""
     text = stack_path.read_text()
+    if uav_sim:
+        if UAV_SIM_COMMAND + '"' not in text:
+            raise ValueError(f"{stack_path.name} runs no plain uav-sim to give settings to")
+        config = out / "uav-sim-bench.toml"
+        config.write_text("[uav-sim]\n" + "".join(f"{k} = {v!r}\n" for k, v in uav_sim.items()))
+        text = text.replace(UAV_SIM_COMMAND + '"', f'{UAV_SIM_COMMAND} --config {config}"')
     if viz:
         viz_config = out / "viz-bench.toml"
         viz_config.write_text('[viz]\nport = 0\n')
@@ -136,7 +148,8 @@ def _stack_text(stack_path: Path, out: Path, viz: bool) -> str:
 
 
 def run_stack(stack: str, duration_s: float, out: Path, viz: bool = True,
-              ready_timeout_s: float = 60.0, progress=sys.stderr) -> dict[str, Any]:
+              uav_sim: dict[str, Any] | None = None, ready_timeout_s: float = 60.0,
+              progress=sys.stderr) -> dict[str, Any]:
     """Run the stack (module doc) and measure it; returns the summary."""
     from activeteleop import deploy
     from activeteleop.tools import plot_mcap, report
@@ -147,7 +160,7 @@ def run_stack(stack: str, duration_s: float, out: Path, viz: bool = True,
     if (out / "recording.mcap").exists():
         raise ValueError(f"{out} holds an earlier run; give a new folder")
     out.mkdir(parents=True, exist_ok=True)
-    spec = parse_stack(_stack_text(stack_path, out, viz), stack_path)
+    spec = parse_stack(_stack_text(stack_path, out, viz, uav_sim), stack_path)
     sup = Supervisor(spec, out_dir=out, echo=lambda _line: None)
     code: list[int] = []
     runner = threading.Thread(target=lambda: code.append(sup.run(None)), daemon=True)
@@ -182,8 +195,10 @@ def run_stack(stack: str, duration_s: float, out: Path, viz: bool = True,
         runner.join(timeout=60)
     summary = plot_mcap.plot_recording(out / "recording.mcap", out / "report")
     record = report.read_record(out / "report" / report.RECORD_DIR)
-    return measured(stack, duration_s, viz, meter, loop_counts(out / "logs"), summary, record,
-                    sup.restart_counts)
+    s = measured(stack, duration_s, viz, meter, loop_counts(out / "logs"), summary, record,
+                 sup.restart_counts)
+    s["uav_sim"] = dict(uav_sim or {})
+    return s
 
 
 def _percentiles_ms(values_ns) -> dict[str, Any]:
@@ -249,8 +264,10 @@ def _fmt(v: Any, spec: str = ".1f") -> str:
 
 
 def tables(s: dict[str, Any]) -> str:
+    world = ", ".join(f"{k} {v}" for k, v in s.get("uav_sim", {}).items())
     lines = [f"stack {s['stack']} ({'with' if s['viz'] else 'without'} viz), "
-             f"{s['duration_s']:.0f} s, {s['cores']} cores",
+             f"{s['duration_s']:.0f} s, {s['cores']} cores" + (f"; uav-sim {world}" if world
+                                                                else ""),
              "", "| service | CPU % of a core | RSS MB | restarts |", "|---|---:|---:|---:|"]
     for name, v in s["services"].items():
         lines.append(f"| {name} | {_fmt(v['cpu_percent_of_core'])} | {_fmt(v['rss_mb'], '.0f')}"
@@ -275,11 +292,33 @@ def tables(s: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def world_settings(features: int | None, image: str | None) -> dict[str, Any]:
+    """uav-sim settings of --features N (over the explore field's +-70 m when N > 25) and
+    --image WxH; ValueError naming the option if bad."""
+    out: dict[str, Any] = {}
+    if features is not None:
+        if features < 1:
+            raise ValueError(f"--features must be at least 1, got {features}")
+        out["n_features"] = features
+        if features > 25:
+            out["half_width"] = 70.0
+    if image is not None:
+        try:
+            width, height = (int(v) for v in image.lower().split("x"))
+        except ValueError:
+            raise ValueError(f"--image must be WIDTHxHEIGHT, e.g. 640x480, got {image!r}") \
+                from None
+        out.update(width=width, height=height)
+    return out
+
+
 def main(json_path: str | None, duration_s: float | None, stack: str = "sim",
-         viz: bool = True, out: str | None = None) -> int:
+         viz: bool = True, out: str | None = None, features: int | None = None,
+         image: str | None = None) -> int:
     folder = Path(out) if out else Path(tempfile.mkdtemp(prefix="bench-stack-"))
     try:
-        s = run_stack(stack, 60.0 if duration_s is None else duration_s, folder, viz=viz)
+        s = run_stack(stack, 60.0 if duration_s is None else duration_s, folder, viz=viz,
+                      uav_sim=world_settings(features, image))
     except (FileNotFoundError, ValueError) as exc:     # a stack or folder to fix
         print(f"activeteleop bench stack: {exc}", file=sys.stderr)
         return 2
