@@ -26,13 +26,16 @@ def test_a_stat_line_is_read_past_a_name_with_spaces_and_parentheses():
 
 
 def test_the_meter_gives_a_share_of_one_core_between_its_samples(monkeypatch):
-    usage = iter([{7: (100, 4096)}, {7: (150, 8192)}])
+    usage = iter([{7: (100, 4096)}, {7: (150, 8192)}, {9: (5, 4096)}, {9: (25, 4096)}])
     monkeypatch.setattr(stack, "group_usage", lambda groups: next(usage))
     meter = stack.CpuMeter()
     meter.sample({"uav-sim": 7}, 10.0)
     meter.sample({"uav-sim": 7}, 12.0)
     assert meter.cpu_percent("uav-sim") == 100.0 * 50 / stack.CLOCK_TICKS / 2.0
     assert meter.rss_peak["uav-sim"] == 8192 and meter.cpu_percent("vision") is None
+    meter.sample({"uav-sim": 9}, 13.0)          # restarted: a new process group
+    meter.sample({"uav-sim": 9}, 14.0)
+    assert meter.cpu_percent("uav-sim") == 100.0 * (50 + 20) / stack.CLOCK_TICKS / 4.0
 
 
 def test_loop_counts_come_from_the_services_last_stop_line(tmp_path):

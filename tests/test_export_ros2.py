@@ -260,19 +260,22 @@ def test_compressed_images_are_jpeg_on_the_image_transport_topic(tmp_path):
     assert pixels.shape == (6, 8, 3)
 
 
-def test_several_vehicles_get_prefixed_frames(tmp_path):
-    flight = sorted(_flight("uav1", 4) + _flight("uav2", 4), key=lambda item: item[2])
+def test_several_vehicles_get_prefixed_frames_and_ros_legal_names(tmp_path):
+    """The delayed-link stack records the ground's relayed copy under ``uav1-ground``."""
+    flight = sorted(_flight("uav1", 4) + _flight("uav1-ground", 4), key=lambda item: item[2])
     out = tmp_path / "bag.mcap"
     report = export_ros2.export_ros2(_record(tmp_path / "two.mcap", flight), out,
                                      progress=False)
-    assert report.vehicles == ["uav1", "uav2"]
+    assert report.vehicles == ["uav1", "uav1-ground"]
+    assert all(ROS_TOPIC.match(t) for t in report.written), sorted(report.written)
     frames = set()
     with AnyReader([out]) as reader:
         for connection, _, raw in reader.messages():
             if connection.topic.endswith("/odom"):
                 odom = reader.deserialize(raw, connection.msgtype)
                 frames.add((connection.topic, odom.child_frame_id))
-    assert frames == {("/uav1/odom", "uav1/base_link"), ("/uav2/odom", "uav2/base_link")}
+    assert frames == {("/uav1/odom", "uav1/base_link"),
+                      ("/uav1_ground/odom", "uav1_ground/base_link")}
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess:
@@ -321,6 +324,26 @@ def test_a_failed_export_leaves_no_part_file(tmp_path, monkeypatch):
     with pytest.raises(RuntimeError):
         export_ros2.export_ros2(src, tmp_path / "bag.mcap", progress=False)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["flight.mcap"]
+
+
+def test_a_calibration_without_r_and_p_gets_the_identity_and_k_with_a_zero_column():
+    from rosbags.typesys import Stores, get_typestore
+
+    from activeteleop.tools.ros2_messages import Ros2Converter, ros_name
+
+    st = codec.HeaderStamper("test")
+    cal = messages.camera_calibration(st.header(T0), 8, 6, 400.0, 401.0, 4.0, 3.0)
+    del cal.calibration.R[:]
+    del cal.calibration.P[:]
+    converter = Ros2Converter(get_typestore(Stores.ROS2_JAZZY))
+    converter.on_message(cal)
+    pixels = np.zeros((6, 8, 3), np.uint8)
+    out = converter.on_message(messages.camera_image(st.header(T0), pixels, "rgb8"))
+    (info,) = [m.message for m in out if m.msgtype == "sensor_msgs/msg/CameraInfo"]
+    assert info.r.tolist() == np.eye(3).ravel().tolist()
+    assert info.p.tolist() == [400.0, 0.0, 4.0, 0.0, 0.0, 401.0, 3.0, 0.0, 0.0, 0.0, 1.0, 0.0]
+    assert (ros_name("uav1-ground"), ros_name("7x"), ros_name("ok_1")) == (
+        "uav1_ground", "v7x", "ok_1")
 
 
 def test_unknown_bus_types_are_not_converted():

@@ -195,6 +195,8 @@ def test_settings_from_toml(tmp_path):
     ("queue_messages = 0", "viz.queue_messages"),
     ("prot = 8765", "prot"),
     ("raw = false\nscene = false", "nothing to serve"),
+    ('operator = true\nhost = "0.0.0.0"', "viz.host must be a loopback address"),
+    ("input_hz = 0", "viz.input_hz"),
 ])
 def test_a_bad_setting_is_an_error_naming_it(tmp_path, capsys, text, field):
     path = tmp_path / "viz.toml"

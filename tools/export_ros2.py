@@ -225,5 +225,9 @@ def main(args) -> int:
     except (FileNotFoundError, ValueError) as exc:      # mcap_io.NotMcapError among them
         print(f"activeteleop export: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:                              # cannot write there: disk, rights
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"activeteleop export: {where}{exc.strerror or exc}", file=sys.stderr)
+        return 1
     print(json.dumps(report.as_dict(), indent=2) if args.json else report.text())
     return 0

@@ -51,7 +51,7 @@ from activeteleop.protocol import codec, keys, messages
 from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.runtime import run_state
 from activeteleop.tools import mcap_io
-from activeteleop.tools.playback import PlaybackClock
+from activeteleop.tools.playback import PLAYING, PlaybackClock
 from activeteleop.tools.replay_foxglove import ServeError
 
 _log = logging.getLogger(__name__)
@@ -210,8 +210,13 @@ def replay_online(
             try:
                 for m in _selected(mcap_io.iter_messages(files, report), keep, start_offset_s,
                                    bar.update):
-                    if from_ns is not None and m.log_time_ns < from_ns:
-                        continue
+                    if from_ns is not None:
+                        if m.log_time_ns < from_ns:
+                            continue
+                        with cond:      # reading up to the seek took time: due from now on
+                            if clock.status == PLAYING:
+                                clock.start(time.monotonic(), m.log_time_ns)
+                        from_ns = None
                     sought = _pace(clock, cond, m.log_time_ns, stop)
                     if sought is not None:
                         break

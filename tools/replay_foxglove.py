@@ -31,6 +31,7 @@ from foxglove.websocket import (
 
 from activeteleop.services.recorder.recorder import channel_spec
 from activeteleop.services.viz import origin_gate
+from activeteleop.services.viz.internal_tls import make_internal_tls
 from activeteleop.tools import mcap_io
 from activeteleop.tools.playback import ENDED, PAUSED, PLAYING, PlaybackClock
 
@@ -79,14 +80,17 @@ class FoxglovePlayback(ServerListener):
         self.channels: dict[str, foxglove.Channel] = {}
         self.requests = 0
         self._last_time_wall = 0.0
+        tls = make_internal_tls()
         try:
             self.server = foxglove.start_server(
                 name="activeteleop replay", host="127.0.0.1", port=0, context=self.context,
                 capabilities=[Capability.PlaybackControl, Capability.Time],
-                server_listener=self, playback_time_range=(clock.start_ns, clock.end_ns))
+                server_listener=self, playback_time_range=(clock.start_ns, clock.end_ns),
+                tls_cert=tls.cert_pem, tls_key=tls.key_pem)
         except RuntimeError as exc:
             raise ServeError(f"cannot start the Foxglove server: {exc}") from None
-        self.gate = origin_gate.OriginGate(host, port, self.server.port, allowed_origins)
+        self.gate = origin_gate.OriginGate(host, port, self.server.port, allowed_origins,
+                                           upstream_tls=tls.client_context())
         try:
             self.port = self.gate.start()
         except (RuntimeError, OSError) as exc:

@@ -35,7 +35,8 @@ the odometry, all world ENU on the bus, are the same vectors in base_link. The c
 ``camera_optical_frame`` (z along the optical axis, x right, y down in the image) is the
 optical frame of frames.py: a half turn about x from base_link, published once on
 /tf_static. With several vehicles in one recording the frames of each are prefixed with its
-id (``uav1/base_link``), `frames_for`.
+id (``uav1/base_link``), `frames_for`; an id that is no ROS name (``uav1-ground``) becomes one
+(``uav1_ground``, `ros_name`).
 
 The feature map (Alg. 2) is a MarkerArray that replaces the previous one (a DELETEALL marker
 first): an ellipsoid per feature at ``n_sigma`` standard deviations of its world covariance
@@ -47,6 +48,7 @@ stamp.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -91,14 +93,21 @@ class Ros2Frames:
     master: str = "master"
 
 
+def ros_name(token: str) -> str:
+    """A bus name (``uav1-ground``) as a ROS name token: ``-`` becomes ``_``, and a token that
+    does not start with a letter gets one (``_1`` -> ``v_1``)."""
+    name = re.sub(r"[^A-Za-z0-9_]", "_", token)
+    return name if name[:1].isalpha() else f"v{name}"
+
+
 def frames_for(vehicle: str, prefixed: bool) -> Ros2Frames:
     """The REP-105 frames of vehicle; prefixed (several vehicles in one bag): ``V/base_link``,
     ``V/camera_optical_frame``, ``V/master`` (map is shared)."""
     if not prefixed:
         return Ros2Frames()
-    base = Ros2Frames()
-    return Ros2Frames(map=base.map, base_link=f"{vehicle}/{base.base_link}",
-                      camera=f"{vehicle}/{base.camera}", master=f"{vehicle}/{base.master}")
+    base, v = Ros2Frames(), ros_name(vehicle)
+    return Ros2Frames(map=base.map, base_link=f"{v}/{base.base_link}",
+                      camera=f"{v}/{base.camera}", master=f"{v}/{base.master}")
 
 
 @dataclass(frozen=True)
@@ -129,7 +138,7 @@ class Ros2Converter:
         self.jpeg_quality = int(jpeg_quality)
         self.n_sigma = float(n_sigma)
         self.ellipsoid_limits_m = (float(min_ellipsoid_m), float(max_ellipsoid_m))
-        self.topics = {name: f"/{vehicle}/{name}" for name in (
+        self.topics = {name: f"/{ros_name(vehicle)}/{name}" for name in (
             "odom", "camera/image_raw", "camera/image_raw/compressed", "camera/camera_info",
             "camera/preview/compressed", "cmd_vel", "assistive_force",
             "master/feedback_force", "feature_map", "feature_truth")}
@@ -248,11 +257,14 @@ class Ros2Converter:
     def _camera_info(self, stamp_ns: int) -> Any:
         t = self.types
         cal = self._calibration.calibration
+        k = np.asarray(cal.K, dtype=np.float64)       # R and P may be left out on the bus
         return t[CAMERA_INFO](
             header=self._header(stamp_ns, self.frames.camera), height=int(cal.height),
             width=int(cal.width), distortion_model=cal.distortion_model or "plumb_bob",
-            d=np.asarray(cal.D, dtype=np.float64), k=np.asarray(cal.K, dtype=np.float64),
-            r=np.asarray(cal.R, dtype=np.float64), p=np.asarray(cal.P, dtype=np.float64),
+            d=np.asarray(cal.D, dtype=np.float64), k=k,
+            r=np.asarray(cal.R, dtype=np.float64) if len(cal.R) == 9 else np.eye(3).ravel(),
+            p=np.asarray(cal.P, dtype=np.float64) if len(cal.P) == 12
+            else np.hstack([k.reshape(3, 3), np.zeros((3, 1))]).ravel(),
             binning_x=0, binning_y=0,
             roi=t["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0,
                                                       width=0, do_rectify=False))

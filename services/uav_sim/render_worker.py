@@ -2,10 +2,13 @@
 
 At each camera deadline the loop asks for a frame (`request`: the UAV's position at that tick
 and the tick's stamp, the frame's exposure time) and goes on with its next tick; the worker
-renders the pose (pybullet releases the GIL while it renders, so the loop keeps its rate) and
-hands the pixels and the stamp to `publish`. A request made while a frame is still rendering
-replaces the one still waiting, if any (the newest pose wins; counted in `replaced`): frames
-never queue up behind a slow renderer, and an image is never older than one render.
+renders the pose and hands the pixels and the stamp to `publish` (the image message, its
+encoding and the put). pybullet keeps the interpreter lock while it renders, so a tick that
+falls in a render still waits for it (docs/benchmarks.md: 2.4 % overruns against 9.1 % with
+the render in the loop); only a process of its own would free the loop entirely. A request
+made while a frame is still rendering replaces the one still waiting, if any (the newest pose
+wins; counted in `replaced`): frames never queue up behind a slow renderer, and an image is
+never older than one render.
 """
 
 from __future__ import annotations

@@ -95,12 +95,12 @@ def main(config: str | None = None) -> int:
 
         camera = RenderWorker(lambda position: scene.render(position, cam),
                               publish_image).start()
-        if s.realtime:              # the loop's thread only: the camera thread exists already
+        zn.ready()                  # its status thread, before the loop goes real-time
+        if s.realtime:              # the loop's thread only: the others exist already
             refused = realtime_thread(s.realtime_priority)
             quiet_gc()
             _log.info("loop: %s, collector quieted",
                       refused or f"SCHED_FIFO priority {s.realtime_priority}")
-        zn.ready()
         loop = Periodic(s.step_hz, zn.stop)
         # GPS and camera on their own deadlines (bus time), not tick counts: a tick that the
         # rendering makes late does not slow them down

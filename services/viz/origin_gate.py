@@ -5,7 +5,9 @@ Browsers let any page open a WebSocket to 127.0.0.1 and say where it came from o
 Origin, so a page of another site open in the operator's browser could read the whole bus
 from it. The SDK's server therefore listens on an ephemeral loopback port of its own, and this
 gate listens on the viz port: a handshake whose Origin is not allowed gets 403 (counted and
-logged); an allowed one is relayed, frame by frame and with its subprotocol, both ways.
+logged); an allowed one is relayed, frame by frame and with its subprotocol, both ways. The
+hop to the SDK's port is TLS with a certificate of this run only (internal_tls.py), so a page
+that finds that port by scanning cannot open it either.
 
 Allowed: no Origin at all (a native client: Foxglove's or Lichtblick's desktop app, a script)
 and the origins listed (``allowed_origins``; by default Foxglove's web app). ``null`` (a
@@ -16,6 +18,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import ssl
 import threading
 from collections.abc import Callable
 
@@ -45,8 +48,10 @@ class OriginGate:
     """The relay of the module docstring, on its own thread and event loop."""
 
     def __init__(self, host: str, port: int, upstream_port: int, allowed: tuple[str, ...],
-                 on_refused: Callable[[str | None], None] = lambda origin: None) -> None:
+                 on_refused: Callable[[str | None], None] = lambda origin: None,
+                 upstream_tls: ssl.SSLContext | None = None) -> None:
         self.host, self.port, self.upstream_port = host, port, upstream_port
+        self.upstream_tls = upstream_tls
         self.allowed = tuple(allowed)
         self.on_refused = on_refused
         self.refused = 0
@@ -96,9 +101,11 @@ class OriginGate:
                      .split(",") if p.strip()]
         async with aiohttp.ClientSession() as session:
             try:
+                scheme = "ws" if self.upstream_tls is None else "wss"
                 upstream = await session.ws_connect(
-                    f"ws://127.0.0.1:{self.upstream_port}{request.path_qs}",
-                    protocols=protocols, max_msg_size=0, autoping=True)
+                    f"{scheme}://127.0.0.1:{self.upstream_port}{request.path_qs}",
+                    protocols=protocols, max_msg_size=0, autoping=True,
+                    ssl=self.upstream_tls if self.upstream_tls is not None else True)
             except aiohttp.ClientError as exc:
                 raise web.HTTPBadGateway(text=f"the Foxglove server: {exc}\n") from None
             ws = web.WebSocketResponse(protocols=[upstream.protocol] if upstream.protocol

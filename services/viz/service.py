@@ -43,6 +43,7 @@ port), ``keys``, ``raw``, ``scene``, ``queue_messages``, ``queue_bytes``, ``imag
 from __future__ import annotations
 
 import collections
+import ipaddress
 import logging
 import sys
 import threading
@@ -61,6 +62,7 @@ from activeteleop.services.runtime import live_settings, zenoh_node
 from activeteleop.services.runtime.settings import load_settings
 from activeteleop.services.runtime.zenoh_node import ZenohNode
 from activeteleop.services.viz import origin_gate
+from activeteleop.services.viz.internal_tls import make_internal_tls
 from activeteleop.services.viz.operator_station import OperatorStation
 from activeteleop.services.viz.parameters import settings_parameters
 from activeteleop.services.viz.scene import IMAGE_FORMATS, FoxgloveScenes, SceneConfig
@@ -116,6 +118,10 @@ def check_settings(s: VizSettings) -> VizSettings:
         fail("takeoff_altitude_m", "at least 0 m (0: the vehicle's own take-off height)")
     if s.image_format not in IMAGE_FORMATS:
         fail("image_format", f"one of {', '.join(IMAGE_FORMATS)}")
+    if s.operator and not ipaddress.ip_address(
+            "127.0.0.1" if s.host == "localhost" else s.host).is_loopback:
+        fail("host", "a loopback address with operator = true (the vehicle services and the "
+                     "Teleop input are for this host's pilot; across hosts use the link)")
     if not (s.raw or s.scene):
         raise ValueError(f"{SERVICE}.raw and {SERVICE}.scene are both false: nothing to serve")
     return replace(s, keys=tuple(s.keys))
@@ -367,15 +373,18 @@ def serve(s: VizSettings, stop: threading.Event | None = None) -> int:
     gate: origin_gate.OriginGate | None = None
     try:
         try:
+            tls = make_internal_tls()
             server = foxglove.start_server(
                 name=SERVER_NAME, host="127.0.0.1", port=0, context=context,
                 capabilities=capabilities, server_listener=VizListener(station, zn.session),
                 supported_encodings=["json"] if station else None,
-                services=station.services() if station else None)
+                services=station.services() if station else None,
+                tls_cert=tls.cert_pem, tls_key=tls.key_pem)
             gate = origin_gate.OriginGate(
                 s.host, s.port, server.port, tuple(s.allowed_origins),
                 on_refused=lambda origin: zn.drops.drop(
-                    "websocket/origin", "refused", f"Origin {origin!r} not allowed"))
+                    "websocket/origin", "refused", f"Origin {origin!r} not allowed"),
+                upstream_tls=tls.client_context())
             port = gate.start()
         except (RuntimeError, OSError) as exc:  # FoxgloveError; the port is taken
             _log.error("cannot start the Foxglove WebSocket server on %s:%d: %s", s.host,

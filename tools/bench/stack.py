@@ -85,10 +85,11 @@ def group_usage(pgids: set[int]) -> dict[int, tuple[int, int]]:
 
 @dataclass
 class CpuMeter:
-    """CPU and RSS of each service's process group between the first and last samples."""
+    """CPU and RSS of each service's process groups between the first and last samples (a
+    restarted service has a new group: the CPU of each run is added up)."""
 
-    first: dict[str, tuple[float, int]] = field(default_factory=dict)   # name -> (t, ticks)
-    last: dict[str, tuple[float, int]] = field(default_factory=dict)
+    #: (name, pgid) -> [first t, first ticks, last t, last ticks]
+    spans: dict[tuple[str, int], list[float]] = field(default_factory=dict)
     rss_peak: dict[str, int] = field(default_factory=dict)
 
     def sample(self, groups: dict[str, int], now: float) -> None:
@@ -97,16 +98,18 @@ class CpuMeter:
             ticks, rss = usage.get(pgid, (0, 0))
             if not ticks and not rss:
                 continue
-            self.first.setdefault(name, (now, ticks))
-            self.last[name] = (now, ticks)
+            span = self.spans.setdefault((name, pgid), [now, ticks, now, ticks])
+            span[2:] = [now, ticks]
             self.rss_peak[name] = max(self.rss_peak.get(name, 0), rss)
 
     def cpu_percent(self, name: str) -> float | None:
         """Percent of one core over the sampled interval."""
-        if name not in self.first:
+        spans = [v for (n, _), v in self.spans.items() if n == name]
+        if not spans:
             return None
-        (t0, k0), (t1, k1) = self.first[name], self.last[name]
-        return 100.0 * (k1 - k0) / CLOCK_TICKS / (t1 - t0) if t1 > t0 else None
+        t0, t1 = min(v[0] for v in spans), max(v[2] for v in spans)
+        ticks = sum(v[3] - v[1] for v in spans)
+        return 100.0 * ticks / CLOCK_TICKS / (t1 - t0) if t1 > t0 else None
 
 
 # ---- the run ------------------------------------------------------------------------------
