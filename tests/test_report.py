@@ -73,6 +73,8 @@ def _synthetic_recording(out_dir: Path, truth: np.ndarray) -> None:
         t = t0 + 66 * ms * k
         f = np.array([math.sin(k), math.cos(k)])
         forces.append((t, f))
+        put("vision", "bearings", messages.bearings(header("bearings", t), [3, 7], np.array(
+            [[0.0, 0.0, 1.0], [0.6, 0.0, 0.8]]), image_seq=k), t + 4 * ms)
         put("estimator", "force", messages.assistive_force(header("force", t), f, [0.1, 0.2], 5),
             t + 10 * ms)
     for k in range(500):
@@ -109,6 +111,8 @@ def test_report_from_a_synthetic_recording(tmp_path):
     assert c["map_xy_error_median_last_m"] == pytest.approx(math.hypot(0.1, 0.1), rel=1e-6)
     lat = summary["latency"]
     assert lat["image_to_force_at_recorder"]["p50_ms"] == pytest.approx(10.0, abs=1e-3)
+    assert lat["image_to_bearings_at_recorder"]["n"] == 150
+    assert lat["image_to_bearings_at_recorder"]["p99_ms"] == pytest.approx(4.0, abs=1e-3)
     # forces arrive 10 ms after their image; MasterState at 50 Hz shows them within 20 ms
     applied = lat["force_to_master_applied"]
     assert applied["n"] > 140 and 0 <= applied["p50_ms"] <= 20.0 and applied["p99_ms"] <= 20.0

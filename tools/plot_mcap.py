@@ -177,6 +177,8 @@ def plot_recording(path: str | Path | Sequence[str | Path], out_dir: str | Path,
     est = report.last_map(rec)
 
     match = report.force_to_master(rec)
+    b = rec.get("bearings")
+    lat_bearings = (b["recv_ns"] - b["stamp_ns"]) * 1e-6 if b is not None else np.zeros(0)
     lat_force = (f["recv_ns"] - f["stamp_ns"]) * 1e-6 if has_f else np.zeros(0)
     lat_master = (match["applied_ns"] - match["force_recv_ns"]) * 1e-6
     lat_e2e = (match["applied_ns"] - match["image_ns"]) * 1e-6
@@ -198,6 +200,7 @@ def plot_recording(path: str | Path | Sequence[str | Path], out_dir: str | Path,
             "fresh_fraction": float(ms["fresh"].mean()) if has_ms else None,
         },
         "latency": {
+            "image_to_bearings_at_recorder": report.percentiles(lat_bearings),
             "image_to_force_at_recorder": report.percentiles(lat_force),
             "force_to_master_applied": report.percentiles(lat_master),
             "image_to_master_applied": report.percentiles(lat_e2e),

@@ -11,8 +11,8 @@ Definitions (all times on the bus clock, ``time.time_ns()``, one host):
   and p_uav the UavState closest in stamp to the map (tracked features only);
   chi_tot = sum of the chi errors over the tracked features (1/m). The map's world position
   error |p_hat_i - p_i| is reported too.
-- image -> force: AssistiveForce arrival at the recorder minus its header stamp (the image's
-  exposure stamp).
+- image -> bearings and image -> force: Bearings and AssistiveForce arrival at the recorder
+  minus their header stamp (the image's exposure stamp).
 - force -> master: for each MasterState with a fresh force, the AssistiveForce (received within
   the master's 200 ms time-out before the state's stamp) whose F_a is closest to the applied
   F_m[:2] (the master re-projects F_a on the null space of v_s, so they are close, not equal);
@@ -295,6 +295,15 @@ def fmt(x: Any, spec: str = ".3g") -> str:
     return "-" if x is None else format(x, spec)
 
 
+def latency_table(paths: dict[str, dict[str, Any]], spec: str) -> list[str]:
+    """The lines of a markdown table of latency percentiles (`percentiles`' dicts by path)."""
+    lines = ["| path | n | p50 ms | p99 ms | max ms |", "|---|---:|---:|---:|---:|"]
+    for name, v in paths.items():
+        lines.append(f"| {name.replace('_', ' ')} | {v['n']} | {fmt(v['p50_ms'], spec)} | "
+                     f"{fmt(v['p99_ms'], spec)} | {fmt(v['max_ms'], spec)} |")
+    return lines
+
+
 def markdown(s: dict[str, Any]) -> str:
     """report.md of a summary (plot_mcap.plot_recording's)."""
     c, lat, force = s["chi"], s["latency"], s["force"]
@@ -319,11 +328,8 @@ def markdown(s: dict[str, Any]) -> str:
         f"- max |F_a| {fmt(force['fa_max_n'])} N, max |F_m| {fmt(force['fm_max_n'])} N, fresh "
         f"in {fmt(force['fresh_fraction'], '.0%')} of MasterStates.", "",
         "## Latency (bus clock, one host)", "",
-        "| path | n | p50 ms | p99 ms | max ms |", "|---|---|---|---|---|",
+        *latency_table(lat, ".2f"),
     ]
-    for name, v in lat.items():
-        lines.append(f"| {name.replace('_', ' ')} | {v['n']} | {fmt(v['p50_ms'], '.2f')} | "
-                     f"{fmt(v['p99_ms'], '.2f')} | {fmt(v['max_ms'], '.2f')} |")
     lines += ["", "force -> master applied includes the 20 ms MasterState period (upper bound).",
               "", "## Rates and drops", "", "| table | messages | Hz | seq gaps |",
               "|---|---|---|---|"]

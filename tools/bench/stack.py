@@ -30,6 +30,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from activeteleop.tools.report import fmt, latency_table, percentiles
+
 #: The budget's goals: (name, summary key path, comparison, limit).
 GOALS = (
     ("image -> force p99 < 20 ms", ("paths", "image_to_force", "p99_ms"), "<", 20.0),
@@ -39,6 +41,11 @@ GOALS = (
     ("master overruns < 0.1 %", ("loops", "master", "overrun_percent"), "<", 0.1),
     ("total CPU < 70 % of the cores", ("total", "cpu_percent_of_machine"), "<", 70.0),
 )
+#: The bench's paths and the report's latencies they are (tools/plot_mcap.py).
+PATHS = {"image_to_bearings": "image_to_bearings_at_recorder",
+         "image_to_force": "image_to_force_at_recorder",
+         "force_to_applied": "force_to_master_applied",
+         "image_to_applied": "image_to_master_applied"}
 #: The loop counts the services log when they stop.
 _LOOP_LINES = {
     "uav-sim": re.compile(r"stopping after (\d+) ticks \((\d+) overruns\)"),
@@ -155,7 +162,7 @@ def run_stack(stack: str, duration_s: float, out: Path, viz: bool = True,
               progress=sys.stderr) -> dict[str, Any]:
     """Run the stack (module doc) and measure it; returns the summary."""
     from activeteleop import deploy
-    from activeteleop.tools import plot_mcap, report
+    from activeteleop.tools import plot_mcap
     from activeteleop.tools.launcher.stack import parse_stack
     from activeteleop.tools.launcher.supervisor import Supervisor
 
@@ -197,26 +204,15 @@ def run_stack(stack: str, duration_s: float, out: Path, viz: bool = True,
         sup.request_stop("bench done")
         runner.join(timeout=60)
     summary = plot_mcap.plot_recording(out / "recording.mcap", out / "report")
-    record = report.read_record(out / "report" / report.RECORD_DIR)
-    s = measured(stack, duration_s, viz, meter, loop_counts(out / "logs"), summary, record,
+    s = measured(stack, duration_s, viz, meter, loop_counts(out / "logs"), summary,
                  sup.restart_counts)
     s["uav_sim"] = dict(uav_sim or {})
     return s
 
 
-def _percentiles_ms(values_ns) -> dict[str, Any]:
-    import numpy as np
-
-    v = np.asarray(values_ns, dtype=np.float64) * 1e-6
-    if v.size == 0:
-        return {"n": 0}
-    return {"n": int(v.size), "p50_ms": float(np.percentile(v, 50)),
-            "p99_ms": float(np.percentile(v, 99)), "max_ms": float(v.max())}
-
-
 def measured(stack: str, duration_s: float, viz: bool, meter: CpuMeter,
              loops: dict[str, dict[str, Any]], summary: dict[str, Any],
-             record: dict[str, dict], restarts: dict[str, int]) -> dict[str, Any]:
+             restarts: dict[str, int]) -> dict[str, Any]:
     """The bench's summary from what the run gave (pure; see the module doc)."""
     services = {}
     for name in sorted(meter.rss_peak):
@@ -225,14 +221,7 @@ def measured(stack: str, duration_s: float, viz: bool, meter: CpuMeter,
                           "restarts": restarts.get(name, 0)}
     cores = os.cpu_count() or 1
     total = sum(s["cpu_percent_of_core"] or 0.0 for s in services.values())
-    bearings = record.get("bearings", {})
     lat = summary.get("latency", {})
-
-    def from_report(key: str) -> dict[str, Any]:
-        p = lat.get(key, {})
-        return {"n": p.get("n", 0), "p50_ms": p.get("p50_ms"), "p99_ms": p.get("p99_ms"),
-                "max_ms": p.get("max_ms")}
-
     rates = summary.get("rates", {})
     out = {
         "stack": stack, "duration_s": duration_s, "viz": viz, "cores": cores,
@@ -240,14 +229,7 @@ def measured(stack: str, duration_s: float, viz: bool, meter: CpuMeter,
         "total": {"cpu_percent_of_core": total, "cpu_percent_of_machine": total / cores},
         "loops": loops,
         "rates": {f"{name}_hz": info.get("rate_hz") for name, info in rates.items()},
-        "paths": {
-            "image_to_bearings": _percentiles_ms(
-                bearings.get("recv_ns", []) - bearings.get("stamp_ns", 0)
-                if len(bearings.get("recv_ns", [])) else []),
-            "image_to_force": from_report("image_to_force_at_recorder"),
-            "force_to_applied": from_report("force_to_master_applied"),
-            "image_to_applied": from_report("image_to_master_applied"),
-        },
+        "paths": {path: lat.get(key, percentiles([])) for path, key in PATHS.items()},
     }
     out["goals"] = [goal_row(out, *g) for g in GOALS]
     return out
@@ -262,10 +244,6 @@ def goal_row(s: dict[str, Any], name: str, path: tuple[str, ...], op: str, limit
     return {"goal": name, "measured": value, "met": met}
 
 
-def _fmt(v: Any, spec: str = ".1f") -> str:
-    return "-" if v is None else format(v, spec)
-
-
 def tables(s: dict[str, Any]) -> str:
     world = ", ".join(f"{k} {v}" for k, v in s.get("uav_sim", {}).items())
     lines = [f"stack {s['stack']} ({'with' if s['viz'] else 'without'} viz), "
@@ -273,25 +251,22 @@ def tables(s: dict[str, Any]) -> str:
                                                                 else ""),
              "", "| service | CPU % of a core | RSS MB | restarts |", "|---|---:|---:|---:|"]
     for name, v in s["services"].items():
-        lines.append(f"| {name} | {_fmt(v['cpu_percent_of_core'])} | {_fmt(v['rss_mb'], '.0f')}"
-                     f" | {v['restarts']} |")
+        lines.append(f"| {name} | {fmt(v['cpu_percent_of_core'], '.1f')} | "
+                     f"{fmt(v['rss_mb'], '.0f')} | {v['restarts']} |")
     t = s["total"]
-    lines.append(f"| total | {_fmt(t['cpu_percent_of_core'])} "
-                 f"({_fmt(t['cpu_percent_of_machine'])} % of the machine) | | |")
+    lines.append(f"| total | {fmt(t['cpu_percent_of_core'], '.1f')} "
+                 f"({fmt(t['cpu_percent_of_machine'], '.1f')} % of the machine) | | |")
     lines += ["", "| loop | ticks | overruns | % |", "|---|---:|---:|---:|"]
     for name, v in s["loops"].items():
         lines.append(f"| {name} | {v['ticks']} | {v['overruns']} | "
-                     f"{_fmt(v['overrun_percent'], '.2f')} |")
-    lines += ["", "| path | n | p50 ms | p99 ms | max ms |", "|---|---:|---:|---:|---:|"]
-    for name, v in s["paths"].items():
-        lines.append(f"| {name.replace('_', ' ')} | {v.get('n', 0)} | {_fmt(v.get('p50_ms'))} "
-                     f"| {_fmt(v.get('p99_ms'))} | {_fmt(v.get('max_ms'))} |")
+                     f"{fmt(v['overrun_percent'], '.2f')} |")
+    lines += ["", *latency_table(s["paths"], ".1f")]
     lines += ["", "| topic | Hz |", "|---|---:|"]
-    lines += [f"| {name.removesuffix('_hz')} | {_fmt(v)} |" for name, v in s["rates"].items()]
+    lines += [f"| {name.removesuffix('_hz')} | {fmt(v, '.1f')} |" for name, v in s["rates"].items()]
     lines += ["", "| goal | measured | met |", "|---|---:|---|"]
     for g in s["goals"]:
         met = {True: "yes", False: "NO", None: "-"}[g["met"]]
-        lines.append(f"| {g['goal']} | {_fmt(g['measured'], '.2f')} | {met} |")
+        lines.append(f"| {g['goal']} | {fmt(g['measured'], '.2f')} | {met} |")
     return "\n".join(lines)
 
 
