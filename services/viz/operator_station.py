@@ -60,7 +60,6 @@ class OperatorStation:
         self.lock = threading.Lock()
         self.input_pub = zn.publisher("input", service="operator")
         self.command_pub = zn.publisher("vehicle-command", service="operator")
-        self.sent: list[str] = []            # actions sent, in order
 
     # ---- services --------------------------------------------------------------------------
 
@@ -96,7 +95,6 @@ class OperatorStation:
         altitude = self.takeoff_altitude_m if action == "takeoff" else 0.0
         self.command_pub.put(messages.vehicle_command(
             self.command_pub.header(now_ns()), messages.VEHICLE_ACTIONS[action], altitude))
-        self.sent.append(action)
         _log.info("vehicle command %s from Foxglove client %d", action, client_id)
 
     # ---- the Teleop panel (ServerListener callbacks) ---------------------------------------

@@ -324,12 +324,9 @@ class VizBridge:
 
 
 class VizListener(ServerListener):
-    """foxglove-sdk's callbacks: the live settings as parameters, the Teleop panel to the
-    operator station (if any)."""
+    """foxglove-sdk's callbacks: the live settings as read-only parameters."""
 
-    def __init__(self, station: OperatorStation | None, session=None,
-                 settings_timeout_s: float = 1.0) -> None:
-        self.station = station
+    def __init__(self, session, settings_timeout_s: float = 1.0) -> None:
         self.session = session
         self.settings_timeout_s = settings_timeout_s
 
@@ -344,17 +341,22 @@ class VizListener(ServerListener):
                      client.id, ", ".join(p.name for p in parameters))
         return self.on_get_parameters(client, [p.name for p in parameters], request_id)
 
+
+class OperatorListener(VizListener):
+    """VizListener, and the Teleop panel's client channels to the operator station."""
+
+    def __init__(self, station: OperatorStation, session) -> None:
+        super().__init__(session)
+        self.station = station
+
     def on_client_advertise(self, client, channel) -> None:
-        if self.station is not None:
-            self.station.on_client_advertise(client, channel)
+        self.station.on_client_advertise(client, channel)
 
     def on_client_unadvertise(self, client, client_channel_id: int) -> None:
-        if self.station is not None:
-            self.station.on_client_unadvertise(client, client_channel_id)
+        self.station.on_client_unadvertise(client, client_channel_id)
 
     def on_message_data(self, client, client_channel_id: int, data: bytes) -> None:
-        if self.station is not None:
-            self.station.on_message_data(client, client_channel_id, data)
+        self.station.on_message_data(client, client_channel_id, data)
 
 
 def serve(s: VizSettings, stop: threading.Event | None = None) -> int:
@@ -374,9 +376,11 @@ def serve(s: VizSettings, stop: threading.Event | None = None) -> int:
     try:
         try:
             tls = make_internal_tls()
+            listener = (VizListener(zn.session) if station is None
+                        else OperatorListener(station, zn.session))
             server = foxglove.start_server(
                 name=SERVER_NAME, host="127.0.0.1", port=0, context=context,
-                capabilities=capabilities, server_listener=VizListener(station, zn.session),
+                capabilities=capabilities, server_listener=listener,
                 supported_encodings=["json"] if station else None,
                 services=station.services() if station else None,
                 tls_cert=tls.cert_pem, tls_key=tls.key_pem)
