@@ -2,10 +2,8 @@
 
 Unit tests of the bounded queue, the bridge (lazy channels, drop counting) and the settings
 checks, and one end-to-end test: a real `activeteleop run viz` process on loopback Zenoh, a
-publisher in this process, and a WebSocket client speaking the Foxglove WebSocket protocol as
-the installed foxglove-sdk server does (subprotocol ``foxglove.sdk.v1``; JSON text ops
-``serverInfo``/``advertise``/``subscribe``; binary message data = opcode 0x01, uint32 LE
-subscription id, uint64 LE log time ns, payload).
+publisher in this process, and a client speaking the Foxglove WebSocket protocol
+(foxglove_ws_client.py; the Origin checks with a bare WebSocket).
 """
 
 from __future__ import annotations
@@ -14,7 +12,6 @@ import base64
 import json
 import re
 import signal
-import struct
 import subprocess
 import sys
 import threading
@@ -25,6 +22,7 @@ import foxglove
 import numpy as np
 import pytest
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
+from foxglove_ws_client import SUBPROTOCOL, FoxgloveClient
 from google.protobuf import descriptor_pb2
 from viz_process import running_viz
 
@@ -35,8 +33,6 @@ from activeteleop.services.viz.service import OVERFLOW, SampleQueue, VizBridge
 
 ROOT = Path(__file__).resolve().parents[1]
 V = "uav1"
-SUBPROTOCOL = "foxglove.sdk.v1"
-MESSAGE_DATA = 0x01
 T0 = 1_700_000_000_000_000_000
 
 
@@ -300,18 +296,10 @@ def test_viz_process_serves_the_bus_to_a_foxglove_websocket_client(viz_process):
         assert _recv_json(web_app, 10.0)["op"] == "serverInfo"   # Foxglove's web app may
     publisher = _Publisher(session)
     try:
-        with connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL], open_timeout=10,
-                     close_timeout=2, max_size=None, proxy=None) as ws:
-            assert ws.subprotocol == SUBPROTOCOL
-            info = _recv_json(ws, 10.0)
+        with FoxgloveClient(port, timeout=20.0) as client:
+            info = client.server_info()
             assert info["op"] == "serverInfo" and info["name"] == service.SERVER_NAME
-            channels: dict[str, dict] = {}
-            deadline = time.monotonic() + 20.0
-            while not wanted <= set(channels) and time.monotonic() < deadline:
-                msg = _recv_json(ws, max(0.1, deadline - time.monotonic()))
-                if msg["op"] == "advertise":
-                    channels.update({c["topic"]: c for c in msg["channels"]})
-            assert wanted <= set(channels), f"advertised: {sorted(channels)}"
+            channels = {topic: client.wait_channel(topic) for topic in sorted(wanted)}
 
             image = channels[image_topic]
             assert (image["encoding"], image["schemaName"], image["schemaEncoding"]) == (
@@ -324,29 +312,19 @@ def test_viz_process_serves_the_bus_to_a_foxglove_websocket_client(viz_process):
             assert channels[f"/{V}/scene"]["schemaName"] == "foxglove.SceneUpdate"
             assert channels["/tf"]["schemaName"] == "foxglove.FrameTransforms"
 
-            ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-                {"id": 1, "channelId": image["id"]}, {"id": 2, "channelId": force["id"]}]}))
-            got: dict[int, tuple[int, bytes]] = {}
-            deadline = time.monotonic() + 20.0
-            while len(got) < 2 and time.monotonic() < deadline:
-                frame = ws.recv(timeout=max(0.1, deadline - time.monotonic()))
-                if isinstance(frame, bytes) and frame[0] == MESSAGE_DATA:
-                    sub_id, log_time = struct.unpack_from("<IQ", frame, 1)
-                    got.setdefault(sub_id, (log_time, frame[13:]))
-            assert set(got) == {1, 2}, f"message data received for {sorted(got)}"
+            image_payload, log_time = client.wait_message(client.subscribe(image_topic))
+            force_payload, _ = client.wait_message(client.subscribe(force_key))
     finally:
         publisher.close()
 
-    log_time, payload = got[1]
     assert abs(log_time - time.time_ns()) < 60 * 10**9   # the bus clock (arrival time)
-    img = RawImage.FromString(payload)
+    img = RawImage.FromString(image_payload)
     assert (img.width, img.height, img.encoding, img.step) == (64, 48, "rgb8", 64 * 3)
     assert img.frame_id == f"{V}/camera"
     np.testing.assert_array_equal(
         np.frombuffer(img.data, np.uint8).reshape(48, 64, 3), publisher.pixels)
-    _, payload = got[2]
-    assert payload in publisher.forces                      # the bus bytes, untouched
-    assert pb.AssistiveForce.FromString(payload).header.source == "estimator"
+    assert force_payload in publisher.forces                # the bus bytes, untouched
+    assert pb.AssistiveForce.FromString(force_payload).header.source == "estimator"
 
     proc.send_signal(signal.SIGTERM)
     assert proc.wait(timeout=20) == 0, stderr.read_text()[-2000:]
