@@ -43,6 +43,26 @@ def test_a_thread_goes_into_sched_fifo_and_back_or_says_why_not():
         f"priority {high + 1} is outside SCHED_FIFO's 1..{high}"
 
 
+def test_a_loop_asks_for_both_and_says_what_it_got():
+    before = gc.get_threshold()
+
+    def body():
+        said = realtime.realtime_loop(11)
+        got = (os.sched_getscheduler(0), gc.get_threshold())
+        realtime.normal_thread()
+        return said, got
+
+    try:
+        said, (policy, thresholds) = _in_thread(body)
+    finally:
+        realtime.restore_gc(before)
+    assert said.endswith(", collector quieted") and thresholds[1:] == (1000, 1000)
+    if said.startswith("SCHED_FIFO priority 11"):
+        assert policy == os.SCHED_FIFO
+    else:
+        assert said.startswith("SCHED_FIFO refused: ") and policy == os.SCHED_OTHER
+
+
 def test_the_quiet_collector_freezes_the_heap_raises_thresholds_and_is_undone():
     before = gc.get_threshold()
     saved = realtime.quiet_gc(5000)

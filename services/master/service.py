@@ -47,7 +47,7 @@ from activeteleop.services.operator.arm import (
 )
 from activeteleop.services.operator.virtual_master import VirtualMaster
 from activeteleop.services.runtime import zenoh_node
-from activeteleop.services.runtime.realtime import DEFAULT_PRIORITY, quiet_gc, realtime_thread
+from activeteleop.services.runtime.realtime import DEFAULT_PRIORITY, realtime_loop
 from activeteleop.services.runtime.settings import SettingsError, load_checked
 from activeteleop.services.runtime.zenoh_node import Periodic, ZenohNode, now_ns
 
@@ -131,10 +131,7 @@ def main(config: str | None = None) -> int:
 
 def _start_realtime(s: MasterSettings) -> None:
     if s.realtime:
-        refused = realtime_thread(s.realtime_priority)
-        quiet_gc()
-        _log.info("device loop: %s, collector quieted", refused or
-                  f"SCHED_FIFO priority {s.realtime_priority}")
+        _log.info("device loop: %s", realtime_loop(s.realtime_priority))
 
 
 def _state_message(pub, stamp: int, node: MasterNode, out: MasterOutput,

@@ -40,6 +40,14 @@ def realtime_thread(priority: int = DEFAULT_PRIORITY) -> str | None:
     return None
 
 
+def realtime_loop(priority: int = DEFAULT_PRIORITY) -> str:
+    """What a hard-rate loop asks for, from its own thread: SCHED_FIFO at `priority` (where
+    the system allows) and a quiet collector; says which, for the service's log."""
+    refused = realtime_thread(priority)
+    quiet_gc()
+    return f"{refused or f'SCHED_FIFO priority {priority}'}, collector quieted"
+
+
 def normal_thread() -> None:
     """Back to the normal policy (SCHED_OTHER) for the calling thread."""
     if hasattr(os, "sched_setscheduler"):

@@ -25,7 +25,7 @@ import numpy as np
 from activeteleop.protocol import messages
 from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.runtime import zenoh_node
-from activeteleop.services.runtime.realtime import quiet_gc, realtime_thread
+from activeteleop.services.runtime.realtime import realtime_loop
 from activeteleop.services.runtime.settings import load_settings
 from activeteleop.services.runtime.zenoh_node import Periodic, ZenohNode
 from activeteleop.services.uav_sim import world
@@ -97,10 +97,7 @@ def main(config: str | None = None) -> int:
                               publish_image).start()
         zn.ready()                  # its status thread, before the loop goes real-time
         if s.realtime:              # the loop's thread only: the others exist already
-            refused = realtime_thread(s.realtime_priority)
-            quiet_gc()
-            _log.info("loop: %s, collector quieted",
-                      refused or f"SCHED_FIFO priority {s.realtime_priority}")
+            _log.info("loop: %s", realtime_loop(s.realtime_priority))
         loop = Periodic(s.step_hz, zn.stop)
         # GPS and camera on their own deadlines (bus time), not tick counts: a tick that the
         # rendering makes late does not slow them down
