@@ -42,24 +42,22 @@ _STATUS = {PLAYING: PlaybackStatus.Playing, PAUSED: PlaybackStatus.Paused,
 _log = logging.getLogger(__name__)
 
 
-def recording_schemas(files: list[Path]) -> dict[str, tuple[str, str, bytes, str]]:
-    """topic -> (schema name, schema encoding, schema data, message encoding) of the channels
-    that have a schema: from each finished file's summary; the bus keys of a truncated one from
-    the protocol's own descriptors."""
-    out: dict[str, tuple[str, str, bytes, str]] = {}
+def recording_schemas(files: list[Path]) -> dict[str, tuple[str, str, bytes]]:
+    """topic -> (schema name, schema encoding, schema data) of the channels that have a
+    schema: from each finished file's summary; the bus keys of a truncated one from the
+    protocol's own descriptors (recorder.channel_spec)."""
+    out: dict[str, tuple[str, str, bytes]] = {}
     for path in files:
         try:
             channels = mcap_io.channel_schemas(path)
         except Exception:  # a truncated file: no summary
             channels = {key: ("", "", b"") for key in mcap_io.topics([path])}
-        for topic, (name, encoding, data) in channels.items():
-            if not name:
+        for topic, schema in channels.items():
+            if not schema[0]:
                 spec = channel_spec(topic)
-                name, encoding, data = spec.schema_name, spec.schema_encoding, spec.schema_data
-            if name:
-                message_encoding = {"protobuf": "protobuf", "jsonschema": "json"}.get(
-                    encoding, encoding)
-                out.setdefault(topic, (name, encoding, data, message_encoding))
+                schema = (spec.schema_name, spec.schema_encoding, spec.schema_data)
+            if schema[0]:
+                out.setdefault(topic, schema)
     return out
 
 
@@ -129,7 +127,7 @@ class FoxglovePlayback(ServerListener):
 
     def log(self, m: mcap_io.RecordedMessage) -> None:
         """Serve one replayed message, and the position now and then."""
-        channel = self._channel(m.key)
+        channel = self._channel(m.key, m.message_encoding)
         if channel is not None:
             channel.log(m.payload, log_time=m.log_time_ns)
         wall = self.now()
@@ -137,13 +135,13 @@ class FoxglovePlayback(ServerListener):
             self._last_time_wall = wall
             self.server.broadcast_time(m.log_time_ns)
 
-    def _channel(self, topic: str) -> foxglove.Channel | None:
+    def _channel(self, topic: str, message_encoding: str) -> foxglove.Channel | None:
         if topic in self.channels:
             return self.channels[topic]
-        spec = self.schemas.get(topic)
+        schema = self.schemas.get(topic)
         channel = None
-        if spec is not None:
-            name, encoding, data, message_encoding = spec
+        if schema is not None:
+            name, encoding, data = schema
             channel = foxglove.Channel(topic, schema=foxglove.Schema(
                 name=name, encoding=encoding, data=data), message_encoding=message_encoding,
                 context=self.context)
