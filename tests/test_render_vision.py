@@ -15,12 +15,14 @@ import pytest
 from activeteleop.protocol import frames
 from activeteleop.services.uav_sim import world
 from activeteleop.services.uav_sim.camera import CameraConfig, true_bearings, visible
-from activeteleop.services.uav_sim.render import (
+from activeteleop.services.uav_sim.marker_scene import (
     MarkerStyle,
-    MarkerWorld,
     expected_detectable,
     occluded,
     project,
+)
+from activeteleop.services.uav_sim.render import (
+    MarkerWorld,
     projection_matrix,
     vertical_fov_deg,
     view_matrix,

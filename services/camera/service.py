@@ -20,9 +20,10 @@ Sources (``source``, sources.parse_source):
   rate from the device; ``width``/``height`` (and ``fourcc``, e.g. "MJPG") are requested from
   it. A device that stops delivering is logged and reopened every RETRY_S until it delivers
   again;
-- ``render``: the SITL camera, as Gazebo renders for PX4 SITL. The pybullet MarkerWorld of the
-  simulator (the features of uav_sim.service.features with ``world_seed``, ``n_features``,
-  ``half_width``, marker i is feature i) is rendered by the simulator's downward camera
+- ``render``: the SITL camera, as Gazebo renders for PX4 SITL. The marker world of the
+  simulator (by ``renderer``, uav-sim's: the ray caster or pybullet; the features of
+  uav_sim.service.features with ``world_seed``, ``n_features``, ``half_width``, marker i is
+  feature i) is rendered by the simulator's downward camera
   (uav_sim.service.camera_config: 320 x 240 unless ``width``/``height`` say otherwise,
   ``hfov_deg`` 90) at the position of the newest ``uav-sim/state`` (UavState, from the
   simulator or from a MAVLink bridge), at ``rate_hz`` (0: 15 Hz), each image stamped with the
@@ -52,7 +53,7 @@ bad one is an error naming its field): ``source``, ``calibration``, ``scale_cali
 (false), ``rate_hz`` (0), ``loop`` (false), ``width``, ``height`` (0: the device's default;
 render: 320 x 240), ``fourcc`` (""), ``encoding`` ("auto", "rgb8" or "mono8"),
 ``publish_calibration_hz`` (1), and for ``render`` ``world_seed``, ``n_features``,
-``half_width``, ``hfov_deg`` (uav-sim's defaults).
+``half_width``, ``hfov_deg``, ``renderer`` (uav-sim's defaults).
 """
 
 from __future__ import annotations
@@ -89,6 +90,7 @@ from activeteleop.services.camera.sources import (
 from activeteleop.services.runtime import zenoh_node
 from activeteleop.services.runtime.settings import load_settings
 from activeteleop.services.runtime.zenoh_node import Periodic, ZenohNode
+from activeteleop.services.uav_sim.marker_scene import RENDERERS, open_world
 from activeteleop.services.uav_sim.service import (
     TRUTH_HZ,
     UavSimSettings,
@@ -128,6 +130,7 @@ class CameraSettings:
     n_features: int = UavSimSettings.n_features
     half_width: float = UavSimSettings.half_width
     hfov_deg: float = UavSimSettings.hfov_deg
+    renderer: str = UavSimSettings.renderer
 
 
 def check_settings(s: CameraSettings) -> CameraSettings:
@@ -159,6 +162,8 @@ def check_settings(s: CameraSettings) -> CameraSettings:
         fail("half_width", "positive")
     if not 0 < s.hfov_deg < 180:
         fail("hfov_deg", "in (0, 180) degrees")
+    if s.renderer not in RENDERERS:
+        fail("renderer", f"one of {', '.join(RENDERERS)}")
     return replace(s, **changes)
 
 
@@ -346,9 +351,8 @@ def run_capture(setup: CameraSetup) -> int:
 
 
 def run_render(setup: CameraSetup) -> int:
-    """The SITL camera: render the MarkerWorld at the newest UavState (module doc)."""
+    """The SITL camera: render the marker world at the newest UavState (module doc)."""
     s = setup.settings
-    from activeteleop.services.uav_sim.render import MarkerWorld  # pybullet: only here
 
     sim = replace(UavSimSettings(), world_seed=s.world_seed, n_features=s.n_features,
                   half_width=s.half_width, width=s.width or UavSimSettings.width,
@@ -357,7 +361,7 @@ def run_render(setup: CameraSetup) -> int:
     true_features = features(sim)
     truth_ids = np.arange(len(true_features))
     try:
-        scene = MarkerWorld(true_features)
+        scene = open_world(s.renderer, true_features)
     except ValueError as exc:
         return _error(f"cannot build the rendered world: {exc}")
     latest = LatestState()

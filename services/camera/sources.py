@@ -2,7 +2,7 @@
 
 `parse_source` reads the setting:
 
-- ``"render"``: the SITL camera (service.py renders the pybullet MarkerWorld at the vehicle's
+- ``"render"``: the SITL camera (service.py renders the marker world at the vehicle's
   reported position; `LatestState` holds that position);
 - a device index (``"0"``) or a V4L2 device node (``"/dev/video0"``, or a symlink to one such
   as ``/dev/v4l/by-id/...``): a live camera, opened by index with OpenCV's V4L2 back end (the
@@ -74,7 +74,7 @@ class SourceSpec:
         if self.kind == "stream":
             return f"stream {self.target}"
         if self.kind == "render":
-            return "rendered MarkerWorld (SITL camera)"
+            return "rendered marker world (SITL camera)"
         return f"video file {self.target}"
 
 

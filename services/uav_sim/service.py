@@ -1,13 +1,15 @@
-"""`activeteleop run uav-sim`: the simulated UAV over Zenoh (a thin shell around UAV, MarkerWorld).
+"""`activeteleop run uav-sim`: the simulated UAV over Zenoh (a thin shell around UAV and its world).
 
 One real-time loop at `step_hz` (200 Hz): integrate (8) over the elapsed time, apply the latest
 received VelocityCommand (its stamp is the command time: with none newer than 500 ms the UAV
 hovers), publish one velocity sample per tick with its covariance N_v (every sample is
 published, so the estimator averages them per image as in the lockstep runtime, with N_v / n),
 UavState every tick, a GPS fix at `gps_hz` and, at `camera_hz`, the rendered downward camera
-image (pybullet MarkerWorld, `width` x `height`, rendered off the loop by render_worker.py at
-the pose and stamp of the tick that asked for it) with its CameraCalibration, and the true
-features (FeatureTruth, the ground truth of recordings and of the Foxglove scene) at TRUTH_HZ.
+image (the marker world of marker_scene.py, `width` x `height`, by `renderer`: "raycast", the
+exact ray caster, or "pybullet", its TinyRenderer reference; rendered off the loop by
+render_worker.py at the pose and stamp of the tick that asked for it) with its
+CameraCalibration, and the true features (FeatureTruth, the ground truth of recordings and of
+the Foxglove scene) at TRUTH_HZ.
 The features are `world.feature_cluster(default_rng(world_seed), n_features, half_width)` with
 ids 0..N-1 (`features()` rebuilds them for a test's ground truth). ``realtime`` (true): the
 loop's thread in SCHED_FIFO at ``realtime_priority`` (45, below the master's loop) and the
@@ -26,11 +28,12 @@ from activeteleop.protocol import messages
 from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.runtime import zenoh_node
 from activeteleop.services.runtime.realtime import realtime_loop
-from activeteleop.services.runtime.settings import load_settings
+from activeteleop.services.runtime.settings import load_checked
 from activeteleop.services.runtime.zenoh_node import Periodic, ZenohNode
 from activeteleop.services.uav_sim import world
 from activeteleop.services.uav_sim.camera import CameraConfig
 from activeteleop.services.uav_sim.kinematics import UAV, UAVConfig
+from activeteleop.services.uav_sim.marker_scene import RENDERERS, open_world
 from activeteleop.services.uav_sim.render_worker import RenderWorker
 
 SERVICE = "uav-sim"
@@ -52,6 +55,21 @@ class UavSimSettings:
     hfov_deg: float = 90.0
     realtime: bool = True
     realtime_priority: int = 45     # below the master's 49
+    renderer: str = "raycast"       # or "pybullet" (marker_scene.RENDERERS)
+
+
+def check_settings(s: UavSimSettings) -> UavSimSettings:
+    """s, or ValueError naming the first bad field (the types were checked on loading)."""
+    if s.renderer not in RENDERERS:
+        raise ValueError(f"{SERVICE}.renderer must be one of {', '.join(RENDERERS)}, got "
+                         f"{s.renderer!r}")
+    for name in ("step_hz", "gps_hz", "camera_hz", "hfov_deg"):
+        if not getattr(s, name) > 0:
+            raise ValueError(f"{SERVICE}.{name} must be > 0, got {getattr(s, name)!r}")
+    for name in ("width", "height"):
+        if getattr(s, name) < 1:
+            raise ValueError(f"{SERVICE}.{name} must be at least 1, got {getattr(s, name)!r}")
+    return s
 
 
 def features(s: UavSimSettings) -> np.ndarray:
@@ -65,13 +83,11 @@ def camera_config(s: UavSimSettings) -> CameraConfig:
 
 def main(config: str | None = None) -> int:
     zenoh_node.configure_logging(SERVICE)
-    s = load_settings(config, SERVICE, UavSimSettings())
-    from activeteleop.services.uav_sim.render import MarkerWorld  # pybullet: only here
-
+    s = load_checked(config, SERVICE, UavSimSettings(), check_settings)
     uav = UAV(UAVConfig(), np.random.default_rng(s.seed))
     cam = camera_config(s)
     K, D = cam.intrinsics()
-    scene = MarkerWorld(features(s))  # marker i is feature i
+    scene = open_world(s.renderer, features(s))  # marker i is feature i
     lock = threading.Lock()
     pending: list[tuple[np.ndarray, float]] = []
 

@@ -5,13 +5,15 @@ Scene: the 225-feature exploration (jittered 15 x 15 grid, 10 m spacing, heights
 with a 90 degree HFOV from FRAMES positions spread over the grid.
 
 - Vision: `MarkerDetector.detect` (RGB -> grey, ArUco detection, undistortion, diagonal
-  centres, bearings) on the rendered RGB frames, which are rendered once and then cycled
-  through for at least LOOP_SECONDS after a warm-up. fps = 1 / (median time of one frame);
-  fps_mean is frames / total time. Timed with OpenCV's default thread count and with one
-  thread (`cv2.setNumThreads(1)`). Target: 100 fps or more at 640 x 480.
-- Render: `MarkerWorld.render` at 320 x 240 and 640 x 480 (TinyRenderer, single-threaded),
-  median ms over RENDER_REPEATS frames, with the composited ground (default) and with the
-  ground plane as a pybullet body.
+  centres, bearings) on the RGB frames of the stack's renderer (the ray caster), which are
+  rendered once and then cycled through for at least LOOP_SECONDS after a warm-up.
+  fps = 1 / (median time of one frame); fps_mean is frames / total time. Timed with OpenCV's
+  default thread count and with one thread (`cv2.setNumThreads(1)`). Target: 100 fps or more
+  at 640 x 480.
+- Render: median ms of one frame over RENDER_REPEATS frames at 320 x 240 and 640 x 480: the
+  stack's ray caster (`RaycastWorld`), and pybullet's `MarkerWorld` (TinyRenderer,
+  single-threaded) with the composited ground (its default) and with the ground plane as a
+  pybullet body.
 - Accuracy on the same frames: the largest angle between a detected bearing and
   `camera.true_bearings` of the marker centre, over the markers fully in view and unhidden,
   in units of one pixel's angle 1/f.
@@ -30,7 +32,9 @@ import numpy as np
 from activeteleop.protocol import paper
 from activeteleop.services.uav_sim import world
 from activeteleop.services.uav_sim.camera import CameraConfig, true_bearings
-from activeteleop.services.uav_sim.render import MarkerWorld, expected_detectable
+from activeteleop.services.uav_sim.marker_scene import RenderedWorld, expected_detectable
+from activeteleop.services.uav_sim.raycast_render import RaycastWorld
+from activeteleop.services.uav_sim.render import MarkerWorld
 from activeteleop.services.vision.detector import MarkerDetector
 from activeteleop.tools.bench.rows import write_rows
 
@@ -67,7 +71,7 @@ def time_detection(detector: MarkerDetector, frames: list[np.ndarray]) -> list[f
     return times
 
 
-def time_render(w: MarkerWorld, cam: CameraConfig, positions: list[np.ndarray]) -> float:
+def time_render(w: RenderedWorld, cam: CameraConfig, positions: list[np.ndarray]) -> float:
     """Median ms of one render over RENDER_REPEATS frames (after one warm-up)."""
     w.render(positions[0], cam)
     times = []
@@ -105,12 +109,14 @@ def run() -> list[dict[str, float | int | str]]:
     positions = _positions(rng, FRAMES)
     rows: list[dict[str, float | int | str]] = []
     default_threads = cv2.getNumThreads()
+    raycast = RaycastWorld(features)
     with MarkerWorld(features) as fast, MarkerWorld(features, ground_mesh=True) as slow:
         for width, height in RESOLUTIONS:
             cam = CameraConfig(width=width, height=height)
+            raycast_ms = time_render(raycast, cam, positions)
             render_ms = time_render(fast, cam, positions)
             render_mesh_ms = time_render(slow, cam, positions)
-            frames = [fast.render(eye, cam) for eye in positions]
+            frames = [raycast.render(eye, cam) for eye in positions]
             detector = MarkerDetector.for_camera(cam)
             markers = np.mean([len(detector.detect(img)) for img in frames])
             err_px, n_checked, missed = bearing_error_px(cam, detector, frames, positions,
@@ -131,6 +137,7 @@ def run() -> list[dict[str, float | int | str]]:
                     "fps_mean": len(times) / sum(times),
                     "detect_ms_p50": 1e3 * p50,
                     "detect_ms_p99": 1e3 * _percentile(times, 99),
+                    "render_raycast_ms_p50": raycast_ms,
                     "render_ms_p50": render_ms,
                     "render_ground_mesh_ms_p50": render_mesh_ms,
                     "bearing_err_px_max": err_px,
@@ -142,14 +149,16 @@ def run() -> list[dict[str, float | int | str]]:
 
 def format_table(rows: list[dict[str, float | int | str]]) -> str:
     head = (f"{'resolution':>10} {'threads':>7} {'markers':>7} {'fps':>7} {'fps_mean':>8} "
-            f"{'det_p50_ms':>10} {'det_p99_ms':>10} {'render_ms':>9} {'render_mesh_ms':>14} "
+            f"{'det_p50_ms':>10} {'det_p99_ms':>10} {'raycast_ms':>10} {'render_ms':>9} "
+            f"{'render_mesh_ms':>14} "
             f"{'err_px_max':>10} {'missed':>6}")
     lines = [head]
     for r in rows:
         lines.append(
             f"{r['resolution']:>10} {r['cv_threads']:>7d} {r['markers_per_frame']:>7.1f} "
             f"{r['fps']:>7.0f} {r['fps_mean']:>8.0f} {r['detect_ms_p50']:>10.2f} "
-            f"{r['detect_ms_p99']:>10.2f} {r['render_ms_p50']:>9.1f} "
+            f"{r['detect_ms_p99']:>10.2f} {r['render_raycast_ms_p50']:>10.2f} "
+            f"{r['render_ms_p50']:>9.1f} "
             f"{r['render_ground_mesh_ms_p50']:>14.1f} {r['bearing_err_px_max']:>10.2f} "
             f"{r['markers_missed']:>6d}"
         )
@@ -162,8 +171,9 @@ def main(json_path: str | None = None) -> int:
     print(f"vision: detection + bearings on rendered frames ({FRAMES} frames of the "
           "225-feature grid from 32 m, 90 deg HFOV), per-frame medians")
     print(format_table(rows))
-    print("fps = 1 / median detect time; render: TinyRenderer, composited ground "
-          "(render_ms) and ground plane as a body (render_mesh_ms); err_px_max: largest "
+    print("fps = 1 / median detect time; render: the ray caster (raycast_ms, the stack's), "
+          "TinyRenderer with the composited ground (render_ms) and with the ground plane as "
+          "a body (render_mesh_ms); err_px_max: largest "
           "bearing error of the unhidden in-view markers, in pixel angles 1/f")
     for r in rows:
         if r["resolution"] == "640x480":
