@@ -77,14 +77,19 @@ def velocity_command(header: pb.Header, v_s) -> pb.VelocityCommand:
 
 def master_state(header: pb.Header, x_m, x_m_dot, r_m, f_m, *, feedback_enabled: bool,
                  force_fresh: bool, tank_level: float | None = None,
-                 coupling_energy: float = 0.0, tank_available: float = 0.0) -> pb.MasterState:
-    """6-vectors of the device (m, rad; m/s, rad/s; N, N m); tank_level None: no tank."""
+                 coupling_energy: float = 0.0, tank_available: float = 0.0,
+                 force_stamp_ns: int = 0, force_received_ns: int = 0,
+                 force_applied_ns: int = 0) -> pb.MasterState:
+    """6-vectors of the device (m, rad; m/s, rad/s; N, N m); tank_level None: no tank; the
+    force in effect: its stamp, its arrival and the tick that first applied it (0: none yet)."""
     return pb.MasterState(
         header=header, x_m=_flat(x_m, 6), x_m_dot=_flat(x_m_dot, 6), r_m=_flat(r_m, 6),
         f_m=_flat(f_m, 6), feedback_enabled=feedback_enabled, force_fresh=force_fresh,
         tank_enabled=tank_level is not None,
         tank_level=0.0 if tank_level is None else float(tank_level),
         coupling_energy=float(coupling_energy), tank_available=float(tank_available),
+        force_stamp_ns=int(force_stamp_ns), force_received_ns=int(force_received_ns),
+        force_applied_ns=int(force_applied_ns),
     )
 
 

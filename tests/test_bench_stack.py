@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from activeteleop.tools.bench import stack
+from activeteleop.tools.bench import arrivals, stack
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -66,6 +66,21 @@ def test_world_options_become_uav_sim_settings(tmp_path):
     assert (tmp_path / "uav-sim-bench.toml").read_text() == "[uav-sim]\nwidth = 640\n"
 
 
+def test_stages_follow_each_image_by_its_stamp():
+    ms = 1_000_000
+    seen = {"image": {100 * ms: 103 * ms, 200 * ms: 204 * ms},
+            "bearings": {100 * ms: 108 * ms, 200 * ms: 210 * ms, 300 * ms: 309 * ms},
+            "force": {100 * ms: 110 * ms}}
+    applied = {100 * ms: 112 * ms}
+    st = arrivals.stages(seen, applied)
+    assert st["render_and_send"]["n"] == 2 and st["render_and_send"]["max_ms"] == 4.0
+    assert st["vision"]["n"] == 2 and st["vision"]["max_ms"] == 6.0    # 300: no image seen
+    assert st["estimator"]["p50_ms"] == 2.0 and st["to_the_hand"]["p50_ms"] == 2.0
+    assert st["image_to_force_here"]["max_ms"] == 10.0
+    assert st["image_to_applied"]["max_ms"] == 12.0
+    assert arrivals.stages({}, {})["vision"]["n"] == 0
+
+
 def test_the_bench_runs_the_stack_and_writes_its_json(tmp_path):
     out = tmp_path / "run"
     done = subprocess.run(
@@ -75,15 +90,18 @@ def test_the_bench_runs_the_stack_and_writes_its_json(tmp_path):
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     s = json.loads((tmp_path / "stack.json").read_text())
     assert set(s) == {"stack", "duration_s", "viz", "cores", "services", "total", "loops",
-                      "rates", "paths", "goals", "uav_sim"}
+                      "rates", "paths", "goals", "uav_sim", "stages"}
     assert set(s["services"]) == {"uav-sim", "vision", "estimator", "master", "recorder", "viz"}
     for v in s["services"].values():
         assert set(v) == {"cpu_percent_of_core", "rss_mb", "restarts"}
         assert v["cpu_percent_of_core"] > 0 and v["rss_mb"] > 10
     assert set(s["loops"]) >= {"uav-sim", "master"}
-    assert set(s["paths"]) == {"image_to_bearings", "image_to_force", "force_to_applied",
-                               "image_to_applied"}
+    assert set(s["paths"]) == {"image_to_bearings", "image_to_force_at_recorder",
+                               "image_to_force", "image_to_applied"}
     assert s["paths"]["image_to_force"]["n"] > 0
+    assert s["paths"]["image_to_applied"]["n"] > 0      # the master's own stamps
+    assert set(s["stages"]) == set(arrivals.STAGES)
+    assert s["stages"]["vision"]["n"] > 0 and s["stages"]["to_the_hand"]["n"] > 0
     assert s["rates"]["uav_state_hz"] > 0
     assert [g["goal"] for g in s["goals"]] == [g[0] for g in stack.GOALS]
     assert "| goal | measured | met |" in done.stdout

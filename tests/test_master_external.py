@@ -8,12 +8,18 @@ import time
 import numpy as np
 import pytest
 
+from activeteleop.protocol import codec, messages
 from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.common.coupling import DOF
 from activeteleop.services.master.device import DeviceParams, precompensated_r
 from activeteleop.services.master.external import ExternalMasterNode
-from activeteleop.services.master.node import MasterConfig
-from activeteleop.services.master.service import MasterSettings, check_settings
+from activeteleop.services.master.node import MasterConfig, MasterNode
+from activeteleop.services.master.service import (
+    ForceInbox,
+    MasterSettings,
+    _state_message,
+    check_settings,
+)
 from activeteleop.services.master.tank import TankConfig
 from activeteleop.tools.launcher.background import running_stack
 
@@ -181,3 +187,30 @@ def test_the_example_driver_flies_the_uav_through_the_device_contract(tmp_path):
                               if "round_trip_ms_p50" in line))
     assert summary["states_sent"] > 4000 and summary["forces_received"] > 0.9 * 4000
     assert summary["round_trip_ms_p50"] is not None
+
+
+def test_the_state_carries_the_force_in_effect_and_the_tick_that_first_applied_it():
+    import threading
+
+    node = MasterNode(MasterConfig())
+    inbox = ForceInbox(node, threading.Lock())
+    stamper, decoder = codec.HeaderStamper("master"), codec.Decoder(pb.MasterState)
+
+    def state(tick_ns: int) -> pb.MasterState:
+        out = node.step(tick_ns * 1e-9, np.zeros(DOF))
+        inbox.applied(tick_ns)
+        msg = _state_message(stamper, tick_ns, node, out, inbox, tick_ns * 1e-9)
+        return decoder.decode(codec.encode(msg))
+
+    first = state(1_000)
+    assert (first.force_stamp_ns, first.force_received_ns, first.force_applied_ns) == (0, 0, 0)
+    header = codec.HeaderStamper("estimator").header(500)
+    before = time.time_ns()
+    inbox.on_force(messages.assistive_force(header, [1.0, 0.0], [0.1, 0.0], 3))
+    after = time.time_ns()
+    s = state(2_000)
+    assert (s.force_stamp_ns, s.force_applied_ns) == (500, 2_000)
+    assert before <= s.force_received_ns <= after           # the bus clock at its arrival
+    again = state(3_000)                    # the same force, still first applied at 2_000
+    assert (again.force_stamp_ns, again.force_received_ns, again.force_applied_ns) == (
+        500, s.force_received_ns, 2_000)

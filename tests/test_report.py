@@ -79,12 +79,15 @@ def _synthetic_recording(out_dir: Path, truth: np.ndarray) -> None:
             t + 10 * ms)
     for k in range(500):
         t = t0 + 20 * ms * k
-        live = [f for ts, f in forces if ts + 10 * ms <= t]
-        f = live[-1] if live else np.zeros(2)
+        live = [(ts, f) for ts, f in forces if ts + 10 * ms <= t]
+        f = live[-1][1] if live else np.zeros(2)
         f6 = np.concatenate([f, np.zeros(4)])
+        # the master's own stamps: each force first applied at the tick 1 ms after its arrival
+        stamps = {"force_stamp_ns": live[-1][0], "force_received_ns": live[-1][0] + 10 * ms,
+                  "force_applied_ns": live[-1][0] + 11 * ms} if live else {}
         put("master", "state", messages.master_state(
             header("master_state", t), np.zeros(6), np.zeros(6), np.zeros(6), f6,
-            feedback_enabled=True, force_fresh=bool(live)), t + ms)
+            feedback_enabled=True, force_fresh=bool(live), **stamps), t + ms)
     put("vision", "status", messages.service_status(header("status", t0),
                                                     {"activeteleop/v1/uav1/x/y": 3}), t0 + ms)
     rec = McapRecorder(out_dir / main_job.RECORDING)
@@ -118,6 +121,10 @@ def test_report_from_a_synthetic_recording(tmp_path):
     assert applied["n"] > 140 and 0 <= applied["p50_ms"] <= 20.0 and applied["p99_ms"] <= 20.0
     e2e = lat["image_to_master_applied"]
     assert e2e["n"] == applied["n"] and 10.0 <= e2e["p50_ms"] <= 30.0
+    exact = lat["image_to_applied_at_master"]
+    assert exact["n"] == 150 and exact["p50_ms"] == exact["max_ms"] == pytest.approx(11.0)
+    arrived = lat["image_to_force_at_master"]
+    assert arrived["n"] == 150 and arrived["p99_ms"] == pytest.approx(10.0)
     assert summary["rates"]["uav_state"]["rate_hz"] == pytest.approx(200.0, rel=1e-3)
     assert summary["rates"]["map"]["messages"] == 20
     assert summary["rates"]["force"]["seq_gaps"] == 0
@@ -160,7 +167,8 @@ def test_sim_stack_run_leaves_a_report(tmp_path):
     assert summary["truth"] == "recorded (uav-sim/truth)"
     assert c["maps"] >= 10 and c["tracked_last"] > 0
     assert c["chi_tot_last_per_m"] < c["chi_tot_first_per_m"]
-    for name in ("image_to_force_at_recorder", "force_to_master_applied"):
+    for name in ("image_to_force_at_recorder", "force_to_master_applied",
+                 "image_to_force_at_master", "image_to_applied_at_master"):
         v = summary["latency"][name]
         assert v["n"] > 50 and math.isfinite(v["p50_ms"]) and math.isfinite(v["p99_ms"])
     assert summary["rates"]["force"]["rate_hz"] > 5

@@ -177,6 +177,7 @@ def plot_recording(path: str | Path | Sequence[str | Path], out_dir: str | Path,
     est = report.last_map(rec)
 
     match = report.force_to_master(rec)
+    at_master = report.master_force_times(rec)
     b = rec.get("bearings")
     lat_bearings = (b["recv_ns"] - b["stamp_ns"]) * 1e-6 if b is not None else np.zeros(0)
     lat_force = (f["recv_ns"] - f["stamp_ns"]) * 1e-6 if has_f else np.zeros(0)
@@ -204,6 +205,10 @@ def plot_recording(path: str | Path | Sequence[str | Path], out_dir: str | Path,
             "image_to_force_at_recorder": report.percentiles(lat_force),
             "force_to_master_applied": report.percentiles(lat_master),
             "image_to_master_applied": report.percentiles(lat_e2e),
+            "image_to_force_at_master": report.percentiles(
+                (at_master["received_ns"] - at_master["stamp_ns"]) * 1e-6),
+            "image_to_applied_at_master": report.percentiles(
+                (at_master["applied_ns"] - at_master["stamp_ns"]) * 1e-6),
         },
         "map_features_last": int(est.shape[0]) if est is not None else 0,
         "rates": report.rates(rec),

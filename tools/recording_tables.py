@@ -31,7 +31,8 @@ def _force(m: pb.AssistiveForce) -> list[list[Any]]:
 
 
 def _master_state(m: pb.MasterState) -> list[list[Any]]:
-    return [[*m.f_m[:2], *m.x_m[:2], int(m.force_fresh), int(m.feedback_enabled)]]
+    return [[*m.f_m[:2], *m.x_m[:2], int(m.force_fresh), int(m.feedback_enabled),
+             m.force_stamp_ns, m.force_received_ns, m.force_applied_ns]]
 
 
 def _map(m: pb.FeatureMap) -> list[list[Any]]:
@@ -56,8 +57,9 @@ def _nothing(_m: Any) -> list[list[Any]]:
 TABLES: dict[str, tuple[str, str, tuple[str, ...], Callable[[Any], list[list[Any]]]]] = {
     "uav_state": ("uav-sim", "state", ("x", "y", "z", "vx", "vy", "vz", "hover"), _uav_state),
     "force": ("estimator", "force", ("fa_x", "fa_y", "jbar_x", "jbar_y", "in_view"), _force),
-    "master_state": ("master", "state", ("fm_x", "fm_y", "xm_x", "xm_y", "fresh", "feedback"),
-                     _master_state),
+    "master_state": ("master", "state", ("fm_x", "fm_y", "xm_x", "xm_y", "fresh", "feedback",
+                                         "force_stamp_ns", "force_received_ns",
+                                         "force_applied_ns"), _master_state),
     "map": ("estimator", "map", ("id", "x", "y", "z", "tracked", "chi", "chi_var"), _map),
     "bearings": ("vision", "bearings", ("n", "image_seq"), _bearings),
     "command": ("master", "command", ("vx", "vy"), _command),

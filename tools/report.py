@@ -18,7 +18,14 @@ Definitions (all times on the bus clock, ``time.time_ns()``, one host):
   F_m[:2] (the master re-projects F_a on the null space of v_s, so they are close, not equal);
   the first state that shows a force gives its applied time. Latency = that state's stamp minus
   the force's arrival at the recorder (so it includes the up-to-20 ms period of MasterState at
-  50 Hz, an upper bound), and image -> applied = that stamp minus the image stamp.
+  50 Hz, an upper bound), and image -> applied = that stamp minus the image stamp. Recordings
+  made before MasterState carried its force's stamps have only this matching.
+- image -> force at the master and image -> applied (exact): the master's own stamps in
+  MasterState, once per force it applied (`master_force_times`): the force's arrival at the
+  master, and the tick that first applied it (within a 1 ms tick of the arrival), minus the
+  force's stamp (its image's). A force replaced within one MasterState period (20 ms) is not
+  seen. Unlike the arrival at the recorder (which runs at nice 10 in the shipped stacks, so
+  its own wake-ups add to what it sees), these are the pilot's.
 """
 
 from __future__ import annotations
@@ -128,6 +135,19 @@ def force_to_master(rec: dict[str, dict[str, np.ndarray]]) -> dict[str, np.ndarr
     idx = np.array(sorted(applied), dtype=int)
     return {"force_recv_ns": f_recv[idx], "image_ns": f_stamp[idx],
             "applied_ns": np.array([applied[i] for i in idx], dtype=np.int64)}
+
+
+def master_force_times(rec: dict[str, dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """One row per force the master applied, from the stamps MasterState carries (the module
+    doc): its stamp (its image's), its arrival at the master and the tick that first applied
+    it, ns; empty for recordings without them."""
+    s = rec.get("master_state")
+    names = ("stamp_ns", "received_ns", "applied_ns")
+    if s is None or "force_applied_ns" not in s or s["force_applied_ns"].size == 0:
+        return {n: np.zeros(0, np.int64) for n in names}
+    cols = np.column_stack([s[f"force_{n}"] for n in names])
+    rows = np.unique(cols[(cols > 0).all(axis=1)], axis=0)
+    return {n: rows[:, k] for k, n in enumerate(names)}
 
 
 def rates(rec: dict[str, dict[str, np.ndarray]]) -> dict[str, dict[str, Any]]:

@@ -28,7 +28,7 @@ from foxglove_schemas_protobuf import CompressedImage_pb2 as foxglove_dot_Compre
 from foxglove_schemas_protobuf import RawImage_pb2 as foxglove_dot_RawImage__pb2
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1e\x61\x63tiveteleop/v1/messages.proto\x12\x0f\x61\x63tiveteleop.v1\x1a foxglove/CameraCalibration.proto\x1a\x1e\x66oxglove/CompressedImage.proto\x1a\x17\x66oxglove/RawImage.proto\"7\n\x06Header\x12\x10\n\x08stamp_ns\x18\x01 \x01(\x03\x12\x0b\n\x03seq\x18\x02 \x01(\x04\x12\x0e\n\x06source\x18\x03 \x01(\t\"\x1f\n\x07Vector2\x12\t\n\x01x\x18\x01 \x01(\x01\x12\t\n\x01y\x18\x02 \x01(\x01\"*\n\x07Vector3\x12\t\n\x01x\x18\x01 \x01(\x01\x12\t\n\x01y\x18\x02 \x01(\x01\x12\t\n\x01z\x18\x03 \x01(\x01\"e\n\x0fVelocityCommand\x12\'\n\x06header\x18\x01 \x01(\x0b\x32\x17.activeteleop.v1.Header\x12)\n\x07v_s_mps\x18\n \x01(\x0b\x32\x18.activeteleop.v1.Vector2\"\xf8\x01\n\x0bMasterState\x12\'\n\x06header\x18\x01 \x01(\x0b\x32\x17.activeteleop.v1.Header\x12\x0b\n\x03x_m\x18\x14 \x03(\x01\x12\x0f\n\x07x_m_dot\x18\x15 \x03(\x01\x12\x0b\n\x03r_m\x18\x16 \x03(\x01\x12\x0b\n\x03\x66_m\x18\x17 \x03(\x01\x12\x18\n\x10\x66\x65\x65\x64\x62\x61\x63k_enabled\x18\x18 \x01(\x08\x12\x13\n\x0b\x66orce_fresh\x18\x19 \x01(\x08\x12\x14\n\x0ctank_enabled\x18\x1a \x01(\x08\x12\x12\n\ntank_level\x18\x1b \x01(\x01\x12\x17\n\x0f\x63oupling_energy\x18\x1c \x01(\x01\x12\x16\n\x0etank_available\x18\x1d \x01(\x01\"\xa9\x01\n\x0e\x41ssistiveForce\x12\'\n\x06header\x18\x01 \x01(\x0b\x32\x17.activeteleop.v1.Header\x12\'\n\x05\x66_a_n\x18\x1e \x01(\x0b\x32\x18.activeteleop.v1.Vector2\x12+\n\tj_bar_mps\x18\x1f \x01(\x0b\x32\x18.activeteleop.v1.Vector2\x12\x18\n\x10\x66\x65\x61tures_in_view\x18  \x01(\r\"\xd0\x01\n\x08UavState\x12\'\n\x06header\x18\x01 \x01(\x0b\x32\x17.activeteleop.v1.Header\x12,\n\nposition_m\x18( \x01(\x0b\x32\x18.activeteleop.v1.Vector3\x12.\n\x0cvelocity_mps\x18) \x01(\x0b\x32\x18.activeteleop.v1.Vector3\x12\x12\n\naltitude_m\x18* \x01(\x01\x12)\n\x04mode\x18+ \x01(\x0e\x32\x1b.activeteleop.v1.FlightMode\"\x7f\n\x06GpsFix\x12\'\n\x06header\x18\x01 \x01(\x0b\x32\x17.activeteleop.v1.Header\x12,\n\nposition_m\x18\x32 \x01(\x0b\x32\x18.activeteleop.v1.Vector3\x12\x1e\n\x16position_covariance_m2\x18\x33 \x03(\x01\"\x91\x01\n\x13VelocityMeasurement\x12\'\n\x06header\x18\x01 \x01(\x0b\x32\x17.activeteleop.v1.Header\x12.\n\x0cvelocity_mps\x18< \x01(\x0b\x32\x18.activeteleop.v1.Vector3\x12!\n\x19velocity_covariance_m2ps2\x18= \x03(\x01\"m\n\x08\x42\x65\x61rings\x12\'\n\x06header\x18\x01 \x01(\x0b\x32\x17.activeteleop.v1.Header\x12\x13\n\x0b\x66\x65\x61ture_ids\x18\x46 \x03(\r\x12\x10\n\x08\x62\x65\x61rings\x18G \x03(\x01\x12\x11\n\timage_seq\x18H \x01(\x04\"n\n\x11\x43\x61meraCalibration\x12\'\n\x06header\x18\x01 \x01(\x0b\x32\x17.activeteleop.v1.Header\x12\x30\n\x0b\x63\x61libration\x18P \x01(\x0b\x32\x1b.foxglove.CameraCalibration\"Y\n\x0b\x43\x61meraImage\x12\'\n\x06header\x18\x01 \x01(\x0b\x32\x17.activeteleop.v1.Header\x12!\n\x05image\x18Z \x01(\x0b\x32\x12.foxglove.RawImage\"_\n\nCameraJpeg\x12\'\n\x06header\x18\x01 \x01(\x0b\x32\x17.activeteleop.v1.Header\x12(\n\x05image\x18[ \x01(\x0b\x32\x19.foxglove.CompressedImage\"\xab\x02\n\nFeatureMap\x12\'\n\x06header\x18\x01 \x01(\x0b\x32\x17.activeteleop.v1.Header\x12\x13\n\x0b\x66\x65\x61ture_ids\x18\x64 \x03(\r\x12\x13\n\x0bpositions_m\x18\x65 \x03(\x01\x12\x16\n\x0e\x63ovariances_m2\x18\x66 \x03(\x01\x12.\n\x06status\x18g \x03(\x0e\x32\x1e.activeteleop.v1.FeatureStatus\x12\x1b\n\x13inverse_depth_per_m\x18h \x03(\x01\x12 \n\x18inverse_depth_var_per_m2\x18i \x03(\x01\x12$\n\x1creinitialisations_neighbours\x18j \x01(\x04\x12\x1d\n\x15reinitialisations_gps\x18k \x01(\x04\"a\n\x0c\x46\x65\x61tureTruth\x12\'\n\x06header\x18\x01 \x01(\x0b\x32\x17.activeteleop.v1.Header\x12\x13\n\x0b\x66\x65\x61ture_ids\x18x \x03(\r\x12\x13\n\x0bpositions_m\x18y \x03(\x01\"\x87\x01\n\x0eVehicleCommand\x12\'\n\x06header\x18\x01 \x01(\x0b\x32\x17.activeteleop.v1.Header\x12/\n\x06\x61\x63tion\x18\x82\x01 \x01(\x0e\x32\x1e.activeteleop.v1.VehicleAction\x12\x1b\n\x12takeoff_altitude_m\x18\x83\x01 \x01(\x01\"\xdd\x02\n\rVehicleStatus\x12\'\n\x06header\x18\x01 \x01(\x0b\x32\x17.activeteleop.v1.Header\x12\x12\n\tautopilot\x18\x8c\x01 \x01(\t\x12\x12\n\tconnected\x18\x8d\x01 \x01(\x08\x12\x0e\n\x05\x61rmed\x18\x8e\x01 \x01(\x08\x12\r\n\x04mode\x18\x8f\x01 \x01(\t\x12\x18\n\x0fheartbeat_age_s\x18\x90\x01 \x01(\x01\x12\x16\n\rcommand_fresh\x18\x91\x01 \x01(\x08\x12\x14\n\x0bstreaming_s\x18\x92\x01 \x01(\x01\x12\x19\n\x10last_ack_command\x18\x93\x01 \x01(\r\x12\x18\n\x0flast_ack_result\x18\x94\x01 \x01(\t\x12\x0e\n\x05\x65vent\x18\x95\x01 \x01(\t\x12\x11\n\x08roll_rad\x18\x96\x01 \x01(\x01\x12\x12\n\tpitch_rad\x18\x97\x01 \x01(\x01\x12\x10\n\x07yaw_rad\x18\x98\x01 \x01(\x01\x12\x16\n\rreconnections\x18\x99\x01 \x01(\r\"\xb1\x01\n\rServiceStatus\x12\'\n\x06header\x18\x01 \x01(\x0b\x32\x17.activeteleop.v1.Header\x12\x44\n\x0c\x64rops_by_key\x18n \x03(\x0b\x32..activeteleop.v1.ServiceStatus.DropsByKeyEntry\x1a\x31\n\x0f\x44ropsByKeyEntry\x12\x0b\n\x03key\x18\x01 \x01(\t\x12\r\n\x05value\x18\x02 \x01(\x04:\x02\x38\x01\"\x9a\x01\n\rOperatorInput\x12\'\n\x06header\x18\x01 \x01(\x0b\x32\x17.activeteleop.v1.Header\x12-\n\ndeflection\x18\xa0\x01 \x01(\x0b\x32\x18.activeteleop.v1.Vector2\x12\x10\n\x07\x64\x65\x61\x64man\x18\xa1\x01 \x01(\x08\x12\x0e\n\x05pilot\x18\xa2\x01 \x01(\t\x12\x0f\n\x06\x64\x65vice\x18\xa3\x01 \x01(\t\"\x7f\n\x0b\x44\x65viceState\x12\'\n\x06header\x18\x01 \x01(\x0b\x32\x17.activeteleop.v1.Header\x12\x0c\n\x03x_m\x18\xaa\x01 \x03(\x01\x12\x10\n\x07x_m_dot\x18\xab\x01 \x03(\x01\x12\x10\n\x07\x64\x65\x61\x64man\x18\xac\x01 \x01(\x08\x12\x15\n\x0c\x66_m_rendered\x18\xad\x01 \x03(\x01\"U\n\x0b\x44\x65viceForce\x12\'\n\x06header\x18\x01 \x01(\x0b\x32\x17.activeteleop.v1.Header\x12\x0c\n\x03\x66_m\x18\xb4\x01 \x03(\x01\x12\x0f\n\x06hold_s\x18\xb5\x01 \x01(\x01*Z\n\nFlightMode\x12\x1b\n\x17\x46LIGHT_MODE_UNSPECIFIED\x10\x00\x12\x15\n\x11\x46LIGHT_MODE_HOVER\x10\x01\x12\x18\n\x14\x46LIGHT_MODE_VELOCITY\x10\x02*d\n\rFeatureStatus\x12\x1e\n\x1a\x46\x45\x41TURE_STATUS_UNSPECIFIED\x10\x00\x12\x1a\n\x16\x46\x45\x41TURE_STATUS_TRACKED\x10\x01\x12\x17\n\x13\x46\x45\x41TURE_STATUS_LOST\x10\x02*\xcb\x01\n\rVehicleAction\x12\x1e\n\x1aVEHICLE_ACTION_UNSPECIFIED\x10\x00\x12\x16\n\x12VEHICLE_ACTION_ARM\x10\x01\x12\x19\n\x15VEHICLE_ACTION_DISARM\x10\x02\x12\x1a\n\x16VEHICLE_ACTION_TAKEOFF\x10\x03\x12\x19\n\x15VEHICLE_ACTION_ENGAGE\x10\x04\x12\x17\n\x13VEHICLE_ACTION_HOLD\x10\x05\x12\x17\n\x13VEHICLE_ACTION_LAND\x10\x06\x62\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1e\x61\x63tiveteleop/v1/messages.proto\x12\x0f\x61\x63tiveteleop.v1\x1a foxglove/CameraCalibration.proto\x1a\x1e\x66oxglove/CompressedImage.proto\x1a\x17\x66oxglove/RawImage.proto\"7\n\x06Header\x12\x10\n\x08stamp_ns\x18\x01 \x01(\x03\x12\x0b\n\x03seq\x18\x02 \x01(\x04\x12\x0e\n\x06source\x18\x03 \x01(\t\"\x1f\n\x07Vector2\x12\t\n\x01x\x18\x01 \x01(\x01\x12\t\n\x01y\x18\x02 \x01(\x01\"*\n\x07Vector3\x12\t\n\x01x\x18\x01 \x01(\x01\x12\t\n\x01y\x18\x02 \x01(\x01\x12\t\n\x01z\x18\x03 \x01(\x01\"e\n\x0fVelocityCommand\x12\'\n\x06header\x18\x01 \x01(\x0b\x32\x17.activeteleop.v1.Header\x12)\n\x07v_s_mps\x18\n \x01(\x0b\x32\x18.activeteleop.v1.Vector2\"\xc8\x02\n\x0bMasterState\x12\'\n\x06header\x18\x01 \x01(\x0b\x32\x17.activeteleop.v1.Header\x12\x0b\n\x03x_m\x18\x14 \x03(\x01\x12\x0f\n\x07x_m_dot\x18\x15 \x03(\x01\x12\x0b\n\x03r_m\x18\x16 \x03(\x01\x12\x0b\n\x03\x66_m\x18\x17 \x03(\x01\x12\x18\n\x10\x66\x65\x65\x64\x62\x61\x63k_enabled\x18\x18 \x01(\x08\x12\x13\n\x0b\x66orce_fresh\x18\x19 \x01(\x08\x12\x14\n\x0ctank_enabled\x18\x1a \x01(\x08\x12\x12\n\ntank_level\x18\x1b \x01(\x01\x12\x17\n\x0f\x63oupling_energy\x18\x1c \x01(\x01\x12\x16\n\x0etank_available\x18\x1d \x01(\x01\x12\x17\n\x0e\x66orce_stamp_ns\x18\xbe\x01 \x01(\x03\x12\x19\n\x10\x66orce_applied_ns\x18\xbf\x01 \x01(\x03\x12\x1a\n\x11\x66orce_received_ns\x18\xc0\x01 \x01(\x03\"\xa9\x01\n\x0e\x41ssistiveForce\x12\'\n\x06header\x18\x01 \x01(\x0b\x32\x17.activeteleop.v1.Header\x12\'\n\x05\x66_a_n\x18\x1e \x01(\x0b\x32\x18.activeteleop.v1.Vector2\x12+\n\tj_bar_mps\x18\x1f \x01(\x0b\x32\x18.activeteleop.v1.Vector2\x12\x18\n\x10\x66\x65\x61tures_in_view\x18  \x01(\r\"\xd0\x01\n\x08UavState\x12\'\n\x06header\x18\x01 \x01(\x0b\x32\x17.activeteleop.v1.Header\x12,\n\nposition_m\x18( \x01(\x0b\x32\x18.activeteleop.v1.Vector3\x12.\n\x0cvelocity_mps\x18) \x01(\x0b\x32\x18.activeteleop.v1.Vector3\x12\x12\n\naltitude_m\x18* \x01(\x01\x12)\n\x04mode\x18+ \x01(\x0e\x32\x1b.activeteleop.v1.FlightMode\"\x7f\n\x06GpsFix\x12\'\n\x06header\x18\x01 \x01(\x0b\x32\x17.activeteleop.v1.Header\x12,\n\nposition_m\x18\x32 \x01(\x0b\x32\x18.activeteleop.v1.Vector3\x12\x1e\n\x16position_covariance_m2\x18\x33 \x03(\x01\"\x91\x01\n\x13VelocityMeasurement\x12\'\n\x06header\x18\x01 \x01(\x0b\x32\x17.activeteleop.v1.Header\x12.\n\x0cvelocity_mps\x18< \x01(\x0b\x32\x18.activeteleop.v1.Vector3\x12!\n\x19velocity_covariance_m2ps2\x18= \x03(\x01\"m\n\x08\x42\x65\x61rings\x12\'\n\x06header\x18\x01 \x01(\x0b\x32\x17.activeteleop.v1.Header\x12\x13\n\x0b\x66\x65\x61ture_ids\x18\x46 \x03(\r\x12\x10\n\x08\x62\x65\x61rings\x18G \x03(\x01\x12\x11\n\timage_seq\x18H \x01(\x04\"n\n\x11\x43\x61meraCalibration\x12\'\n\x06header\x18\x01 \x01(\x0b\x32\x17.activeteleop.v1.Header\x12\x30\n\x0b\x63\x61libration\x18P \x01(\x0b\x32\x1b.foxglove.CameraCalibration\"Y\n\x0b\x43\x61meraImage\x12\'\n\x06header\x18\x01 \x01(\x0b\x32\x17.activeteleop.v1.Header\x12!\n\x05image\x18Z \x01(\x0b\x32\x12.foxglove.RawImage\"_\n\nCameraJpeg\x12\'\n\x06header\x18\x01 \x01(\x0b\x32\x17.activeteleop.v1.Header\x12(\n\x05image\x18[ \x01(\x0b\x32\x19.foxglove.CompressedImage\"\xab\x02\n\nFeatureMap\x12\'\n\x06header\x18\x01 \x01(\x0b\x32\x17.activeteleop.v1.Header\x12\x13\n\x0b\x66\x65\x61ture_ids\x18\x64 \x03(\r\x12\x13\n\x0bpositions_m\x18\x65 \x03(\x01\x12\x16\n\x0e\x63ovariances_m2\x18\x66 \x03(\x01\x12.\n\x06status\x18g \x03(\x0e\x32\x1e.activeteleop.v1.FeatureStatus\x12\x1b\n\x13inverse_depth_per_m\x18h \x03(\x01\x12 \n\x18inverse_depth_var_per_m2\x18i \x03(\x01\x12$\n\x1creinitialisations_neighbours\x18j \x01(\x04\x12\x1d\n\x15reinitialisations_gps\x18k \x01(\x04\"a\n\x0c\x46\x65\x61tureTruth\x12\'\n\x06header\x18\x01 \x01(\x0b\x32\x17.activeteleop.v1.Header\x12\x13\n\x0b\x66\x65\x61ture_ids\x18x \x03(\r\x12\x13\n\x0bpositions_m\x18y \x03(\x01\"\x87\x01\n\x0eVehicleCommand\x12\'\n\x06header\x18\x01 \x01(\x0b\x32\x17.activeteleop.v1.Header\x12/\n\x06\x61\x63tion\x18\x82\x01 \x01(\x0e\x32\x1e.activeteleop.v1.VehicleAction\x12\x1b\n\x12takeoff_altitude_m\x18\x83\x01 \x01(\x01\"\xdd\x02\n\rVehicleStatus\x12\'\n\x06header\x18\x01 \x01(\x0b\x32\x17.activeteleop.v1.Header\x12\x12\n\tautopilot\x18\x8c\x01 \x01(\t\x12\x12\n\tconnected\x18\x8d\x01 \x01(\x08\x12\x0e\n\x05\x61rmed\x18\x8e\x01 \x01(\x08\x12\r\n\x04mode\x18\x8f\x01 \x01(\t\x12\x18\n\x0fheartbeat_age_s\x18\x90\x01 \x01(\x01\x12\x16\n\rcommand_fresh\x18\x91\x01 \x01(\x08\x12\x14\n\x0bstreaming_s\x18\x92\x01 \x01(\x01\x12\x19\n\x10last_ack_command\x18\x93\x01 \x01(\r\x12\x18\n\x0flast_ack_result\x18\x94\x01 \x01(\t\x12\x0e\n\x05\x65vent\x18\x95\x01 \x01(\t\x12\x11\n\x08roll_rad\x18\x96\x01 \x01(\x01\x12\x12\n\tpitch_rad\x18\x97\x01 \x01(\x01\x12\x10\n\x07yaw_rad\x18\x98\x01 \x01(\x01\x12\x16\n\rreconnections\x18\x99\x01 \x01(\r\"\xb1\x01\n\rServiceStatus\x12\'\n\x06header\x18\x01 \x01(\x0b\x32\x17.activeteleop.v1.Header\x12\x44\n\x0c\x64rops_by_key\x18n \x03(\x0b\x32..activeteleop.v1.ServiceStatus.DropsByKeyEntry\x1a\x31\n\x0f\x44ropsByKeyEntry\x12\x0b\n\x03key\x18\x01 \x01(\t\x12\r\n\x05value\x18\x02 \x01(\x04:\x02\x38\x01\"\x9a\x01\n\rOperatorInput\x12\'\n\x06header\x18\x01 \x01(\x0b\x32\x17.activeteleop.v1.Header\x12-\n\ndeflection\x18\xa0\x01 \x01(\x0b\x32\x18.activeteleop.v1.Vector2\x12\x10\n\x07\x64\x65\x61\x64man\x18\xa1\x01 \x01(\x08\x12\x0e\n\x05pilot\x18\xa2\x01 \x01(\t\x12\x0f\n\x06\x64\x65vice\x18\xa3\x01 \x01(\t\"\x7f\n\x0b\x44\x65viceState\x12\'\n\x06header\x18\x01 \x01(\x0b\x32\x17.activeteleop.v1.Header\x12\x0c\n\x03x_m\x18\xaa\x01 \x03(\x01\x12\x10\n\x07x_m_dot\x18\xab\x01 \x03(\x01\x12\x10\n\x07\x64\x65\x61\x64man\x18\xac\x01 \x01(\x08\x12\x15\n\x0c\x66_m_rendered\x18\xad\x01 \x03(\x01\"U\n\x0b\x44\x65viceForce\x12\'\n\x06header\x18\x01 \x01(\x0b\x32\x17.activeteleop.v1.Header\x12\x0c\n\x03\x66_m\x18\xb4\x01 \x03(\x01\x12\x0f\n\x06hold_s\x18\xb5\x01 \x01(\x01*Z\n\nFlightMode\x12\x1b\n\x17\x46LIGHT_MODE_UNSPECIFIED\x10\x00\x12\x15\n\x11\x46LIGHT_MODE_HOVER\x10\x01\x12\x18\n\x14\x46LIGHT_MODE_VELOCITY\x10\x02*d\n\rFeatureStatus\x12\x1e\n\x1a\x46\x45\x41TURE_STATUS_UNSPECIFIED\x10\x00\x12\x1a\n\x16\x46\x45\x41TURE_STATUS_TRACKED\x10\x01\x12\x17\n\x13\x46\x45\x41TURE_STATUS_LOST\x10\x02*\xcb\x01\n\rVehicleAction\x12\x1e\n\x1aVEHICLE_ACTION_UNSPECIFIED\x10\x00\x12\x16\n\x12VEHICLE_ACTION_ARM\x10\x01\x12\x19\n\x15VEHICLE_ACTION_DISARM\x10\x02\x12\x1a\n\x16VEHICLE_ACTION_TAKEOFF\x10\x03\x12\x19\n\x15VEHICLE_ACTION_ENGAGE\x10\x04\x12\x17\n\x13VEHICLE_ACTION_HOLD\x10\x05\x12\x17\n\x13VEHICLE_ACTION_LAND\x10\x06\x62\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -37,12 +37,12 @@ if not _descriptor._USE_C_DESCRIPTORS:
   DESCRIPTOR._loaded_options = None
   _globals['_SERVICESTATUS_DROPSBYKEYENTRY']._loaded_options = None
   _globals['_SERVICESTATUS_DROPSBYKEYENTRY']._serialized_options = b'8\001'
-  _globals['_FLIGHTMODE']._serialized_start=3145
-  _globals['_FLIGHTMODE']._serialized_end=3235
-  _globals['_FEATURESTATUS']._serialized_start=3237
-  _globals['_FEATURESTATUS']._serialized_end=3337
-  _globals['_VEHICLEACTION']._serialized_start=3340
-  _globals['_VEHICLEACTION']._serialized_end=3543
+  _globals['_FLIGHTMODE']._serialized_start=3225
+  _globals['_FLIGHTMODE']._serialized_end=3315
+  _globals['_FEATURESTATUS']._serialized_start=3317
+  _globals['_FEATURESTATUS']._serialized_end=3417
+  _globals['_VEHICLEACTION']._serialized_start=3420
+  _globals['_VEHICLEACTION']._serialized_end=3623
   _globals['_HEADER']._serialized_start=142
   _globals['_HEADER']._serialized_end=197
   _globals['_VECTOR2']._serialized_start=199
@@ -52,39 +52,39 @@ if not _descriptor._USE_C_DESCRIPTORS:
   _globals['_VELOCITYCOMMAND']._serialized_start=276
   _globals['_VELOCITYCOMMAND']._serialized_end=377
   _globals['_MASTERSTATE']._serialized_start=380
-  _globals['_MASTERSTATE']._serialized_end=628
-  _globals['_ASSISTIVEFORCE']._serialized_start=631
-  _globals['_ASSISTIVEFORCE']._serialized_end=800
-  _globals['_UAVSTATE']._serialized_start=803
-  _globals['_UAVSTATE']._serialized_end=1011
-  _globals['_GPSFIX']._serialized_start=1013
-  _globals['_GPSFIX']._serialized_end=1140
-  _globals['_VELOCITYMEASUREMENT']._serialized_start=1143
-  _globals['_VELOCITYMEASUREMENT']._serialized_end=1288
-  _globals['_BEARINGS']._serialized_start=1290
-  _globals['_BEARINGS']._serialized_end=1399
-  _globals['_CAMERACALIBRATION']._serialized_start=1401
-  _globals['_CAMERACALIBRATION']._serialized_end=1511
-  _globals['_CAMERAIMAGE']._serialized_start=1513
-  _globals['_CAMERAIMAGE']._serialized_end=1602
-  _globals['_CAMERAJPEG']._serialized_start=1604
-  _globals['_CAMERAJPEG']._serialized_end=1699
-  _globals['_FEATUREMAP']._serialized_start=1702
-  _globals['_FEATUREMAP']._serialized_end=2001
-  _globals['_FEATURETRUTH']._serialized_start=2003
-  _globals['_FEATURETRUTH']._serialized_end=2100
-  _globals['_VEHICLECOMMAND']._serialized_start=2103
-  _globals['_VEHICLECOMMAND']._serialized_end=2238
-  _globals['_VEHICLESTATUS']._serialized_start=2241
-  _globals['_VEHICLESTATUS']._serialized_end=2590
-  _globals['_SERVICESTATUS']._serialized_start=2593
-  _globals['_SERVICESTATUS']._serialized_end=2770
-  _globals['_SERVICESTATUS_DROPSBYKEYENTRY']._serialized_start=2721
-  _globals['_SERVICESTATUS_DROPSBYKEYENTRY']._serialized_end=2770
-  _globals['_OPERATORINPUT']._serialized_start=2773
-  _globals['_OPERATORINPUT']._serialized_end=2927
-  _globals['_DEVICESTATE']._serialized_start=2929
-  _globals['_DEVICESTATE']._serialized_end=3056
-  _globals['_DEVICEFORCE']._serialized_start=3058
-  _globals['_DEVICEFORCE']._serialized_end=3143
+  _globals['_MASTERSTATE']._serialized_end=708
+  _globals['_ASSISTIVEFORCE']._serialized_start=711
+  _globals['_ASSISTIVEFORCE']._serialized_end=880
+  _globals['_UAVSTATE']._serialized_start=883
+  _globals['_UAVSTATE']._serialized_end=1091
+  _globals['_GPSFIX']._serialized_start=1093
+  _globals['_GPSFIX']._serialized_end=1220
+  _globals['_VELOCITYMEASUREMENT']._serialized_start=1223
+  _globals['_VELOCITYMEASUREMENT']._serialized_end=1368
+  _globals['_BEARINGS']._serialized_start=1370
+  _globals['_BEARINGS']._serialized_end=1479
+  _globals['_CAMERACALIBRATION']._serialized_start=1481
+  _globals['_CAMERACALIBRATION']._serialized_end=1591
+  _globals['_CAMERAIMAGE']._serialized_start=1593
+  _globals['_CAMERAIMAGE']._serialized_end=1682
+  _globals['_CAMERAJPEG']._serialized_start=1684
+  _globals['_CAMERAJPEG']._serialized_end=1779
+  _globals['_FEATUREMAP']._serialized_start=1782
+  _globals['_FEATUREMAP']._serialized_end=2081
+  _globals['_FEATURETRUTH']._serialized_start=2083
+  _globals['_FEATURETRUTH']._serialized_end=2180
+  _globals['_VEHICLECOMMAND']._serialized_start=2183
+  _globals['_VEHICLECOMMAND']._serialized_end=2318
+  _globals['_VEHICLESTATUS']._serialized_start=2321
+  _globals['_VEHICLESTATUS']._serialized_end=2670
+  _globals['_SERVICESTATUS']._serialized_start=2673
+  _globals['_SERVICESTATUS']._serialized_end=2850
+  _globals['_SERVICESTATUS_DROPSBYKEYENTRY']._serialized_start=2801
+  _globals['_SERVICESTATUS_DROPSBYKEYENTRY']._serialized_end=2850
+  _globals['_OPERATORINPUT']._serialized_start=2853
+  _globals['_OPERATORINPUT']._serialized_end=3007
+  _globals['_DEVICESTATE']._serialized_start=3009
+  _globals['_DEVICESTATE']._serialized_end=3136
+  _globals['_DEVICEFORCE']._serialized_start=3138
+  _globals['_DEVICEFORCE']._serialized_end=3223
 # @@protoc_insertion_point(module_scope)

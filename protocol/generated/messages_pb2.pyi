@@ -83,7 +83,7 @@ class VelocityCommand(_message.Message):
     def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., v_s_mps: _Optional[_Union[Vector2, _Mapping]] = ...) -> None: ...
 
 class MasterState(_message.Message):
-    __slots__ = ("header", "x_m", "x_m_dot", "r_m", "f_m", "feedback_enabled", "force_fresh", "tank_enabled", "tank_level", "coupling_energy", "tank_available")
+    __slots__ = ("header", "x_m", "x_m_dot", "r_m", "f_m", "feedback_enabled", "force_fresh", "tank_enabled", "tank_level", "coupling_energy", "tank_available", "force_stamp_ns", "force_applied_ns", "force_received_ns")
     HEADER_FIELD_NUMBER: _ClassVar[int]
     X_M_FIELD_NUMBER: _ClassVar[int]
     X_M_DOT_FIELD_NUMBER: _ClassVar[int]
@@ -95,6 +95,9 @@ class MasterState(_message.Message):
     TANK_LEVEL_FIELD_NUMBER: _ClassVar[int]
     COUPLING_ENERGY_FIELD_NUMBER: _ClassVar[int]
     TANK_AVAILABLE_FIELD_NUMBER: _ClassVar[int]
+    FORCE_STAMP_NS_FIELD_NUMBER: _ClassVar[int]
+    FORCE_APPLIED_NS_FIELD_NUMBER: _ClassVar[int]
+    FORCE_RECEIVED_NS_FIELD_NUMBER: _ClassVar[int]
     header: Header
     x_m: _containers.RepeatedScalarFieldContainer[float]
     x_m_dot: _containers.RepeatedScalarFieldContainer[float]
@@ -106,7 +109,10 @@ class MasterState(_message.Message):
     tank_level: float
     coupling_energy: float
     tank_available: float
-    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., x_m: _Optional[_Iterable[float]] = ..., x_m_dot: _Optional[_Iterable[float]] = ..., r_m: _Optional[_Iterable[float]] = ..., f_m: _Optional[_Iterable[float]] = ..., feedback_enabled: _Optional[bool] = ..., force_fresh: _Optional[bool] = ..., tank_enabled: _Optional[bool] = ..., tank_level: _Optional[float] = ..., coupling_energy: _Optional[float] = ..., tank_available: _Optional[float] = ...) -> None: ...
+    force_stamp_ns: int
+    force_applied_ns: int
+    force_received_ns: int
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., x_m: _Optional[_Iterable[float]] = ..., x_m_dot: _Optional[_Iterable[float]] = ..., r_m: _Optional[_Iterable[float]] = ..., f_m: _Optional[_Iterable[float]] = ..., feedback_enabled: _Optional[bool] = ..., force_fresh: _Optional[bool] = ..., tank_enabled: _Optional[bool] = ..., tank_level: _Optional[float] = ..., coupling_energy: _Optional[float] = ..., tank_available: _Optional[float] = ..., force_stamp_ns: _Optional[int] = ..., force_applied_ns: _Optional[int] = ..., force_received_ns: _Optional[int] = ...) -> None: ...
 
 class AssistiveForce(_message.Message):
     __slots__ = ("header", "f_a_n", "j_bar_mps", "features_in_view")

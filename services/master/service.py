@@ -135,30 +135,43 @@ def _start_realtime(s: MasterSettings) -> None:
 
 
 def _state_message(pub, stamp: int, node: MasterNode, out: MasterOutput,
-                   fresh: bool) -> pb.MasterState:
+                   forces: ForceInbox, t: float) -> pb.MasterState:
     dev, tank = node.device, node.tank
     return messages.master_state(
         pub.header(stamp), dev.x, dev.xd, out.r_m, out.f_m,
-        feedback_enabled=node.feedback_enabled, force_fresh=bool(fresh),
+        feedback_enabled=node.feedback_enabled, force_fresh=forces.fresh(t),
         tank_level=None if tank is None else tank.level,
         coupling_energy=node.energy.coupling,
-        tank_available=0.0 if tank is None else tank.available)
+        tank_available=0.0 if tank is None else tank.available,
+        force_stamp_ns=forces.stamp_ns, force_received_ns=forces.received_ns,
+        force_applied_ns=forces.applied_ns)
 
 
 class ForceInbox:
     """Hands each AssistiveForce to the node, stamped with its local time of receipt (see
-    zenoh_node: clocks), and says whether one is fresh."""
+    zenoh_node: clocks), says whether one is fresh, and keeps the stamp of the force in effect,
+    its arrival (bus clock) and the tick that first applied it (`applied`, called by the loop
+    after each step)."""
 
     def __init__(self, node: MasterNode, lock: threading.Lock) -> None:
         self.node = node
         self.lock = lock
         self.received_s = -np.inf
+        self.stamp_ns = self.received_ns = self.applied_ns = 0
+        self._arrived: tuple[int, int] | None = None
 
     def on_force(self, msg: pb.AssistiveForce) -> None:
-        received_s = zenoh_node.local_time_s()
+        received_s, received_ns = zenoh_node.local_time_s(), now_ns()
         with self.lock:
             self.node.receive_force(messages.vector(msg.f_a_n), received_s)
             self.received_s = received_s
+            self._arrived = (msg.header.stamp_ns, received_ns)
+
+    def applied(self, tick_stamp_ns: int) -> None:
+        """The step just taken (at tick_stamp_ns) used the newest force: call under the lock."""
+        if self._arrived is not None:
+            (self.stamp_ns, self.received_ns), self.applied_ns = self._arrived, tick_stamp_ns
+            self._arrived = None
 
     def fresh(self, t: float) -> bool:
         return t - self.received_s <= self.node.config.force_timeout_s
@@ -224,11 +237,13 @@ def run_device_loop(s: MasterSettings, node: MasterNode) -> int:
                 for _ in range(loop.skipped):
                     node.step(t, f_h)
                 out = node.step(t, f_h)
+                forces.applied(stamp)
             if tick % s.command_every == 0:
                 cmd_pub.put(messages.velocity_command(cmd_pub.header(stamp), out.v_s))
             if tick % s.state_every == 0:
-                fresh = forces.fresh(t)
-                state_pub.put(_state_message(state_pub, stamp, node, out, fresh))
+                with lock:
+                    msg = _state_message(state_pub, stamp, node, out, forces, t)
+                state_pub.put(msg)
             tick += 1
             stamp = loop.wait()
         _log.info("stopping after %d ticks (%d overruns); coupling energy into the master %.3e"
@@ -258,6 +273,7 @@ def run_external(s: MasterSettings, node: ExternalMasterNode) -> int:
                                np.asarray(msg.x_m_dot), msg.deadman,
                                np.asarray(msg.f_m_rendered))
             last_out[0] = out
+            forces.applied(now_ns())
         force_pub.put(messages.device_force(force_pub.header(msg.header.stamp_ns), out.f_m,
                                             s.device_hold_s))
 
@@ -283,8 +299,7 @@ def run_external(s: MasterSettings, node: ExternalMasterNode) -> int:
                 cmd_pub.put(messages.velocity_command(cmd_pub.header(stamp), v_s))
             if tick % s.state_every == 0:
                 with lock:
-                    fresh = forces.fresh(t)
-                    msg = _state_message(state_pub, stamp, node, out, fresh)
+                    msg = _state_message(state_pub, stamp, node, out, forces, t)
                 state_pub.put(msg)
             tick += 1
             stamp = loop.wait()

@@ -9,8 +9,12 @@ service (any free port) for ``--duration`` seconds after every service is ready,
   uav-sim 200 Hz loop, the master 1 kHz loop, the camera's frame ticker), and the rates of
   the topics they publish, from the recording;
 - per path, p50 / p99 / max in ms on the bus clock (one host): image -> bearings and image ->
-  force at the recorder (arrival minus the image stamp), force -> applied and image -> applied
-  at the master (tools/report.py's matching, an upper bound by the 20 ms MasterState period);
+  force at the recorder (arrival minus the image stamp; the recorder runs at nice 10, so its
+  own wake-ups are in these), image -> force at the master (its arrival there) and image ->
+  applied (the master tick that first applied it), from the master's own stamps in
+  MasterState (tools/report.py);
+- per stage, by an arrival probe in the bench's own process (tools/bench/arrivals.py):
+  render and send, vision, estimator, to the hand;
 - the goals of the budget and whether each is met.
 
 Printed as tables and written as JSON (``--json F``); the stack's logs, recording and report
@@ -30,6 +34,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from activeteleop.tools import report
+from activeteleop.tools.bench import arrivals
 from activeteleop.tools.report import fmt, latency_table, percentiles
 
 #: The budget's goals: (name, summary key path, comparison, limit).
@@ -43,9 +49,9 @@ GOALS = (
 )
 #: The bench's paths and the report's latencies they are (tools/plot_mcap.py).
 PATHS = {"image_to_bearings": "image_to_bearings_at_recorder",
-         "image_to_force": "image_to_force_at_recorder",
-         "force_to_applied": "force_to_master_applied",
-         "image_to_applied": "image_to_master_applied"}
+         "image_to_force_at_recorder": "image_to_force_at_recorder",
+         "image_to_force": "image_to_force_at_master",
+         "image_to_applied": "image_to_applied_at_master"}
 #: The loop counts the services log when they stop.
 _LOOP_LINES = {
     "uav-sim": re.compile(r"stopping after (\d+) ticks \((\d+) overruns\)"),
@@ -176,6 +182,7 @@ def run_stack(stack: str, duration_s: float, out: Path, viz: bool = True,
     runner = threading.Thread(target=lambda: code.append(sup.run(None)), daemon=True)
     runner.start()
     meter = CpuMeter()
+    probe = None
     try:
         deadline = time.monotonic() + ready_timeout_s
 
@@ -188,6 +195,7 @@ def run_stack(stack: str, duration_s: float, out: Path, viz: bool = True,
             time.sleep(0.2)
         if waiting():
             raise RuntimeError(f"not ready in {ready_timeout_s:.0f} s: {', '.join(waiting())}")
+        probe = open_probe(sup, spec.vehicle)
         t_start = time.monotonic()
         next_print = t_start
         while (now := time.monotonic()) < t_start + duration_s:
@@ -201,13 +209,34 @@ def run_stack(stack: str, duration_s: float, out: Path, viz: bool = True,
         meter.sample({name: pids[-1] for name, pids in sup.pids.items() if pids},
                      time.monotonic())
     finally:
+        if probe is not None:
+            probe.close()
         sup.request_stop("bench done")
         runner.join(timeout=60)
     summary = plot_mcap.plot_recording(out / "recording.mcap", out / "report")
     s = measured(stack, duration_s, viz, meter, loop_counts(out / "logs"), summary,
                  sup.restart_counts)
     s["uav_sim"] = dict(uav_sim or {})
+    if probe is not None:
+        times = report.master_force_times(
+            report.read_record(out / "report" / report.RECORD_DIR))
+        applied = dict(zip(times["stamp_ns"].tolist(), times["applied_ns"].tolist(),
+                           strict=True))
+        s["stages"] = arrivals.stages(probe.arrivals, applied)
     return s
+
+
+def open_probe(sup: Any, vehicle: str) -> arrivals.ArrivalProbe | None:
+    """The arrival probe on the stack's bus, or None (said on stderr) where the bench cannot
+    join it (a stack behind a host router, whose certificates the bench does not hold)."""
+    from activeteleop.services.runtime import zenoh_config
+
+    if sup.router is not None:
+        print("bench stack: the stack runs behind a host router; no per-stage times",
+              file=sys.stderr)
+        return None
+    return arrivals.ArrivalProbe({zenoh_config.ENV_CONNECT: ",".join(sup.connect_endpoints())},
+                                 vehicle)
 
 
 def measured(stack: str, duration_s: float, viz: bool, meter: CpuMeter,
@@ -261,6 +290,9 @@ def tables(s: dict[str, Any]) -> str:
         lines.append(f"| {name} | {v['ticks']} | {v['overruns']} | "
                      f"{fmt(v['overrun_percent'], '.2f')} |")
     lines += ["", *latency_table(s["paths"], ".1f")]
+    if s.get("stages"):
+        lines += ["", "per stage, by the probe's arrival notes (tools/bench/arrivals.py):",
+                  *latency_table(s["stages"], ".1f")]
     lines += ["", "| topic | Hz |", "|---|---:|"]
     lines += [f"| {name.removesuffix('_hz')} | {fmt(v, '.1f')} |" for name, v in s["rates"].items()]
     lines += ["", "| goal | measured | met |", "|---|---:|---|"]
