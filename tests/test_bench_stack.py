@@ -71,12 +71,11 @@ def test_stages_follow_each_image_by_its_stamp():
     seen = {"image": {100 * ms: 103 * ms, 200 * ms: 204 * ms},
             "bearings": {100 * ms: 108 * ms, 200 * ms: 210 * ms, 300 * ms: 309 * ms},
             "force": {100 * ms: 110 * ms}}
-    applied = {100 * ms: 112 * ms}
-    st = arrivals.stages(seen, applied)
+    master = {"received": {100 * ms: 111 * ms}, "applied": {100 * ms: 112 * ms}}
+    st = arrivals.stages(seen, master)
     assert st["render_and_send"]["n"] == 2 and st["render_and_send"]["max_ms"] == 4.0
     assert st["vision"]["n"] == 2 and st["vision"]["max_ms"] == 6.0    # 300: no image seen
-    assert st["estimator"]["p50_ms"] == 2.0 and st["to_the_hand"]["p50_ms"] == 2.0
-    assert st["image_to_force_here"]["max_ms"] == 10.0
+    assert st["estimator_and_send"]["p50_ms"] == 3.0 and st["to_the_hand"]["p50_ms"] == 1.0
     assert st["image_to_applied"]["max_ms"] == 12.0
     assert arrivals.stages({}, {})["vision"]["n"] == 0
 
@@ -90,7 +89,7 @@ def test_the_bench_runs_the_stack_and_writes_its_json(tmp_path):
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     s = json.loads((tmp_path / "stack.json").read_text())
     assert set(s) == {"stack", "duration_s", "viz", "cores", "services", "total", "loops",
-                      "rates", "paths", "goals", "uav_sim", "stages"}
+                      "rates", "paths", "goals", "uav_sim", "stages", "probe"}
     assert set(s["services"]) == {"uav-sim", "vision", "estimator", "master", "recorder", "viz"}
     for v in s["services"].values():
         assert set(v) == {"cpu_percent_of_core", "rss_mb", "restarts"}
@@ -102,6 +101,7 @@ def test_the_bench_runs_the_stack_and_writes_its_json(tmp_path):
     assert s["paths"]["image_to_applied"]["n"] > 0      # the master's own stamps
     assert set(s["stages"]) == set(arrivals.STAGES)
     assert s["stages"]["vision"]["n"] > 0 and s["stages"]["to_the_hand"]["n"] > 0
+    assert s["probe"].startswith("SCHED_FIFO") or "refused" in s["probe"]
     assert s["rates"]["uav_state_hz"] > 0
     assert [g["goal"] for g in s["goals"]] == [g[0] for g in stack.GOALS]
     assert "| goal | measured | met |" in done.stdout

@@ -9,6 +9,9 @@ velocity averaged per image is the one measured up to that image, whatever order
 arrived in. Samples later than T wait for the next image. Publishes the AssistiveForce of every
 image (stamped with the image's stamp, so the master's 200 ms time-out counts from the exposure)
 and, at `map_hz`, the FeatureMap stamped with the last image it was updated with.
+``realtime`` (true): the whole process (its Zenoh threads too) in SCHED_FIFO at
+``realtime_priority`` (40, runtime/realtime.py's PERCEPTION) with the collector quieted, where
+the system allows; the log says which.
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ from activeteleop.services.estimator.input_buffer import InputBuffer
 from activeteleop.services.estimator.navigation import NavigationConfig
 from activeteleop.services.estimator.node import EstimatorConfig, EstimatorNode
 from activeteleop.services.runtime import zenoh_node
+from activeteleop.services.runtime.realtime import PERCEPTION, realtime_loop
 from activeteleop.services.runtime.settings import SettingsError, load_settings
 from activeteleop.services.runtime.zenoh_node import ZenohNode
 
@@ -45,6 +49,8 @@ class EstimatorSettings:
     velocity_input: Literal["navigation", "measured"] = "navigation"
     tracking_std: float = NavigationConfig.tracking_std
     tracking_time_s: float = NavigationConfig.tracking_time_s
+    realtime: bool = True
+    realtime_priority: int = PERCEPTION
 
 
 def estimator_config(s: EstimatorSettings) -> EstimatorConfig:
@@ -85,6 +91,8 @@ def main(config: str | None = None) -> int:
             inputs.add_frame(msg.header.stamp_ns, msg, zenoh_node.local_time_s())
             cond.notify()
 
+    if s.realtime:      # before the session: its threads inherit the policy
+        _log.info("process: %s", realtime_loop(s.realtime_priority))
     zn = ZenohNode(SERVICE)
     zn.serve_settings(s)
     try:

@@ -21,7 +21,8 @@ default) and MasterState every `state_every` ticks (50 Hz); applies the received
 ``tank_initial``, ``tank_maximum``, ``tank_floor``, ``tank_ramp``, ``tank_harvest`` (the
 energy tank of tank.py; its level is in MasterState). ``realtime`` (true): the loop's thread
 in SCHED_FIFO at ``realtime_priority`` and the collector quieted (services/runtime/realtime.py),
-where the system allows it; the log says which.
+and the session's threads (Zenoh's, the callbacks) at ``session_priority`` (47), where the
+system allows it; the log says which.
 """
 
 from __future__ import annotations
@@ -47,7 +48,12 @@ from activeteleop.services.operator.arm import (
 )
 from activeteleop.services.operator.virtual_master import VirtualMaster
 from activeteleop.services.runtime import zenoh_node
-from activeteleop.services.runtime.realtime import DEFAULT_PRIORITY, realtime_loop
+from activeteleop.services.runtime.realtime import (
+    MASTER_LOOP,
+    MASTER_SESSION,
+    realtime_loop,
+    realtime_thread,
+)
 from activeteleop.services.runtime.settings import SettingsError, load_checked
 from activeteleop.services.runtime.zenoh_node import Periodic, ZenohNode, now_ns
 
@@ -74,7 +80,8 @@ class MasterSettings:
     tank_ramp: float = TankConfig.ramp
     tank_harvest: float = TankConfig.harvest
     realtime: bool = True
-    realtime_priority: int = DEFAULT_PRIORITY
+    realtime_priority: int = MASTER_LOOP
+    session_priority: int = MASTER_SESSION
     device_timeout_s: float = 0.05
     device_hold_s: float = 0.02
 
@@ -127,6 +134,13 @@ def main(config: str | None = None) -> int:
     if s.operator == "external":
         return run_external(s, ExternalMasterNode(node_config, s.device_timeout_s))
     return run_device_loop(s, MasterNode(node_config))
+
+
+def _realtime_session(s: MasterSettings) -> None:
+    """Before the session opens: the threads it starts inherit the session priority."""
+    if s.realtime:
+        refused = realtime_thread(s.session_priority)
+        _log.info("session threads: %s", refused or f"SCHED_FIFO priority {s.session_priority}")
 
 
 def _start_realtime(s: MasterSettings) -> None:
@@ -209,6 +223,7 @@ def run_device_loop(s: MasterSettings, node: MasterNode) -> int:
             pilot[0] = who
             _log.info("input from %s: %s", input_source, who)
 
+    _realtime_session(s)
     zn = ZenohNode(SERVICE)
     zn.serve_settings(s)
     try:
@@ -263,6 +278,7 @@ def run_external(s: MasterSettings, node: ExternalMasterNode) -> int:
     forces = ForceInbox(node, lock)
     last_out = [MasterOutput(v_s=np.zeros(2), r_m=np.zeros(6), f_m=np.zeros(6))]
 
+    _realtime_session(s)
     zn = ZenohNode(SERVICE)
     zn.serve_settings(s)
     force_pub = zn.publisher("device-force")

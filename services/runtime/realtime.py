@@ -12,7 +12,23 @@
   still collected, so a reference cycle made later is freed.
 
 Neither is required: where the system refuses, the loop runs as before and the caller logs why.
-The figures are in docs/benchmarks.md (`activeteleop bench master-loop --load`).
+The figures are in docs/benchmarks.md (`activeteleop bench master-loop --load`, `bench stack`).
+
+The stack's priorities, highest first (the shipped settings' defaults; recorder, viz and
+preview run at normal priority and nice 10):
+
+- 49 the master's 1 kHz loop (MASTER_LOOP);
+- 47 the master's session threads, Zenoh's and its callbacks (MASTER_SESSION): they hold the
+  interpreter lock the loop needs, so nothing below the loop may preempt them;
+- 45 the simulator's 200 Hz loop (SIM_LOOP);
+- 40 vision and the estimator, each a whole process (PERCEPTION): the image's path to the
+  pilot's hand. Set before the Zenoh session opens, so that its threads inherit it, an image
+  or its bearings are taken up the moment they arrive instead of waiting for a core behind
+  the normal processes (docs/benchmarks.md: image -> force p99 from 38 to 17 ms);
+- 38 the simulator's camera, its render thread (SIM_RENDER).
+
+Each of them works in bursts of a few ms at most and sleeps between: together they use about
+a third of the two cores, and the kernel's throttling bounds a runaway one.
 """
 
 from __future__ import annotations
@@ -22,7 +38,11 @@ import os
 
 #: SCHED_FIFO priority of the master loop: above the kernel's threaded interrupts' default
 #: (50) would starve them, so just below.
-DEFAULT_PRIORITY = 49
+DEFAULT_PRIORITY = MASTER_LOOP = 49
+MASTER_SESSION = 47
+SIM_LOOP = 45
+PERCEPTION = 40
+SIM_RENDER = 38
 
 
 def realtime_thread(priority: int = DEFAULT_PRIORITY) -> str | None:

@@ -3,12 +3,13 @@
 At each camera deadline the loop asks for a frame (`request`: the UAV's position at that tick
 and the tick's stamp, the frame's exposure time) and goes on with its next tick; the worker
 renders the pose and hands the pixels and the stamp to `publish` (the image message, its
-encoding and the put). pybullet keeps the interpreter lock while it renders, so a tick that
-falls in a render still waits for it (docs/benchmarks.md: 2.4 % overruns against 9.1 % with
-the render in the loop); only a process of its own would free the loop entirely. A request
+encoding and the put). A renderer keeps the interpreter lock for much of a frame (pybullet
+for all of it), so a tick that falls in a render may still wait for it; with the ray caster's
+2 ms frames no tick is late (docs/benchmarks.md). A request
 made while a frame is still rendering replaces the one still waiting, if any (the newest pose
 wins; counted in `replaced`): frames never queue up behind a slow renderer, and an image is
-never older than one render.
+never older than one render. With a `priority`, the thread runs in SCHED_FIFO at it
+(runtime/realtime.py's SIM_RENDER; logged where refused).
 """
 
 from __future__ import annotations
@@ -19,6 +20,8 @@ from collections.abc import Callable
 
 import numpy as np
 
+from activeteleop.services.runtime.realtime import realtime_thread
+
 _log = logging.getLogger(__name__)
 
 
@@ -26,8 +29,9 @@ class RenderWorker:
     """Renders requested poses on its own thread (see the module doc)."""
 
     def __init__(self, render: Callable[[np.ndarray], np.ndarray],
-                 publish: Callable[[np.ndarray, int], None]) -> None:
+                 publish: Callable[[np.ndarray, int], None], priority: int = 0) -> None:
         self._render, self._publish = render, publish
+        self._priority = priority
         self._cond = threading.Condition()
         self._waiting: tuple[np.ndarray, int] | None = None
         self._closed = False
@@ -49,6 +53,9 @@ class RenderWorker:
             self._cond.notify()
 
     def _run(self) -> None:
+        if self._priority:
+            refused = realtime_thread(self._priority)
+            _log.info("render thread: %s", refused or f"SCHED_FIFO priority {self._priority}")
         while True:
             with self._cond:
                 while self._waiting is None and not self._closed:

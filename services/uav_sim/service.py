@@ -13,7 +13,9 @@ the Foxglove scene) at TRUTH_HZ.
 The features are `world.feature_cluster(default_rng(world_seed), n_features, half_width)` with
 ids 0..N-1 (`features()` rebuilds them for a test's ground truth). ``realtime`` (true): the
 loop's thread in SCHED_FIFO at ``realtime_priority`` (45, below the master's loop) and the
-collector quieted, as the master does (services/runtime/realtime.py; logged where refused).
+collector quieted, as the master does, and the camera's render thread at ``render_priority``
+(38, below vision and the estimator; 0: normal) (services/runtime/realtime.py; logged where
+refused).
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ import numpy as np
 from activeteleop.protocol import messages
 from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.runtime import zenoh_node
-from activeteleop.services.runtime.realtime import realtime_loop
+from activeteleop.services.runtime.realtime import SIM_LOOP, SIM_RENDER, realtime_loop
 from activeteleop.services.runtime.settings import load_checked
 from activeteleop.services.runtime.zenoh_node import Periodic, ZenohNode
 from activeteleop.services.uav_sim import world
@@ -54,7 +56,8 @@ class UavSimSettings:
     height: int = 240
     hfov_deg: float = 90.0
     realtime: bool = True
-    realtime_priority: int = 45     # below the master's 49
+    realtime_priority: int = SIM_LOOP
+    render_priority: int = SIM_RENDER
     renderer: str = "raycast"       # or "pybullet" (marker_scene.RENDERERS)
 
 
@@ -109,8 +112,8 @@ def main(config: str | None = None) -> int:
         def publish_image(pixels: np.ndarray, stamp_ns: int) -> None:
             image_pub.put(messages.camera_image(image_pub.header(stamp_ns), pixels, "rgb8"))
 
-        camera = RenderWorker(lambda position: scene.render(position, cam),
-                              publish_image).start()
+        camera = RenderWorker(lambda position: scene.render(position, cam), publish_image,
+                              priority=s.render_priority if s.realtime else 0).start()
         zn.ready()                  # its status thread, before the loop goes real-time
         if s.realtime:              # the loop's thread only: the others exist already
             _log.info("loop: %s", realtime_loop(s.realtime_priority))

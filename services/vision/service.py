@@ -3,7 +3,9 @@
 Waits for a CameraCalibration, then detects markers in the latest CameraImage (an image that
 arrives while the previous one is processed replaces any image still waiting: the newest wins)
 and publishes Bearings stamped with the image's own stamp. The detector uses the received
-intrinsics K and distortion D.
+intrinsics K and distortion D. ``realtime`` (true): the whole process (its Zenoh threads too)
+in SCHED_FIFO at ``realtime_priority`` (40, runtime/realtime.py's PERCEPTION) with the
+collector quieted, where the system allows; the log says which.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import numpy as np
 from activeteleop.protocol import messages
 from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.runtime import zenoh_node
+from activeteleop.services.runtime.realtime import PERCEPTION, realtime_loop
 from activeteleop.services.runtime.settings import load_settings
 from activeteleop.services.runtime.zenoh_node import ZenohNode
 from activeteleop.services.uav_sim.camera import CameraConfig
@@ -34,6 +37,8 @@ DETECTABLE_ENCODINGS = ("rgb8", "mono8", "8UC1")
 @dataclass(frozen=True)
 class VisionSettings:
     dictionary: str = "DICT_4X4_250"
+    realtime: bool = True
+    realtime_priority: int = PERCEPTION
 
 
 def main(config: str | None = None) -> int:
@@ -52,6 +57,8 @@ def main(config: str | None = None) -> int:
         with cond:
             latest["calibration"] = msg
 
+    if s.realtime:      # before the session: its threads inherit the policy
+        _log.info("process: %s", realtime_loop(s.realtime_priority))
     zn = ZenohNode(SERVICE)
     zn.serve_settings(s)
     node: VisionNode | None = None

@@ -195,7 +195,7 @@ def run_stack(stack: str, duration_s: float, out: Path, viz: bool = True,
             time.sleep(0.2)
         if waiting():
             raise RuntimeError(f"not ready in {ready_timeout_s:.0f} s: {', '.join(waiting())}")
-        probe = open_probe(sup, spec.vehicle)
+        probe = open_probe(sup, spec.vehicle, out / "arrivals.json")
         t_start = time.monotonic()
         next_print = t_start
         while (now := time.monotonic()) < t_start + duration_s:
@@ -209,8 +209,7 @@ def run_stack(stack: str, duration_s: float, out: Path, viz: bool = True,
         meter.sample({name: pids[-1] for name, pids in sup.pids.items() if pids},
                      time.monotonic())
     finally:
-        if probe is not None:
-            probe.close()
+        notes = probe.close() if probe is not None else {}
         sup.request_stop("bench done")
         runner.join(timeout=60)
     summary = plot_mcap.plot_recording(out / "recording.mcap", out / "report")
@@ -220,13 +219,14 @@ def run_stack(stack: str, duration_s: float, out: Path, viz: bool = True,
     if probe is not None:
         times = report.master_force_times(
             report.read_record(out / "report" / report.RECORD_DIR))
-        applied = dict(zip(times["stamp_ns"].tolist(), times["applied_ns"].tolist(),
-                           strict=True))
-        s["stages"] = arrivals.stages(probe.arrivals, applied)
+        master = {k: dict(zip(times["stamp_ns"].tolist(), times[f"{k}_ns"].tolist(),
+                              strict=True)) for k in ("received", "applied")}
+        s["stages"] = arrivals.stages(notes, master)
+        s["probe"] = probe.realtime
     return s
 
 
-def open_probe(sup: Any, vehicle: str) -> arrivals.ArrivalProbe | None:
+def open_probe(sup: Any, vehicle: str, notes: Path) -> arrivals.ArrivalProbe | None:
     """The arrival probe on the stack's bus, or None (said on stderr) where the bench cannot
     join it (a stack behind a host router, whose certificates the bench does not hold)."""
     from activeteleop.services.runtime import zenoh_config
@@ -236,7 +236,7 @@ def open_probe(sup: Any, vehicle: str) -> arrivals.ArrivalProbe | None:
               file=sys.stderr)
         return None
     return arrivals.ArrivalProbe({zenoh_config.ENV_CONNECT: ",".join(sup.connect_endpoints())},
-                                 vehicle)
+                                 vehicle, notes)
 
 
 def measured(stack: str, duration_s: float, viz: bool, meter: CpuMeter,
@@ -291,7 +291,8 @@ def tables(s: dict[str, Any]) -> str:
                      f"{fmt(v['overrun_percent'], '.2f')} |")
     lines += ["", *latency_table(s["paths"], ".1f")]
     if s.get("stages"):
-        lines += ["", "per stage, by the probe's arrival notes (tools/bench/arrivals.py):",
+        lines += ["", f"per stage, by the arrival probe ({s.get('probe')}; "
+                  "tools/bench/arrivals.py) and the master's stamps:",
                   *latency_table(s["stages"], ".1f")]
     lines += ["", "| topic | Hz |", "|---|---:|"]
     lines += [f"| {name.removesuffix('_hz')} | {fmt(v, '.1f')} |" for name, v in s["rates"].items()]
