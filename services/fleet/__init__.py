@@ -1,0 +1,1 @@
+"""Group teleoperation of a fleet: the formation layer and the group's assistive force."""
