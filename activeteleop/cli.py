@@ -86,6 +86,17 @@ def _delays(text: str) -> tuple[float, ...]:
     return values
 
 
+def _fleet_sizes(text: str) -> tuple[int, ...]:
+    try:
+        values = tuple(int(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"comma-separated fleet sizes, got {text!r}") from None
+    if not values or any(v < 1 for v in values):
+        raise argparse.ArgumentTypeError(f"fleet sizes must be >= 1, got {text!r}")
+    return values
+
+
 def _experiment(args: argparse.Namespace) -> int:
     from activeteleop.tools.experiments import runner
 
@@ -96,10 +107,13 @@ def _experiment(args: argparse.Namespace) -> int:
         raise SystemExit("--acceptance: hover has no operator (the command is zero)")
     if args.delays is not None and args.name != "delay":
         raise SystemExit("--delays is for the delay experiment")
+    if args.uavs is not None and args.name != "fleet":
+        raise SystemExit("--uavs is for the fleet experiment")
     for name in names:
         out = Path(args.out) / name if args.name == "all" else Path(args.out)
         summary = runner.run_experiment(name, seeds=args.seeds, out=out, progress=not args.quiet,
-                                        acceptance=args.acceptance, delays_ms=args.delays)
+                                        acceptance=args.acceptance, delays_ms=args.delays,
+                                        sizes=args.uavs)
         print(f"{name}: summary and plots in {out}/ (summary.json)")
         print(runner.summary_table(name, summary))
     return 0
@@ -277,8 +291,11 @@ def build_parser() -> argparse.ArgumentParser:
                         version=f"activeteleop {installed_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
 
-    exp = sub.add_parser("experiment", help="run one of the paper's experiments, or delay")
-    exp.add_argument("name", choices=EXPERIMENTS + ("delay", "all"))
+    exp = sub.add_parser("experiment",
+                         help="run one of the paper's experiments, or delay or fleet")
+    exp.add_argument("name", choices=EXPERIMENTS + ("delay", "fleet", "all"),
+                     help="fig3, fig4, explore, hover (the paper's; all: these four), delay "
+                          "(the energy tank on delayed links), fleet (several UAVs, one map)")
     exp.add_argument("--seeds", type=_positive_int, default=10, help="number of seeds (default 10)")
     exp.add_argument("--out", default="out", help="output folder")
     exp.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -290,6 +307,9 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument(
         "--delays", type=_delays, default=None, metavar="MS,MS,...",
         help="delay: the round-trip delays in ms (default 0,50,200,500,1000)")
+    exp.add_argument(
+        "--uavs", type=_fleet_sizes, default=None, metavar="N,N,...",
+        help="fleet: the fleet sizes to fly (default 1,2,3)")
     exp.set_defaults(func=_experiment)
 
     stack = sub.add_parser("up", help="start, watch and stop a stack of services")

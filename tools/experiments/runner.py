@@ -8,12 +8,12 @@ from pathlib import Path
 from activeteleop.services.operator.arm import ArmParams
 
 #: Experiments in which the simulated operator holds the stylus (fig3 releases it).
-HELD_STYLUS = ("fig4", "explore", "delay")
+HELD_STYLUS = ("fig4", "explore", "delay", "fleet")
 
 
 def run_experiment(
     name: str, seeds: int, out: Path, progress: bool = True, acceptance: float | None = None,
-    delays_ms: tuple[float, ...] | None = None,
+    delays_ms: tuple[float, ...] | None = None, sizes: tuple[int, ...] | None = None,
 ) -> dict:
     """Run one experiment; `acceptance` overrides the simulated operator's ArmParams.acceptance."""
     if seeds < 1:
@@ -27,6 +27,10 @@ def run_experiment(
         if name != "delay":
             raise ValueError("--delays is for the delay experiment")
         kwargs["delays_ms"] = delays_ms
+    if sizes is not None:
+        if name != "fleet":
+            raise ValueError("--uavs is for the fleet experiment")
+        kwargs["sizes"] = sizes
     return module.run(seeds=seeds, out=out, progress=progress, **kwargs)
 
 
@@ -83,6 +87,15 @@ def summary_table(name: str, summary: dict) -> str:
                 e = summary[str(d)][c]
                 lines.append(_row([str(d), c, e["energy_violation_j"], e["median_ise_chi_tot"],
                                    e["speedup"]]))
+    elif name == "fleet":
+        lines.append(_row(["UAVs", "90 % mapped s", "speed-up", "map RMSE m", "map NEES",
+                           "own RMSE m", "reached"]))
+        for n in summary["sizes"]:
+            e = summary["fleet"][str(n)]
+            lines.append(_row([str(n), e["median_time_to_90pct_s"], e.get("speedup_vs_1", ""),
+                               e["median_map_rmse_m"], e["median_map_nees"],
+                               e["median_vehicle_map_rmse_m"],
+                               f"{e['reached_90pct']}/{summary['seeds']}"]))
     else:
         keys = ("reinit_neighbours", "reinit_gps", "reentry_error_neighbours", "reentry_error_gps",
                 "map_rmse_m", "map_nees", "gps_only_rmse_m", "gps_only_nees",
