@@ -86,6 +86,16 @@ def _delays(text: str) -> tuple[float, ...]:
     return values
 
 
+def _non_negative_seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"seconds, got {text!r}") from None
+    if not value >= 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0 s, got {text!r}")
+    return value
+
+
 def _fleet_sizes(text: str) -> tuple[int, ...]:
     try:
         values = tuple(int(v) for v in text.split(",") if v.strip())
@@ -109,11 +119,13 @@ def _experiment(args: argparse.Namespace) -> int:
         raise SystemExit("--delays is for the delay experiment")
     if args.uavs is not None and args.name != "fleet":
         raise SystemExit("--uavs is for the fleet experiment")
+    if args.warmup is not None and args.name != "fleet":
+        raise SystemExit("--warmup is for the fleet experiment")
     for name in names:
         out = Path(args.out) / name if args.name == "all" else Path(args.out)
         summary = runner.run_experiment(name, seeds=args.seeds, out=out, progress=not args.quiet,
                                         acceptance=args.acceptance, delays_ms=args.delays,
-                                        sizes=args.uavs)
+                                        sizes=args.uavs, warmup_s=args.warmup)
         print(f"{name}: summary and plots in {out}/ (summary.json)")
         print(runner.summary_table(name, summary))
     return 0
@@ -310,6 +322,9 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument(
         "--uavs", type=_fleet_sizes, default=None, metavar="N,N,...",
         help="fleet: the fleet sizes to fly (default 1,2,3)")
+    exp.add_argument(
+        "--warmup", type=_non_negative_seconds, default=None, metavar="S",
+        help="fleet: seconds every vehicle hovers on its GPS before the tour (default 0)")
     exp.set_defaults(func=_experiment)
 
     stack = sub.add_parser("up", help="start, watch and stop a stack of services")

@@ -11,6 +11,12 @@ the small tracking error that the navigation filter models, and every second the
 scored: a feature counts as mapped when its fused world position is within 5 % of its depth
 below the flight plane. Per fleet size: the time until 90 % of the features are mapped, the
 final merged map's RMSE and NEES, and each vehicle's own map RMSE beside it.
+
+The map's error is mostly the navigation filter's position error, which shrinks over the first
+minutes of GPS (docs/models.md); a fleet that maps the field in a third of the time therefore
+places its features with younger filters. `warmup_s` lets every vehicle hover at its start for
+that long before the operator starts the tour, as a crew waits for the GNSS solution to settle
+before a mapping flight; times are counted from the start of the tour either way.
 """
 
 from __future__ import annotations
@@ -66,6 +72,20 @@ def tour_duration(vehicles: int, speed: float = SPEED) -> float:
                  + 10.0)
 
 
+class HoldThen:
+    """The operator holds the stylus still until `start_s`, then follows `intention` with its
+    clock started there."""
+
+    def __init__(self, intention: WaypointIntention, start_s: float) -> None:
+        self.intention = intention
+        self.start_s = start_s
+
+    def velocity(self, t: float, uav_xy: np.ndarray) -> np.ndarray:
+        if t < self.start_s:
+            return np.zeros(2)
+        return self.intention.velocity(t - self.start_s, uav_xy)
+
+
 def fleet_config(vehicles: int, duration_s: float) -> FleetConfig:
     offsets = formation.line_abreast(vehicles, SPACING_M)
     waypoints = tour(vehicles)
@@ -76,11 +96,13 @@ def fleet_config(vehicles: int, duration_s: float) -> FleetConfig:
 
 
 def run_fleet(vehicles: int, seed: int, duration_s: float, arm: ArmParams,
-              progress: Progress) -> dict:
+              progress: Progress, warmup_s: float = 0.0) -> dict:
+    """One fleet size and seed: `duration_s` of tour after `warmup_s` of hover."""
     rng = np.random.default_rng([5, seed])
     features = world.jittered_grid(rng)
-    config = fleet_config(vehicles, duration_s)
-    intention = WaypointIntention(tour(vehicles)[1:], speed=SPEED, ramp_s=2.0)
+    config = fleet_config(vehicles, warmup_s + duration_s)
+    intention = HoldThen(WaypointIntention(tour(vehicles)[1:], speed=SPEED, ramp_s=2.0),
+                         warmup_s)
     operator = HumanArm(arm, intention, config.session.master.velocity_scale)
     session = FleetSession(config, features, operator, seed)
     with progress.run() as on_progress:
@@ -91,7 +113,8 @@ def run_fleet(vehicles: int, seed: int, duration_s: float, arm: ArmParams,
            for vid, m in session.vehicle_maps().items()}
     return {"record": record, "features": features, "map": merged.positions,
             "ids": merged.ids,
-            "time_to_90pct_s": time_to_coverage(record, TARGET_COVERAGE),
+            "warmup_s": warmup_s,
+            "time_to_90pct_s": time_to_coverage(record, TARGET_COVERAGE) - warmup_s,
             "map_rmse_m": metrics.rmse(merged.positions, truth),
             "map_nees": map_nees(merged.positions, merged.covariances, truth),
             "mapped_features": int(merged.ids.size),
@@ -110,7 +133,8 @@ def formation_error(record: FleetRecord, offsets: np.ndarray) -> float:
 
 
 def time_to_coverage(record: FleetRecord, target: float) -> float:
-    """The first map time at which the coverage reached `target` (nan if never)."""
+    """The first map time (from the session's start) at which the coverage reached `target`
+    (nan if never)."""
     for t, c in zip(record.map_t, record.coverage, strict=True):
         if c >= target:
             return float(t)
@@ -163,7 +187,8 @@ def plot(per_seed: list[dict], sizes: tuple[int, ...], out: Path) -> None:
     for n, colour in zip(sizes, COLOURS, strict=False):
         for k, s in enumerate(per_seed):
             rec = s[n]["record"]
-            ax.plot(rec.map_t, np.asarray(rec.coverage) * 100, color=colour, lw=1.0,
+            ax.plot(np.asarray(rec.map_t) - s[n]["warmup_s"], np.asarray(rec.coverage) * 100,
+                    color=colour, lw=1.0,
                     alpha=0.8, label=f"{n} UAV{'s' if n > 1 else ''}" if k == 0 else None)
     ax.axhline(TARGET_COVERAGE * 100, color="k", lw=0.8, ls="--")
     ax.set_xlabel("time from the first lane [s]")
@@ -194,7 +219,8 @@ def write_seed_csv(out: Path, seed: int, result: dict) -> None:
     for n, run in result.items():
         rec = run["record"]
         write_csv(out / f"fleet_seed{seed}_{n}uav.csv", {
-            "t": rec.map_t, "coverage": rec.coverage, "map_rmse_m": rec.map_rmse_m})
+            "t": np.asarray(rec.map_t) - run["warmup_s"], "coverage": rec.coverage,
+            "map_rmse_m": rec.map_rmse_m})
 
 
 def run(
@@ -204,19 +230,23 @@ def run(
     sizes: tuple[int, ...] = DEFAULT_SIZES,
     arm: ArmParams | None = None,
     duration_s: float | None = None,
+    warmup_s: float = 0.0,
 ) -> dict:
     arm = ArmParams() if arm is None else arm
     sizes = tuple(sorted(set(sizes)))
     if not sizes or min(sizes) < 1:
         raise ValueError("--uavs: fleet sizes must be integers >= 1")
+    if not warmup_s >= 0:
+        raise ValueError(f"--warmup must be >= 0 s, got {warmup_s}")
 
     def run_seed(seed: int, bar: Progress) -> dict:
         return {n: run_fleet(n, seed, tour_duration(n) if duration_s is None else duration_s,
-                             arm, bar) for n in sizes}
+                             arm, bar, warmup_s) for n in sizes}
 
     def finish(per_seed: list[dict]) -> dict:
         summary = summarise(per_seed, sizes)
         summary["operator_acceptance"] = arm.acceptance
+        summary["warmup_s"] = warmup_s
         plot(per_seed, sizes, out)
         return summary
 

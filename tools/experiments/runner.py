@@ -14,6 +14,7 @@ HELD_STYLUS = ("fig4", "explore", "delay", "fleet")
 def run_experiment(
     name: str, seeds: int, out: Path, progress: bool = True, acceptance: float | None = None,
     delays_ms: tuple[float, ...] | None = None, sizes: tuple[int, ...] | None = None,
+    warmup_s: float | None = None,
 ) -> dict:
     """Run one experiment; `acceptance` overrides the simulated operator's ArmParams.acceptance."""
     if seeds < 1:
@@ -31,6 +32,10 @@ def run_experiment(
         if name != "fleet":
             raise ValueError("--uavs is for the fleet experiment")
         kwargs["sizes"] = sizes
+    if warmup_s is not None:
+        if name != "fleet":
+            raise ValueError("--warmup is for the fleet experiment")
+        kwargs["warmup_s"] = warmup_s
     return module.run(seeds=seeds, out=out, progress=progress, **kwargs)
 
 
