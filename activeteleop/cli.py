@@ -189,6 +189,7 @@ SERVICES = {
     "uav-sim": "activeteleop.services.uav_sim.service",
     "vision": "activeteleop.services.vision.service",
     "estimator": "activeteleop.services.estimator.service",
+    "map": "activeteleop.services.map.service",
     "recorder": "activeteleop.services.recorder.service",
     "viz": "activeteleop.services.viz.service",
     "camera": "activeteleop.services.camera.service",

@@ -2,10 +2,10 @@
 (keys.py), so that the two cannot drift (docs/security.md).
 
 A role is a host: ``ground`` (the master station, the operator's console and input devices, an
-external haptic master's driver) or ``vehicle`` (the simulator or the MAVLink bridge, the camera,
-vision and the estimator). A role puts the topics of the services it runs (keys.TOPICS) and its
-services' status, and subscribes to what its services read from the other host. Every
-certificate's common name is a role (tools/pki.py); the routers match it.
+external haptic master's driver, the fleet's map) or ``vehicle`` (the simulator or the MAVLink
+bridge, the camera, vision and the estimator). A role puts the topics of the services it runs
+(keys.TOPICS) and its services' status, and subscribes to what its services read from the other
+host. Every certificate's common name is a role (tools/pki.py); the routers match it.
 
 `access_control()` is the Zenoh 1.x ``access_control`` section for a router: default deny, and
 for each role the puts it may send in (ingress) and receive (egress), the subscriptions it may
@@ -26,6 +26,7 @@ SERVICE_ROLE: dict[str, str] = {
     "estimator": "vehicle",
     "mavlink-bridge": "vehicle",
     "preview": "vehicle",
+    "map": "ground",
 }
 
 #: What each role's services read from the other host, by (service, topic).

@@ -59,6 +59,8 @@ MAX_JPEG_BYTES = 2 * 1024 * 1024
 MAX_PAYLOAD_BYTES = 64 * 1024 * 1024
 #: Zenoh encoding of our payloads: this prefix and the message's full name.
 ENCODING_PREFIX = "application/protobuf;"
+#: Most vehicles a FleetMap holds (one bit of a uint32 contributors mask each).
+MAX_FLEET_VEHICLES = 32
 #: Topic of every service's ServiceStatus (not yet in keys.TOPICS).
 STATUS_TOPIC = "status"
 
@@ -75,6 +77,7 @@ TOPIC_TYPES: dict[tuple[str, str], type[Message]] = {
     ("vision", "bearings"): pb.Bearings,
     ("estimator", "force"): pb.AssistiveForce,
     ("estimator", "map"): pb.FeatureMap,
+    ("map", "world"): pb.FleetMap,
     ("uav-sim", "truth"): pb.FeatureTruth,
     ("operator", "vehicle-command"): pb.VehicleCommand,
     ("mavlink-bridge", "vehicle"): pb.VehicleStatus,
@@ -96,6 +99,7 @@ MESSAGE_TYPES: tuple[type[Message], ...] = (
     pb.CameraImage,
     pb.CameraJpeg,
     pb.FeatureMap,
+    pb.FleetMap,
     pb.FeatureTruth,
     pb.VehicleCommand,
     pb.VehicleStatus,
@@ -363,6 +367,41 @@ def _feature_map(m: pb.FeatureMap) -> str | None:
     return _covariances(_floats(m.covariances_m2).reshape(n, 9), "covariances_m2")
 
 
+_MAP_FUSIONS = frozenset(v.number for v in pb.MapFusion.DESCRIPTOR.values) - {0}
+
+
+def _fleet_map(m: pb.FleetMap) -> str | None:
+    ids, reason = _feature_ids(m.feature_ids)
+    if reason:
+        return reason
+    n, k = ids.size, len(m.vehicles)
+    if (ids[1:] < ids[:-1]).any():
+        return "feature ids not sorted"
+    for name, per in (("positions_m", 3), ("covariances_m2", 9), ("contributors", 1)):
+        if len(getattr(m, name)) != per * n:
+            return f"{name} has {len(getattr(m, name))} values, expected {per} per id ({n} ids)"
+    if k > MAX_FLEET_VEHICLES:
+        return f"{k} vehicles, at most {MAX_FLEET_VEHICLES}"
+    for vehicle in m.vehicles:
+        if len(vehicle) > MAX_SOURCE_LEN or not keys.is_name(vehicle):
+            return f"bad vehicle id {vehicle[:40]!r}"
+    if any(a >= b for a, b in zip(m.vehicles, m.vehicles[1:], strict=False)):
+        return "vehicles not sorted and unique"
+    for name in ("vehicle_map_stamps_ns", "vehicle_stale"):
+        if len(getattr(m, name)) != k:
+            return f"{name} has {len(getattr(m, name))} values, expected 1 per vehicle ({k})"
+    if any(stamp < 0 for stamp in m.vehicle_map_stamps_ns):
+        return "negative vehicle_map_stamps_ns"
+    if m.fusion not in _MAP_FUSIONS:
+        return "unspecified or unknown fusion"
+    masks = np.asarray(m.contributors, dtype=np.int64)
+    if ((masks == 0) | (masks >= 1 << k)).any():
+        return f"a contributors mask is 0 or names no vehicle of the {k}"
+    if not np.isfinite(_floats(m.positions_m)).all():
+        return "non-finite positions_m"
+    return _covariances(_floats(m.covariances_m2).reshape(n, 9), "covariances_m2")
+
+
 def _feature_truth(m: pb.FeatureTruth) -> str | None:
     ids, reason = _feature_ids(m.feature_ids)
     if reason:
@@ -439,6 +478,7 @@ _VALIDATORS: dict[str, Callable[[Message], str | None]] = {
     pb.CameraImage.DESCRIPTOR.full_name: _camera_image,
     pb.CameraJpeg.DESCRIPTOR.full_name: _camera_jpeg,
     pb.FeatureMap.DESCRIPTOR.full_name: _feature_map,
+    pb.FleetMap.DESCRIPTOR.full_name: _fleet_map,
     pb.FeatureTruth.DESCRIPTOR.full_name: _feature_truth,
     pb.VehicleCommand.DESCRIPTOR.full_name: _vehicle_command,
     pb.VehicleStatus.DESCRIPTOR.full_name: _vehicle_status,

@@ -22,7 +22,12 @@ TOPICS: dict[str, tuple[str, ...]] = {
     "device": ("state",),
     "mavlink-bridge": ("vehicle",),
     "preview": ("image",),
+    "map": ("world",),
 }
+
+#: The vehicle id under which a service of the whole fleet publishes (the map service's
+#: ``activeteleop/v1/fleet/map/world``); never a vehicle's own id.
+FLEET = "fleet"
 
 SERVICES = tuple(TOPICS) + ("recorder", "camera", "viz", "link", "operator-console", "input")
 
@@ -69,8 +74,13 @@ def qos(service: str, topic: str) -> Qos:
 _NAME = re.compile(r"^[a-z0-9][a-z0-9_-]*$")
 
 
+def is_name(part: str) -> bool:
+    """Whether part may be a vehicle id, a service or a topic part of a key."""
+    return isinstance(part, str) and _NAME.fullmatch(part) is not None
+
+
 def _check(part: str, what: str) -> str:
-    if not _NAME.match(part):
+    if not is_name(part):
         raise ValueError(f"{what} {part!r} must match {_NAME.pattern} (no '/', '*', '$', '#')")
     return part
 

@@ -261,6 +261,90 @@ def feature_map_arrays(msg: pb.FeatureMap) -> FeatureMapArrays:
     )
 
 
+#: The fusions of the fleet's map by name (services/map/fusion.py's FUSIONS).
+MAP_FUSIONS = {"independent": pb.MAP_FUSION_INDEPENDENT,
+               "intersection": pb.MAP_FUSION_INTERSECTION}
+
+
+def contributor_masks(contributors) -> np.ndarray:
+    """(m,) int64 bitmasks of an (m, k) bool matrix: bit j set when column j is True."""
+    c = np.asarray(contributors, dtype=bool)
+    if c.ndim != 2:
+        raise ValueError(f"contributors must be (features, vehicles), got shape {c.shape}")
+    if c.shape[1] > 32:
+        raise ValueError(f"at most 32 vehicles in a FleetMap, got {c.shape[1]}")
+    return (c.astype(np.int64) << np.arange(c.shape[1], dtype=np.int64)).sum(axis=1)
+
+
+def fleet_map(header: pb.Header, merged, stamps_ns, fusion: str = "independent",
+              stale=None) -> pb.FleetMap:
+    """The fleet's map of a merge (services/map/fusion.py's MergedMap, or anything with its
+    ids (m,), positions (m, 3) world ENU m, covariances (m, 3, 3) m^2, vehicles (k,) sorted and
+    contributors (m, k) bool); stamps_ns (k,) the header stamps of the vehicles' maps merged;
+    fusion a key of MAP_FUSIONS; stale (k,) bool (None: none stale). The header should be
+    stamped with the newest of stamps_ns."""
+    ids = np.asarray(merged.ids, dtype=np.int64).ravel()
+    n = ids.size
+    vehicles = [str(v) for v in merged.vehicles]
+    k = len(vehicles)
+    stamps = np.asarray(stamps_ns, dtype=np.int64).ravel()
+    flags = np.zeros(k, dtype=bool) if stale is None else np.asarray(stale, dtype=bool).ravel()
+    if stamps.size != k or flags.size != k:
+        raise ValueError(f"{k} vehicles but {stamps.size} stamps and {flags.size} stale flags")
+    masks = contributor_masks(np.asarray(merged.contributors, dtype=bool).reshape(n, k))
+    return pb.FleetMap(
+        header=header, feature_ids=ids.tolist(), positions_m=_flat(merged.positions, 3 * n),
+        covariances_m2=_flat(merged.covariances, 9 * n), vehicles=vehicles,
+        contributors=masks.tolist(), fusion=MAP_FUSIONS[fusion],
+        vehicle_map_stamps_ns=stamps.tolist(), vehicle_stale=flags.tolist(),
+    )
+
+
+@dataclass(frozen=True)
+class FleetMapArrays:
+    ids: np.ndarray
+    positions: np.ndarray
+    covariances: np.ndarray
+    vehicles: tuple[str, ...]
+    contributors: np.ndarray
+    fusion: str
+    stamps_ns: np.ndarray
+    stale: np.ndarray
+
+    def contributors_of(self, feature_id: int) -> tuple[str, ...]:
+        """The vehicles whose maps hold feature_id (KeyError if the map has none)."""
+        return contributors_of(self.ids, self.vehicles, self.contributors, feature_id)
+
+
+def contributors_of(ids: np.ndarray, vehicles: tuple[str, ...], contributors: np.ndarray,
+                    feature_id: int) -> tuple[str, ...]:
+    """The vehicles whose maps hold feature_id, from a map's ids (m,), its vehicles (k,) and
+    contributors (m, k) bool (KeyError if the map has no such feature)."""
+    rows = np.flatnonzero(ids == feature_id)
+    if rows.size == 0:
+        raise KeyError(feature_id)
+    return tuple(v for v, c in zip(vehicles, contributors[rows[0]], strict=True) if c)
+
+
+def fleet_map_arrays(msg: pb.FleetMap) -> FleetMapArrays:
+    """The arrays of a (validated) FleetMap: ids (m,), positions (m, 3), covariances (m, 3, 3),
+    vehicles (k,), contributors (m, k) bool (as MergedMap's), the fusion's name, the vehicles'
+    map stamps (k,) int64 ns and stale flags (k,) bool."""
+    k = len(msg.vehicles)
+    masks = np.asarray(msg.contributors, dtype=np.int64)
+    fusion = {number: name for name, number in MAP_FUSIONS.items()}[msg.fusion]
+    return FleetMapArrays(
+        ids=np.asarray(msg.feature_ids, dtype=np.int64),
+        positions=np.asarray(msg.positions_m, dtype=np.float64).reshape(-1, 3),
+        covariances=np.asarray(msg.covariances_m2, dtype=np.float64).reshape(-1, 3, 3),
+        vehicles=tuple(msg.vehicles),
+        contributors=((masks[:, None] >> np.arange(k, dtype=np.int64)) & 1) == 1,
+        fusion=fusion,
+        stamps_ns=np.asarray(msg.vehicle_map_stamps_ns, dtype=np.int64),
+        stale=np.asarray(msg.vehicle_stale, dtype=bool),
+    )
+
+
 def feature_truth(header: pb.Header, feature_ids, positions) -> pb.FeatureTruth:
     """feature_ids (N,); true positions (N, 3), world ENU, m."""
     ids = np.asarray(feature_ids, dtype=np.int64).ravel()

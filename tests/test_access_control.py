@@ -26,6 +26,8 @@ def test_the_table_covers_every_published_topic_once():
     assert not ground & vehicle
     assert "activeteleop/v1/*/master/command" in ground
     assert "activeteleop/v1/*/operator/vehicle-command" in ground
+    assert "activeteleop/v1/*/map/world" in ground       # the fleet's map, from the ground
+    assert "activeteleop/v1/*/estimator/map" in access.reads("ground")
     assert "activeteleop/v1/*/uav-sim/camera/image" in vehicle
     assert "activeteleop/v1/*/uav-sim/camera/image" not in access.reads("ground")
     assert set(access.reads("vehicle")) >= {"activeteleop/v1/*/master/command",

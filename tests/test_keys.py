@@ -12,6 +12,7 @@ def test_keys_carry_version_vehicle_service_and_topic():
     assert k == "activeteleop/v1/uav1/estimator/force"
     assert keys.parse(k) == ("uav1", "estimator", "force")
     assert keys.parse(keys.key("uav2", "uav-sim", "camera/image"))[2] == "camera/image"
+    assert keys.key(keys.FLEET, "map", "world") == "activeteleop/v1/fleet/map/world"
     assert keys.liveliness_key("uav1", "master") == "activeteleop/v1/uav1/master/alive"
     assert keys.liveliness_key("uav1", "master", "1f2e") == \
         "activeteleop/v1/uav1/master/alive/1f2e"
@@ -28,7 +29,7 @@ def test_keys_carry_version_vehicle_service_and_topic():
         keys.liveliness_key("uav1", "master", "a/b")
 
 
-@pytest.mark.parametrize("bad", ["", "a/b", "*", "**", "x$y", "UAV"])
+@pytest.mark.parametrize("bad", ["", "a/b", "*", "**", "x$y", "UAV", "uav1\n"])
 def test_bad_names_are_refused(bad):
     with pytest.raises(ValueError):
         keys.key(bad, "master", "command")

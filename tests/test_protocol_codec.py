@@ -7,6 +7,7 @@ import logging
 import math
 import threading
 import warnings
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -76,6 +77,28 @@ def feature_maps(draw):
     )
 
 
+vehicle_ids = st.lists(st.from_regex(r"[a-z0-9][a-z0-9_-]{0,7}", fullmatch=True), unique=True,
+                       min_size=1, max_size=codec.MAX_FLEET_VEHICLES).map(sorted)
+
+
+@st.composite
+def fleet_maps(draw):
+    vehicles = draw(vehicle_ids)
+    ids = sorted(draw(feature_ids))
+    n, k = len(ids), len(vehicles)
+    merged = SimpleNamespace(
+        ids=ids, positions=np.array(draw(vec(3 * n))),
+        covariances=np.array([draw(covariance()) for _ in range(n)]).reshape(n, 3, 3),
+        vehicles=vehicles,
+        contributors=np.array([[(mask >> j) & 1 for j in range(k)] for mask in
+                               draw(st.lists(st.integers(1, 2**k - 1), min_size=n,
+                                             max_size=n))], dtype=bool).reshape(n, k))
+    return messages.fleet_map(draw(headers), merged,
+                              draw(st.lists(st.integers(0, 2**63 - 1), min_size=k, max_size=k)),
+                              draw(st.sampled_from(sorted(messages.MAP_FUSIONS))),
+                              draw(st.lists(st.booleans(), min_size=k, max_size=k)))
+
+
 @st.composite
 def feature_truths(draw):
     ids = draw(feature_ids)
@@ -134,6 +157,7 @@ MESSAGES = {
     "CameraJpeg": st.builds(messages.camera_jpeg, headers,
                             st.binary(min_size=2, max_size=64).map(lambda b: b"\xff\xd8" + b)),
     "FeatureMap": feature_maps(),
+    "FleetMap": fleet_maps(),
     "FeatureTruth": feature_truths(),
     "VehicleCommand": st.builds(messages.vehicle_command, headers,
                                 st.sampled_from([1, 2, 3, 4, 5, 6]), st.floats(0, 1e4)),
@@ -294,6 +318,12 @@ def _valid(name):
                                                    np.tile(np.eye(3), (2, 1, 1)),
                                                    [True, False], [0.05, 0.04], [1e-4, 2e-4],
                                                    4, 1),
+        "FleetMap": lambda: messages.fleet_map(
+            h, SimpleNamespace(ids=[3, 7], positions=np.ones((2, 3)),
+                               covariances=np.tile(np.eye(3), (2, 1, 1)),
+                               vehicles=["uav1", "uav2"],
+                               contributors=[[True, True], [False, True]]),
+            [1_000, 900], "independent", [False, True]),
         "FeatureTruth": lambda: messages.feature_truth(h, [3, 7], [[1, 2, 0], [3, 4, 0.5]]),
         "VehicleCommand": lambda: messages.vehicle_command(h, pb.VEHICLE_ACTION_TAKEOFF, 32.0),
         "CameraCalibration": lambda: messages.camera_calibration(h, 640, 480, 320, 320, 320,

@@ -23,6 +23,12 @@ class FeatureStatus(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     FEATURE_STATUS_TRACKED: _ClassVar[FeatureStatus]
     FEATURE_STATUS_LOST: _ClassVar[FeatureStatus]
 
+class MapFusion(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+    __slots__ = ()
+    MAP_FUSION_UNSPECIFIED: _ClassVar[MapFusion]
+    MAP_FUSION_INDEPENDENT: _ClassVar[MapFusion]
+    MAP_FUSION_INTERSECTION: _ClassVar[MapFusion]
+
 class VehicleAction(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     __slots__ = ()
     VEHICLE_ACTION_UNSPECIFIED: _ClassVar[VehicleAction]
@@ -38,6 +44,9 @@ FLIGHT_MODE_VELOCITY: FlightMode
 FEATURE_STATUS_UNSPECIFIED: FeatureStatus
 FEATURE_STATUS_TRACKED: FeatureStatus
 FEATURE_STATUS_LOST: FeatureStatus
+MAP_FUSION_UNSPECIFIED: MapFusion
+MAP_FUSION_INDEPENDENT: MapFusion
+MAP_FUSION_INTERSECTION: MapFusion
 VEHICLE_ACTION_UNSPECIFIED: VehicleAction
 VEHICLE_ACTION_ARM: VehicleAction
 VEHICLE_ACTION_DISARM: VehicleAction
@@ -217,6 +226,28 @@ class FeatureMap(_message.Message):
     reinitialisations_neighbours: int
     reinitialisations_gps: int
     def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., feature_ids: _Optional[_Iterable[int]] = ..., positions_m: _Optional[_Iterable[float]] = ..., covariances_m2: _Optional[_Iterable[float]] = ..., status: _Optional[_Iterable[_Union[FeatureStatus, str]]] = ..., inverse_depth_per_m: _Optional[_Iterable[float]] = ..., inverse_depth_var_per_m2: _Optional[_Iterable[float]] = ..., reinitialisations_neighbours: _Optional[int] = ..., reinitialisations_gps: _Optional[int] = ...) -> None: ...
+
+class FleetMap(_message.Message):
+    __slots__ = ("header", "feature_ids", "positions_m", "covariances_m2", "vehicles", "contributors", "fusion", "vehicle_map_stamps_ns", "vehicle_stale")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    FEATURE_IDS_FIELD_NUMBER: _ClassVar[int]
+    POSITIONS_M_FIELD_NUMBER: _ClassVar[int]
+    COVARIANCES_M2_FIELD_NUMBER: _ClassVar[int]
+    VEHICLES_FIELD_NUMBER: _ClassVar[int]
+    CONTRIBUTORS_FIELD_NUMBER: _ClassVar[int]
+    FUSION_FIELD_NUMBER: _ClassVar[int]
+    VEHICLE_MAP_STAMPS_NS_FIELD_NUMBER: _ClassVar[int]
+    VEHICLE_STALE_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    feature_ids: _containers.RepeatedScalarFieldContainer[int]
+    positions_m: _containers.RepeatedScalarFieldContainer[float]
+    covariances_m2: _containers.RepeatedScalarFieldContainer[float]
+    vehicles: _containers.RepeatedScalarFieldContainer[str]
+    contributors: _containers.RepeatedScalarFieldContainer[int]
+    fusion: MapFusion
+    vehicle_map_stamps_ns: _containers.RepeatedScalarFieldContainer[int]
+    vehicle_stale: _containers.RepeatedScalarFieldContainer[bool]
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., feature_ids: _Optional[_Iterable[int]] = ..., positions_m: _Optional[_Iterable[float]] = ..., covariances_m2: _Optional[_Iterable[float]] = ..., vehicles: _Optional[_Iterable[str]] = ..., contributors: _Optional[_Iterable[int]] = ..., fusion: _Optional[_Union[MapFusion, str]] = ..., vehicle_map_stamps_ns: _Optional[_Iterable[int]] = ..., vehicle_stale: _Optional[_Iterable[bool]] = ...) -> None: ...
 
 class FeatureTruth(_message.Message):
     __slots__ = ("header", "feature_ids", "positions_m")

@@ -27,6 +27,8 @@ from typing import Literal
 
 import numpy as np
 
+from activeteleop.protocol import messages
+
 Fusion = Literal["independent", "intersection"]
 FUSIONS: tuple[Fusion, ...] = ("independent", "intersection")
 
@@ -64,11 +66,7 @@ class MergedMap:
     contributors: np.ndarray
 
     def contributors_of(self, feature_id: int) -> tuple[str, ...]:
-        rows = np.flatnonzero(self.ids == feature_id)
-        if rows.size == 0:
-            raise KeyError(feature_id)
-        return tuple(v for v, c in zip(self.vehicles, self.contributors[rows[0]], strict=True)
-                     if c)
+        return messages.contributors_of(self.ids, self.vehicles, self.contributors, feature_id)
 
 
 def merge(maps: Mapping[str, VehicleMap], fusion: Fusion = "independent") -> MergedMap:
