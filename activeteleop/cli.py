@@ -190,6 +190,7 @@ SERVICES = {
     "vision": "activeteleop.services.vision.service",
     "estimator": "activeteleop.services.estimator.service",
     "map": "activeteleop.services.map.service",
+    "group": "activeteleop.services.fleet.service",
     "recorder": "activeteleop.services.recorder.service",
     "viz": "activeteleop.services.viz.service",
     "camera": "activeteleop.services.camera.service",

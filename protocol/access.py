@@ -27,6 +27,7 @@ SERVICE_ROLE: dict[str, str] = {
     "mavlink-bridge": "vehicle",
     "preview": "vehicle",
     "map": "ground",
+    "group": "ground",
 }
 
 #: What each role's services read from the other host, by (service, topic).

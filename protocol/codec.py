@@ -78,6 +78,8 @@ TOPIC_TYPES: dict[tuple[str, str], type[Message]] = {
     ("estimator", "force"): pb.AssistiveForce,
     ("estimator", "map"): pb.FeatureMap,
     ("map", "world"): pb.FleetMap,
+    ("group", "force"): pb.AssistiveForce,
+    ("group", "state"): pb.UavState,
     ("uav-sim", "truth"): pb.FeatureTruth,
     ("operator", "vehicle-command"): pb.VehicleCommand,
     ("mavlink-bridge", "vehicle"): pb.VehicleStatus,

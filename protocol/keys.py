@@ -23,6 +23,7 @@ TOPICS: dict[str, tuple[str, ...]] = {
     "mavlink-bridge": ("vehicle",),
     "preview": ("image",),
     "map": ("world",),
+    "group": ("force", "state"),
 }
 
 #: The vehicle id under which a service of the whole fleet publishes (the map service's
@@ -57,6 +58,7 @@ DEFAULT_QOS = Qos()
 QOS: dict[tuple[str, str], Qos] = {
     ("master", "command"): CONTROL_QOS,
     ("estimator", "force"): CONTROL_QOS,
+    ("group", "force"): CONTROL_QOS,
     ("operator", "vehicle-command"): CONTROL_QOS,
     ("operator", "input"): CONTROL_QOS,
     ("device", "state"): CONTROL_QOS,

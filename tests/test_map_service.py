@@ -7,11 +7,7 @@ from __future__ import annotations
 
 import contextlib
 import math
-import os
 import re
-import subprocess
-import sys
-import threading
 import time
 from pathlib import Path
 from types import SimpleNamespace
@@ -19,6 +15,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 import zenoh
+from service_process import Inbox, running_service, stop_and_undeclare
 
 from activeteleop import cli
 from activeteleop.protocol import codec, keys, messages
@@ -27,7 +24,6 @@ from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.map import fusion, service
 from activeteleop.services.map.node import MapNode
 from activeteleop.services.map.service import MapSettings, check_settings
-from activeteleop.services.runtime import zenoh_config
 from activeteleop.services.runtime.settings import SettingsError, load_checked
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -315,65 +311,11 @@ def test_the_shell_decodes_each_vehicles_key_and_counts_what_it_drops():
 
 # ---- a real process on loopback -------------------------------------------------------------
 
-class Inbox:
-    """Decoded messages of one key, with their arrival times."""
-
-    def __init__(self, message_type) -> None:
-        self.decoder = Decoder(message_type)
-        self.lock = threading.Lock()
-        self.got: list[tuple[float, object]] = []
-
-    def __call__(self, sample: zenoh.Sample) -> None:
-        msg = self.decoder(sample.payload, key=str(sample.key_expr))
-        if msg is not None:
-            with self.lock:
-                self.got.append((time.monotonic(), msg))
-
-    def since(self, t0: float) -> list:
-        with self.lock:
-            return [m for t, m in self.got if t >= t0]
-
-    def wait_for(self, predicate, timeout_s: float, t0: float = 0.0, every=None):
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            if every is not None:
-                every()
-            found = [m for m in self.since(t0) if predicate(m)]
-            if found:
-                return found[-1]
-            time.sleep(0.1)
-        return None
-
-
 @contextlib.contextmanager
 def running_map(tmp_path: Path):
-    """(process, session, stderr file) of `activeteleop run map` joined to a session of this
-    process on loopback; the process and the session are ended whatever happens."""
-    endpoint = f"tcp/127.0.0.1:{zenoh_config.free_port()}"
-    session = zenoh.open(zenoh_config.peer_config(listen=[endpoint]))
-    config = tmp_path / "map.toml"
-    config.write_text('[map]\npublish_hz = 5.0\nstale_after_s = 30.0\n')
-    env = dict(os.environ, **{zenoh_config.ENV_CONNECT: endpoint,
-                              zenoh_config.ENV_LISTEN: "tcp/127.0.0.1:0",
-                              "ACTIVETELEOP_LOG": "warning"})
-    for name in (zenoh_config.ENV_CONFIG, zenoh_config.ENV_ROUTER, zenoh_config.ENV_ROLE,
-                 zenoh_config.ENV_PKI, zenoh_config.ENV_INSTANCE, zenoh_config.ENV_VEHICLE,
-                 "ACTIVETELEOP_ATTACH"):
-        env.pop(name, None)
-    stderr = tmp_path / "map.stderr"
-    proc = None
-    try:
-        with open(stderr, "w") as err:
-            proc = subprocess.Popen(
-                [sys.executable, "-m", "activeteleop", "run", "map", "--config", str(config)],
-                cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=err)
-        yield proc, session, stderr
-    finally:
-        if proc is not None and proc.poll() is None:
-            proc.kill()
-        if proc is not None:
-            proc.wait(timeout=10)
-        session.close()
+    with running_service(tmp_path, "map", "[map]\npublish_hz = 5.0\nstale_after_s = 30.0\n"
+                         ) as running:
+        yield running
 
 
 def feature_map_payload(stamper: HeaderStamper, m, stamp_ns: int | None = None) -> bytes:
@@ -435,11 +377,7 @@ def test_the_service_merges_two_vehicles_and_survives_garbage(tmp_path):
             assert later is not None, "the service stopped publishing after the garbage"
             assert messages.fleet_map_arrays(later).ids.tolist() == [1, 2, 5, 7]
             assert proc.poll() is None
-            proc.terminate()
-            assert proc.wait(timeout=10) == 0, stderr.read_text()[-2000:]
         finally:
-            for declared in (*subs, *pubs.values()):
-                with contextlib.suppress(Exception):
-                    declared.undeclare()
+            stop_and_undeclare(proc, stderr, *subs, *pubs.values())
     print(f"the map service test took {time.monotonic() - t_start:.1f} s; its log:\n"
           f"{stderr.read_text()[-1500:]}")

@@ -84,12 +84,18 @@ class MasterSettings:
     session_priority: int = MASTER_SESSION
     device_timeout_s: float = 0.05
     device_hold_s: float = 0.02
+    force_from: str = "estimator"   # FORCE_SOURCES: "group" for a fleet (services/fleet)
+    state_from: str = "uav-sim"     # STATE_SOURCES
 
 
 #: The operator settings, and the header.source of the OperatorInput each takes.
 SIMULATED_OPERATORS = ("wander", "sim", "released")
 INPUT_SOURCES = {"console": "operator-console", "evdev": "input", "foxglove": "viz"}
 OPERATORS = (*SIMULATED_OPERATORS, *INPUT_SOURCES, "external")
+#: Who sends the master its force F_a and the vehicle's state: the vehicle's estimator and
+#: simulator, or for a fleet the group service (the master then runs under keys.FLEET).
+FORCE_SOURCES = ("estimator", "group")
+STATE_SOURCES = ("uav-sim", "group")
 
 
 def check_settings(s: MasterSettings) -> MasterSettings:
@@ -97,6 +103,10 @@ def check_settings(s: MasterSettings) -> MasterSettings:
     if s.operator not in OPERATORS:
         raise ValueError(f"{SERVICE}.operator must be one of {', '.join(OPERATORS)}, got "
                          f"{s.operator!r}")
+    for name, choices in (("force_from", FORCE_SOURCES), ("state_from", STATE_SOURCES)):
+        if getattr(s, name) not in choices:
+            raise ValueError(f"{SERVICE}.{name} must be one of {', '.join(choices)}, got "
+                             f"{getattr(s, name)!r}")
     for name in ("rate_hz", "force_timeout_s", "device_timeout_s", "device_hold_s"):
         if not getattr(s, name) > 0:
             raise ValueError(f"{SERVICE}.{name} must be > 0, got {getattr(s, name)!r}")
@@ -229,9 +239,9 @@ def run_device_loop(s: MasterSettings, node: MasterNode) -> int:
     try:
         cmd_pub = zn.publisher("command")
         state_pub = zn.publisher("state")
-        zn.subscribe("estimator", "force", forces.on_force,
+        zn.subscribe(s.force_from, "force", forces.on_force,
                      max_age_s=node.config.force_timeout_s)
-        zn.subscribe("uav-sim", "state", on_uav)
+        zn.subscribe(s.state_from, "state", on_uav)
         if input_source is not None:
             zn.subscribe("operator", "input", on_input,
                          max_age_s=operator.params.input_timeout_s)
@@ -296,7 +306,7 @@ def run_external(s: MasterSettings, node: ExternalMasterNode) -> int:
     try:
         cmd_pub = zn.publisher("command")
         state_pub = zn.publisher("state")
-        zn.subscribe("estimator", "force", forces.on_force,
+        zn.subscribe(s.force_from, "force", forces.on_force,
                      max_age_s=node.config.force_timeout_s)
         zn.subscribe("device", "state", on_device, max_age_s=s.device_timeout_s)
         zn.ready()

@@ -174,32 +174,35 @@ class ZenohNode:
         topic: str,
         handler: Callable[[Any], None],
         max_age_s: float | None = None,
+        vehicle: str | None = None,
     ) -> None:
-        """handler(message) for every payload on (service, topic) that decodes and validates
-        and whose stamp is neither in the future nor (with max_age_s) stale on arrival; the
-        rest is counted in `drops`. An exception in handler is logged, never raised."""
-        self.subscribe_topics(service, {topic: handler}, max_age_s)
+        """handler(message) for every payload on (service, topic) of this node's vehicle (or
+        of `vehicle`) that decodes and validates and whose stamp is neither in the future nor
+        (with max_age_s) stale on arrival; the rest is counted in `drops`. An exception in
+        handler is logged, never raised."""
+        self.subscribe_topics(service, {topic: handler}, max_age_s, vehicle)
 
     def subscribe_topics(
         self,
         service: str,
         handlers: dict[str, Callable[[Any], None]],
         max_age_s: float | None = None,
+        vehicle: str | None = None,
     ) -> None:
         """`subscribe` for several one-chunk topics of one service through ONE subscriber on
         ``<service>/*``, so that their samples reach the handlers in the order they arrived
         (separate subscribers are called back independently: under load a GPS fix can come
         after a later velocity sample). Samples of other topics are ignored undecoded."""
+        vehicle = vehicle or self.vehicle
         if len(handlers) == 1:
             (topic,) = handlers
-            keyexpr = self.key(topic, service)
+            keyexpr = keys.key(vehicle, service, topic)
         else:
             if any("/" in t for t in handlers):
                 raise ValueError("subscribe_topics: topics of one key chunk only")
-            keyexpr = f"{keys.PREFIX}/{keys.VERSION}/{self.vehicle}/{service}/*"
-        routes = {self.key(t, service): (h, codec.decoder_for_key(self.key(t, service),
-                                                                    self.drops))
-                  for t, h in handlers.items()}
+            keyexpr = f"{keys.PREFIX}/{keys.VERSION}/{vehicle}/{service}/*"
+        routes = {keys.key(vehicle, service, t): (h, codec.decoder_for_key(
+            keys.key(vehicle, service, t), self.drops)) for t, h in handlers.items()}
         remote = self.role is not None and access.SERVICE_ROLE.get(service) not in (
             None, self.role)
 
