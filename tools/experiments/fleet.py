@@ -183,18 +183,25 @@ COLOURS = ("tab:gray", "tab:blue", "tab:orange", "tab:green", "tab:red", "tab:pu
 
 
 def plot(per_seed: list[dict], sizes: tuple[int, ...], out: Path) -> None:
-    fig, ax = plt.subplots(figsize=(7, 4.5))
+    fig, (ax, ax_rmse) = plt.subplots(1, 2, figsize=(13, 4.5))
     for n, colour in zip(sizes, COLOURS, strict=False):
         for k, s in enumerate(per_seed):
             rec = s[n]["record"]
-            ax.plot(np.asarray(rec.map_t) - s[n]["warmup_s"], np.asarray(rec.coverage) * 100,
-                    color=colour, lw=1.0,
-                    alpha=0.8, label=f"{n} UAV{'s' if n > 1 else ''}" if k == 0 else None)
+            t = np.asarray(rec.map_t) - s[n]["warmup_s"]
+            label = f"{n} UAV{'s' if n > 1 else ''}" if k == 0 else None
+            ax.plot(t, np.asarray(rec.coverage) * 100, color=colour, lw=1.0, alpha=0.8,
+                    label=label)
+            ax_rmse.plot(t, rec.map_rmse_m, color=colour, lw=1.0, alpha=0.8, label=label)
     ax.axhline(TARGET_COVERAGE * 100, color="k", lw=0.8, ls="--")
-    ax.set_xlabel("time from the first lane [s]")
+    ax.set_xlabel("time from the start of the tour [s]")
     ax.set_ylabel("features mapped within 5 % [%]")
     ax.set_title("Coverage of the 225-feature field by fleet size (every seed)")
     ax.legend(loc="lower right")
+    ax_rmse.set_yscale("log")
+    ax_rmse.set_xlabel("time from the start of the tour [s]")
+    ax_rmse.set_ylabel("merged map RMSE over the features in it [m]")
+    ax_rmse.set_title("The merged map's error")
+    ax_rmse.legend(loc="upper right")
     save_figure(fig, out / "fleet_coverage.png")
 
     s0 = per_seed[0]
