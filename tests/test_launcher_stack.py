@@ -25,10 +25,14 @@ def test_docstring_example_is_a_valid_stack(tmp_path):
     text = textwrap.dedent(block)
     stack = parse_stack(text, tmp_path / "sim.toml")
     assert stack.name == "sim" and stack.vehicle == "uav1" and stack.duration_s == 60.0
-    assert stack.order == ("uav-sim", "estimator")
+    assert stack.order == ("uav-sim", "uav-sim-2", "estimator")
     est = stack.services["estimator"]
     assert est.restart == "on-failure" and est.depends_on == ("uav-sim",)
     assert est.backoff == st.Backoff(0.5, 2.0, 10.0, 30.0)
+    second = stack.services["uav-sim-2"]
+    assert (second.vehicle, second.service) == ("uav2", "uav-sim")
+    assert (est.vehicle, est.service) == ("uav1", "estimator")
+    assert stack.vehicles == ("uav1", "uav2")
 
 
 def test_a_full_stack_parses_with_defaults_and_placeholders(tmp_path):
@@ -491,3 +495,131 @@ def test_lines_of_arrays_and_strings_across_lines_are_not_keys():
     assert index.line_of(("t", "command")) == 2
     assert index.line_of(("t", "env")) == 11
     assert index.line_of(("t", "name")) == 12
+
+
+TWO_VEHICLES = """
+    vehicle = "uav1"
+    [env]
+    WHO = "{vehicle}/{service}"
+    [services.uav-sim]
+    command = "{python} -m activeteleop run uav-sim"
+    [services.uav-sim-2]
+    command = ["{python}", "-m", "activeteleop", "run", "uav-sim"]
+    args = ["--config", "{stack_dir}/{vehicle}.toml"]
+    vehicle = "uav2"
+    service = "uav-sim"
+    env = { OWN = "{vehicle}-{service}" }
+    cwd = "run/{vehicle}"
+    [services.vision-2]
+    command = "{python} -m activeteleop run vision"
+    vehicle = "uav2"
+    service = "vision"
+    depends_on = ["uav-sim-2"]
+    [services.helper]
+    command = "x {vehicle}"
+    vehicle = "uav3"
+    ready = "started"
+"""
+
+
+def test_services_on_several_vehicles_each_with_its_own_vehicle_and_service(tmp_path):
+    stack = parse_stack(textwrap.dedent(TWO_VEHICLES), tmp_path / "fleet.toml")
+    sim, sim2 = stack.services["uav-sim"], stack.services["uav-sim-2"]
+    vision2, helper = stack.services["vision-2"], stack.services["helper"]
+    assert stack.vehicle == "uav1"
+    assert (sim.vehicle, sim.service) == ("uav1", "uav-sim")          # the defaults
+    assert (sim2.vehicle, sim2.service) == ("uav2", "uav-sim")
+    assert (vision2.vehicle, vision2.service) == ("uav2", "vision")
+    assert (helper.vehicle, helper.service) == ("uav3", "helper")
+    assert stack.vehicles == ("uav1", "uav2", "uav3")
+    assert sim2.liveliness_key() == "activeteleop/v1/uav2/uav-sim/alive"
+    assert sim2.liveliness_key("0a1b2c3d") == "activeteleop/v1/uav2/uav-sim/alive/0a1b2c3d"
+    assert sim.liveliness_key() == "activeteleop/v1/uav1/uav-sim/alive"
+    # {vehicle} is the service's own vehicle, {service} the name of its table, everywhere
+    assert [stack.expand(sim2, part, None) for part in sim2.command] == [
+        sys.executable, "-m", "activeteleop", "run", "uav-sim", "--config",
+        f"{tmp_path}/uav2.toml"]
+    assert stack.expand(sim2, sim2.env["OWN"], None) == "uav2-uav-sim-2"
+    assert stack.expand(sim2, stack.env["WHO"], None) == "uav2/uav-sim-2"
+    assert stack.expand(sim, stack.env["WHO"], None) == "uav1/uav-sim"
+    assert stack.expand(sim2, sim2.cwd, None) == "run/uav2"
+    assert stack.expand(helper, helper.command[1], None) == "uav3"
+
+
+def test_a_stack_of_one_vehicle_is_the_stacks_vehicle_alone():
+    stack = parse_stack('vehicle = "uav5"\n[services.a]\ncommand = "x"\n')
+    assert stack.vehicles == ("uav5",)
+    assert (stack.services["a"].vehicle, stack.services["a"].service) == ("uav5", "a")
+
+
+@pytest.mark.parametrize(("field", "value", "message"), [
+    ("vehicle", '"UAV 2"', "services.b.vehicle: vehicle id 'UAV 2' must match "
+                           "^[a-z0-9][a-z0-9_-]*$ (no '/', '*', '$', '#')"),
+    ("vehicle", '"uav/2"', "services.b.vehicle: vehicle id 'uav/2' must match "
+                           "^[a-z0-9][a-z0-9_-]*$ (no '/', '*', '$', '#')"),
+    ("vehicle", "2", "services.b.vehicle: must be a string, got integer 2"),
+    ("service", '"uav sim"', "services.b.service: service 'uav sim' must match "
+                             "^[a-z0-9][a-z0-9_-]*$ (no '/', '*', '$', '#')"),
+    ("service", '""', "services.b.service: service '' must match "
+                      "^[a-z0-9][a-z0-9_-]*$ (no '/', '*', '$', '#')"),
+    ("service", '"uav-sim/state"', "services.b.service: service 'uav-sim/state' must match "
+                                   "^[a-z0-9][a-z0-9_-]*$ (no '/', '*', '$', '#')"),
+    ("service", "[]", "services.b.service: must be a string, got array []"),
+])
+def test_a_bad_vehicle_or_service_of_a_service_names_the_field_and_its_line(field, value,
+                                                                            message):
+    msg = refuse(f"""
+        vehicle = "uav1"
+        [services.a]
+        command = "x"
+        [services.b]
+        command = "x"
+        {field} = {value}
+    """)
+    assert msg == "bad.toml, line 6: " + message
+
+
+def test_two_services_with_the_same_vehicle_and_service_are_refused():
+    msg = refuse("""
+        [services.uav-sim]
+        command = "x"
+        [services.uav-sim-2]
+        command = "x"
+        service = "uav-sim"
+        [services.c]
+        command = "x"
+        vehicle = "uav2"
+        service = "cam"
+        [services.d]
+        command = "x"
+        vehicle = "uav2"
+        service = "cam"
+        ready = "started"
+        [services.e]
+        command = "x"
+        vehicle = "uav2"
+        service = "e"
+    """)
+    assert msg.splitlines() == [
+        'bad.toml, line 5: services.uav-sim-2.service: vehicle "uav1" and service "uav-sim" are '
+        "also those of services.uav-sim: their keys and liveliness tokens "
+        "(activeteleop/v1/uav1/uav-sim/alive) would be the same; give one of them another "
+        "vehicle or service",
+        'bad.toml, line 13: services.d.service: vehicle "uav2" and service "cam" are also those '
+        "of services.c: their keys and liveliness tokens (activeteleop/v1/uav2/cam/alive) would "
+        "be the same; give one of them another vehicle or service"]
+    # the same service on other vehicles is what a fleet is
+    ok = parse_stack('[services.a]\ncommand = "x"\n[services.a2]\ncommand = "x"\n'
+                     'vehicle = "uav2"\nservice = "a"\n')
+    assert [s.liveliness_key() for s in ok.services.values()] == [
+        "activeteleop/v1/uav1/a/alive", "activeteleop/v1/uav2/a/alive"]
+
+
+def test_a_name_that_is_no_token_service_needs_a_service_field_to_be_ready_by_its_token():
+    msg = refuse('[services.-a]\ncommand = "x"\n')
+    assert msg == ("bad.toml, line 1: services.-a: service '-a' must match "
+                   "^[a-z0-9][a-z0-9_-]*$ (no '/', '*', '$', '#'): the name of a service ready "
+                   "by its liveliness token is the <service> of the token's key, unless its "
+                   "service field names another")
+    parse_stack('[services.-a]\ncommand = "x"\nready = "started"\n')
+    parse_stack('[services.-a]\ncommand = "x"\nservice = "a"\n')

@@ -54,6 +54,8 @@ p.add_argument("--sub", default=None)
 p.add_argument("--orphan", type=float, default=None)  # a grandchild in its own session
 p.add_argument("--odd", action="store_true")  # CRLF and invalid UTF-8 on stdout
 p.add_argument("--kill-self", type=float, default=None)  # SIGKILL itself after this delay
+p.add_argument("--token-service", default=None)  # its token's <service> (default: its name)
+p.add_argument("--say-vehicle", action="store_true")
 a = p.parse_args()
 if a.odd:
     sys.stdout.buffer.write(b"crlf line\r\nbad \xff byte\n\nafter\nspaces \t \nends in X\n"
@@ -61,6 +63,8 @@ if a.odd:
     sys.stdout.flush()
 if a.where:
     print(f"cwd {os.getcwd()} stdin {sys.stdin.read()!r} nice {os.nice(0)}", flush=True)
+if a.say_vehicle:
+    print(f"vehicle {os.environ['ACTIVETELEOP_VEHICLE']}", flush=True)
 name = os.environ["ACTIVETELEOP_SERVICE"]
 print(f"hello from {name} pid {os.getpid()} "
       f"connect {os.environ['ACTIVETELEOP_ZENOH_CONNECT']}", flush=True)
@@ -97,7 +101,8 @@ if not a.no_token or a.pub or a.sub:
     if not a.no_token:
         vehicle = os.environ["ACTIVETELEOP_VEHICLE"]
         instance = None if a.plain_token else os.environ["ACTIVETELEOP_INSTANCE"]
-        token = session.liveliness().declare_token(keys.liveliness_key(vehicle, name, instance))
+        token = session.liveliness().declare_token(
+            keys.liveliness_key(vehicle, a.token_service or name, instance))
         print("token declared", file=sys.stderr, flush=True)
 if a.kill_self is not None:
     time.sleep(a.kill_self)
@@ -1200,7 +1205,7 @@ def test_a_late_loss_of_the_old_instances_token_leaves_the_new_ones(tmp_path):
     s.started_at = time.monotonic() + 1.0  # a plain token put before this start
     assert sup._token_of(s, dict(sup._tokens)) is None
     sup._on_token(_FakeSample("activeteleop/v1/uav9/a/force", zenoh.SampleKind.PUT))
-    assert set(sup._tokens) == {("a", None)}
+    assert set(sup._tokens) == {("uav9", "a", None)}
 
 
 def test_a_service_that_ignores_the_nonce_is_ready_by_its_plain_token(tmp_path):
@@ -1300,3 +1305,119 @@ def test_a_started_service_is_watched_by_its_group(tmp_path):
     finally:
         os.killpg(a.proc.pid, signal.SIGKILL)
         a.proc.wait()
+
+
+FLEET_HEADER = HEADER.replace('vehicle = "uav9"', 'vehicle = "uav1"')
+
+
+def fleet_stack(tmp_path: Path) -> Path:
+    """uav-sim on the stack's vehicle, its twin uav-sim-2 on uav2 (the same process service),
+    a vision on uav2 that waits for it."""
+    return write_stack(
+        tmp_path,
+        service("uav-sim", "--say-vehicle"),
+        service("uav-sim-2", "--say-vehicle", "--token-service", "uav-sim",
+                extra='vehicle = "uav2"\nservice = "uav-sim"\nenv = { WHO = "{vehicle}" }'),
+        service("vision", "--say-vehicle", extra='vehicle = "uav2"\n'
+                                                 'depends_on = ["uav-sim-2"]'),
+        header=FLEET_HEADER)
+
+
+def test_each_service_gets_its_own_vehicle_and_is_awaited_by_its_own_token(tmp_path,
+                                                                            monkeypatch):
+    """Unit level, no process: the environment, the token keys and which tokens make whom
+    ready, every vehicle's tokens in the bookkeeping, and the run-state record."""
+    sup = Supervisor(load_stack(fleet_stack(tmp_path)), echo=lambda line: None)
+    sim, sim2, vision = (sup._services[n] for n in ("uav-sim", "uav-sim-2", "vision"))
+    env1, env2 = sup._env(sim.spec, "00000001"), sup._env(sim2.spec, "00000002")
+    assert (env1[zenoh_config.ENV_VEHICLE], env2[zenoh_config.ENV_VEHICLE]) == ("uav1", "uav2")
+    assert env2[zenoh_config.ENV_SERVICE] == "uav-sim-2" and env2["WHO"] == "uav2"
+    assert sup._env(vision.spec, "")[zenoh_config.ENV_VEHICLE] == "uav2"
+    assert sup.stack.vehicles == ("uav1", "uav2")
+    assert sim2.spec.liveliness_key("00000002") == "activeteleop/v1/uav2/uav-sim/alive/00000002"
+    assert vision.spec.liveliness_key() == "activeteleop/v1/uav2/vision/alive"
+    now = time.monotonic()
+    for s, instance in ((sim, "00000001"), (sim2, "00000002"), (vision, "00000003")):
+        s.instance, s.started_at = instance, now
+    # uav2's token of the process service uav-sim with uav-sim-2's nonce: uav-sim-2's, not
+    # uav-sim's (uav1), whatever the nonce
+    sup._on_token(_FakeSample(keys.liveliness_key("uav2", "uav-sim", "00000002"),
+                              zenoh.SampleKind.PUT))
+    sup._on_token(_FakeSample(keys.liveliness_key("uav2", "uav-sim", "00000001"),
+                              zenoh.SampleKind.PUT))
+    tokens = dict(sup._tokens)
+    assert sup._token_of(sim2, tokens) == "activeteleop/v1/uav2/uav-sim/alive/00000002"
+    assert sup._token_of(sim, tokens) is None
+    assert sup._token_of(vision, tokens) is None
+    sup._on_token(_FakeSample(keys.liveliness_key("uav1", "uav-sim"), zenoh.SampleKind.PUT))
+    sup._on_token(_FakeSample(keys.liveliness_key("uav2", "vision"), zenoh.SampleKind.PUT))
+    tokens = dict(sup._tokens)
+    assert sup._token_of(sim, tokens) == "activeteleop/v1/uav1/uav-sim/alive"
+    assert sup._token_of(vision, tokens) == "activeteleop/v1/uav2/vision/alive"
+    # the events of a token are its service's; a foreign token on another vehicle or of a
+    # name of the stack says its vehicle
+    sup._on_token(_FakeSample(keys.liveliness_key("uav2", "estimator"), zenoh.SampleKind.PUT))
+    sup._on_token(_FakeSample(keys.liveliness_key("uav1", "vision"), zenoh.SampleKind.PUT))
+    sup._on_token(_FakeSample(keys.liveliness_key("uav1", "other"), zenoh.SampleKind.PUT))
+    sup._on_token(_FakeSample(keys.liveliness_key("uav7", "uav-sim"), zenoh.SampleKind.PUT))
+    assert [(e.service, e.detail["key"]) for e in sup.events_of(kind="token")] == [
+        ("uav-sim-2", "activeteleop/v1/uav2/uav-sim/alive/00000002"),
+        ("uav-sim-2", "activeteleop/v1/uav2/uav-sim/alive/00000001"),
+        ("uav-sim", "activeteleop/v1/uav1/uav-sim/alive"),
+        ("vision", "activeteleop/v1/uav2/vision/alive"),
+        ("uav2/estimator", "activeteleop/v1/uav2/estimator/alive"),
+        ("uav1/vision", "activeteleop/v1/uav1/vision/alive"),
+        ("other", "activeteleop/v1/uav1/other/alive")]       # uav7 is no vehicle of the stack
+    assert ("uav7", "uav-sim", None) not in sup._tokens
+    sup._on_token(_FakeSample(keys.liveliness_key("uav2", "uav-sim", "00000002"),
+                              zenoh.SampleKind.DELETE))
+    assert sup._token_of(sim2, dict(sup._tokens)) is None
+    assert only(sup, "uav-sim-2", "token-lost").detail == {
+        "key": "activeteleop/v1/uav2/uav-sim/alive/00000002"}
+    # the run-state file: the stack's vehicle, and every vehicle of the stack
+    monkeypatch.setenv("ACTIVETELEOP_RUN_DIR", str(tmp_path / "run"))
+    sup.endpoints = ("tcp/127.0.0.1:7447",)
+    sup._announce()
+    try:
+        record = json.loads(sup._run_file.read_text())
+    finally:
+        supervisor_module.run_state.remove(sup._run_file)
+    assert (record["vehicle"], record["vehicles"]) == ("uav1", ["uav1", "uav2"])
+
+
+def test_services_of_two_vehicles_on_one_bus(tmp_path):
+    """Real processes: uav-sim-2 declares the token of service uav-sim under uav2, which makes
+    it ready (the launcher watches uav2's tokens too) and starts vision; a service of uav3 that
+    declares no token is said not ready by its own token's key."""
+    path = fleet_stack(tmp_path)
+    text = path.read_text() + service("mute", "--no-token", extra='vehicle = "uav3"\n'
+                                                                   "ready_timeout_s = 0.5")
+    path.write_text(text)
+    with supervised(path) as (sup, lines, result):
+        wait_for(lambda: sup.events_of("vision", "ready") and sup.events_of("mute",
+                                                                            "ready-timeout"),
+                 15, "vision ready and mute's time-out")
+        sup.request_stop("enough")
+        assert finish(result, 10) == 0
+    start2, ready2 = only(sup, "uav-sim-2", "start"), only(sup, "uav-sim-2", "ready")
+    assert start2.detail["vehicle"] == "uav2"
+    assert ready2.detail["how"] == (
+        f"token activeteleop/v1/uav2/uav-sim/alive/{start2.detail['instance']} seen")
+    start1 = only(sup, "uav-sim", "start")
+    assert only(sup, "uav-sim", "ready").detail["how"] == (
+        f"token activeteleop/v1/uav1/uav-sim/alive/{start1.detail['instance']} seen")
+    vision = only(sup, "vision", "start")
+    assert vision.t >= ready2.t
+    assert only(sup, "vision", "ready").detail["how"] == (
+        f"token activeteleop/v1/uav2/vision/alive/{vision.detail['instance']} seen")
+    for name, vehicle in (("uav-sim", "uav1"), ("uav-sim-2", "uav2"), ("vision", "uav2")):
+        assert f"vehicle {vehicle}" in lines.of(name), name
+    said = [re.sub(r"pid \d+", "pid N", ln) for ln in lines.of("launcher")]
+    assert said[0].startswith("stack test (vehicles uav1, uav2, uav3): zenoh on ")
+    assert {"started uav-sim: pid N", "started uav-sim-2 of uav2: pid N",
+            "started vision of uav2: pid N", "started mute of uav3: pid N"} <= set(said)
+    instance = only(sup, "mute", "start").detail["instance"]
+    assert (f"mute not ready after 0.5 s: token activeteleop/v1/uav3/mute/alive/{instance} "
+            "not seen") in said
+    assert sup.states == {"uav-sim": "exited", "uav-sim-2": "exited", "vision": "exited",
+                          "mute": "exited"}

@@ -1,10 +1,10 @@
 """Where the running stacks are, so that a tool started by hand finds one (issue 14).
 
 A launcher leaves one file per run in the user's run folder, ``<stack>-<pid>.json`` (mode
-0600): the stack's name and vehicle, the launcher's pid and the Zenoh endpoints its services
-connect to (or, on a host of a two-host deployment, its router's local endpoint, role and
-certificate folder). It removes the file at exit; a file whose launcher is gone is stale and
-is removed by the next reader.
+0600): the stack's name and vehicle (``vehicles``: every vehicle of its services too), the
+launcher's pid and the Zenoh endpoints its services connect to (or, on a host of a two-host
+deployment, its router's local endpoint, role and certificate folder). It removes the file at
+exit; a file whose launcher is gone is stale and is removed by the next reader.
 
 A tool with none of the Zenoh environment variables set (``ACTIVETELEOP_ZENOH_CONNECT``, ...)
 attaches to the one running stack, or to the one named by ``ACTIVETELEOP_ATTACH`` (the CLI's

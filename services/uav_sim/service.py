@@ -10,6 +10,8 @@ exact ray caster, or "pybullet", its TinyRenderer reference; rendered off the lo
 render_worker.py at the pose and stamp of the tick that asked for it) with its
 CameraCalibration, and the true features (FeatureTruth, the ground truth of recordings and of
 the Foxglove scene) at TRUTH_HZ.
+The UAV starts at rest over (`start_x`, `start_y`) (m, world ENU; default the origin), so that
+the UAVs of several simulators on one bus (one per vehicle id) start apart.
 The features are `world.feature_cluster(default_rng(world_seed), n_features, half_width)` with
 ids 0..N-1 (`features()` rebuilds them for a test's ground truth). ``realtime`` (true): the
 loop's thread in SCHED_FIFO at ``realtime_priority`` (45, below the master's loop) and the
@@ -21,6 +23,7 @@ refused).
 from __future__ import annotations
 
 import logging
+import math
 import threading
 from dataclasses import dataclass
 
@@ -59,6 +62,8 @@ class UavSimSettings:
     realtime_priority: int = SIM_LOOP
     render_priority: int = SIM_RENDER
     renderer: str = "raycast"       # or "pybullet" (marker_scene.RENDERERS)
+    start_x: float = 0.0            # initial horizontal position (m, world ENU)
+    start_y: float = 0.0
 
 
 def check_settings(s: UavSimSettings) -> UavSimSettings:
@@ -72,7 +77,16 @@ def check_settings(s: UavSimSettings) -> UavSimSettings:
     for name in ("width", "height"):
         if getattr(s, name) < 1:
             raise ValueError(f"{SERVICE}.{name} must be at least 1, got {getattr(s, name)!r}")
+    for name in ("start_x", "start_y"):
+        if not math.isfinite(getattr(s, name)):
+            raise ValueError(f"{SERVICE}.{name} must be a finite number, got "
+                             f"{getattr(s, name)!r}")
     return s
+
+
+def make_uav(s: UavSimSettings) -> UAV:
+    """The kinematic UAV of these settings, at rest over (start_x, start_y)."""
+    return UAV(UAVConfig(), np.random.default_rng(s.seed), xy0=(s.start_x, s.start_y))
 
 
 def features(s: UavSimSettings) -> np.ndarray:
@@ -87,7 +101,7 @@ def camera_config(s: UavSimSettings) -> CameraConfig:
 def main(config: str | None = None) -> int:
     zenoh_node.configure_logging(SERVICE)
     s = load_checked(config, SERVICE, UavSimSettings(), check_settings)
-    uav = UAV(UAVConfig(), np.random.default_rng(s.seed))
+    uav = make_uav(s)
     cam = camera_config(s)
     K, D = cam.intrinsics()
     scene = open_world(s.renderer, features(s))  # marker i is feature i

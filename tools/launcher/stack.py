@@ -6,7 +6,8 @@ A stack file is TOML (read with :mod:`tomllib`). Every field is optional unless 
 .. code-block:: toml
 
     name = "sim"                # default: the file's stem
-    vehicle = "uav1"            # vehicle id in the key expressions (default "uav1")
+    vehicle = "uav1"            # vehicle id in the key expressions (default "uav1"); the
+                                # vehicle of every service that does not name its own
     duration_s = 60.0           # stop after this long (default: run until SIGINT/SIGTERM);
                                 # `activeteleop up --duration` overrides it
     ready_timeout_s = 15.0      # default readiness timeout of the services (default 15)
@@ -41,6 +42,14 @@ A stack file is TOML (read with :mod:`tomllib`). Every field is optional unless 
     [services.uav-sim]
     command = "{python} -m activeteleop run uav-sim"
 
+    [services.uav-sim-2]        # a second UAV on the same bus
+    command = "{python} -m activeteleop run uav-sim"
+    vehicle = "uav2"            # this service's vehicle id (default: the stack's vehicle)
+    service = "uav-sim"         # the <service> its process puts in its keys, the one of its
+                                # liveliness token (default: the name of this table, here
+                                # "uav-sim-2"); no two services of a stack may have the same
+                                # vehicle and service
+
     [services.estimator]
     command = ["{python}", "-m", "activeteleop", "run", "estimator"]   # required; list of
                                 # strings, or one string split like a shell (shlex)
@@ -48,7 +57,8 @@ A stack file is TOML (read with :mod:`tomllib`). Every field is optional unless 
     env = { ACTIVETELEOP_LOG = "info" }
     depends_on = ["uav-sim"]    # started once these services are ready
     ready = "liveliness"        # "liveliness" (default): ready once the Zenoh token
-                                # keys.liveliness_key(vehicle, <service name>) is seen;
+                                # keys.liveliness_key(vehicle, service) is seen (this
+                                # service's vehicle and service fields);
                                 # "started": ready as soon as the process runs
     ready_timeout_s = 15.0
     restart = "on-failure"      # "never" (default) | "on-failure"; an exit with code 0 is never
@@ -64,7 +74,10 @@ A stack file is TOML (read with :mod:`tomllib`). Every field is optional unless 
 
 Placeholders in command, args, env values and cwd: ``{python}`` (the launcher's interpreter),
 ``{stack_dir}`` (the folder of this file), ``{out}`` (the launcher's output folder; an error when
-there is none), ``{vehicle}`` and ``{service}``. Any other ``{word}`` is an error.
+there is none), ``{vehicle}`` (the service's own vehicle, also in the values of the top-level
+``[env]``) and ``{service}`` (the name of the service's table). Any other ``{word}`` is an error.
+The launcher gives each service its vehicle in ``ACTIVETELEOP_VEHICLE`` and the name of its
+table in ``ACTIVETELEOP_SERVICE``.
 
 Errors name the field and the line: ``sim.toml, line 12: services.vision.restrat: unknown field``.
 All the errors of a file are reported together in one :class:`StackError`.
@@ -86,6 +99,7 @@ from activeteleop.protocol import keys
 from activeteleop.services.runtime import zenoh_config
 from activeteleop.services.runtime.settings import SettingsError, toml_type
 
+DEFAULT_VEHICLE = "uav1"
 RESTART_POLICIES = ("never", "on-failure")
 READY_KINDS = ("liveliness", "started")
 PLACEHOLDERS = ("python", "stack_dir", "out", "vehicle", "service")
@@ -134,9 +148,16 @@ class ServiceSpec:
     cwd: str | None = None
     nice: int = 0           # added to the launcher's niceness (0..19: only lower priority)
     line: int | None = None  # of the service's table in the stack file
+    vehicle: str = DEFAULT_VEHICLE  # its vehicle id (the stack's unless it names its own)
+    service: str = ""       # the <service> of its keys and token ("": its name)
 
-    def liveliness_key(self, vehicle: str, instance: str | None = None) -> str:
-        return keys.liveliness_key(vehicle, self.name, instance)
+    def __post_init__(self) -> None:
+        if not self.service:
+            object.__setattr__(self, "service", self.name)
+
+    def liveliness_key(self, instance: str | None = None) -> str:
+        """The key of its liveliness token (of the start with that instance nonce)."""
+        return keys.liveliness_key(self.vehicle, self.service, instance)
 
 
 @dataclass(frozen=True)
@@ -178,6 +199,12 @@ class Stack:
     duration_s: float | None = None
 
     @property
+    def vehicles(self) -> tuple[str, ...]:
+        """Every vehicle of the stack, once each: its own, then its services' (in order)."""
+        return tuple(dict.fromkeys([self.vehicle, *(self.services[n].vehicle
+                                                    for n in self.order)]))
+
+    @property
     def stack_dir(self) -> Path:
         """The folder of the stack file (absolute)."""
         return self.path.resolve().parent
@@ -195,7 +222,7 @@ class Stack:
         values = {
             "python": sys.executable,
             "stack_dir": str(self.stack_dir),
-            "vehicle": self.vehicle,
+            "vehicle": spec.vehicle,
             "service": spec.name,
             "out": None if out is None else str(out),
         }
@@ -498,8 +525,8 @@ ZENOH_FIELDS = ("listen", "connect", "service_listen", "config", "router")
 ROUTER_FIELDS = ("role", "pki", "local_port", "link_listen", "link_connect", "acl")
 ROLES = ("ground", "vehicle")
 SHUTDOWN_FIELDS = ("sigint_s", "sigterm_s", "sigkill_s")
-SERVICE_FIELDS = ("command", "args", "env", "depends_on", "ready", "ready_timeout_s", "restart",
-                  "max_restarts", "backoff", "cwd", "nice")
+SERVICE_FIELDS = ("command", "args", "env", "vehicle", "service", "depends_on", "ready",
+                  "ready_timeout_s", "restart", "max_restarts", "backoff", "cwd", "nice")
 BACKOFF_FIELDS = ("initial_s", "factor", "max_s", "reset_after_s")
 #: The largest niceness (the lowest priority) a service may be given.
 MAX_NICE = 19
@@ -513,7 +540,17 @@ def _vehicle_problem(value: str) -> str | None:
     return None
 
 
-def _service(c: _Checker, name: str, table: Any, default_timeout: float) -> ServiceSpec | None:
+def _token_service_problem(value: str) -> str | None:
+    """What is wrong with `value` as the <service> of a token's key (keys' name rule)."""
+    try:
+        keys.liveliness_key(DEFAULT_VEHICLE, value)
+    except ValueError as exc:
+        return str(exc)
+    return None
+
+
+def _service(c: _Checker, name: str, table: Any, default_timeout: float,
+             default_vehicle: str) -> ServiceSpec | None:
     path: KeyPath = ("services", name)
     if not isinstance(table, dict):
         c.error(path, f"must be a table, got {toml_type(table)} {_show(table)}")
@@ -550,8 +587,18 @@ def _service(c: _Checker, name: str, table: Any, default_timeout: float) -> Serv
         c.placeholders(path + ("command" if i < len(command or []) else "args",), text)
 
     env = c.env(table, path + ("env",))
+    vehicle = c.string(table, path + ("vehicle",), None, check=_vehicle_problem)
+    token_service = c.string(table, path + ("service",), None, check=_token_service_problem)
+    # a bad one is reported; without the service, no false clash of tokens is reported either
+    ok = ok and ("vehicle" in table) == (vehicle is not None)
+    ok = ok and ("service" in table) == (token_service is not None)
     depends = c.string_list(table, path + ("depends_on",))
     ready = c.string(table, path + ("ready",), "liveliness", READY_KINDS) or "liveliness"
+    if ("service" not in table and ready == "liveliness" and SERVICE_NAME.fullmatch(name)
+            and (problem := _token_service_problem(name)) is not None):
+        c.error(path, f"{problem}: the name of a service ready by its liveliness token is the "
+                      "<service> of the token's key, unless its service field names another")
+        ok = False
     timeout = c.number(table, path + ("ready_timeout_s",), default_timeout)
     restart = c.string(table, path + ("restart",), "never", RESTART_POLICIES) or "never"
     max_restarts = c.integer(table, path + ("max_restarts",), 5)
@@ -581,7 +628,26 @@ def _service(c: _Checker, name: str, table: Any, default_timeout: float) -> Serv
         ready_timeout_s=timeout or default_timeout, restart=restart, max_restarts=max_restarts,
         backoff=Backoff(initial or 0.0, factor or 1.0, max_s or 0.0, reset or 0.0),
         cwd=cwd, nice=nice, line=c.index.line_of(path),
+        vehicle=vehicle or default_vehicle, service=token_service or name,
     )
+
+
+def _distinct_tokens(c: _Checker, services: Mapping[str, ServiceSpec],
+                     tables: Mapping[str, Any]) -> None:
+    """No two services with the same vehicle and service: their keys and tokens would be
+    the same, and the launcher could not tell whose token it sees."""
+    seen: dict[tuple[str, str], str] = {}
+    for name, spec in services.items():
+        other = seen.setdefault((spec.vehicle, spec.service), name)
+        if other == name:
+            continue
+        table = tables[name]
+        where = next((("services", name, f) for f in ("service", "vehicle") if f in table),
+                     ("services", name))
+        c.error(where, f"vehicle {_show(spec.vehicle)} and service {_show(spec.service)} are "
+                       f"also those of services.{other}: their keys and liveliness tokens "
+                       f"({spec.liveliness_key()}) would be the same; give one of them "
+                       "another vehicle or service")
 
 
 def _order(c: _Checker, deps_of: Mapping[str, tuple[str, ...]]) -> tuple[str, ...]:
@@ -636,7 +702,8 @@ def parse_stack(text: str, path: Path | str = "<stack>") -> Stack:
     c = _Checker(path, LineIndex(text))
     c.known(data, (), TOP_FIELDS)
     name = c.string(data, ("name",), path.stem) or path.stem
-    vehicle = c.string(data, ("vehicle",), "uav1", check=_vehicle_problem) or "uav1"
+    vehicle = c.string(data, ("vehicle",), DEFAULT_VEHICLE,
+                       check=_vehicle_problem) or DEFAULT_VEHICLE
     duration = c.number(data, ("duration_s",), None)
     default_timeout = c.number(data, ("ready_timeout_s",), 15.0) or 15.0
     env = c.env(data, ("env",))
@@ -672,9 +739,10 @@ def parse_stack(text: str, path: Path | str = "<stack>") -> Stack:
     if "services" in data and isinstance(data["services"], dict) and not table:
         c.error(("services",), "no services: add at least one [services.<name>] table")
     for sname, stable in table.items():
-        spec = _service(c, sname, stable, default_timeout)
+        spec = _service(c, sname, stable, default_timeout, vehicle)
         if spec is not None:
             services[sname] = spec
+    _distinct_tokens(c, services, table)
     deps_of: dict[str, tuple[str, ...]] = {}
     for sname, stable in table.items():
         raw = stable.get("depends_on", []) if isinstance(stable, dict) else []

@@ -4,10 +4,12 @@
   stdin from /dev/null and stdout+stderr on one pipe; a thread per child copies its lines to the
   launcher's output prefixed ``[service]`` (and, with an output folder, to ``logs/<service>.log``).
 - A service starts once every service it depends on is **ready**: its liveliness token
-  ``keys.liveliness_key(vehicle, name, instance)`` has been seen on Zenoh, ``instance`` being the
-  nonce this start got in ``ACTIVETELEOP_INSTANCE`` (a plain ``.../alive`` token counts if it was
-  put since the start), or, with ``ready = "started"``, its process runs. A dependency not
-  ready within its ``ready_timeout_s`` while someone waits for it stops the stack.
+  ``keys.liveliness_key(vehicle, service, instance)`` has been seen on Zenoh (the service's own
+  vehicle and service fields of the stack file: by default the stack's vehicle and the service's
+  name), ``instance`` being the nonce this start got in ``ACTIVETELEOP_INSTANCE`` (a plain
+  ``.../alive`` token counts if it was put since the start), or, with ``ready = "started"``, its
+  process runs. A dependency not ready within its ``ready_timeout_s`` while someone waits for it
+  stops the stack. The launcher watches the tokens of every vehicle of the stack.
 - An exit with code 0 is final. A failure (non-zero code or a signal the launcher did not send)
   of an ``on-failure`` service schedules a restart after an exponential backoff; after
   ``max_restarts`` consecutive restarts the launcher gives up and stops the stack, as it does at
@@ -27,6 +29,9 @@
 folder): kinds ``start``, ``spawn-error``, ``token``, ``token-lost``, ``ready``, ``ready-timeout``,
 ``exit``, ``restart-scheduled``, ``gave-up``, ``leftovers-killed``, ``stop``, ``signal``,
 ``watchdog``, ``watchdog-lost``, ``stopped`` (whose detail holds every service's final state).
+The events of a token are the stack service's whose token it is; those of a token of no service
+of the stack are its ``<service>``'s when that names no service of the stack and its vehicle is
+the stack's, ``<vehicle>/<service>``'s otherwise.
 `states` says where each service is: ``waiting``, ``running``, ``backoff``, ``exited`` (code 0,
 or stopped by the launcher), ``failed`` (a failure, or a code other than 0 when stopped),
 ``not started``.
@@ -233,8 +238,11 @@ class Supervisor:
         self._width = max(len(n) for n in [*self._services, LAUNCHER]) + 2
         self._lock = threading.Lock()
         self._events: list[Event] = []
-        #: (service, instance or None) -> when its live token was put
-        self._tokens: dict[tuple[str, str | None], float] = {}
+        #: (vehicle, service, instance or None) -> when its live token was put
+        self._tokens: dict[tuple[str, str, str | None], float] = {}
+        #: (vehicle, service) of a token -> the stack's service whose token it is
+        self._token_owner = {(spec.vehicle, spec.service): name
+                             for name, spec in stack.services.items()}
         self._stop = threading.Event()
         self._hurry = threading.Event()
         self._signals: list[int] = []  # appended by signal handlers (no locks there)
@@ -242,7 +250,7 @@ class Supervisor:
         self._exit_code = EXIT_OK
         self._t0 = time.monotonic()
         self._session: zenoh.Session | None = None
-        self._liveliness_sub: Any = None
+        self._liveliness_subs: list[Any] = []
         self.endpoints: tuple[str, ...] = ()  # where the launcher listens (ports resolved)
         self.router: host_router.HostRouter | None = None
         self._run_file: Path | None = None
@@ -369,21 +377,35 @@ class Supervisor:
         self._session = zenoh.open(config)
         if self.router is not None:
             self._clock = clock_sync.serve(self._session, self.router.role)
-        self._liveliness_sub = self._session.liveliness().declare_subscriber(
-            keys.all_liveliness(self.stack.vehicle), self._on_token, history=True)
+        self._liveliness_subs = [
+            self._session.liveliness().declare_subscriber(
+                keys.all_liveliness(vehicle), self._on_token, history=True)
+            for vehicle in self.stack.vehicles]
+
+    def _token_name(self, vehicle: str, service: str) -> str:
+        """Who the events of a token are of (the module's docstring)."""
+        owner = self._token_owner.get((vehicle, service))
+        if owner is not None:
+            return owner
+        if vehicle == self.stack.vehicle and service not in self._services:
+            return service
+        return f"{vehicle}/{service}"
 
     def _on_token(self, sample: zenoh.Sample) -> None:
         try:
-            _, service, instance = keys.parse_liveliness(str(sample.key_expr))
+            vehicle, service, instance = keys.parse_liveliness(str(sample.key_expr))
         except ValueError:
+            return
+        if vehicle not in self.stack.vehicles:
             return
         alive = sample.kind == zenoh.SampleKind.PUT
         with self._lock:
             if alive:
-                self._tokens[(service, instance)] = time.monotonic()
+                self._tokens[(vehicle, service, instance)] = time.monotonic()
             else:
-                self._tokens.pop((service, instance), None)
-        self._event(service, "token" if alive else "token-lost", key=str(sample.key_expr))
+                self._tokens.pop((vehicle, service, instance), None)
+        self._event(self._token_name(vehicle, service), "token" if alive else "token-lost",
+                    key=str(sample.key_expr))
 
     def _close_zenoh(self) -> None:
         if self._session is not None:
@@ -393,7 +415,8 @@ class Supervisor:
 
     def _announce(self) -> None:
         """The run-state file that tools started by hand find (runtime/run_state.py)."""
-        record = {"stack": self.stack.name, "vehicle": self.stack.vehicle, "pid": os.getpid(),
+        record = {"stack": self.stack.name, "vehicle": self.stack.vehicle,
+                  "vehicles": list(self.stack.vehicles), "pid": os.getpid(),
                   "endpoints": self.connect_endpoints(), "started": time.time(), "router": None}
         if self.router is not None:
             record["router"] = {"endpoint": self.router.local_endpoint,
@@ -423,7 +446,7 @@ class Supervisor:
         env = dict(os.environ)
         env.setdefault("PYTHONUNBUFFERED", "1")
         z = self.stack.zenoh
-        env[zenoh_config.ENV_VEHICLE] = self.stack.vehicle
+        env[zenoh_config.ENV_VEHICLE] = spec.vehicle
         env[zenoh_config.ENV_SERVICE] = spec.name
         env[zenoh_config.ENV_INSTANCE] = instance
         env[zenoh_config.ENV_STACK] = self.stack.name
@@ -502,11 +525,16 @@ class Supervisor:
         reader.start()
         s.readers = [t for t in s.readers if t.is_alive()] + [reader]
         self._event(spec.name, "start", pid=proc.pid, attempt=s.restarts, argv=argv,
-                    instance=s.instance)
+                    instance=s.instance, vehicle=spec.vehicle)
         again = f" (restart {s.restarts})" if s.restarts else ""
-        self._say(f"started {spec.name}{again}: pid {proc.pid}")
+        self._say(f"started {spec.name}{self._of_vehicle(spec)}{again}: pid {proc.pid}")
         if spec.ready == "started":
             self._mark_ready(s, "process started")
+
+    def _of_vehicle(self, spec: ServiceSpec) -> str:
+        """What the launcher's lines add to a service's name: its vehicle, when it is not
+        the stack's."""
+        return "" if spec.vehicle == self.stack.vehicle else f" of {spec.vehicle}"
 
     def _mark_ready(self, s: _Service, how: str) -> None:
         s.ready = s.ever_ready = True
@@ -520,15 +548,17 @@ class Supervisor:
             return dep.ready
         return dep.state == "exited" and dep.returncode == 0 and dep.ever_ready
 
-    def _token_of(self, s: _Service, tokens: dict[tuple[str, str | None], float]) -> str | None:
+    def _token_of(self, s: _Service,
+                  tokens: dict[tuple[str, str, str | None], float]) -> str | None:
         """The key of the live token that makes this start of s ready: the one with its instance
-        nonce, or a plain one put since it started (a service that ignores the nonce)."""
-        vehicle, name = self.stack.vehicle, s.spec.name
-        if (name, s.instance) in tokens:
-            return s.spec.liveliness_key(vehicle, s.instance)
-        put_at = tokens.get((name, None))
+        nonce, or a plain one put since it started (a service that ignores the nonce); of the
+        service's own vehicle and service."""
+        vehicle, service = s.spec.vehicle, s.spec.service
+        if (vehicle, service, s.instance) in tokens:
+            return s.spec.liveliness_key(s.instance)
+        put_at = tokens.get((vehicle, service, None))
         if put_at is not None and put_at >= s.started_at:
-            return s.spec.liveliness_key(vehicle)
+            return s.spec.liveliness_key()
         return None
 
     def _tick(self) -> None:
@@ -548,7 +578,7 @@ class Supervisor:
                     s.timeout_reported = True
                     self._event(s.spec.name, "ready-timeout", timeout_s=s.spec.ready_timeout_s)
                     self._say(f"{s.spec.name} not ready after {s.spec.ready_timeout_s:g} s: "
-                              f"token {s.spec.liveliness_key(self.stack.vehicle, s.instance)} "
+                              f"token {s.spec.liveliness_key(s.instance)} "
                               "not seen")
             if s.state == "backoff" and now >= s.next_start:
                 s.state = "waiting"
@@ -772,7 +802,10 @@ class Supervisor:
                 self._say(f"router of the {r.role} host: services on {r.local_endpoint}, link "
                           f"listen {list(r.link_listen)}, connect {list(r.link_connect)}, "
                           f"access control {'on' if r.acl else 'OFF'}")
-            self._say(f"stack {self.stack.name} (vehicle {self.stack.vehicle}): zenoh on "
+            vehicles = self.stack.vehicles
+            said = (f"vehicle {vehicles[0]}" if len(vehicles) == 1
+                    else f"vehicles {', '.join(vehicles)}")
+            self._say(f"stack {self.stack.name} ({said}): zenoh on "
                       f"{', '.join(self.endpoints)}; services in order: {order}")
             self._announce()
             if duration_s is not None:
