@@ -3,10 +3,20 @@ path)."""
 
 from __future__ import annotations
 
+import contextlib
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
 import numpy as np
+import zenoh
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
 from activeteleop.protocol import codec, keys, messages
+from activeteleop.services.runtime import zenoh_config
+from activeteleop.tools.launcher.stack import load_stack
+from activeteleop.tools.launcher.supervisor import Supervisor
 
 RAW_KEY = "someone/else/blob"
 
@@ -72,3 +82,33 @@ def interrupt(proc, timeout_s: float = 10.0) -> None:
     except subprocess.TimeoutExpired:
         proc.kill()
         proc.wait(timeout=timeout_s)
+
+
+@contextlib.contextmanager
+def launched_stack(path: Path, out_dir: Path, run_s: float, stop_timeout_s: float = 30.0
+                   ) -> Iterator[tuple[Supervisor, zenoh.Session, list[str], Callable[[], None]]]:
+    """The stack file at `path` run by a Supervisor on a thread (at most run_s), and a Zenoh
+    session of the test joined to it: (supervisor, session, the launcher's lines, stop()).
+    Whatever happens, the session is closed and the stack stopped within stop_timeout_s."""
+    lines: list[str] = []
+    sup = Supervisor(load_stack(path), out_dir=out_dir, echo=lines.append)
+    runner = threading.Thread(target=lambda: sup.run(run_s), daemon=True)
+    runner.start()
+
+    def stop() -> None:
+        sup.request_stop("test done")
+        runner.join(timeout=stop_timeout_s)
+        assert not runner.is_alive(), "the launcher did not stop"
+
+    session = None
+    try:
+        deadline = time.monotonic() + 10
+        while not sup.endpoints and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert sup.endpoints, "the launcher did not open its Zenoh session"
+        session = zenoh.open(zenoh_config.peer_config(connect=sup.connect_endpoints()))
+        yield sup, session, lines, stop
+    finally:
+        if session is not None:
+            session.close()
+        stop()

@@ -28,7 +28,7 @@ def _cli(*args: str, cwd=None) -> subprocess.CompletedProcess:
      "(see activeteleop experiment --help)"),
     (("up", "nowhere/sim.toml"),
      "activeteleop up: no stack file 'nowhere/sim.toml'; the shipped stacks are "
-     "ardupilot-sitl, ground, px4-emulator, px4-sitl, replay-estimator, sim, sim-console, "
+     "ardupilot-sitl, fleet, ground, px4-emulator, px4-sitl, replay-estimator, sim, sim-console, "
      "sim-delay, sim-foxglove, vehicle, vehicle-px4 (activeteleop up NAME)"),
     (("run", "estimator", "--config", "/nonexistent.toml"),
      "activeteleop run: /nonexistent.toml: cannot read the settings file: "
@@ -77,4 +77,5 @@ def test_a_bad_stack_file_names_its_line_and_key(tmp_path):
     assert done.stderr.splitlines() == [
         "activeteleop up: s.toml, line 3: services.a.restart: must be a string, got integer 3",
         "s.toml, line 4: services.a.foo: unknown field (known fields: command, args, env, "
-        "depends_on, ready, ready_timeout_s, restart, max_restarts, backoff, cwd, nice)"]
+        "vehicle, service, depends_on, ready, ready_timeout_s, restart, max_restarts, backoff, "
+        "cwd, nice)"]

@@ -30,14 +30,11 @@ import pytest
 import zenoh
 from google.protobuf.message import DecodeError
 from mcap.reader import make_reader
-from support import embedded_message_class
+from support import embedded_message_class, launched_stack
 
 from activeteleop.protocol import codec, keys, messages
 from activeteleop.protocol.generated import messages_pb2 as pb
-from activeteleop.services.runtime import zenoh_config
 from activeteleop.services.uav_sim.service import UavSimSettings, features
-from activeteleop.tools.launcher.stack import load_stack
-from activeteleop.tools.launcher.supervisor import Supervisor
 
 ROOT = Path(__file__).resolve().parents[1]
 VEHICLE = "uav1"
@@ -98,33 +95,11 @@ def stack(tmp_path_factory):
         'restart = "on-failure"\nbackoff = { initial_s = 600.0, max_s = 600.0 }\n'))
     path = tmp / "sim.toml"
     path.write_text(text)
-    lines: list[str] = []
-    sup = Supervisor(load_stack(path), out_dir=tmp / "out", echo=lines.append)
-    codes: list[int] = []
-    runner = threading.Thread(target=lambda: codes.append(sup.run(120.0)), daemon=True)
-    runner.start()
-    session = None
-    try:
-        deadline = time.monotonic() + 10
-        while not sup.endpoints and time.monotonic() < deadline:
-            time.sleep(0.01)
-        assert sup.endpoints, "the launcher did not open its Zenoh session"
-        session = zenoh.open(zenoh_config.peer_config(connect=sup.connect_endpoints()))
+    with launched_stack(path, tmp / "out", 120.0) as (sup, session, lines, stop):
         bus = Bus(session)
         ok = bus.wait_for(lambda: bus.since("master", "state"), 30.0)
         assert ok, "no MasterState within 30 s:\n" + "\n".join(lines[-40:])
-        def stop() -> None:
-            sup.request_stop("test done")
-            runner.join(timeout=30)
-            assert not runner.is_alive(), "the launcher did not stop"
-
         yield sup, bus, lines, stop, tmp / "out"
-    finally:
-        if session is not None:
-            session.close()
-        sup.request_stop("test done")
-        runner.join(timeout=30)
-        assert not runner.is_alive(), "the launcher did not stop"
 
 
 def _chi_error(bus: Bus, fmap: pb.FeatureMap, truth: np.ndarray) -> float:

@@ -152,6 +152,7 @@ def main(config: str | None = None) -> int:
                                                  s.altitude_m, hovering=not np.any(v_g)))
         _log.info("stopping; commands sent: %s", {v: p.sent for v, p in commands.items()})
     finally:
+        zn.unsubscribe()        # no handler may put on a command publisher undeclared below
         for p in commands.values():
             p.undeclare()
         zn.close()
