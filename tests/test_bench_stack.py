@@ -46,6 +46,18 @@ def test_loop_counts_come_from_the_services_last_stop_line(tmp_path):
         "uav-sim": {"ticks": 2000, "overruns": 5, "overrun_percent": 0.25}}
 
 
+def test_a_fleets_loops_are_counted_each_and_added_up(tmp_path):
+    (tmp_path / "uav-sim-1.log").write_text("stopping after 1000 ticks (10 overruns)\n")
+    (tmp_path / "uav-sim-2.log").write_text("stopping after 3000 ticks (0 overruns)\n")
+    (tmp_path / "master.log").write_text("stopping after 5000 ticks (1 overruns)\n")
+    loops = stack.loop_counts(tmp_path, {"uav-sim-1": "uav-sim", "uav-sim-2": "uav-sim",
+                                         "master": "master", "vision-1": "vision"})
+    assert loops["uav-sim-1"]["overrun_percent"] == 1.0
+    assert loops["uav-sim"] == {"ticks": 4000, "overruns": 10, "overrun_percent": 0.25}
+    assert loops["master"]["ticks"] == 5000 and set(loops) == {"uav-sim-1", "uav-sim-2",
+                                                                "uav-sim", "master"}
+
+
 def test_the_goals_say_met_missed_or_unknown():
     s = {"paths": {"image_to_force": {"p99_ms": 12.0}}, "total": {}}
     assert stack.goal_row(s, "a", ("paths", "image_to_force", "p99_ms"), "<", 20.0)["met"]

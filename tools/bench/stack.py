@@ -127,19 +127,37 @@ class CpuMeter:
 
 # ---- the run ------------------------------------------------------------------------------
 
-def loop_counts(logs: Path) -> dict[str, dict[str, Any]]:
-    """The loop counts the services logged at their stop (module doc)."""
-    out = {}
-    for service, pattern in _LOOP_LINES.items():
-        log = logs / f"{service}.log"
-        if not log.exists():
+def loop_counts(logs: Path, services: dict[str, str] | None = None
+                ) -> dict[str, dict[str, Any]]:
+    """The loop counts the services logged at their stop (module doc), by stack service name;
+    `services` maps each stack service to the service it runs (default: the loops' own
+    names). Several services of one loop (a fleet's uav-sim-1, uav-sim-2, ...) are also added
+    up under the loop's name, which the goals read."""
+    services = {name: name for name in _LOOP_LINES} if services is None else services
+    out: dict[str, dict[str, Any]] = {}
+    totals: dict[str, list[int]] = {}
+    for name, service in sorted(services.items()):
+        pattern = _LOOP_LINES.get(service)
+        log = logs / f"{name}.log"
+        if pattern is None or not log.exists():
             continue
         found = pattern.findall(log.read_text(errors="replace"))
         if found:
             ticks, overruns = (int(v) for v in found[-1])
-            out[service] = {"ticks": ticks, "overruns": overruns,
-                            "overrun_percent": 100.0 * overruns / ticks if ticks else None}
+            out[name] = _loop_row(ticks, overruns)
+            total = totals.setdefault(service, [0, 0, 0])
+            total[0] += ticks
+            total[1] += overruns
+            total[2] += 1
+    for service, (ticks, overruns, count) in totals.items():
+        if count > 1 or service not in out:
+            out[service] = _loop_row(ticks, overruns)
     return out
+
+
+def _loop_row(ticks: int, overruns: int) -> dict[str, Any]:
+    return {"ticks": ticks, "overruns": overruns,
+            "overrun_percent": 100.0 * overruns / ticks if ticks else None}
 
 
 UAV_SIM_COMMAND = "{python} -m activeteleop run uav-sim"
@@ -195,7 +213,10 @@ def run_stack(stack: str, duration_s: float, out: Path, viz: bool = True,
             time.sleep(0.2)
         if waiting():
             raise RuntimeError(f"not ready in {ready_timeout_s:.0f} s: {', '.join(waiting())}")
-        probe = open_probe(sup, spec.vehicle, out / "arrivals.json")
+        # a fleet's probe watches its first simulated vehicle (the master's is the fleet's)
+        watched = next((sv.vehicle for n, sv in sorted(spec.services.items())
+                        if sv.service == "uav-sim"), spec.vehicle)
+        probe = open_probe(sup, watched, out / "arrivals.json")
         t_start = time.monotonic()
         next_print = t_start
         while (now := time.monotonic()) < t_start + duration_s:
@@ -213,8 +234,8 @@ def run_stack(stack: str, duration_s: float, out: Path, viz: bool = True,
         sup.request_stop("bench done")
         runner.join(timeout=60)
     summary = plot_mcap.plot_recording(out / "recording.mcap", out / "report")
-    s = measured(stack, duration_s, viz, meter, loop_counts(out / "logs"), summary,
-                 sup.restart_counts)
+    loops = loop_counts(out / "logs", {n: sv.service for n, sv in spec.services.items()})
+    s = measured(stack, duration_s, viz, meter, loops, summary, sup.restart_counts)
     s["uav_sim"] = dict(uav_sim or {})
     if probe is not None:
         times = report.master_force_times(
