@@ -201,3 +201,25 @@ def test_an_unknown_figure_is_left_out_of_the_estimation_message(stamper):
     (est,) = [json.loads(m.payload) for m in out if m.topic == "/uav1/estimation"]
     assert "chi_tot_per_m" not in est and "map_rmse_m" not in est
     assert est["features"] == 2 and est["tracked"] == 1
+
+
+def test_the_fleets_map_is_drawn_coloured_by_its_contributors(stamper):
+    """A FleetMap on fleet/map/world: the fleet's scene draws every merged feature, coloured by
+    how many vehicles hold it."""
+    from activeteleop.services.map.fusion import VehicleMap, merge
+
+    eye = np.tile(np.eye(3), (2, 1, 1)) * 0.04
+    a = VehicleMap(np.array([1, 5]), np.array([[0.0, 0, 1], [5, 5, 2]]), eye)
+    b = VehicleMap(np.array([5, 9]), np.array([[5.1, 5, 2], [9, 9, 3]]), eye)
+    merged = merge({"uav1": a, "uav2": b})
+    msg = messages.fleet_map(stamper.header(7), merged, [5, 7])
+    out = FoxgloveScenes(SceneConfig()).on_payload(keys.key(keys.FLEET, "map", "world"),
+                                                   _payload(msg))
+    assert [m.topic for m in out] == ["/fleet/scene"]
+    update = SceneUpdate()
+    update.ParseFromString(out[0].payload)
+    entity = {e.id: e for e in update.entities}["fleet/map"]
+    assert len(entity.spheres) == 3
+    one, two = (scene._color(*c) for c in scene.CONTRIBUTOR_COLORS[:2])
+    assert [s.color for s in entity.spheres] == [one, two, one]
+    assert entity.spheres[1].pose.position.x == pytest.approx(5.05)

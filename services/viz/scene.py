@@ -29,6 +29,9 @@ WebSocket server). Channels (``V`` the vehicle id):
     covariance at ``n_sigma`` standard deviations (principal axes from the eigenvectors;
     tracked features orange, lost ones blue), and ``V/map/ids`` their ids as text;
   - ``V/truth`` the simulator's true features (uav-sim/truth) as small grey cubes;
+  - for the fleet (``V`` = ``fleet``): ``fleet/map`` the merged FleetMap's ellipsoids coloured
+    by how many vehicles hold each feature (one orange, two green, three or more purple),
+    ``fleet`` the group centre (fleet/group/state) and ``fleet/force`` the group force;
 
 - ``/V/estimation`` (JSON, with a JSON Schema): per FeatureMap, numbers to plot: features
   mapped and tracked, and, with the truth, chi_tot = sum over the tracked features of
@@ -166,6 +169,8 @@ def _color(r: float, g: float, b: float, a: float = 1.0) -> Color:
 TRACKED_COLOR = (1.0, 0.55, 0.0, 0.55)
 LOST_COLOR = (0.25, 0.45, 1.0, 0.35)
 TRUTH_COLOR = (0.6, 0.6, 0.6, 1.0)
+#: A fleet map's features by how many vehicles hold them: one, two, three or more.
+CONTRIBUTOR_COLORS = ((1.0, 0.55, 0.0, 0.55), (0.1, 0.75, 0.3, 0.55), (0.7, 0.3, 0.9, 0.6))
 FORCE_COLOR = (0.9, 0.1, 0.1, 1.0)
 PATH_COLOR = (0.1, 0.7, 0.2, 1.0)
 FOOTPRINT_COLOR = (1.0, 1.0, 0.2, 0.8)
@@ -410,23 +415,39 @@ class FoxgloveScene:
         return [_message(self.topics["scene"], SceneUpdate(entities=[
             self._entity(msg.header.stamp_ns, "truth", cubes=cubes)]))]
 
-    def _on_map(self, msg: pb.FeatureMap) -> list[FoxgloveMessage]:
+    def _map_entities(self, t: int, ids: np.ndarray, positions: np.ndarray,
+                      covariances: np.ndarray, colors: list[Color]) -> SceneUpdate:
+        """The ellipsoids (`colors`, one per feature) and ids of a map as V/map, V/map/ids."""
         c = self.config
-        t = msg.header.stamp_ns
-        fmap = messages.feature_map_arrays(msg)
-        quats, sizes = covariance_ellipsoids(fmap.covariances, c.n_sigma, c.min_ellipsoid_m,
+        quats, sizes = covariance_ellipsoids(covariances, c.n_sigma, c.min_ellipsoid_m,
                                              c.max_ellipsoid_m)
-        tracked, lost = _color(*TRACKED_COLOR), _color(*LOST_COLOR)
         spheres = [SpherePrimitive(pose=_pose(p, q), size=Vector3(x=d[0], y=d[1], z=d[2]),
-                                   color=tracked if on else lost)
-                   for p, q, d, on in zip(fmap.positions, quats, sizes, fmap.tracked, strict=True)]
+                                   color=color)
+                   for p, q, d, color in zip(positions, quats, sizes, colors, strict=True)]
         white = _color(1.0, 1.0, 1.0)
         texts = [TextPrimitive(pose=_pose(p + np.array([0.0, 0.0, 1.0])), billboard=True,
                                font_size=12.0, scale_invariant=True, color=white,
                                text=str(int(i)))
-                 for p, i in zip(fmap.positions, fmap.ids, strict=True)]
-        scene = SceneUpdate(entities=[self._entity(t, "map", spheres=spheres),
-                                      self._entity(t, "map/ids", texts=texts)])
+                 for p, i in zip(positions, ids, strict=True)]
+        return SceneUpdate(entities=[self._entity(t, "map", spheres=spheres),
+                                     self._entity(t, "map/ids", texts=texts)])
+
+    def _on_fleet_map(self, msg: pb.FleetMap) -> list[FoxgloveMessage]:
+        """The fleet's merged map (services/map): ellipsoids coloured by how many vehicles
+        hold each feature (CONTRIBUTOR_COLORS)."""
+        fmap = messages.fleet_map_arrays(msg)
+        palette = [_color(*rgba) for rgba in CONTRIBUTOR_COLORS]
+        counts = fmap.contributors.sum(axis=1) if fmap.ids.size else np.zeros(0, int)
+        colors = [palette[min(int(k), len(palette)) - 1] for k in counts]
+        return [_message(self.topics["scene"], self._map_entities(
+            msg.header.stamp_ns, fmap.ids, fmap.positions, fmap.covariances, colors))]
+
+    def _on_map(self, msg: pb.FeatureMap) -> list[FoxgloveMessage]:
+        t = msg.header.stamp_ns
+        fmap = messages.feature_map_arrays(msg)
+        tracked, lost = _color(*TRACKED_COLOR), _color(*LOST_COLOR)
+        scene = self._map_entities(t, fmap.ids, fmap.positions, fmap.covariances,
+                                   [tracked if on else lost for on in fmap.tracked])
         p_uav = None
         if self._uav:
             stamps = np.array([s for s, _ in self._uav])
@@ -447,6 +468,7 @@ _HANDLERS = {
     pb.CameraImage: FoxgloveScene._on_image,
     pb.FeatureTruth: FoxgloveScene._on_truth,
     pb.FeatureMap: FoxgloveScene._on_map,
+    pb.FleetMap: FoxgloveScene._on_fleet_map,
 }
 
 
