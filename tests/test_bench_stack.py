@@ -78,6 +78,14 @@ def test_world_options_become_uav_sim_settings(tmp_path):
     assert (tmp_path / "uav-sim-bench.toml").read_text() == "[uav-sim]\nwidth = 640\n"
 
 
+def test_a_stack_with_its_own_viz_gets_it_on_a_free_port(tmp_path):
+    text = stack._stack_text(ROOT / "deploy" / "fleet.toml", tmp_path, True)
+    assert text.count("[services.viz]") == 1
+    assert f"run viz --config {tmp_path / 'viz-bench.toml'}" in text
+    with pytest.raises(ValueError, match="runs a viz of its own"):
+        stack._stack_text(ROOT / "deploy" / "fleet.toml", tmp_path, False)
+
+
 def test_stages_follow_each_image_by_its_stamp():
     ms = 1_000_000
     seen = {"image": {100 * ms: 103 * ms, 200 * ms: 204 * ms},

@@ -58,6 +58,8 @@ _LOOP_LINES = {
     "master": re.compile(r"stopping after (\d+) ticks \((\d+) overruns\)"),
     "camera": re.compile(r"published (\d+) images \((\d+) late ticks\)"),
 }
+#: The command of a stack's own viz service (deploy/fleet.toml runs one).
+STACK_VIZ_COMMAND = "{python} -m activeteleop run viz"
 VIZ_SERVICE = '''
 [services.viz]
 command = "{python} -m activeteleop run viz --config {viz_config}"
@@ -174,10 +176,17 @@ def _stack_text(stack_path: Path, out: Path, viz: bool, uav_sim: dict[str, Any] 
         config = out / "uav-sim-bench.toml"
         config.write_text("[uav-sim]\n" + "".join(f"{k} = {v!r}\n" for k, v in uav_sim.items()))
         text = text.replace(UAV_SIM_COMMAND + '"', f'{UAV_SIM_COMMAND} --config {config}"')
+    own_viz = STACK_VIZ_COMMAND + '"' in text
+    if own_viz and not viz:
+        raise ValueError(f"{stack_path.name} runs a viz of its own: --no-viz cannot leave it out")
     if viz:
         viz_config = out / "viz-bench.toml"
         viz_config.write_text('[viz]\nport = 0\n')
-        text += VIZ_SERVICE.replace("{viz_config}", str(viz_config))
+        if own_viz:     # the stack's own viz, on any free port
+            text = text.replace(STACK_VIZ_COMMAND + '"',
+                                f'{STACK_VIZ_COMMAND} --config {viz_config}"')
+        else:
+            text += VIZ_SERVICE.replace("{viz_config}", str(viz_config))
     return text
 
 
