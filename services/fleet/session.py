@@ -35,7 +35,9 @@ class FleetConfig:
     """The single-vehicle session's settings (rates, master, UAV, camera, estimator) for every
     vehicle, the formation's offsets d_i (n, 2) about the group's start `centre0` (or the
     vehicles' own start positions `start_xy`, out of formation), the layer's gains, how the
-    maps merge, how often, and the coverage threshold."""
+    maps merge, how often, the coverage threshold, and when the cameras start (the sensors
+    and navigation filters run from 0; images, estimation and the force from
+    `camera_start_s`)."""
 
     session: SessionConfig
     offsets: tuple[tuple[float, float], ...]
@@ -45,6 +47,7 @@ class FleetConfig:
     fusion: Fusion = "independent"
     map_period_s: float = 1.0
     mapped_relative_error: float = 0.05
+    camera_start_s: float = 0.0
 
     @property
     def vehicles(self) -> int:
@@ -127,6 +130,8 @@ class FleetSession:
             est.on_gps(t, uav.measure_gps())
 
     def _camera_tick(self, t: float) -> None:
+        if t < self.config.camera_start_s:
+            return
         j_bars = np.zeros((len(self.uavs), 2))
         in_view = np.zeros(len(self.uavs))
         for i, (uav, est) in enumerate(zip(self.uavs, self.estimators, strict=True)):

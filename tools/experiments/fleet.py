@@ -14,9 +14,10 @@ final merged map's RMSE and NEES, and each vehicle's own map RMSE beside it.
 
 The map's error is mostly the navigation filter's position error, which shrinks over the first
 minutes of GPS (docs/models.md); a fleet that maps the field in a third of the time therefore
-places its features with younger filters. `warmup_s` lets every vehicle hover at its start for
-that long before the operator starts the tour, as a crew waits for the GNSS solution to settle
-before a mapping flight; times are counted from the start of the tour either way.
+places its features with younger filters. `warmup_s` lets every vehicle's navigation filter run
+on its GPS and velocity for that long before the operator starts the tour and the cameras (as
+a crew waits for the GNSS solution to settle before a mapping flight); times are counted from
+the start of the tour either way.
 """
 
 from __future__ import annotations
@@ -86,13 +87,13 @@ class HoldThen:
         return self.intention.velocity(t - self.start_s, uav_xy)
 
 
-def fleet_config(vehicles: int, duration_s: float) -> FleetConfig:
+def fleet_config(vehicles: int, duration_s: float, warmup_s: float = 0.0) -> FleetConfig:
     offsets = formation.line_abreast(vehicles, SPACING_M)
     waypoints = tour(vehicles)
     uav = UAVConfig(tracking_std=0.05, tracking_time_s=0.02)
     session = replace(SessionConfig(duration_s=duration_s), uav=uav)
     return FleetConfig(session=session, offsets=tuple(map(tuple, offsets)),
-                       centre0=tuple(waypoints[0]))
+                       centre0=tuple(waypoints[0]), camera_start_s=warmup_s)
 
 
 def run_fleet(vehicles: int, seed: int, duration_s: float, arm: ArmParams,
@@ -100,7 +101,7 @@ def run_fleet(vehicles: int, seed: int, duration_s: float, arm: ArmParams,
     """One fleet size and seed: `duration_s` of tour after `warmup_s` of hover."""
     rng = np.random.default_rng([5, seed])
     features = world.jittered_grid(rng)
-    config = fleet_config(vehicles, warmup_s + duration_s)
+    config = fleet_config(vehicles, warmup_s + duration_s, warmup_s)
     intention = HoldThen(WaypointIntention(tour(vehicles)[1:], speed=SPEED, ramp_s=2.0),
                          warmup_s)
     operator = HumanArm(arm, intention, config.session.master.velocity_scale)
