@@ -66,3 +66,58 @@ def test_refused_messages_are_logged_at_a_limited_rate_with_their_count(caplog):
         assert pub.refusals.by_kind() == {"refused": 6}
     finally:
         session.close()
+
+
+def test_min_interval_takes_one_sample_per_interval_and_skips_the_rest(monkeypatch):
+    """A 200 Hz topic read at most every 50 ms: the samples in between are not decoded (a
+    garbage one in between is not even counted as a drop)."""
+    import threading
+
+    import zenoh
+
+    from activeteleop.protocol import codec, keys, messages
+    from activeteleop.protocol.generated import messages_pb2 as pb
+    from activeteleop.services.runtime import zenoh_config
+    from activeteleop.services.runtime.zenoh_node import ZenohNode
+
+    endpoint = f"tcp/127.0.0.1:{zenoh_config.free_port()}"
+    session = zenoh.open(zenoh_config.peer_config(listen=[endpoint]))
+    monkeypatch.setenv(zenoh_config.ENV_CONNECT, endpoint)
+    monkeypatch.setenv(zenoh_config.ENV_LISTEN, "tcp/127.0.0.1:0")
+    for name in (zenoh_config.ENV_ROUTER, zenoh_config.ENV_ROLE, zenoh_config.ENV_CONFIG):
+        monkeypatch.delenv(name, raising=False)
+    zn = ZenohNode("group", vehicle=keys.FLEET, install_signals=False)
+    got: list[int] = []
+    lock = threading.Lock()
+
+    def handler(msg) -> None:
+        with lock:
+            got.append(msg.header.seq)
+
+    try:
+        zn.subscribe("uav-sim", "state", handler, vehicle="uav2", min_interval_s=0.05)
+        key = keys.key("uav2", "uav-sim", "state")
+        pub = session.declare_publisher(key)
+        stamper = codec.HeaderStamper("uav-sim")
+        encoding = zenoh.Encoding(codec.encoding(pb.UavState))
+        time.sleep(0.5)                      # the two sessions meet
+        t0 = time.monotonic()
+        sent = 0
+        while time.monotonic() - t0 < 0.5:
+            msg = messages.uav_state(stamper.header(time.time_ns()), [sent, 0], [0, 0], 32.0,
+                                     hovering=True)
+            pub.put(codec.encode(msg), encoding=encoding)
+            if sent % 3 == 1:
+                pub.put(b"\xff garbage", encoding=encoding)
+            sent += 1
+            time.sleep(0.005)
+        time.sleep(0.2)
+        with lock:
+            taken = list(got)
+        assert sent >= 60 and 5 <= len(taken) <= 13, (sent, len(taken))
+        # the garbage follows a good sample by 0 ms: skipped undecoded, unless that good one
+        # was itself skipped just before its slot opened
+        assert zn.drops.count() <= 2
+    finally:
+        zn.close()
+        session.close()

@@ -135,8 +135,9 @@ def main(config: str | None = None) -> int:
                                   messages.vector(msg.position_m))
             return handler
 
-        for v in s.vehicles:
-            zn.subscribe("uav-sim", "state", on_state(v), vehicle=v)
+        for v in s.vehicles:     # the positions at the layer's rate, not the simulator's
+            zn.subscribe("uav-sim", "state", on_state(v), vehicle=v,
+                         min_interval_s=0.9 / s.command_hz)
             zn.subscribe("estimator", "force", on_force(v), vehicle=v)
         zn.subscribe("master", "command", on_command)
         zn.ready()

@@ -175,12 +175,15 @@ class ZenohNode:
         handler: Callable[[Any], None],
         max_age_s: float | None = None,
         vehicle: str | None = None,
+        min_interval_s: float = 0.0,
     ) -> None:
         """handler(message) for every payload on (service, topic) of this node's vehicle (or
         of `vehicle`) that decodes and validates and whose stamp is neither in the future nor
         (with max_age_s) stale on arrival; the rest is counted in `drops`. An exception in
-        handler is logged, never raised."""
-        self.subscribe_topics(service, {topic: handler}, max_age_s, vehicle)
+        handler is logged, never raised. With min_interval_s, a sample that arrives sooner
+        than that after the last one taken is skipped before it is decoded (a subscriber that
+        needs a 200 Hz topic at a lower rate saves the decoding)."""
+        self.subscribe_topics(service, {topic: handler}, max_age_s, vehicle, min_interval_s)
 
     def subscribe_topics(
         self,
@@ -188,6 +191,7 @@ class ZenohNode:
         handlers: dict[str, Callable[[Any], None]],
         max_age_s: float | None = None,
         vehicle: str | None = None,
+        min_interval_s: float = 0.0,
     ) -> None:
         """`subscribe` for several one-chunk topics of one service through ONE subscriber on
         ``<service>/*``, so that their samples reach the handlers in the order they arrived
@@ -206,11 +210,18 @@ class ZenohNode:
         remote = self.role is not None and access.SERVICE_ROLE.get(service) not in (
             None, self.role)
 
+        taken: dict[str, float] = {}
+
         def on_sample(sample: zenoh.Sample) -> None:
             key = str(sample.key_expr)
             route = routes.get(key)
             if route is None:
                 return
+            if min_interval_s > 0:
+                now = time.monotonic()
+                if now - taken.get(key, float("-inf")) < min_interval_s:
+                    return
+                taken[key] = now
             handler, decoder = route
             msg = decoder(sample.payload, key=key, encoding=str(sample.encoding))
             if msg is None:
