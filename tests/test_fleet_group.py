@@ -169,3 +169,31 @@ def test_the_master_takes_its_force_and_state_from_the_group_when_told() -> None
         check_settings(MasterSettings(force_from="vision"))
     with pytest.raises(ValueError, match="master.state_from"):
         check_settings(MasterSettings(state_from="estimator"))
+
+
+def test_follow_flies_the_leader_with_v_g_and_keeps_the_others_in_their_slots() -> None:
+    node = GroupNode(GroupConfig(VEHICLES, OFFSETS, mode="follow", leader="uav2"))
+    for v, d in zip(VEHICLES, OFFSETS, strict=True):
+        node.on_state(v, 0.0, np.add(d, [10.0, 5.0]))
+    node.on_state("uav2", 0.05, np.add(OFFSETS[1], [11.0, 5.0]))   # the leader 1 m ahead
+    out = node.on_command(0.1, np.array([1.0, 0.0]))
+    np.testing.assert_array_equal(out["uav2"], [1.0, 0.0])          # no correction
+    assert out["uav1"][0] > 1.0 and out["uav3"][0] > 1.0            # catching up with it
+    np.testing.assert_allclose(node.centre(0.1), np.add(OFFSETS[1], [11.0, 5.0]))
+
+
+def test_hold_flies_the_leader_alone_and_its_force_only() -> None:
+    node = GroupNode(GroupConfig(VEHICLES, OFFSETS, mode="hold", leader="uav3"))
+    for v, d in zip(VEHICLES, OFFSETS, strict=True):
+        node.on_state(v, 0.0, np.add(d, [10.0, 5.0]))
+    out = node.on_command(0.1, np.array([0.0, 2.0]))
+    np.testing.assert_array_equal(out["uav3"], [0.0, 2.0])
+    assert not np.any(out["uav1"]) and not np.any(out["uav2"])
+    node.on_force("uav1", 0.1, [5.0, 0.0], 20)
+    f = node.on_force("uav3", 0.1, [1.0, 1.0], 10)
+    np.testing.assert_allclose(node.j_bar, [1.0, 1.0])              # uav1's is not counted
+    assert abs(f @ node.v_g) < 1e-12
+    with pytest.raises(ValueError, match="GroupConfig.leader 'uav9'"):
+        GroupConfig(VEHICLES, OFFSETS, mode="follow", leader="uav9")
+    with pytest.raises(ValueError, match="GroupConfig.mode"):
+        GroupConfig(VEHICLES, OFFSETS, mode="swarm")

@@ -6,9 +6,10 @@ Runs on the ground beside a master that runs under the vehicle id keys.FLEET wit
 ``<vehicle>/master/command`` (to the vehicle it is the master). For every vehicle's
 AssistiveForce it sends the group force on ``fleet/group/force``, stamped with that image's
 stamp (the master's 200 ms time-out counts from the exposure), and at `state_hz` the group
-centre's UavState on ``fleet/group/state``. Settings, table ``[group]``: the vehicles in
-formation order, line abreast `spacing_m` apart along `line_axis` ("north" or "east"), the
-formation layer's gains, the force's gain and limit, the time-outs (group.py).
+centre's UavState on ``fleet/group/state`` (the leader's in the modes "follow" and "hold").
+Settings, table ``[group]``: the vehicles in formation order, line abreast `spacing_m` apart
+along `line_axis` ("north" or "east"), the formation layer's gains, the force's gain and limit,
+the time-outs, the `mode` and its `leader` (group.py).
 """
 
 from __future__ import annotations
@@ -52,6 +53,8 @@ class GroupSettings:
     force_timeout_s: float = 0.2
     state_hz: float = 50.0
     altitude_m: float = 32.0
+    mode: str = "group"         # group.MODES: "group", "follow" or "hold"
+    leader: str = ""            # the vehicle the operator flies in follow and hold (the first)
 
 
 def group_config(s: GroupSettings) -> GroupConfig:
@@ -73,7 +76,8 @@ def group_config(s: GroupSettings) -> GroupConfig:
     try:
         return GroupConfig(vehicles=tuple(s.vehicles), offsets=tuple(map(tuple, offsets)),
                            formation=layer, gain=s.gain, force_limit=s.force_limit,
-                           state_timeout_s=s.state_timeout_s, force_timeout_s=s.force_timeout_s)
+                           state_timeout_s=s.state_timeout_s, force_timeout_s=s.force_timeout_s,
+                           mode=s.mode, leader=s.leader)
     except ValueError as exc:
         raise ValueError(f"{SERVICE}: {exc}") from None
 
