@@ -58,6 +58,18 @@ def test_a_fleets_loops_are_counted_each_and_added_up(tmp_path):
                                                                 "uav-sim", "master"}
 
 
+def test_a_fleets_rates_are_also_given_per_vehicle_and_the_goal_reads_those():
+    summary = {"rates": {"uav_state": {"rate_hz": 597.0}, "command": {"rate_hz": 400.0},
+                         "bearings": {"rate_hz": None}}}
+    s = stack.measured("fleet", 60.0, True, stack.CpuMeter(), {}, summary, {}, vehicles=3)
+    assert s["rates"] == {"uav_state_hz": 597.0, "command_hz": 400.0, "bearings_hz": None}
+    assert s["rates_per_vehicle"] == {"uav_state_hz": 199.0}
+    telemetry = next(g for g in s["goals"] if g["goal"].startswith("telemetry"))
+    assert telemetry == {"goal": "telemetry at 200 Hz within 2 %", "measured": 199.0,
+                         "met": True}
+    assert "| uav_state | 597.0 | 199.0 |" in stack.tables(s)
+
+
 def test_the_goals_say_met_missed_or_unknown():
     s = {"paths": {"image_to_force": {"p99_ms": 12.0}}, "total": {}}
     assert stack.goal_row(s, "a", ("paths", "image_to_force", "p99_ms"), "<", 20.0)["met"]
@@ -109,7 +121,8 @@ def test_the_bench_runs_the_stack_and_writes_its_json(tmp_path):
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     s = json.loads((tmp_path / "stack.json").read_text())
     assert set(s) == {"stack", "duration_s", "viz", "cores", "services", "total", "loops",
-                      "rates", "paths", "goals", "uav_sim", "stages", "probe"}
+                      "rates", "rates_per_vehicle", "paths", "goals", "uav_sim", "stages",
+                      "probe"}
     assert set(s["services"]) == {"uav-sim", "vision", "estimator", "master", "recorder", "viz"}
     for v in s["services"].values():
         assert set(v) == {"cpu_percent_of_core", "rss_mb", "restarts"}
@@ -123,6 +136,7 @@ def test_the_bench_runs_the_stack_and_writes_its_json(tmp_path):
     assert s["stages"]["vision"]["n"] > 0 and s["stages"]["to_the_hand"]["n"] > 0
     assert s["probe"].startswith("SCHED_FIFO") or "refused" in s["probe"]
     assert s["rates"]["uav_state_hz"] > 0
+    assert s["rates_per_vehicle"]["uav_state_hz"] == s["rates"]["uav_state_hz"]  # one vehicle
     assert [g["goal"] for g in s["goals"]] == [g[0] for g in stack.GOALS]
     assert "| goal | measured | met |" in done.stdout
     again = subprocess.run([sys.executable, "-m", "activeteleop", "bench", "stack", "--out",

@@ -13,8 +13,12 @@ service (any free port) for ``--duration`` seconds after every service is ready,
   own wake-ups are in these), image -> force at the master (its arrival there) and image ->
   applied (the master tick that first applied it), from the master's own stamps in
   MasterState (tools/report.py);
-- per stage, by an arrival probe in the bench's own process (tools/bench/arrivals.py):
-  render and send, vision, estimator, to the hand;
+- per stage, by an arrival probe, a process of its own in SCHED_FIFO 41
+  (tools/bench/arrivals.py; a fleet's on its first vehicle): render and send, vision,
+  estimator and send, to the hand;
+- a fleet's stack (deploy/fleet.toml): each uav-sim's loop under its own name and added up,
+  and the rates of the tables every vehicle publishes also per vehicle (the bus's over the
+  number of simulators), which the telemetry goal reads;
 - the goals of the budget and whether each is met.
 
 Printed as tables and written as JSON (``--json F``); the stack's logs, recording and report
@@ -43,7 +47,7 @@ GOALS = (
     ("image -> force p99 < 20 ms", ("paths", "image_to_force", "p99_ms"), "<", 20.0),
     ("image -> force applied p99 < 30 ms", ("paths", "image_to_applied", "p99_ms"), "<", 30.0),
     ("uav-sim overruns < 1 %", ("loops", "uav-sim", "overrun_percent"), "<", 1.0),
-    ("telemetry at 200 Hz within 2 %", ("rates", "uav_state_hz"), ">=", 196.0),
+    ("telemetry at 200 Hz within 2 %", ("rates_per_vehicle", "uav_state_hz"), ">=", 196.0),
     ("master overruns < 0.1 %", ("loops", "master", "overrun_percent"), "<", 0.1),
     ("total CPU < 70 % of the cores", ("total", "cpu_percent_of_machine"), "<", 70.0),
 )
@@ -243,8 +247,10 @@ def run_stack(stack: str, duration_s: float, out: Path, viz: bool = True,
         sup.request_stop("bench done")
         runner.join(timeout=60)
     summary = plot_mcap.plot_recording(out / "recording.mcap", out / "report")
-    loops = loop_counts(out / "logs", {n: sv.service for n, sv in spec.services.items()})
-    s = measured(stack, duration_s, viz, meter, loops, summary, sup.restart_counts)
+    services = {n: sv.service for n, sv in spec.services.items()}
+    loops = loop_counts(out / "logs", services)
+    s = measured(stack, duration_s, viz, meter, loops, summary, sup.restart_counts,
+                 vehicles=max(1, list(services.values()).count("uav-sim")))
     s["uav_sim"] = dict(uav_sim or {})
     if probe is not None:
         times = report.master_force_times(
@@ -269,10 +275,17 @@ def open_probe(sup: Any, vehicle: str, notes: Path) -> arrivals.ArrivalProbe | N
                                  vehicle, notes)
 
 
+#: The recording's tables that every vehicle publishes (tools/recording_tables.py): their rates
+#: on the bus are the vehicles' sum.
+PER_VEHICLE_TABLES = ("uav_state", "velocity", "gps", "bearings", "force", "map")
+
+
 def measured(stack: str, duration_s: float, viz: bool, meter: CpuMeter,
              loops: dict[str, dict[str, Any]], summary: dict[str, Any],
-             restarts: dict[str, int]) -> dict[str, Any]:
-    """The bench's summary from what the run gave (pure; see the module doc)."""
+             restarts: dict[str, int], vehicles: int = 1) -> dict[str, Any]:
+    """The bench's summary from what the run gave (pure; see the module doc); `vehicles`
+    simulated vehicles share the bus (a fleet's), so each one's rates are the bus's over
+    that."""
     services = {}
     for name in sorted(meter.rss_peak):
         services[name] = {"cpu_percent_of_core": meter.cpu_percent(name),
@@ -288,6 +301,9 @@ def measured(stack: str, duration_s: float, viz: bool, meter: CpuMeter,
         "total": {"cpu_percent_of_core": total, "cpu_percent_of_machine": total / cores},
         "loops": loops,
         "rates": {f"{name}_hz": info.get("rate_hz") for name, info in rates.items()},
+        "rates_per_vehicle": {f"{name}_hz": rates[name]["rate_hz"] / vehicles
+                              for name in PER_VEHICLE_TABLES
+                              if rates.get(name, {}).get("rate_hz") is not None},
         "paths": {path: lat.get(key, percentiles([])) for path, key in PATHS.items()},
     }
     out["goals"] = [goal_row(out, *g) for g in GOALS]
@@ -324,8 +340,10 @@ def tables(s: dict[str, Any]) -> str:
         lines += ["", f"per stage, by the arrival probe ({s.get('probe')}; "
                   "tools/bench/arrivals.py) and the master's stamps:",
                   *latency_table(s["stages"], ".1f")]
-    lines += ["", "| topic | Hz |", "|---|---:|"]
-    lines += [f"| {name.removesuffix('_hz')} | {fmt(v, '.1f')} |" for name, v in s["rates"].items()]
+    per_vehicle = s.get("rates_per_vehicle", {})
+    lines += ["", "| topic | Hz on the bus | Hz per vehicle |", "|---|---:|---:|"]
+    lines += [f"| {name.removesuffix('_hz')} | {fmt(v, '.1f')} | "
+              f"{fmt(per_vehicle.get(name), '.1f')} |" for name, v in s["rates"].items()]
     lines += ["", "| goal | measured | met |", "|---|---:|---|"]
     for g in s["goals"]:
         met = {True: "yes", False: "NO", None: "-"}[g["met"]]
