@@ -24,7 +24,8 @@ preview run at normal priority and nice 10):
 - 40 vision and the estimator, each a whole process (PERCEPTION): the image's path to the
   pilot's hand. Set before the Zenoh session opens, so that its threads inherit it, an image
   or its bearings are taken up the moment they arrive instead of waiting for a core behind
-  the normal processes (docs/benchmarks.md: image -> force p99 from 38 to 17 ms);
+  the normal processes (docs/benchmarks.md: image -> force p99 at the recorder from 33 to
+  20 ms, at the master 16.5 ms);
 - 38 the simulator's camera, its render thread (SIM_RENDER).
 
 Each of them works in bursts of a few ms at most and sleeps between: together they use about
@@ -38,14 +39,14 @@ import os
 
 #: SCHED_FIFO priority of the master loop: above the kernel's threaded interrupts' default
 #: (50) would starve them, so just below.
-DEFAULT_PRIORITY = MASTER_LOOP = 49
+MASTER_LOOP = 49
 MASTER_SESSION = 47
 SIM_LOOP = 45
 PERCEPTION = 40
 SIM_RENDER = 38
 
 
-def realtime_thread(priority: int = DEFAULT_PRIORITY) -> str | None:
+def realtime_thread(priority: int = MASTER_LOOP) -> str | None:
     """Put the calling thread in SCHED_FIFO at `priority`; None when done, else why not."""
     if not hasattr(os, "sched_setscheduler"):
         return "this system has no sched_setscheduler"
@@ -60,7 +61,7 @@ def realtime_thread(priority: int = DEFAULT_PRIORITY) -> str | None:
     return None
 
 
-def realtime_loop(priority: int = DEFAULT_PRIORITY) -> str:
+def realtime_loop(priority: int = MASTER_LOOP) -> str:
     """What a hard-rate loop asks for, from its own thread: SCHED_FIFO at `priority` (where
     the system allows) and a quiet collector; says which, for the service's log."""
     refused = realtime_thread(priority)
