@@ -14,8 +14,13 @@ import pytest
 
 from activeteleop.services.uav_sim import world
 from activeteleop.services.uav_sim.camera import CameraConfig
-from activeteleop.services.uav_sim.marker_scene import MarkerStyle, marker_texture, open_world
-from activeteleop.services.uav_sim.raycast_render import AMBIENT, RaycastWorld
+from activeteleop.services.uav_sim.marker_scene import (
+    AMBIENT,
+    MarkerStyle,
+    marker_texture,
+    open_world,
+)
+from activeteleop.services.uav_sim.raycast_render import RaycastWorld
 from activeteleop.services.uav_sim.render import MarkerWorld
 from activeteleop.services.vision.detector import MarkerDetector
 
@@ -65,8 +70,12 @@ def test_the_same_image_as_pybullet(name, cfg):
             differing = _differing(got, expected)
             if cfg.width % 2 == 0 and cfg.height % 2 == 0:
                 # the stack's sizes: identical but for pixel centres that fall on a texel's
-                # edge (a camera and a pillar at whole metres), rounded either way
+                # edge (a camera and a pillar at whole metres), rounded either way, in colour
+                # and in grey (what vision reads)
                 assert differing.mean() <= 1e-3, pose
+                gray = _differing(fast.render(pose, cfg, gray=True),
+                                  reference.render(pose, cfg, gray=True))
+                assert gray.mean() <= 1e-3, pose
             else:
                 # the same surfaces, but pybullet shades white 234 at odd sizes, and its edges
                 # are a fraction of a pixel off the pinhole's (test_render_vision): only
@@ -75,8 +84,6 @@ def test_the_same_image_as_pybullet(name, cfg):
                 differing = _labels(got) != labels
                 assert not (differing & ~_near_an_edge(labels)).any(), pose
                 assert differing.mean() <= 5e-3, pose
-            assert np.array_equal(fast.render(pose, cfg, gray=True),
-                                  cv2.cvtColor(got, cv2.COLOR_RGB2GRAY))
 
 
 def _near_an_edge(labels: np.ndarray) -> np.ndarray:
@@ -154,11 +161,15 @@ def test_an_empty_world_is_the_ground():
 
 
 def test_a_higher_pillar_hides_a_lower_one_in_any_order():
+    """Two pillars whose tops overlap (x in 6..7 m): the higher top covers the lower one in
+    both orders of the world, as the ray-by-ray oracle sees it."""
     low_then_high = np.array([[8.0, 0.0, 1.0], [5.0, 0.0, 15.0]])
-    pose = np.array([0.0, 0.0, 32.0])
-    a = RaycastWorld(low_then_high).render(pose, CAM_320)
-    b = RaycastWorld(low_then_high[::-1], ids=np.array([1, 0])).render(pose, CAM_320)
+    pose = np.array([2.0, 0.0, 32.0])
+    cfg = CameraConfig(width=96, height=72)
+    a = RaycastWorld(low_then_high).render(pose, cfg)
+    b = RaycastWorld(low_then_high[::-1], ids=np.array([1, 0])).render(pose, cfg)
     assert np.array_equal(a, b)
+    assert _differing(a, _oracle(low_then_high, pose, cfg)).mean() <= 3e-3
 
 
 def test_open_world_gives_either_renderer_and_names_a_bad_one():
@@ -170,13 +181,14 @@ def test_open_world_gives_either_renderer_and_names_a_bad_one():
         open_world("opengl", CLUSTER)
 
 
-def test_bad_worlds_are_refused_as_by_pybullet():
+@pytest.mark.parametrize("renderer", ["raycast", "pybullet"])
+def test_bad_worlds_are_refused_by_either_renderer(renderer):
     with pytest.raises(ValueError, match="marker ids"):
-        RaycastWorld(np.zeros((1, 3)), ids=np.array([250]))
+        open_world(renderer, np.zeros((1, 3)), ids=np.array([250]))
     with pytest.raises(ValueError, match="unique"):
-        RaycastWorld(np.zeros((2, 3)), ids=np.array([4, 4]))
+        open_world(renderer, np.zeros((2, 3)), ids=np.array([4, 4]))
     with pytest.raises(ValueError, match="above the ground"):
-        RaycastWorld(np.array([[0.0, 0.0, -1.0]]))
+        open_world(renderer, np.array([[0.0, 0.0, -1.0]]))
 
 
 def test_the_simulator_and_the_sitl_camera_name_a_bad_renderer(tmp_path):

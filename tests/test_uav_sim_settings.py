@@ -56,3 +56,9 @@ def test_a_start_in_a_file_that_is_not_a_finite_number_is_refused_naming_the_fie
         with pytest.raises(SettingsError, match=rf"bad\.toml: uav-sim\.{field}: {message}"):
             load_checked(path, uav_sim.SERVICE, uav_sim.UavSimSettings(),
                          uav_sim.check_settings)
+
+
+@pytest.mark.parametrize("hfov", [0.0, 180.0, 200.0])
+def test_a_field_of_view_a_pinhole_cannot_have_is_refused(hfov):
+    with pytest.raises(ValueError, match=r"uav-sim.hfov_deg must be in \(0, 180\) degrees"):
+        uav_sim.check_settings(uav_sim.UavSimSettings(hfov_deg=hfov))

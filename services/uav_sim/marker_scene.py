@@ -42,6 +42,11 @@ from activeteleop.services.uav_sim.camera import CameraConfig
 
 #: Name of the default ArUco dictionary: 4x4 bits, 250 ids (225 features in the exploration).
 DEFAULT_DICTIONARY = "DICT_4X4_250"
+#: The camera's near plane (m): both renderers clip at it, so a pillar rising above the camera
+#: is seen from there down.
+NEAR_M = 0.5
+#: TinyRenderer's ambient coefficient: a face lit edge-on shows 0.6 of its texture's colour.
+AMBIENT = 0.6
 
 
 @dataclass(frozen=True)
@@ -58,6 +63,17 @@ class MarkerStyle:
     ground_z: float = -0.05
     ground_rgb: tuple[float, float, float] = (0.35, 0.38, 0.33)
     side_rgb: tuple[float, float, float] = (0.55, 0.55, 0.55)
+
+    @property
+    def ground_rgb8(self) -> np.ndarray:
+        """The ground as drawn under the light from above (3,) uint8: its rgb, truncated, as
+        TinyRenderer shades a face that faces the light."""
+        return np.floor(255.0 * np.asarray(self.ground_rgb)).astype(np.uint8)
+
+    @property
+    def side_rgb8(self) -> np.ndarray:
+        """A pillar's side as drawn (3,) uint8: the ambient share of its texture's grey."""
+        return np.floor(AMBIENT * np.round(255 * np.asarray(self.side_rgb))).astype(np.uint8)
 
     @property
     def marker_cells(self) -> int:

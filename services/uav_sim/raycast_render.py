@@ -1,10 +1,10 @@
 """The marker world rendered by casting each pixel's ray at the pillars (numpy, no GPU).
 
 The same world and image as render.MarkerWorld (pybullet's TinyRenderer), found exactly and
-ten times faster for this scene (1.5 ms a 320 x 240 frame against 14, 3.2 ms at 640 x 480
-against 45, over the 225-feature grid; `activeteleop bench vision`): the camera is level and
-looks straight down, and every object is an axis-aligned box (a pillar) over a flat ground.
-Then the ray through pixel (u, v) is, at depth d (= z_C),
+8 to 15 times faster for this scene (1.4 ms a 320 x 240 frame against 11, 2.9 ms at
+640 x 480 against 43, over the 225-feature grid; `activeteleop bench vision`): the camera is
+level and looks straight down, and every object is an axis-aligned box (a pillar) over a flat
+ground. Then the ray through pixel (u, v) is, at depth d (= z_C),
 
     p(d) = c + d (a, -b, -1),   a = (u - cx) / f,   b = (v - cy) / f,
 
@@ -20,7 +20,9 @@ where its hit is higher than what the pixel has so far (a height buffer starting
 ground). No painter's order is needed, and a taller pillar hides its lower neighbours exactly.
 The frame is drawn in one channel of colour indices (the scene has four colours) and coloured
 by a look-up table at the end. A pillar that rises above the camera is seen from the near
-plane (0.5 m) down, as pybullet clips it.
+plane (NEAR_M, 0.5 m) down, as pybullet clips it. The rays are the closed form of the
+orientation of `frames` (R_WORLD_FROM_CAMERA: x_C east, y_C south, z_C down); another
+orientation would need the general ray-box test.
 
 Shading is TinyRenderer's under the light straight from above that MarkerWorld uses: a face
 facing the light shows its colour (the texture, the ground's rgb truncated), a side only the
@@ -36,14 +38,12 @@ import numpy as np
 
 from activeteleop.services.uav_sim.camera import CameraConfig
 from activeteleop.services.uav_sim.marker_scene import (
+    NEAR_M,
     MarkerStyle,
     check_features,
     marker_texture,
+    texture_layout,
 )
-
-#: TinyRenderer's ambient coefficient: a face lit edge-on shows 0.6 of its texture's colour.
-AMBIENT = 0.6
-_NEAR_M = 0.5
 
 
 def _slabs(lo: np.ndarray, hi: np.ndarray, origin: float, slope: np.ndarray
@@ -58,6 +58,12 @@ def _slabs(lo: np.ndarray, hi: np.ndarray, origin: float, slope: np.ndarray
     return np.minimum(t0, t1), np.maximum(t0, t1)
 
 
+def _pinhole(config: CameraConfig) -> tuple[float, float, float]:
+    """(f, cx, cy) of the camera's intrinsics."""
+    K, _ = config.intrinsics()
+    return float(K[0, 0]), float(K[0, 2]), float(K[1, 2])
+
+
 class RaycastWorld:
     """ArUco-marked pillars over a ground plane, seen by the level downward camera (module doc).
 
@@ -70,23 +76,18 @@ class RaycastWorld:
         self.style = style or MarkerStyle()
         self.features_w, self.ids = check_features(features_w, ids, self.style)
         st = self.style
-        ground = np.floor(255.0 * np.asarray(st.ground_rgb)).astype(np.uint8)
-        side = np.floor(AMBIENT * np.round(255 * np.asarray(st.side_rgb))).astype(np.uint8)
-        textures = [marker_texture(i, st) for i in self.ids]
-        self._tex_side = int(textures[0].shape[1]) if textures else 0
-        tops = np.stack([t[: self._tex_side] for t in textures]) if textures else np.zeros(
-            (0, 0, 0, 3), np.uint8)
-        # every colour of the image, and the tops as indices into it: the frame is drawn in
-        # one channel of indices and coloured at the end by a look-up table
-        colours, inverse = np.unique(np.concatenate([ground[None], side[None],
-                                                     tops.reshape(-1, 3)]), axis=0,
-                                     return_inverse=True)
-        if len(colours) > 256:
-            raise ValueError("the markers' textures have more than 256 colours")
-        self._ground, self._side = np.uint8(inverse[0]), np.uint8(inverse[1])
-        self._tops = inverse[2:].astype(np.uint8).reshape(tops.shape[:3])
+        self._tex_side = texture_layout(st)[0]
+        # the tops are grey (marker_texture): their levels, and every colour of the image, the
+        # ground and the sides first; the frame is drawn in one channel of indices into them and
+        # coloured at the end by a look-up table
+        tops = np.array([marker_texture(i, st)[: self._tex_side, :, 0] for i in self.ids],
+                        np.uint8).reshape(-1, self._tex_side, self._tex_side)
+        levels, top_index = np.unique(tops, return_inverse=True)
+        self._ground, self._side = np.uint8(0), np.uint8(1)
+        self._tops = (top_index.reshape(tops.shape) + 2).astype(np.uint8)
         lut = np.zeros((256, 3), np.uint8)
-        lut[: len(colours)] = colours
+        lut[0], lut[1] = st.ground_rgb8, st.side_rgb8
+        lut[2: 2 + levels.size] = levels[:, None]
         self._lut_rgb = lut[None]
         self._lut_gray = cv2.cvtColor(lut[None], cv2.COLOR_RGB2GRAY)[0]
         self._top_side_m = st.top_side_m
@@ -95,14 +96,17 @@ class RaycastWorld:
         self._y0, self._y1 = self.features_w[:, 1] - half, self.features_w[:, 1] + half
         self._top = self.features_w[:, 2]
 
-    def _in_view(self, cam: np.ndarray, config: CameraConfig) -> list[tuple[int, ...]]:
-        """(pillar, first and past-last column, first and past-last row) of each pillar whose
-        image box meets the image: the box of its projected top and bottom corners."""
-        f, cx, cy = config.focal_px, 0.5 * (config.width - 1), 0.5 * (config.height - 1)
-        floor = np.full_like(self._top, cam[2] - self.style.ground_z)
+    def _in_view(self, cam: np.ndarray, config: CameraConfig) -> tuple[np.ndarray, np.ndarray]:
+        """The pillars whose image box meets the image (k,) and their boxes (k, 4): first and
+        past-last column, first and past-last row, the box of the projected top and bottom
+        corners. None in view when the camera is within the near plane of the ground."""
+        d_floor = cam[2] - self.style.ground_z
+        if d_floor <= NEAR_M:
+            return np.zeros(0, np.intp), np.zeros((0, 4), int)
+        f, cx, cy = _pinhole(config)
         # a pillar rising above the camera is seen from the near plane down (as by pybullet)
-        depth = np.stack([np.maximum(cam[2] - self._top, _NEAR_M), floor])
-        ok = floor > _NEAR_M
+        depth = np.stack([np.maximum(cam[2] - self._top, NEAR_M),
+                          np.full_like(self._top, d_floor)])
         u0 = cx + f * (self._x0 - cam[0]) / depth
         u1 = cx + f * (self._x1 - cam[0]) / depth
         v0 = cy - f * (self._y1 - cam[1]) / depth
@@ -111,9 +115,8 @@ class RaycastWorld:
         c1 = np.minimum(np.floor(np.maximum(u1[0], u1[1])), config.width - 1).astype(int) + 1
         r0 = np.maximum(np.ceil(np.minimum(v0[0], v0[1])), 0).astype(int)
         r1 = np.minimum(np.floor(np.maximum(v1[0], v1[1])), config.height - 1).astype(int) + 1
-        keep = np.flatnonzero(ok & (c0 < c1) & (r0 < r1))
-        return list(zip(keep.tolist(), c0[keep].tolist(), c1[keep].tolist(),
-                        r0[keep].tolist(), r1[keep].tolist(), strict=True))
+        keep = np.flatnonzero((c0 < c1) & (r0 < r1))
+        return keep, np.column_stack([c0[keep], c1[keep], r0[keep], r1[keep]])
 
     def render(self, camera_position: np.ndarray, config: CameraConfig | None = None,
                gray: bool = False) -> np.ndarray:
@@ -124,33 +127,32 @@ class RaycastWorld:
         H, W = config.height, config.width
         labels = np.full((H, W), self._ground, np.uint8)
         height = np.full((H, W), self.style.ground_z)
-        view = self._in_view(cam, config)
-        if view:
-            self._cast(cam, config, view, labels, height)
+        js, boxes = self._in_view(cam, config)
+        if js.size:
+            self._cast(cam, config, js, boxes, labels, height)
         if gray:
             return cv2.LUT(labels, self._lut_gray)
         return cv2.LUT(cv2.merge((labels, labels, labels)), self._lut_rgb)
 
-    def _cast(self, cam: np.ndarray, config: CameraConfig, view: list[tuple[int, ...]],
+    def _cast(self, cam: np.ndarray, config: CameraConfig, js: np.ndarray, boxes: np.ndarray,
               labels: np.ndarray, height: np.ndarray) -> None:
-        """Draw the pillars of `view` into labels (colour indices) by the height buffer."""
-        H, W = config.height, config.width
-        f, cx, cy = config.focal_px, 0.5 * (W - 1), 0.5 * (H - 1)
-        a = (np.arange(W) - cx) / f            # east per unit depth, per column
-        b = (np.arange(H) - cy) / f            # south per unit depth, per row
-        js = np.array([v[0] for v in view])
+        """Draw the pillars js in their image boxes into labels (colour indices) by the height
+        buffer."""
+        f, cx, cy = _pinhole(config)
+        a = (np.arange(config.width) - cx) / f     # east per unit depth, per column
+        b = (np.arange(config.height) - cy) / f    # south per unit depth, per row
         d_floor = cam[2] - self.style.ground_z
         dx_in, dx_out = _slabs(self._x0[js], self._x1[js], cam[0], a)
         dy_in, dy_out = _slabs(self._y0[js], self._y1[js], cam[1], -b)
         np.minimum(dx_out, d_floor, out=dx_out)
-        d_tops = np.maximum(cam[2] - self._top[js], _NEAR_M)
-        has_top = cam[2] - self._top[js] >= _NEAR_M
+        d_tops = np.maximum(cam[2] - self._top[js], NEAR_M)
+        has_top = cam[2] - self._top[js] >= NEAR_M
         texel = self._tex_side / self._top_side_m
         cols = np.floor((cam[0] + d_tops[:, None] * a - self._x0[js, None]) * texel)
         rows = np.floor((self._y1[js, None] - cam[1] + d_tops[:, None] * b) * texel)
         cols = np.clip(cols, 0, self._tex_side - 1).astype(np.intp)
         rows = np.clip(rows, 0, self._tex_side - 1).astype(np.intp)
-        for k, (j, c0, c1, r0, r1) in enumerate(view):
+        for k, (j, (c0, c1, r0, r1)) in enumerate(zip(js.tolist(), boxes.tolist(), strict=True)):
             d_top = d_tops[k]
             d_in = np.maximum(dy_in[k, r0:r1, None], dx_in[k, None, c0:c1])
             np.maximum(d_in, d_top, out=d_in)

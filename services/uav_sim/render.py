@@ -1,6 +1,6 @@
 """The marker world (marker_scene.py) rendered by pybullet's TinyRenderer: the reference.
 
-The stack renders with the ray caster of raycast_render.py, which gives the same frames several
+The stack renders with the ray caster of raycast_render.py, which gives the same frames 8 to 15
 times faster (tests/test_raycast_render.py compares them pixel by pixel); this renderer is the
 reference that tests/test_render_vision.py pins to the pinhole, and `renderer = "pybullet"`.
 
@@ -47,6 +47,7 @@ import pybullet as p
 from activeteleop.protocol import frames
 from activeteleop.services.uav_sim.camera import CameraConfig
 from activeteleop.services.uav_sim.marker_scene import (
+    NEAR_M,
     MarkerStyle,
     check_features,
     marker_texture,
@@ -55,7 +56,6 @@ from activeteleop.services.uav_sim.marker_scene import (
 
 _GROUND_HALF_SIZE_M = 1000.0
 _GROUND_THICKNESS_M = 0.02
-_NEAR_M = 0.5
 _FAR_MARGIN_M = 50.0
 
 
@@ -79,7 +79,7 @@ def view_matrix(camera_position: np.ndarray, client: int | None = None) -> tuple
 
 
 def projection_matrix(
-    config: CameraConfig, near: float = _NEAR_M, far: float = 100.0, client: int | None = None
+    config: CameraConfig, near: float = NEAR_M, far: float = 100.0, client: int | None = None
 ) -> tuple[float, ...]:
     """pybullet (OpenGL, column-major) projection matrix whose TinyRenderer image is the pinhole
     of config.intrinsics(): computeProjectionMatrixFOV(vertical fov, W/H) plus the half-pixel
@@ -187,8 +187,7 @@ class MarkerWorld:
     ) -> None:
         self.style = style or MarkerStyle()
         self.ground_mesh = ground_mesh
-        # TinyRenderer's colour of the plane under the light from above: its rgb, truncated
-        self._ground_rgb = np.floor(255.0 * np.asarray(self.style.ground_rgb)).astype(np.uint8)
+        self._ground_rgb = self.style.ground_rgb8
         self.features_w, self.ids = check_features(features_w, ids, self.style)
         self.assets = AssetCache(self.style, cache_dir)
         self.client = p.connect(p.DIRECT)
@@ -239,7 +238,7 @@ class MarkerWorld:
         _, _, rgba, depth, _ = p.getCameraImage(
             config.width, config.height,
             viewMatrix=view_matrix(eye, self.client),
-            projectionMatrix=projection_matrix(config, _NEAR_M, far, self.client),
+            projectionMatrix=projection_matrix(config, NEAR_M, far, self.client),
             renderer=p.ER_TINY_RENDERER, shadow=0, lightDirection=[0.0, 0.0, 1.0],
             flags=p.ER_NO_SEGMENTATION_MASK, physicsClientId=self.client,
         )

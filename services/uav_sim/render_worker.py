@@ -5,7 +5,7 @@ and the tick's stamp, the frame's exposure time) and goes on with its next tick;
 renders the pose and hands the pixels and the stamp to `publish` (the image message, its
 encoding and the put). A renderer keeps the interpreter lock for much of a frame (pybullet
 for all of it), so a tick that falls in a render may still wait for it; with the ray caster's
-2 ms frames no tick is late (docs/benchmarks.md). A request
+1.4 ms frames (320 x 240) no tick is late (docs/benchmarks.md). A request
 made while a frame is still rendering replaces the one still waiting, if any (the newest pose
 wins; counted in `replaced`): frames never queue up behind a slow renderer, and an image is
 never older than one render. With a `priority`, the thread runs in SCHED_FIFO at it

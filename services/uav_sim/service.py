@@ -71,9 +71,11 @@ def check_settings(s: UavSimSettings) -> UavSimSettings:
     if s.renderer not in RENDERERS:
         raise ValueError(f"{SERVICE}.renderer must be one of {', '.join(RENDERERS)}, got "
                          f"{s.renderer!r}")
-    for name in ("step_hz", "gps_hz", "camera_hz", "hfov_deg"):
+    for name in ("step_hz", "gps_hz", "camera_hz"):
         if not getattr(s, name) > 0:
             raise ValueError(f"{SERVICE}.{name} must be > 0, got {getattr(s, name)!r}")
+    if not 0 < s.hfov_deg < 180:      # as the camera service's: a pinhole's field of view
+        raise ValueError(f"{SERVICE}.hfov_deg must be in (0, 180) degrees, got {s.hfov_deg!r}")
     for name in ("width", "height"):
         if getattr(s, name) < 1:
             raise ValueError(f"{SERVICE}.{name} must be at least 1, got {getattr(s, name)!r}")
