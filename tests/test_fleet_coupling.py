@@ -151,7 +151,8 @@ def fleet(duration_s: float, operator, seed: int, x_m0: np.ndarray | None = None
     offsets = formation.line_abreast(3, 24.0)
     start = offsets + rng.uniform(-6, 6, offsets.shape)
     config = FleetConfig(session=SessionConfig(duration_s=duration_s),
-                         offsets=tuple(map(tuple, offsets)), start_xy=tuple(map(tuple, start)))
+                         offsets=tuple(map(tuple, offsets)), start_xy=tuple(map(tuple, start)),
+                         check_dissipation=True)
     session = FleetSession(config, features, operator, seed, x_m0=x_m0)
     session.run()
     return session

@@ -69,7 +69,7 @@ def line_abreast(vehicles: int, spacing_m: float, axis: tuple[float, float] = (0
 
 def potential(config: FormationConfig, positions: np.ndarray, offsets: np.ndarray) -> float:
     """V of the module doc for planar positions and offsets (n, 2)."""
-    err, dist, _ = _pairs(positions, offsets)
+    _, err, dist, _ = _pairs(positions, offsets)
     overlap = np.maximum(0.0, config.separation_m - dist)
     return float(0.5 * (config.stiffness * np.sum(err * err)
                         + config.repulsion * np.sum(overlap * overlap)))
@@ -77,9 +77,8 @@ def potential(config: FormationConfig, positions: np.ndarray, offsets: np.ndarra
 
 def gradient(config: FormationConfig, positions: np.ndarray, offsets: np.ndarray) -> np.ndarray:
     """grad_i V (n, 2) of the module doc; the rows sum to zero."""
-    err, dist, incidence = _pairs(positions, offsets)
+    diff, err, dist, incidence = _pairs(positions, offsets)
     overlap = np.maximum(0.0, config.separation_m - dist)
-    diff = err + _offset_differences(offsets)
     unit = diff / np.maximum(dist, 1e-12)[:, None]
     pair = config.stiffness * err - (config.repulsion * overlap)[:, None] * unit
     return incidence @ pair
@@ -110,16 +109,11 @@ def _pair_indices(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return i, j, incidence
 
 
-def _offset_differences(offsets: np.ndarray) -> np.ndarray:
-    i, j, _ = _pair_indices(offsets.shape[0])
-    return offsets[i] - offsets[j]
-
-
 def _pairs(positions: np.ndarray, offsets: np.ndarray
-           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per pair i < j: the spring's error p_i - p_j - (d_i - d_j) (pairs, 2), the distance
-    |p_i - p_j| (pairs,), and the incidence matrix."""
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per pair i < j: p_i - p_j (pairs, 2), the spring's error p_i - p_j - (d_i - d_j)
+    (pairs, 2), the distance |p_i - p_j| (pairs,); and the incidence matrix."""
     i, j, incidence = _pair_indices(positions.shape[0])
     diff = positions[i] - positions[j]
     err = diff - (offsets[i] - offsets[j])
-    return err, np.sqrt(np.sum(diff * diff, axis=1)), incidence
+    return diff, err, np.sqrt(np.sum(diff * diff, axis=1)), incidence

@@ -48,6 +48,8 @@ class FleetConfig:
     map_period_s: float = 1.0
     mapped_relative_error: float = 0.05
     camera_start_s: float = 0.0
+    #: check the layer's dissipation at every tick (FleetSession.formation_violation; tests)
+    check_dissipation: bool = False
 
     @property
     def vehicles(self) -> int:
@@ -59,13 +61,12 @@ class FleetConfig:
 
 @dataclass
 class FleetRecord:
-    """Per merged map: time, coverage, RMSE; per image: the group centre, v_g, F_a."""
+    """Per merged map: time, coverage, RMSE; per image: the vehicles' positions (n, 2), v_g,
+    F_a and the formation potential V."""
 
     map_t: list[float] = field(default_factory=list)
     coverage: list[float] = field(default_factory=list)
     map_rmse_m: list[float] = field(default_factory=list)
-    t: list[float] = field(default_factory=list)
-    centre_xy: list[np.ndarray] = field(default_factory=list)
     vehicles_xy: list[np.ndarray] = field(default_factory=list)
     v_g: list[np.ndarray] = field(default_factory=list)
     f_a: list[np.ndarray] = field(default_factory=list)
@@ -101,7 +102,8 @@ class FleetSession:
         self.master = MasterNode(s.master, x_m0)
         self.master.feedback_enabled = s.feedback
         self.record = FleetRecord()
-        #: the largest increase of the formation potential V over one tick (0: dissipative)
+        #: with config.check_dissipation, the largest increase of the formation potential V
+        #: over one tick (0: dissipative)
         self.formation_violation = 0.0
         #: the largest |F_a^T v_g| at an image (0: orthogonal, (12))
         self.orthogonality_violation = 0.0
@@ -117,9 +119,6 @@ class FleetSession:
     @property
     def positions(self) -> np.ndarray:
         return np.array([u.xy for u in self.uavs])
-
-    def centre(self) -> np.ndarray:
-        return self.positions.mean(axis=0)
 
     def _velocity_tick(self, t: float) -> None:
         for uav, est in zip(self.uavs, self.estimators, strict=True):
@@ -147,12 +146,12 @@ class FleetSession:
                                            abs(float(f_a @ self._v_g)))
         self.master.receive_force(f_a, t)
         rec = self.record
-        rec.t.append(t)
-        rec.centre_xy.append(self.centre())
-        rec.vehicles_xy.append(self.positions)
+        positions = self.positions
+        rec.vehicles_xy.append(positions)
         rec.v_g.append(self._v_g.copy())
         rec.f_a.append(f_a)
-        rec.formation_energy.append(self._energy)
+        rec.formation_energy.append(formation.potential(self.config.formation, positions,
+                                                        self.offsets))
 
     def _map_tick(self, t: float) -> None:
         merged = self.merged_map()
@@ -171,17 +170,19 @@ class FleetSession:
     def _control_tick(self, t: float) -> None:
         dt = self.runtime.tick_s
         dev = self.master.device
-        out = self.master.step(t, self.operator.force(t, dev.x, dev.xd, self.centre()))
+        positions = self.positions
+        out = self.master.step(t, self.operator.force(t, dev.x, dev.xd, positions.mean(axis=0)))
         self._v_g = out.v_s
         cfg = self.config.formation
-        v = formation.group_velocities(cfg, out.v_s, self.positions, self.offsets)
+        v = formation.group_velocities(cfg, out.v_s, positions, self.offsets)
         for uav, est, v_i in zip(self.uavs, self.estimators, v, strict=True):
             uav.command(v_i, t)
             est.on_command(t, uav.setpoint)
             uav.step(t, dt)
-        energy = formation.potential(cfg, self.positions, self.offsets)
-        self.formation_violation = max(self.formation_violation, energy - self._energy)
-        self._energy = energy
+        if self.config.check_dissipation:
+            energy = formation.potential(cfg, self.positions, self.offsets)
+            self.formation_violation = max(self.formation_violation, energy - self._energy)
+            self._energy = energy
 
     def vehicle_maps(self) -> dict[str, VehicleMap]:
         return {vid: VehicleMap(*est.map.world_estimate())

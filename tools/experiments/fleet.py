@@ -35,7 +35,7 @@ from activeteleop.services.runtime.session import SessionConfig
 from activeteleop.services.uav_sim import world
 from activeteleop.services.uav_sim.kinematics import UAVConfig
 from activeteleop.tools.experiments import metrics
-from activeteleop.tools.experiments.explore import map_nees
+from activeteleop.tools.experiments.explore import map_figures
 from activeteleop.tools.experiments.output import Progress, run_seeds, save_figure, write_csv
 
 SPEED = 3.0
@@ -109,15 +109,12 @@ def run_fleet(vehicles: int, seed: int, duration_s: float, arm: ArmParams,
     with progress.run() as on_progress:
         record = session.run(on_progress)
     merged = session.merged_map()
-    truth = features[merged.ids]
     own = {vid: metrics.rmse(m.positions, features[m.ids])
            for vid, m in session.vehicle_maps().items()}
-    return {"record": record, "features": features, "map": merged.positions,
-            "ids": merged.ids,
+    return {"record": record, "features": features,
+            **map_figures(merged.ids, merged.positions, merged.covariances, features),
             "warmup_s": warmup_s,
             "time_to_90pct_s": time_to_coverage(record, TARGET_COVERAGE) - warmup_s,
-            "map_rmse_m": metrics.rmse(merged.positions, truth),
-            "map_nees": map_nees(merged.positions, merged.covariances, truth),
             "mapped_features": int(merged.ids.size),
             "final_coverage": record.coverage[-1] if record.coverage else 0.0,
             "vehicle_map_rmse_m": own,

@@ -94,12 +94,13 @@ def summary_table(name: str, summary: dict) -> str:
                                    e["speedup"]]))
     elif name == "fleet":
         lines.append(_row(["UAVs", "90 % mapped s", "speed-up", "map RMSE m", "map NEES",
-                           "own RMSE m", "reached"]))
+                           "own RMSE m", "shared", "slot error m", "|E_c| J", "reached"]))
         for n in summary["sizes"]:
             e = summary["fleet"][str(n)]
             lines.append(_row([str(n), e["median_time_to_90pct_s"], e.get("speedup_vs_1", ""),
                                e["median_map_rmse_m"], e["median_map_nees"],
-                               e["median_vehicle_map_rmse_m"],
+                               e["median_vehicle_map_rmse_m"], e["median_shared_features"],
+                               e["max_formation_error_m"], e["max_abs_energy_coupling_j"],
                                f"{e['reached_90pct']}/{summary['seeds']}"]))
     else:
         keys = ("reinit_neighbours", "reinit_gps", "reentry_error_neighbours", "reentry_error_gps",
