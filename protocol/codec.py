@@ -37,7 +37,7 @@ import numpy as np
 from google.protobuf.message import DecodeError, Message
 from google.protobuf.unknown_fields import UnknownFieldSet
 
-from activeteleop.protocol import keys
+from activeteleop.protocol import keys, messages
 from activeteleop.protocol.descriptors import descriptor_set
 from activeteleop.protocol.generated import messages_pb2 as pb
 
@@ -60,7 +60,7 @@ MAX_PAYLOAD_BYTES = 64 * 1024 * 1024
 #: Zenoh encoding of our payloads: this prefix and the message's full name.
 ENCODING_PREFIX = "application/protobuf;"
 #: Most vehicles a FleetMap holds (one bit of a uint32 contributors mask each).
-MAX_FLEET_VEHICLES = 32
+MAX_FLEET_VEHICLES = messages.MAX_FLEET_VEHICLES
 #: Topic of every service's ServiceStatus (not yet in keys.TOPICS).
 STATUS_TOPIC = "status"
 

@@ -261,6 +261,8 @@ def feature_map_arrays(msg: pb.FeatureMap) -> FeatureMapArrays:
     )
 
 
+#: Most vehicles a FleetMap holds: one bit of a uint32 contributors mask each.
+MAX_FLEET_VEHICLES = 32
 #: The fusions of the fleet's map by name (services/map/fusion.py's FUSIONS).
 MAP_FUSIONS = {"independent": pb.MAP_FUSION_INDEPENDENT,
                "intersection": pb.MAP_FUSION_INTERSECTION}
@@ -271,8 +273,9 @@ def contributor_masks(contributors) -> np.ndarray:
     c = np.asarray(contributors, dtype=bool)
     if c.ndim != 2:
         raise ValueError(f"contributors must be (features, vehicles), got shape {c.shape}")
-    if c.shape[1] > 32:
-        raise ValueError(f"at most 32 vehicles in a FleetMap, got {c.shape[1]}")
+    if c.shape[1] > MAX_FLEET_VEHICLES:
+        raise ValueError(f"at most {MAX_FLEET_VEHICLES} vehicles in a FleetMap, got "
+                         f"{c.shape[1]}")
     return (c.astype(np.int64) << np.arange(c.shape[1], dtype=np.int64)).sum(axis=1)
 
 

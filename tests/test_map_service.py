@@ -119,7 +119,7 @@ def test_a_stale_vehicle_is_still_merged_and_flagged():
     node.on_map("uav2", 1_000, b, 9.0)
     snap = node.merged(10.0)
     assert snap.merged.vehicles == ("uav1", "uav2") and snap.stale == (True, False)
-    assert snap.stale_vehicles == ("uav1",) and node.stale(10.0) == ("uav1",)
+    assert snap.stale_vehicles == ("uav1",)
     assert snap.merged.ids.tolist() == [1, 2, 5, 7]          # its features stay in the map
     assert smaller_than(snap.merged.covariances[2], (COV_A, COV_B))
     node.on_map("uav1", 2_000, a, 11.0)

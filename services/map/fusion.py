@@ -30,7 +30,7 @@ import numpy as np
 from activeteleop.protocol import messages
 
 Fusion = Literal["independent", "intersection"]
-FUSIONS: tuple[Fusion, ...] = ("independent", "intersection")
+FUSIONS: tuple[Fusion, ...] = tuple(messages.MAP_FUSIONS)  # type: ignore[assignment]
 
 
 @dataclass(frozen=True)
@@ -78,36 +78,34 @@ def merge(maps: Mapping[str, VehicleMap], fusion: Fusion = "independent") -> Mer
     ids = np.unique(np.concatenate([maps[v].ids for v in vehicles])).astype(np.int64) \
         if vehicles else np.zeros(0, dtype=np.int64)
     m = ids.size
-    info = np.zeros((m, 3, 3))
-    eta = np.zeros((m, 3))
     contributors = np.zeros((m, len(vehicles)), dtype=bool)
-    inputs = []
+    # each vehicle's information and information mean, per feature of the merged map
+    inv = np.zeros((m, len(vehicles), 3, 3))
+    inv_p = np.zeros((m, len(vehicles), 3))
     for j, v in enumerate(vehicles):
         vmap = maps[v]
         rows = np.searchsorted(ids, vmap.ids)
         contributors[rows, j] = True
-        inputs.append((rows, vmap))
-    weights = _intersection_weights(inputs, m) if fusion == "intersection" and m else None
-    for j, (rows, vmap) in enumerate(inputs):
-        inv = np.linalg.inv(vmap.covariances)
-        if weights is not None:
-            inv = inv * weights[rows, j, None, None]
-        info[rows] += inv
-        eta[rows] += np.einsum("nij,nj->ni", inv, vmap.positions)
+        inv[rows, j] = np.linalg.inv(vmap.covariances)
+        inv_p[rows, j] = np.einsum("nij,nj->ni", inv[rows, j], vmap.positions)
+    if fusion == "intersection" and m:
+        weights = _intersection_weights(inv, contributors)
+        info = np.einsum("mj,mjab->mab", weights, inv)
+        eta = np.einsum("mj,mja->ma", weights, inv_p)
+    else:
+        info, eta = inv.sum(axis=1), inv_p.sum(axis=1)
     covariances = np.linalg.inv(info) if m else np.zeros((0, 3, 3))
+    # the inverse of a symmetric matrix is symmetric only to rounding
+    covariances = 0.5 * (covariances + covariances.transpose(0, 2, 1))
     positions = np.einsum("nij,nj->ni", covariances, eta)
     return MergedMap(ids, positions, covariances, vehicles, contributors)
 
 
-def _intersection_weights(inputs: list[tuple[np.ndarray, VehicleMap]], m: int) -> np.ndarray:
+def _intersection_weights(inv: np.ndarray, present: np.ndarray) -> np.ndarray:
     """Covariance intersection weights (m, vehicles): per feature, the point of a grid of the
-    simplex over the vehicles holding it that minimises the trace of the fused covariance."""
-    n = len(inputs)
-    present = np.zeros((m, n), dtype=bool)
-    inv = np.zeros((m, n, 3, 3))
-    for j, (rows, vmap) in enumerate(inputs):
-        present[rows, j] = True
-        inv[rows, j] = np.linalg.inv(vmap.covariances)
+    simplex over the vehicles holding it (present (m, vehicles)) that minimises the trace of
+    the fused covariance; inv (m, vehicles, 3, 3) the vehicles' information."""
+    m, n = present.shape
     grid = simplex_grid(n, resolution=20 if n <= 3 else 10 if n <= 5 else 1)
     weights = grid[None, :, :] * present[:, None, :]
     total = weights.sum(axis=2, keepdims=True)

@@ -11,7 +11,6 @@ is left out of that vehicle's map and counted."""
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
@@ -112,11 +111,6 @@ class MapNode:
         self.accepted += 1
         return True
 
-    def stale(self, now_s: float) -> tuple[str, ...]:
-        """The vehicles, sorted, whose last map arrived more than stale_after_s before now_s."""
-        return tuple(v for v in sorted(self.maps)
-                     if now_s - self.maps[v].received_s > self.stale_after_s)
-
     def merged(self, now_s: float, maps: Mapping[str, Held] | None = None
                ) -> FleetSnapshot | None:
         """The merge at now_s (s, the clock of on_map's received_s) of the maps held, or of
@@ -127,9 +121,6 @@ class MapNode:
             return None
         vehicles = sorted(maps)
         result = merge({v: maps[v].vmap for v in vehicles}, self.fusion)
-        # the inverse of a symmetric matrix is symmetric only to rounding
-        c = result.covariances
-        result = dataclasses.replace(result, covariances=0.5 * (c + c.transpose(0, 2, 1)))
         return FleetSnapshot(
             result, tuple(maps[v].stamp_ns for v in vehicles),
             tuple(now_s - maps[v].received_s > self.stale_after_s for v in vehicles),
