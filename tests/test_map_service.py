@@ -283,27 +283,24 @@ def test_settings_load_and_a_bad_file_is_a_one_line_error(tmp_path, capsys):
     assert cli.SERVICES["map"] == "activeteleop.services.map.service"
 
 
-def test_the_shell_decodes_each_vehicles_key_and_counts_what_it_drops():
+def test_the_shell_takes_each_vehicles_map_and_counts_an_id_no_fleet_map_can_name():
+    """The decoding and the checks of every message are ZenohNode's (its subscription of every
+    vehicle, tests/test_zenoh_node.py); the shell refuses what no FleetMap could name."""
     drops = codec.DropCounters()
     shell = service.MapShell(MapNode(), drops)
     a, b = two_maps()
-    encoding = codec.encoding(pb.FeatureMap)
-
-    def sample(vehicle, payload, enc=encoding):
-        return SimpleNamespace(key_expr=f"activeteleop/v1/{vehicle}/estimator/map",
-                               payload=payload, encoding=enc)
-
     now = time.time_ns()
-    shell.on_sample(sample("uav1", feature_map_payload(HeaderStamper("e"), a, now)))
-    shell.on_sample(sample("uav2", feature_map_payload(HeaderStamper("e"), b, now)))
-    shell.on_sample(sample("uav1", b"\x0a\xff garbage"))
-    shell.on_sample(sample("uav2", feature_map_payload(HeaderStamper("e"), b, now), "x/y"))
-    shell.on_sample(sample("uav3", feature_map_payload(HeaderStamper("e"), b,
-                                                      now + 5_000_000_000)))   # future
-    shell.on_sample(sample("UAV4", feature_map_payload(HeaderStamper("e"), b, now)))
+
+    def decoded(m) -> pb.FeatureMap:
+        return Decoder(pb.FeatureMap)(feature_map_payload(HeaderStamper("e"), m, now))
+
+    shell.on_map(decoded(a), "uav1")
+    shell.on_map(decoded(b), "uav2")
+    shell.on_map(decoded(b), "UAV4")
+    shell.on_map(decoded(b), keys.FLEET)
     assert drops.by_key() == {f"activeteleop/v1/{v}/estimator/map": 1
-                              for v in ("uav1", "uav2", "uav3", "UAV4")}
-    assert set(drops.by_kind()) == {"decode", "type", "future", "invalid"}
+                              for v in ("UAV4", keys.FLEET)}
+    assert set(drops.by_kind()) == {"invalid"}
     snap = shell.snapshot()
     assert snap.merged.vehicles == ("uav1", "uav2") and snap.stamp_ns == now
     assert validate(service.fleet_map_message(snap, HeaderStamper("map").header(now))) is None

@@ -121,3 +121,63 @@ def test_min_interval_takes_one_sample_per_interval_and_skips_the_rest(monkeypat
     finally:
         zn.close()
         session.close()
+
+
+def test_a_subscription_of_every_vehicle_checks_each_key_and_names_its_vehicle(monkeypatch):
+    """ANY_VEHICLE: the handler gets (message, vehicle); garbage, a wrong encoding and a
+    future stamp are dropped and counted under their own vehicle's key."""
+    import threading
+
+    import zenoh
+
+    from activeteleop.protocol import codec, keys, messages
+    from activeteleop.protocol.generated import messages_pb2 as pb
+    from activeteleop.services.runtime import zenoh_config
+    from activeteleop.services.runtime.zenoh_node import ANY_VEHICLE, ZenohNode
+
+    endpoint = f"tcp/127.0.0.1:{zenoh_config.free_port()}"
+    session = zenoh.open(zenoh_config.peer_config(listen=[endpoint]))
+    monkeypatch.setenv(zenoh_config.ENV_CONNECT, endpoint)
+    monkeypatch.setenv(zenoh_config.ENV_LISTEN, "tcp/127.0.0.1:0")
+    for name in (zenoh_config.ENV_ROUTER, zenoh_config.ENV_ROLE, zenoh_config.ENV_CONFIG):
+        monkeypatch.delenv(name, raising=False)
+    zn = ZenohNode("map", vehicle=keys.FLEET, install_signals=False)
+    got: list[tuple[str, int]] = []
+    lock = threading.Lock()
+
+    def handler(msg, vehicle) -> None:
+        with lock:
+            got.append((vehicle, msg.features_in_view))
+
+    try:
+        zn.subscribe("estimator", "force", handler, vehicle=ANY_VEHICLE)
+        encoding = zenoh.Encoding(codec.encoding(pb.AssistiveForce))
+        pubs = {v: session.declare_publisher(keys.key(v, "estimator", "force"))
+                for v in ("uav1", "uav2", "uav3", "uav4")}
+        other = session.declare_publisher(keys.key("uav1", "estimator", "map"))
+        stamper = codec.HeaderStamper("estimator")
+        time.sleep(0.5)                      # the two sessions meet
+
+        def force(stamp_ns: int, n: int) -> bytes:
+            return codec.encode(messages.assistive_force(stamper.header(stamp_ns), [0, 0],
+                                                         [0, 0], n))
+
+        now = time.time_ns()
+        pubs["uav1"].put(force(now, 1), encoding=encoding)
+        pubs["uav2"].put(b"\x0a\xff garbage", encoding=encoding)
+        pubs["uav3"].put(force(now, 3), encoding=zenoh.Encoding("x/y"))
+        pubs["uav4"].put(force(now + 5_000_000_000, 4), encoding=encoding)
+        pubs["uav2"].put(force(now, 2), encoding=encoding)
+        other.put(b"not a force, not decoded")
+        deadline = time.monotonic() + 3.0
+        while time.monotonic() < deadline and zn.drops.count() < 3:
+            time.sleep(0.05)
+        time.sleep(0.1)
+        with lock:
+            assert sorted(got) == [("uav1", 1), ("uav2", 2)]
+        assert zn.drops.by_key() == {keys.key(v, "estimator", "force"): 1
+                                     for v in ("uav2", "uav3", "uav4")}
+        assert set(zn.drops.by_kind()) == {"decode", "type", "future"}
+    finally:
+        zn.close()
+        session.close()

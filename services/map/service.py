@@ -1,9 +1,9 @@
 """`activeteleop run map`: the fleet's map over Zenoh (a thin shell around MapNode).
 
-Runs on the ground (protocol/access.py). Subscribes with one wildcard subscriber to every
-vehicle's ``activeteleop/v1/*/estimator/map``, decodes each FeatureMap (a malformed one is
-counted under its key in the service's ServiceStatus and dropped; one stamped more than
-FUTURE_TOLERANCE_S ahead of the bus clock too) and keeps the latest map of each vehicle
+Runs on the ground (protocol/access.py). Subscribes to every vehicle's
+``activeteleop/v1/*/estimator/map`` (ZenohNode.subscribe with ANY_VEHICLE: each FeatureMap
+decoded and checked as every subscription's, a malformed or future one counted under its key
+in the service's ServiceStatus and dropped) and keeps the latest map of each vehicle
 (node.py). At ``publish_hz`` it merges them (fusion.py, ``fusion``: "independent" or
 "intersection") and publishes a FleetMap on ``activeteleop/v1/fleet/map/world`` (the vehicle id
 keys.FLEET), stamped with the newest of the maps merged. ``vehicles``: the vehicle ids to merge
@@ -19,13 +19,11 @@ import logging
 import threading
 from dataclasses import dataclass
 
-import zenoh
-
-from activeteleop.protocol import access, codec, keys, messages
+from activeteleop.protocol import codec, keys, messages
 from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.map.fusion import FUSIONS
 from activeteleop.services.map.node import FleetSnapshot, MapNode, valid_vehicle
-from activeteleop.services.runtime import clock_sync, zenoh_node
+from activeteleop.services.runtime import zenoh_node
 from activeteleop.services.runtime.settings import load_checked
 from activeteleop.services.runtime.zenoh_node import ZenohNode
 
@@ -33,7 +31,6 @@ SERVICE = "map"
 TOPIC = "world"
 #: What the service reads: every vehicle's estimator map.
 SOURCE = ("estimator", "map")
-VEHICLE_MAPS = f"{keys.PREFIX}/{keys.VERSION}/*/{SOURCE[0]}/{SOURCE[1]}"
 _log = logging.getLogger(__name__)
 
 
@@ -78,44 +75,22 @@ def fleet_map_message(snapshot: FleetSnapshot, header: pb.Header) -> pb.FleetMap
 class MapShell:
     """The node behind a lock: fed by the subscriber's thread, merged by the main loop."""
 
-    def __init__(self, node: MapNode, drops: codec.DropCounters,
-                 clock: clock_sync.ClockOffset | None = None) -> None:
+    def __init__(self, node: MapNode, drops: codec.DropCounters) -> None:
         self.node = node
         self.lock = threading.Lock()
-        self.decoder = codec.Decoder(pb.FeatureMap, counters=drops)
         self.drops = drops
-        self.clock = clock          # the vehicles' clock offset (None: the same host's)
         self._stale: tuple[str, ...] = ()
 
-    def on_sample(self, sample: zenoh.Sample) -> None:
-        key = str(sample.key_expr)
-        try:
-            vehicle, service, topic = keys.parse(key)
-        except ValueError:
-            return
-        if (service, topic) != SOURCE:
-            return
-        msg = self.decoder(sample.payload, key=key, encoding=str(sample.encoding))
-        if msg is None:
-            return
-        arrival = zenoh_node.now_ns()
-        if self.clock is not None:   # stamped by the vehicle's clock: compare with its time
-            offset = self.clock.offset_s(zenoh_node.local_time_s())
-            arrival += int((offset or 0.0) * 1e9)
-        verdict = zenoh_node.arrival_verdict(msg.header.stamp_ns, arrival, None)
-        if verdict is not None:
-            self.drops.drop(key, *verdict)
-            return
+    def on_map(self, msg: pb.FeatureMap, vehicle: str) -> None:
+        """A vehicle's decoded, valid map (ZenohNode's subscription of every vehicle)."""
         if not valid_vehicle(vehicle):     # it could never be named in a FleetMap
-            self.drops.drop(key, "invalid", f"vehicle id {vehicle[:40]!r}")
+            self.drops.drop(f"{keys.PREFIX}/{keys.VERSION}/{vehicle}/{SOURCE[0]}/{SOURCE[1]}",
+                            "invalid",
+                            f"vehicle id {vehicle[:40]!r}")
             return
-        try:
-            arrays = messages.feature_map_arrays(msg)
-            with self.lock:
-                self.node.on_map(vehicle, msg.header.stamp_ns, arrays,
-                                 zenoh_node.local_time_s())
-        except Exception:
-            _log.exception("the map of %s failed", vehicle)
+        arrays = messages.feature_map_arrays(msg)
+        with self.lock:
+            self.node.on_map(vehicle, msg.header.stamp_ns, arrays, zenoh_node.local_time_s())
 
     def snapshot(self) -> FleetSnapshot | None:
         with self.lock:
@@ -141,9 +116,8 @@ def main(config: str | None = None) -> int:
     zn.serve_settings(s)
     try:
         pub = zn.publisher(TOPIC)
-        remote = zn.role is not None and access.SERVICE_ROLE[SOURCE[0]] != zn.role
-        shell = MapShell(node, zn.drops, zn.clock if remote else None)
-        zn.subscribe_raw(VEHICLE_MAPS, shell.on_sample)
+        shell = MapShell(node, zn.drops)
+        zn.subscribe(*SOURCE, shell.on_map, vehicle=zenoh_node.ANY_VEHICLE)
         zn.ready()
         _log.info("merging the maps of %s (%s fusion) into %s at %g Hz",
                   ", ".join(s.vehicles) or "every vehicle", s.fusion, pub.key, s.publish_hz)

@@ -128,6 +128,10 @@ class Publisher:
             self._pub.undeclare()
 
 
+#: The vehicle id of a subscription to every vehicle's topics (ZenohNode.subscribe_topics).
+ANY_VEHICLE = "*"
+
+
 class ZenohNode:
     """Session, liveliness, publishers, decoding subscribers, status and signals of a service."""
 
@@ -196,17 +200,39 @@ class ZenohNode:
         """`subscribe` for several one-chunk topics of one service through ONE subscriber on
         ``<service>/*``, so that their samples reach the handlers in the order they arrived
         (separate subscribers are called back independently: under load a GPS fix can come
-        after a later velocity sample). Samples of other topics are ignored undecoded."""
+        after a later velocity sample). Samples of other topics are ignored undecoded.
+        With vehicle ANY_VEHICLE ("*") the topics of every vehicle, each key decoded and its
+        drops counted on its own, and the handler is called as handler(message, vehicle)."""
         vehicle = vehicle or self.vehicle
+        every_vehicle = vehicle == ANY_VEHICLE
+        prefix = f"{keys.PREFIX}/{keys.VERSION}/{vehicle}/{service}"
         if len(handlers) == 1:
             (topic,) = handlers
-            keyexpr = keys.key(vehicle, service, topic)
+            keyexpr = f"{prefix}/{topic}" if every_vehicle else keys.key(vehicle, service, topic)
         else:
             if any("/" in t for t in handlers):
                 raise ValueError("subscribe_topics: topics of one key chunk only")
-            keyexpr = f"{keys.PREFIX}/{keys.VERSION}/{vehicle}/{service}/*"
-        routes = {keys.key(vehicle, service, t): (h, codec.decoder_for_key(
-            keys.key(vehicle, service, t), self.drops)) for t, h in handlers.items()}
+            keyexpr = f"{prefix}/*"
+        routes: dict[str, tuple[Callable[..., None], codec.Decoder, str]] = {}
+
+        def route_of(key: str) -> tuple[Callable[..., None], codec.Decoder, str] | None:
+            """(handler, decoder, vehicle) of a key (made at its first sample with every
+            vehicle), None for a key of another topic."""
+            route = routes.get(key)
+            if route is None and every_vehicle:
+                try:
+                    v, s, t = keys.parse(key)
+                except ValueError:
+                    return None
+                if s != service or t not in handlers:
+                    return None
+                route = routes[key] = (handlers[t], codec.decoder_for_key(key, self.drops), v)
+            return route
+
+        if not every_vehicle:
+            for t, h in handlers.items():
+                key = keys.key(vehicle, service, t)
+                routes[key] = (h, codec.decoder_for_key(key, self.drops), vehicle)
         remote = self.role is not None and access.SERVICE_ROLE.get(service) not in (
             None, self.role)
 
@@ -214,7 +240,7 @@ class ZenohNode:
 
         def on_sample(sample: zenoh.Sample) -> None:
             key = str(sample.key_expr)
-            route = routes.get(key)
+            route = route_of(key)
             if route is None:
                 return
             if min_interval_s > 0:
@@ -222,7 +248,7 @@ class ZenohNode:
                 if now - taken.get(key, float("-inf")) < min_interval_s:
                     return
                 taken[key] = now
-            handler, decoder = route
+            handler, decoder, source = route
             msg = decoder(sample.payload, key=key, encoding=str(sample.encoding))
             if msg is None:
                 return
@@ -235,7 +261,10 @@ class ZenohNode:
                 self.drops.drop(key, *verdict)
                 return
             try:
-                handler(msg)
+                if every_vehicle:
+                    handler(msg, source)
+                else:
+                    handler(msg)
             except Exception:
                 _log.exception("handler of %s failed", key)
 
