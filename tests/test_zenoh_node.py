@@ -77,15 +77,9 @@ def test_min_interval_takes_one_sample_per_interval_and_skips_the_rest(monkeypat
 
     from activeteleop.protocol import codec, keys, messages
     from activeteleop.protocol.generated import messages_pb2 as pb
-    from activeteleop.services.runtime import zenoh_config
     from activeteleop.services.runtime.zenoh_node import ZenohNode
 
-    endpoint = f"tcp/127.0.0.1:{zenoh_config.free_port()}"
-    session = zenoh.open(zenoh_config.peer_config(listen=[endpoint]))
-    monkeypatch.setenv(zenoh_config.ENV_CONNECT, endpoint)
-    monkeypatch.setenv(zenoh_config.ENV_LISTEN, "tcp/127.0.0.1:0")
-    for name in (zenoh_config.ENV_ROUTER, zenoh_config.ENV_ROLE, zenoh_config.ENV_CONFIG):
-        monkeypatch.delenv(name, raising=False)
+    session = _joined_session(monkeypatch)
     zn = ZenohNode("group", vehicle=keys.FLEET, install_signals=False)
     got: list[int] = []
     lock = threading.Lock()
@@ -132,15 +126,9 @@ def test_a_subscription_of_every_vehicle_checks_each_key_and_names_its_vehicle(m
 
     from activeteleop.protocol import codec, keys, messages
     from activeteleop.protocol.generated import messages_pb2 as pb
-    from activeteleop.services.runtime import zenoh_config
     from activeteleop.services.runtime.zenoh_node import ANY_VEHICLE, ZenohNode
 
-    endpoint = f"tcp/127.0.0.1:{zenoh_config.free_port()}"
-    session = zenoh.open(zenoh_config.peer_config(listen=[endpoint]))
-    monkeypatch.setenv(zenoh_config.ENV_CONNECT, endpoint)
-    monkeypatch.setenv(zenoh_config.ENV_LISTEN, "tcp/127.0.0.1:0")
-    for name in (zenoh_config.ENV_ROUTER, zenoh_config.ENV_ROLE, zenoh_config.ENV_CONFIG):
-        monkeypatch.delenv(name, raising=False)
+    session = _joined_session(monkeypatch)
     zn = ZenohNode("map", vehicle=keys.FLEET, install_signals=False)
     got: list[tuple[str, int]] = []
     lock = threading.Lock()
@@ -181,3 +169,19 @@ def test_a_subscription_of_every_vehicle_checks_each_key_and_names_its_vehicle(m
     finally:
         zn.close()
         session.close()
+
+
+def _joined_session(monkeypatch):
+    """A Zenoh session of the test on loopback, and the environment that makes a ZenohNode
+    made afterwards in this process join it."""
+    import zenoh
+
+    from activeteleop.services.runtime import zenoh_config
+
+    endpoint = f"tcp/127.0.0.1:{zenoh_config.free_port()}"
+    session = zenoh.open(zenoh_config.peer_config(listen=[endpoint]))
+    monkeypatch.setenv(zenoh_config.ENV_CONNECT, endpoint)
+    monkeypatch.setenv(zenoh_config.ENV_LISTEN, "tcp/127.0.0.1:0")
+    for name in (zenoh_config.ENV_ROUTER, zenoh_config.ENV_ROLE, zenoh_config.ENV_CONFIG):
+        monkeypatch.delenv(name, raising=False)
+    return session
