@@ -28,7 +28,7 @@ from activeteleop.services.fleet.formation import FormationConfig
 from activeteleop.services.fleet.group import GroupConfig, GroupNode
 from activeteleop.services.runtime import zenoh_node
 from activeteleop.services.runtime.settings import load_checked
-from activeteleop.services.runtime.zenoh_node import Publisher, ZenohNode
+from activeteleop.services.runtime.zenoh_node import ZenohNode
 
 SERVICE = "group"
 _log = logging.getLogger(__name__)
@@ -94,12 +94,11 @@ def main(config: str | None = None) -> int:
     lock = threading.Lock()
     zn = ZenohNode(SERVICE, vehicle=keys.FLEET)
     zn.serve_settings(s)
-    commands: dict[str, Publisher] = {}
     try:
         force_pub = zn.publisher("force")
         state_pub = zn.publisher("state")
-        commands.update({v: Publisher(zn.session, keys.key(v, "master", "command"),
-                                      source=SERVICE) for v in s.vehicles})
+        # to each vehicle the group is its master
+        commands = {v: zn.publisher("command", service="master", vehicle=v) for v in s.vehicles}
         held: set[str] = set()
 
         def on_command(msg: pb.VelocityCommand) -> None:
@@ -157,9 +156,6 @@ def main(config: str | None = None) -> int:
                                                  s.altitude_m, hovering=not np.any(v_g)))
         _log.info("stopping; commands sent: %s", {v: p.sent for v, p in commands.items()})
     finally:
-        zn.unsubscribe()        # no handler may put on a command publisher undeclared below
-        for p in commands.values():
-            p.undeclare()
         zn.close()
     return 0
 

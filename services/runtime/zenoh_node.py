@@ -167,8 +167,12 @@ class ZenohNode:
     def key(self, topic: str, service: str | None = None) -> str:
         return keys.key(self.vehicle, service or self.service, topic)
 
-    def publisher(self, topic: str, service: str | None = None) -> Publisher:
-        pub = Publisher(self.session, self.key(topic, service), source=self.service)
+    def publisher(self, topic: str, service: str | None = None, vehicle: str | None = None
+                  ) -> Publisher:
+        """A publisher of this node's (or `vehicle`'s) topic, undeclared by `close` after the
+        subscribers, so that no handler puts on it once it is gone."""
+        key = keys.key(vehicle or self.vehicle, service or self.service, topic)
+        pub = Publisher(self.session, key, source=self.service)
         self._publishers.append(pub)
         return pub
 
