@@ -81,9 +81,17 @@ def is_name(part: str) -> bool:
     return isinstance(part, str) and _NAME.fullmatch(part) is not None
 
 
+def name_problem(part: str, what: str) -> str | None:
+    """What is wrong with part as a key's `what` ("vehicle id", "service", ...), or None."""
+    if is_name(part):
+        return None
+    return f"{what} {part!r} must match {_NAME.pattern} (no '/', '*', '$', '#')"
+
+
 def _check(part: str, what: str) -> str:
-    if not is_name(part):
-        raise ValueError(f"{what} {part!r} must match {_NAME.pattern} (no '/', '*', '$', '#')")
+    problem = name_problem(part, what)
+    if problem is not None:
+        raise ValueError(problem)
     return part
 
 

@@ -533,20 +533,12 @@ MAX_NICE = 19
 
 
 def _vehicle_problem(value: str) -> str | None:
-    try:
-        keys.liveliness_key(value, "launcher")
-    except ValueError as exc:
-        return str(exc)
-    return None
+    return keys.name_problem(value, "vehicle id")
 
 
 def _token_service_problem(value: str) -> str | None:
     """What is wrong with `value` as the <service> of a token's key (keys' name rule)."""
-    try:
-        keys.liveliness_key(DEFAULT_VEHICLE, value)
-    except ValueError as exc:
-        return str(exc)
-    return None
+    return keys.name_problem(value, "service")
 
 
 def _service(c: _Checker, name: str, table: Any, default_timeout: float,
