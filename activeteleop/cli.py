@@ -340,6 +340,9 @@ def build_parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="run one service over Zenoh (as the launcher does)")
     run.add_argument("service", choices=tuple(SERVICES))
     run.add_argument("--config", default=None, help="service settings (TOML)")
+    run.add_argument("--stack", dest="attach", default=None, metavar="NAME",
+                     help="join the running stack NAME (without it, or the Zenoh environment, "
+                          "the service runs alone on a bus of its own)")
     run.add_argument("--url", default=None,
                      help="mavlink-bridge: the MAVLink link, in pymavlink's form (udpin:HOST:PORT, "
                           "udpout:HOST:PORT, tcp:HOST:PORT, /dev/ttyUSB0)")

@@ -332,8 +332,7 @@ def test_a_minimal_stack_takes_every_default():
     stack = parse_stack('[services.a]\ncommand = "x"\n', "/somewhere/mystack.toml")
     assert (stack.name, stack.vehicle, stack.duration_s) == ("mystack", "uav1", None)
     assert stack.shutdown == st.ShutdownSpec(sigint_s=5.0, sigterm_s=3.0, sigkill_s=2.0)
-    assert stack.zenoh == st.ZenohSpec(listen=("tcp/127.0.0.1:0",), connect=(),
-                                       service_listen=("tcp/127.0.0.1:0",), config=None)
+    assert stack.zenoh == st.ZenohSpec(listen=(), connect=(), service_listen=(), config=None)
     a = stack.services["a"]
     assert (a.ready, a.ready_timeout_s, a.restart, a.max_restarts, a.cwd) == (
         "liveliness", 15.0, "never", 5, None)

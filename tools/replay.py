@@ -175,7 +175,7 @@ def replay_online(
     if own:
         from activeteleop.services.runtime import zenoh_config
 
-        session = zenoh_config.open_session()
+        session = zenoh_config.open_session(attach=True)
     publishers: dict[str, object] = {}
     result = ReplayResult()
 

@@ -71,7 +71,7 @@ def joined_session(tool: str) -> tuple[zenoh.Session | None, int]:
     2 when several stacks run and none is chosen (or the one named does not), 1 when no
     other Zenoh node answers."""
     try:
-        session = zenoh_config.open_session()
+        session = zenoh_config.open_session(attach=True)
     except ValueError as exc:
         print(f"activeteleop {tool}: {exc}", file=sys.stderr)
         return None, 2

@@ -155,7 +155,7 @@ def record(s: RecorderSettings, stop: threading.Event | None = None,
            require_peer: bool = False) -> int:
     """Record until SIGINT/SIGTERM, `stop` or s.duration_s; returns the exit code (1, and
     nothing written, when require_peer and no other Zenoh node is reached within 3 s)."""
-    zn = ZenohNode(SERVICE)
+    zn = ZenohNode(SERVICE, attach=require_peer)
     zn.serve_settings(s)
     if require_peer and not run_state.wait_for_peer(zn.session):
         print(f"activeteleop record: {run_state.NO_STACK}", file=sys.stderr, flush=True)

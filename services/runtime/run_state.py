@@ -10,6 +10,12 @@ A tool with none of the Zenoh environment variables set (``ACTIVETELEOP_ZENOH_CO
 attaches to the one running stack, or to the one named by ``ACTIVETELEOP_ATTACH`` (the CLI's
 ``--stack NAME``) when several run.
 
+A stack's bus lives in a folder of its own beside its file, ``<stack>-<pid>.bus/`` (mode
+0700, removed by the launcher at exit): the Unix sockets of the launcher and of each service
+(zenoh_config.py). A service started by hand alone listens on ``alone-<service>-<pid>.sock``
+in the run folder itself. The run folder is made 0700 and refused when it is another user's
+or open to others (run_folder), so the file system is what keeps other users off the bus.
+
 The run folder: ``ACTIVETELEOP_RUN_DIR``, else ``$XDG_RUNTIME_DIR/activeteleop``, else
 ``<tmp>/activeteleop-<uid>``.
 """
@@ -18,6 +24,8 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
+import stat
 import tempfile
 import time
 from collections.abc import Mapping
@@ -48,6 +56,58 @@ def run_dir(env: Mapping[str, str] | None = None) -> Path:
     if env.get("XDG_RUNTIME_DIR"):
         return Path(env["XDG_RUNTIME_DIR"]) / "activeteleop"
     return Path(tempfile.gettempdir()) / f"activeteleop-{os.getuid()}"
+
+
+#: The longest path of a Unix socket (sun_path holds 108 bytes with its terminating NUL).
+SOCKET_PATH_MAX = 107
+#: Room left in a bus folder's path for a socket's name (``<service>-<instance>.sock``).
+SOCKET_NAME_ROOM = 48
+
+
+class RunFolderError(OSError):
+    """A run folder that is not this user's alone (another owner, or open to others)."""
+
+
+def run_folder(env: Mapping[str, str] | None = None) -> Path:
+    """The run folder (run_dir), made 0700 if missing; RunFolderError when it belongs to
+    another user or others may enter it (a bus there would be theirs to join)."""
+    folder = run_dir(env)
+    folder.mkdir(parents=True, exist_ok=True, mode=0o700)
+    info = folder.stat()
+    if info.st_uid != os.getuid():
+        raise RunFolderError(f"{folder}: the run folder belongs to uid {info.st_uid}, not to "
+                             f"this user (uid {os.getuid()}); set {ENV_RUN_DIR}")
+    if stat.S_IMODE(info.st_mode) & 0o077:
+        os.chmod(folder, 0o700)
+    return folder
+
+
+def bus_dir(stack: str, pid: int, env: Mapping[str, str] | None = None) -> Path:
+    """A new 0700 folder for the sockets of one run's bus: ``<stack>-<pid>.bus`` in the run
+    folder, or, when that path leaves too little room for a socket's name, a new folder of
+    tempfile.mkdtemp (0700 too)."""
+    folder = run_folder(env) / f"{stack}-{pid}.bus"
+    if len(str(folder)) + SOCKET_NAME_ROOM > SOCKET_PATH_MAX:
+        return Path(tempfile.mkdtemp(prefix=f"activeteleop-{stack[:16]}-"))
+    shutil.rmtree(folder, ignore_errors=True)   # a pid reused after a crash
+    folder.mkdir(mode=0o700)
+    return folder
+
+
+def remove_bus_dir(folder: Path | None) -> None:
+    if folder is not None:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def alone_socket(service: str, env: Mapping[str, str] | None = None) -> Path | None:
+    """Where a service alone on a bus of its own listens (module docstring), or None when the
+    run folder cannot be used or the path would be too long for a socket."""
+    try:
+        folder = run_folder(env)
+    except OSError:
+        return None
+    path = folder / f"alone-{service}-{os.getpid()}.sock"
+    return path if len(str(path)) <= SOCKET_PATH_MAX else None
 
 
 def write(folder: Path, record: dict) -> Path:

@@ -1,34 +1,40 @@
 """Zenoh session configuration for the launcher and for the services it starts.
 
-The loopback scheme (no router, no multicast):
+The bus of a stack on one host (no router, no multicast, no TCP listener; docs/security.md):
 
-- The launcher opens a Zenoh **peer** session that listens on known endpoints, by default
-  ``tcp/127.0.0.1:<port>`` with a free port picked at start (a stack file may fix the port).
-- Every service it starts gets ``ACTIVETELEOP_ZENOH_CONNECT=tcp/127.0.0.1:<port>`` (the launcher's
-  endpoints) and ``ACTIVETELEOP_ZENOH_LISTEN=tcp/127.0.0.1:0`` (an ephemeral port of its own) in its
-  environment. A service builds its session with :func:`config_from_env` (or
-  :func:`open_session`): peer mode, multicast scouting off, gossip scouting on.
+- The launcher opens a Zenoh **peer** session listening on a Unix-domain socket in a folder of
+  its own inside the user's run folder (``<run folder>/<stack>-<pid>.bus/launcher.sock``, both
+  0700: run_state.bus_dir), so that the file system keeps every other user out. A stack file
+  may list other endpoints instead (``[zenoh] listen``; a plaintext ``tcp/`` one is reachable by
+  every local user, and the launcher says so).
+- Every service it starts gets ``ACTIVETELEOP_ZENOH_CONNECT`` (the launcher's endpoints) and
+  ``ACTIVETELEOP_ZENOH_LISTEN`` (a socket of its own in the same folder) in its environment. A
+  service builds its session with :func:`config_from_env` (or :func:`open_session`): peer mode,
+  multicast scouting off, gossip scouting on.
 - Gossip through the launcher tells each peer the others' locators, so the services end up in a
-  full mesh on loopback and keep talking to each other even if the launcher's session goes away.
+  full mesh and keep talking to each other even if the launcher's session goes away.
 
 Environment variables read by :func:`config_from_env`:
 
 ``ACTIVETELEOP_ZENOH_CONFIG``
     a Zenoh JSON5 configuration file used as the base (multi-host deployments); without it the
-    base is the loopback peer configuration above.
+    base is the peer configuration above.
 ``ACTIVETELEOP_ZENOH_CONNECT``
     comma-separated endpoints to connect to (added to the base's).
 ``ACTIVETELEOP_ZENOH_LISTEN``
-    comma-separated endpoints to listen on (replace the base's); default ``tcp/127.0.0.1:0``.
+    comma-separated endpoints to listen on (replace the base's); default none.
 
 ``ACTIVETELEOP_ZENOH_ROUTER``, ``ACTIVETELEOP_ROLE``, ``ACTIVETELEOP_PKI``
     set together by a launcher that is its host's router (runtime/host_router.py): the service
     is a client of that router over mutual TLS with the role's certificate, and the three
     variables above are not used.
 
-A service or tool run by hand without any of them joins the running stack that a launcher
-announced in the user's run folder (runtime/run_state.py; ``ACTIVETELEOP_ATTACH=NAME``, the
-CLI's ``--stack NAME``, chooses among several), or else opens a valid (if lonely) loopback peer.
+Joining is explicit (issue 25): with none of them set, a **tool** that reads or sends an
+explicit operator command (``attach=True``: topic, record, vehicle, replay) joins the running
+stack that a launcher announced in the user's run folder (runtime/run_state.py), the one named
+by ``ACTIVETELEOP_ATTACH`` (the CLI's ``--stack NAME``) among several; a **service** joins one
+only when named so. A service told nothing opens a bus of its own (:func:`session_plan` says
+which), so that a simulator or a bridge started by hand beside a flight never feeds it.
 
 This module depends only on the standard library and ``zenoh`` so that services can import it.
 """
@@ -39,6 +45,7 @@ import json
 import os
 import socket
 from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 
 import zenoh
@@ -61,6 +68,7 @@ ENV_INSTANCE = "ACTIVETELEOP_INSTANCE"
 
 LOOPBACK = "127.0.0.1"
 LOOPBACK_LISTEN: tuple[str, ...] = (f"tcp/{LOOPBACK}:0",)
+UNIX_PROTO = "unixsock-stream"
 
 
 def split_endpoints(text: str | None) -> list[str]:
@@ -68,6 +76,29 @@ def split_endpoints(text: str | None) -> list[str]:
     if not text:
         return []
     return [part.strip() for part in text.split(",") if part.strip()]
+
+
+def unix_endpoint(path: str | Path) -> str:
+    """The locator of a Unix-domain stream socket at path (absolute)."""
+    return f"{UNIX_PROTO}/{Path(path)}"
+
+
+def is_unix(endpoint: str) -> bool:
+    return endpoint.startswith(f"{UNIX_PROTO}/")
+
+
+def is_plaintext_tcp(endpoint: str) -> bool:
+    """Whether endpoint is a TCP (or UDP) listener without TLS: any local user can reach it."""
+    return endpoint.split("/", 1)[0] in ("tcp", "udp")
+
+
+def check_endpoint(endpoint: str) -> None:
+    """ValueError unless endpoint is <proto>/<host>:<port> or unixsock-stream/<absolute path>."""
+    if is_unix(endpoint):
+        if not Path(endpoint[len(UNIX_PROTO) + 1:]).is_absolute():
+            raise ValueError(f"endpoint {endpoint!r}: a Unix socket needs an absolute path")
+        return
+    endpoint_host_port(endpoint)
 
 
 def endpoint_host_port(endpoint: str) -> tuple[str, str, int]:
@@ -90,6 +121,8 @@ def free_port(host: str = LOOPBACK) -> int:
 
 def resolve_endpoint(endpoint: str) -> str:
     """Port 0 of a tcp endpoint replaced by a free port, so others can be told where to connect."""
+    if is_unix(endpoint):
+        return endpoint
     proto, host, port = endpoint_host_port(endpoint)
     if port != 0 or proto != "tcp":
         return endpoint
@@ -98,14 +131,15 @@ def resolve_endpoint(endpoint: str) -> str:
 
 
 def peer_config(
-    listen: Iterable[str] | None = LOOPBACK_LISTEN,
+    listen: Iterable[str] | None = (),
     connect: Iterable[str] = (),
     base_file: str | Path | None = None,
 ) -> zenoh.Config:
     """A peer configuration: base file (or loopback defaults) with these endpoints.
 
-    `listen` replaces the base's listen endpoints (None keeps the base's); `connect` is added to
-    the base's connect endpoints.
+    `listen` replaces the base's listen endpoints (None keeps the base's; the default is no
+    listener: a peer that only connects out still joins the mesh); `connect` is added to the
+    base's connect endpoints.
     """
     if base_file is not None:
         config = zenoh.Config.from_file(str(base_file))
@@ -119,7 +153,7 @@ def peer_config(
         config.insert_json5("scouting/gossip/enabled", "true")
         base_connect = []
         if listen is None:
-            listen = LOOPBACK_LISTEN
+            listen = ()
     if listen is not None:
         config.insert_json5("listen/endpoints", json.dumps(list(listen)))
     endpoints = list(dict.fromkeys([*base_connect, *connect]))
@@ -140,40 +174,70 @@ def mutual_tls(pki_dir: str | Path, role: str) -> dict:
             "verify_name_on_connect": True}
 
 
-def config_from_env(env: Mapping[str, str] | None = None) -> zenoh.Config:
-    """The session configuration of a service, from the variables the launcher sets."""
+@dataclass(frozen=True)
+class SessionPlan:
+    """How a process joins the bus: its configuration, and whether it is alone on a bus of its
+    own (`where`: its listener, or "" when it has none)."""
+
+    config: zenoh.Config
+    alone: bool = False
+    where: str = ""
+
+
+def session_plan(env: Mapping[str, str] | None = None, *, attach: bool = False,
+                 name: str = "process") -> SessionPlan:
+    """The session of a service or tool from the environment (module docstring). attach: a
+    tool that joins the running stack by itself. ValueError for a stack named in
+    ACTIVETELEOP_ATTACH that does not run (or several running and none named, with attach)."""
     env = os.environ if env is None else env
     if env.get(ENV_ROUTER):
         from activeteleop.services.runtime import host_router
 
-        missing = [name for name in (ENV_ROLE, ENV_PKI) if not env.get(name)]
+        missing = [n for n in (ENV_ROLE, ENV_PKI) if not env.get(n)]
         if missing:
             raise ValueError(f"{ENV_ROUTER} is set but {' and '.join(missing)} is not")
-        return host_router.config(host_router.client_settings(
-            env[ENV_ROLE], env[ENV_PKI], env[ENV_ROUTER]))
-    if not any(env.get(name) for name in (ENV_CONNECT, ENV_LISTEN, ENV_CONFIG)):
-        from activeteleop.services.runtime import run_state
+        return SessionPlan(host_router.config(host_router.client_settings(
+            env[ENV_ROLE], env[ENV_PKI], env[ENV_ROUTER])))
+    if any(env.get(n) for n in (ENV_CONNECT, ENV_LISTEN, ENV_CONFIG)):
+        listen = split_endpoints(env.get(ENV_LISTEN))
+        return SessionPlan(peer_config(listen=listen or None,
+                                       connect=split_endpoints(env.get(ENV_CONNECT)),
+                                       base_file=env.get(ENV_CONFIG) or None))
+    from activeteleop.services.runtime import run_state
 
+    named = env.get(run_state.ENV_ATTACH) or None
+    if attach or named:
         record = run_state.attach(env)
         if record is not None:
-            return attached_config(record)
-    listen = split_endpoints(env.get(ENV_LISTEN)) or None
-    return peer_config(listen=listen, connect=split_endpoints(env.get(ENV_CONNECT)),
-                       base_file=env.get(ENV_CONFIG) or None)
+            return SessionPlan(attached_config(record))
+    if attach:      # a tool alone: the caller says "no running stack found"
+        return SessionPlan(peer_config(listen=()), alone=True)
+    socket = run_state.alone_socket(name, env)
+    listen = [unix_endpoint(socket)] if socket is not None else []
+    return SessionPlan(peer_config(listen=listen), alone=True,
+                       where=listen[0] if listen else "")
+
+
+def config_from_env(env: Mapping[str, str] | None = None, *, attach: bool = False
+                    ) -> zenoh.Config:
+    """The session configuration of a service (attach: of a tool), session_plan's."""
+    return session_plan(env, attach=attach).config
 
 
 def attached_config(record: Mapping) -> zenoh.Config:
     """The configuration that joins a running stack of its run-state record: a peer of the
-    launcher's endpoints, or a client of a host's router with its role's certificate."""
+    launcher's endpoints (listening on none), or a client of a host's router with its role's
+    certificate."""
     router = record.get("router")
     if router:
         from activeteleop.services.runtime import host_router
 
         return host_router.config(host_router.client_settings(
             router["role"], router["pki"], router["endpoint"]))
-    return peer_config(listen=LOOPBACK_LISTEN, connect=record["endpoints"])
+    return peer_config(listen=(), connect=record["endpoints"])
 
 
-def open_session(env: Mapping[str, str] | None = None) -> zenoh.Session:
-    """zenoh.open(config_from_env(env))."""
-    return zenoh.open(config_from_env(env))
+def open_session(env: Mapping[str, str] | None = None, *, attach: bool = False
+                 ) -> zenoh.Session:
+    """zenoh.open(config_from_env(env, attach=attach))."""
+    return zenoh.open(config_from_env(env, attach=attach))

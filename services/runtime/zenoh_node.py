@@ -23,6 +23,7 @@ import contextlib
 import logging
 import os
 import signal
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -132,16 +133,29 @@ class Publisher:
 ANY_VEHICLE = "*"
 
 
+def alone_notice(service: str, where: str) -> str:
+    """The first line of a service that joined no stack (zenoh_config.session_plan)."""
+    bus = f"listening on {where}" if where else "with no listener"
+    return (f"{service}: alone on a bus of its own ({bus}); it joined no running stack: "
+            f"to join one, activeteleop run {service} --stack NAME")
+
+
 class ZenohNode:
     """Session, liveliness, publishers, decoding subscribers, status and signals of a service."""
 
     def __init__(self, service: str, vehicle: str | None = None,
-                 install_signals: bool = True) -> None:
+                 install_signals: bool = True, attach: bool = False) -> None:
+        """attach: a tool (`activeteleop record`) that joins the running stack by itself; a
+        service joins one only when the environment names it (zenoh_config), and says on its
+        first line when it is alone on a bus of its own."""
         self.service = service
         self.vehicle = vehicle or os.environ.get(zenoh_config.ENV_VEHICLE) or DEFAULT_VEHICLE
         self.stop = threading.Event()
         self.drops = codec.DropCounters(interval_s=5.0)
-        self.session = zenoh_config.open_session()
+        plan = zenoh_config.session_plan(attach=attach, name=service)
+        if plan.alone and not attach:
+            print(alone_notice(service, plan.where), file=sys.stderr, flush=True)
+        self.session = zenoh.open(plan.config)
         self.role = os.environ.get(zenoh_config.ENV_ROLE) or None
         self._clock_watch: clock_sync.ClockWatch | None = None
         if self.role in access.ROLES and os.environ.get(zenoh_config.ENV_ROUTER):

@@ -16,9 +16,13 @@ A stack file is TOML (read with :mod:`tomllib`). Every field is optional unless 
     PYTHONUNBUFFERED = "1"
 
     [zenoh]                     # see activeteleop.services.runtime.zenoh_config
-    listen = ["tcp/127.0.0.1:0"]           # the launcher's endpoints; port 0 = a free port
+                                # Left out (the default): the run's own bus on Unix sockets
+                                # in a 0700 folder of the user's run folder, no TCP listener.
+    listen = ["tcp/127.0.0.1:0"]           # the launcher's endpoints instead; port 0 = a free
+                                           # port; plaintext tcp: any local user can join
     connect = []                           # extra endpoints for the launcher and every service
-    service_listen = ["tcp/127.0.0.1:0"]   # each service's own endpoints
+    service_listen = ["tcp/127.0.0.1:0"]   # each service's own endpoints (default with listen:
+                                           # tcp/127.0.0.1:0; without: a socket of its own)
     # config = "zenoh/peer.json5"          # base Zenoh config file (relative to this file)
 
     [zenoh.router]              # a host of a multi-host deployment (runtime/host_router.py):
@@ -172,9 +176,9 @@ class RouterSpec:
 
 @dataclass(frozen=True)
 class ZenohSpec:
-    listen: tuple[str, ...] = zenoh_config.LOOPBACK_LISTEN
+    listen: tuple[str, ...] = ()            # (): the run's own Unix-socket bus
     connect: tuple[str, ...] = ()
-    service_listen: tuple[str, ...] = zenoh_config.LOOPBACK_LISTEN
+    service_listen: tuple[str, ...] = ()
     config: Path | None = None
     router: RouterSpec | None = None
 
@@ -510,7 +514,7 @@ class _Checker:
             return default
         for value in values:
             try:
-                zenoh_config.endpoint_host_port(value)
+                zenoh_config.check_endpoint(value)
             except ValueError as exc:
                 self.error(path, str(exc))
                 return default
@@ -704,8 +708,9 @@ def parse_stack(text: str, path: Path | str = "<stack>") -> Stack:
     c.known(zt, ("zenoh",), ZENOH_FIELDS)
     zd = ZenohSpec()
     listen = c.endpoints(zt, ("zenoh", "listen"), zd.listen)
-    if not listen:
-        c.error(("zenoh", "listen"), "the launcher needs at least one endpoint to listen on")
+    if zt.get("listen") == []:
+        c.error(("zenoh", "listen"), "the launcher needs at least one endpoint to listen on "
+                "(leave listen out for the run's own Unix-socket bus)")
     connect = c.endpoints(zt, ("zenoh", "connect"), zd.connect)
     service_listen = c.endpoints(zt, ("zenoh", "service_listen"), zd.service_listen)
     zconfig = c.string(zt, ("zenoh", "config"), None)

@@ -253,6 +253,9 @@ class Supervisor:
         self._liveliness_subs: list[Any] = []
         self.endpoints: tuple[str, ...] = ()  # where the launcher listens (ports resolved)
         self.router: host_router.HostRouter | None = None
+        #: the folder of the run's Unix-socket bus (runtime/run_state.py), None with endpoints
+        #: of the stack file's or a router
+        self.bus_dir: Path | None = None
         self._run_file: Path | None = None
         self._launcher_log: IO[str] | None = None
         self._events_log: IO[str] | None = None
@@ -371,7 +374,11 @@ class Supervisor:
             self.endpoints = (self.router.local_endpoint,)
             config = host_router.config(self.router.settings())
         else:
-            self.endpoints = tuple(zenoh_config.resolve_endpoint(e) for e in z.listen)
+            if z.listen:
+                self.endpoints = tuple(zenoh_config.resolve_endpoint(e) for e in z.listen)
+            else:
+                self.bus_dir = run_state.bus_dir(self.stack.name, os.getpid())
+                self.endpoints = (zenoh_config.unix_endpoint(self.bus_dir / "launcher.sock"),)
             config = zenoh_config.peer_config(listen=self.endpoints, connect=z.connect,
                                               base_file=z.config)
         self._session = zenoh.open(config)
@@ -417,7 +424,8 @@ class Supervisor:
         """The run-state file that tools started by hand find (runtime/run_state.py)."""
         record = {"stack": self.stack.name, "vehicle": self.stack.vehicle,
                   "vehicles": list(self.stack.vehicles), "pid": os.getpid(),
-                  "endpoints": self.connect_endpoints(), "started": time.time(), "router": None}
+                  "endpoints": self.connect_endpoints(), "started": time.time(), "router": None,
+                  "bus_dir": None if self.bus_dir is None else str(self.bus_dir)}
         if self.router is not None:
             record["router"] = {"endpoint": self.router.local_endpoint,
                                 "role": self.router.role, "pki": str(self.router.pki)}
@@ -430,6 +438,9 @@ class Supervisor:
         """What a service connects to: the launcher's endpoints (wildcard hosts made loopback)."""
         shown = []
         for endpoint in self.endpoints:
+            if zenoh_config.is_unix(endpoint):
+                shown.append(endpoint)
+                continue
             proto, host, port = zenoh_config.endpoint_host_port(endpoint)
             if host == "0.0.0.0":
                 host = zenoh_config.LOOPBACK
@@ -451,7 +462,7 @@ class Supervisor:
         env[zenoh_config.ENV_INSTANCE] = instance
         env[zenoh_config.ENV_STACK] = self.stack.name
         env[zenoh_config.ENV_CONNECT] = ",".join(self.connect_endpoints())
-        env[zenoh_config.ENV_LISTEN] = ",".join(z.service_listen)
+        env[zenoh_config.ENV_LISTEN] = ",".join(self._service_listen(spec, instance))
         if self.router is not None:
             env[zenoh_config.ENV_ROUTER] = self.router.local_endpoint
             env[zenoh_config.ENV_ROLE] = self.router.role
@@ -471,6 +482,14 @@ class Supervisor:
             for name, value in table.items():
                 env[name] = self.stack.expand(spec, value, self.out_dir)
         return env
+
+    def _service_listen(self, spec: ServiceSpec, instance: str) -> tuple[str, ...]:
+        """A service's own endpoints: the stack file's, or a socket of its own in the bus's
+        folder (one per start: a killed instance's file is never in the way)."""
+        if self.stack.zenoh.service_listen or self.stack.zenoh.listen:
+            return self.stack.zenoh.service_listen or zenoh_config.LOOPBACK_LISTEN
+        folder = self.bus_dir or Path("/nonexistent")   # before the run: for the checks only
+        return (zenoh_config.unix_endpoint(folder / f"{spec.name}-{instance or 'x'}.sock"),)
 
     def _cwd(self, spec: ServiceSpec) -> Path | None:
         if spec.cwd is None:
@@ -807,6 +826,11 @@ class Supervisor:
                     else f"vehicles {', '.join(vehicles)}")
             self._say(f"stack {self.stack.name} ({said}): zenoh on "
                       f"{', '.join(self.endpoints)}; services in order: {order}")
+            plain = [e for e in self.endpoints if zenoh_config.is_plaintext_tcp(e)]
+            if plain and self.router is None:
+                self._say(f"warning: {', '.join(plain)} is plaintext: any user of this host "
+                          "can join this bus (leave [zenoh] listen out for the run's own "
+                          "Unix-socket bus; docs/security.md)")
             self._announce()
             if duration_s is not None:
                 self._say(f"running for {duration_s:g} s")
@@ -830,6 +854,7 @@ class Supervisor:
             self._run_file = None
             self._release_watchdog()
             self._close_zenoh()
+            run_state.remove_bus_dir(self.bus_dir)
             for f in (self._launcher_log, self._events_log):
                 if f is not None:
                     f.close()
