@@ -136,3 +136,62 @@ def parse(key_expr: str) -> tuple[str, str, str]:
     if len(parts) < 5 or parts[0] != PREFIX or parts[1] != VERSION:
         raise ValueError(f"not an {PREFIX}/{VERSION} key: {key_expr!r}")
     return parts[2], parts[3], "/".join(parts[4:])
+
+
+#: Who may produce a key (services/runtime/producers.py): one producer per vehicle (the
+#: default), one per source name (the pilot's input: the master picks its source by
+#: header.source), or any number (operator vehicle commands, events sent by several tools).
+ONE_SOURCE = "one"
+PER_SOURCE = "per-source"
+ANY_SOURCE = "any"
+SOURCE_POLICIES = (ONE_SOURCE, PER_SOURCE, ANY_SOURCE)
+SOURCE_POLICY: dict[tuple[str, str], str] = {
+    ("operator", "input"): PER_SOURCE,
+    ("operator", "vehicle-command"): ANY_SOURCE,
+}
+
+
+def source_policy(service: str, topic: str) -> str:
+    """The source policy of a topic (ONE_SOURCE unless the table says otherwise; a service's
+    status is its own)."""
+    if topic == STATUS_TOPIC:
+        return ANY_SOURCE
+    return SOURCE_POLICY.get((service, topic), ONE_SOURCE)
+
+
+CLAIM = "claim"
+
+
+def claim_key(key_expr: str, service: str, instance: str, started_ns: int, stack: str,
+              host: str) -> str:
+    """The liveliness token of a producer's claim of a key:
+    ``<key>/claim/<service>/<instance>/<started_ns>/<stack>/<host>``."""
+    parse(key_expr)
+    _check(service, "service")
+    _check(instance, "instance")
+    for part, what in ((stack, "stack"), (host, "host")):
+        if not part or any(c in part for c in "/*$#?"):
+            raise ValueError(f"{what} {part!r} cannot be a key chunk")
+    return f"{key_expr}/{CLAIM}/{service}/{instance}/{int(started_ns)}/{stack}/{host}"
+
+
+def claims_of(key_expr: str) -> str:
+    """Key expression of every producer's claim of one key."""
+    return f"{key_expr}/{CLAIM}/*/*/*/*/*"
+
+
+def all_claims(vehicle: str = "*") -> str:
+    """Key expression of every claim of one vehicle's keys (or of every vehicle's)."""
+    if vehicle != "*":
+        _check(vehicle, "vehicle id")
+    return f"{PREFIX}/{VERSION}/{vehicle}/**/{CLAIM}/*/*/*/*/*"
+
+
+def parse_claim(token_key: str) -> tuple[str, str, str, int, str, str]:
+    """(key, service, instance, started_ns, stack, host) of a claim's token key."""
+    parts = token_key.split("/")
+    if len(parts) < 11 or parts[-6] != CLAIM or not parts[-3].isdigit():
+        raise ValueError(f"not a claim key: {token_key!r}")
+    key_expr = "/".join(parts[:-6])
+    parse(key_expr)
+    return key_expr, parts[-5], parts[-4], int(parts[-3]), parts[-2], parts[-1]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 
 import pytest
 
@@ -15,12 +16,12 @@ def get(config, key):
     return json.loads(config.get_json(key))
 
 
-def test_config_from_env_is_a_peer_without_multicast_or_a_listener_unless_told():
+def test_config_from_env_is_a_loopback_peer_without_multicast():
     config = zc.config_from_env({zc.ENV_CONNECT: "tcp/127.0.0.1:7001, tcp/127.0.0.1:7002"})
     assert get(config, "mode") == "peer"
     assert get(config, "scouting/multicast/enabled") is False
     assert get(config, "scouting/gossip/enabled") is True
-    assert get(config, "listen/endpoints") == []
+    assert get(config, "listen/endpoints") == ["tcp/127.0.0.1:0"]
     assert get(config, "connect/endpoints") == ["tcp/127.0.0.1:7001", "tcp/127.0.0.1:7002"]
 
 
@@ -69,11 +70,13 @@ def test_a_service_told_nothing_runs_alone_beside_a_running_stack(tmp_path):
 def test_tools_join_the_running_stack_and_services_only_when_it_is_named(tmp_path):
     record = _running_stack(tmp_path)
     env = {run_state.ENV_RUN_DIR: str(tmp_path)}
-    for plan in (zc.session_plan(env, attach=True),
+    for plan in (zc.session_plan(env, attach=True, name="topic"),
                  zc.session_plan({**env, run_state.ENV_ATTACH: "sim"}, name="viz")):
         assert not plan.alone
         assert get(plan.config, "connect/endpoints") == record["endpoints"]
-        assert get(plan.config, "listen/endpoints") == []
+        (listen,) = get(plan.config, "listen/endpoints")     # beside the launcher's socket
+        assert re.fullmatch(rf"unixsock-stream//nowhere/(topic|viz)-{os.getpid()}-\w+\.sock",
+                            listen)
     with pytest.raises(ValueError, match=r"no running stack 'px4' \(running: sim\)"):
         zc.session_plan({**env, run_state.ENV_ATTACH: "px4"}, name="viz")
 

@@ -22,7 +22,8 @@ Environment variables read by :func:`config_from_env`:
 ``ACTIVETELEOP_ZENOH_CONNECT``
     comma-separated endpoints to connect to (added to the base's).
 ``ACTIVETELEOP_ZENOH_LISTEN``
-    comma-separated endpoints to listen on (replace the base's); default none.
+    comma-separated endpoints to listen on (replace the base's); default: beside the first
+    endpoint connected to (default_listen).
 
 ``ACTIVETELEOP_ZENOH_ROUTER``, ``ACTIVETELEOP_ROLE``, ``ACTIVETELEOP_PKI``
     set together by a launcher that is its host's router (runtime/host_router.py): the service
@@ -130,30 +131,50 @@ def resolve_endpoint(endpoint: str) -> str:
     return f"{proto}/{shown}:{free_port(host)}"
 
 
+#: peer_config's default listen: beside what it connects to (default_listen).
+AUTO_LISTEN = ("auto",)
+
+
+def default_listen(connect: Iterable[str], name: str = "peer") -> tuple[str, ...]:
+    """Where a peer that connects to `connect` listens, so that every other peer of the mesh
+    can reach it (two peers that only connect out never meet): a socket of its own in the
+    folder of the first Unix socket it connects to, else an ephemeral loopback TCP port."""
+    for endpoint in connect:
+        if is_unix(endpoint):
+            folder = Path(endpoint[len(UNIX_PROTO) + 1:]).parent
+            return (unix_endpoint(folder / f"{name}-{os.getpid()}-{os.urandom(3).hex()}.sock"),)
+    return LOOPBACK_LISTEN
+
+
 def peer_config(
-    listen: Iterable[str] | None = (),
+    listen: Iterable[str] | None = AUTO_LISTEN,
     connect: Iterable[str] = (),
     base_file: str | Path | None = None,
+    name: str = "peer",
 ) -> zenoh.Config:
-    """A peer configuration: base file (or loopback defaults) with these endpoints.
+    """A peer configuration: base file (or the defaults of the module docstring) with these
+    endpoints.
 
-    `listen` replaces the base's listen endpoints (None keeps the base's; the default is no
-    listener: a peer that only connects out still joins the mesh); `connect` is added to the
-    base's connect endpoints.
+    `listen` replaces the base's listen endpoints (None keeps the base's; by default,
+    without a base file, default_listen(connect, name)); `connect` is added to the base's
+    connect endpoints.
     """
+    connect = list(connect)
     if base_file is not None:
         config = zenoh.Config.from_file(str(base_file))
         base_connect = json.loads(config.get_json("connect/endpoints") or "[]")
         if not isinstance(base_connect, list):  # per-mode table: keep the base untouched
             base_connect = []
+        if listen == AUTO_LISTEN:
+            listen = None
     else:
         config = zenoh.Config()
         config.insert_json5("mode", json.dumps("peer"))
         config.insert_json5("scouting/multicast/enabled", "false")
         config.insert_json5("scouting/gossip/enabled", "true")
         base_connect = []
-        if listen is None:
-            listen = ()
+        if listen is None or listen == AUTO_LISTEN:
+            listen = default_listen(connect, name)
     if listen is not None:
         config.insert_json5("listen/endpoints", json.dumps(list(listen)))
     endpoints = list(dict.fromkeys([*base_connect, *connect]))
@@ -200,21 +221,21 @@ def session_plan(env: Mapping[str, str] | None = None, *, attach: bool = False,
             env[ENV_ROLE], env[ENV_PKI], env[ENV_ROUTER])))
     if any(env.get(n) for n in (ENV_CONNECT, ENV_LISTEN, ENV_CONFIG)):
         listen = split_endpoints(env.get(ENV_LISTEN))
-        return SessionPlan(peer_config(listen=listen or None,
+        return SessionPlan(peer_config(listen=listen or AUTO_LISTEN,
                                        connect=split_endpoints(env.get(ENV_CONNECT)),
-                                       base_file=env.get(ENV_CONFIG) or None))
+                                       base_file=env.get(ENV_CONFIG) or None, name=name))
     from activeteleop.services.runtime import run_state
 
     named = env.get(run_state.ENV_ATTACH) or None
     if attach or named:
         record = run_state.attach(env)
         if record is not None:
-            return SessionPlan(attached_config(record))
+            return SessionPlan(attached_config(record, name))
     if attach:      # a tool alone: the caller says "no running stack found"
-        return SessionPlan(peer_config(listen=()), alone=True)
+        return SessionPlan(peer_config(listen=(), name=name), alone=True)
     socket = run_state.alone_socket(name, env)
     listen = [unix_endpoint(socket)] if socket is not None else []
-    return SessionPlan(peer_config(listen=listen), alone=True,
+    return SessionPlan(peer_config(listen=listen, name=name), alone=True,
                        where=listen[0] if listen else "")
 
 
@@ -224,17 +245,17 @@ def config_from_env(env: Mapping[str, str] | None = None, *, attach: bool = Fals
     return session_plan(env, attach=attach).config
 
 
-def attached_config(record: Mapping) -> zenoh.Config:
+def attached_config(record: Mapping, name: str = "tool") -> zenoh.Config:
     """The configuration that joins a running stack of its run-state record: a peer of the
-    launcher's endpoints (listening on none), or a client of a host's router with its role's
-    certificate."""
+    launcher's endpoints (listening beside them: default_listen), or a client of a host's
+    router with its role's certificate."""
     router = record.get("router")
     if router:
         from activeteleop.services.runtime import host_router
 
         return host_router.config(host_router.client_settings(
             router["role"], router["pki"], router["endpoint"]))
-    return peer_config(listen=(), connect=record["endpoints"])
+    return peer_config(connect=record["endpoints"], name=name)
 
 
 def open_session(env: Mapping[str, str] | None = None, *, attach: bool = False

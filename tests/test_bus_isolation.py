@@ -1,0 +1,121 @@
+"""A stack's bus is its user's alone (issue 25, docs/security.md): a process of another user
+of the host, given the launcher's endpoint and every TCP listener of the stack, and scouting
+by multicast, receives nothing and delivers nothing; the stack has no TCP listener at all."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from activeteleop.protocol import codec, keys
+from activeteleop.protocol.generated import messages_pb2 as pb
+from activeteleop.services.runtime import run_state, zenoh_config
+
+NOBODY = 65534
+PROBE = Path(__file__).with_name("intruder_probe.py")
+STACK = """
+name = "isolated"
+[services.uav-sim]
+command = "{python} -m activeteleop run uav-sim"
+"""
+
+
+def _listening_tcp_ports(pids: set[int]) -> list[int]:
+    """The TCP ports in LISTEN state held by any of these processes (/proc/net/tcp{,6})."""
+    inodes = set()
+    for pid in pids:
+        fd_dir = Path(f"/proc/{pid}/fd")
+        for fd in fd_dir.iterdir() if fd_dir.is_dir() else ():
+            try:
+                target = os.readlink(fd)
+            except OSError:
+                continue
+            if target.startswith("socket:["):
+                inodes.add(target[8:-1])
+    ports = []
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        for line in Path(table).read_text().splitlines()[1:]:
+            fields = line.split()
+            if fields[3] == "0A" and fields[9] in inodes:
+                ports.append(int(fields[1].rsplit(":", 1)[1], 16))
+    return ports
+
+
+def _tree(root: int) -> set[int]:
+    """root and every process below it."""
+    children: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            text = stat.read_text()
+        except OSError:
+            continue
+        ppid = int(text[text.rfind(")") + 2:].split()[1])
+        children.setdefault(ppid, []).append(int(stat.parent.name))
+    out, todo = set(), [root]
+    while todo:
+        pid = todo.pop()
+        out.add(pid)
+        todo.extend(children.get(pid, []))
+    return out
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="another user's process needs root to start")
+def test_another_user_gets_nothing_from_the_bus_and_delivers_nothing(tmp_path):
+    run_dir = tmp_path / "run"
+    env = dict(os.environ, ACTIVETELEOP_RUN_DIR=str(run_dir))
+    stack = tmp_path / "isolated.toml"
+    stack.write_text(STACK)
+    launcher = subprocess.Popen([sys.executable, "-m", "activeteleop", "up", str(stack),
+                                 "--duration", "60"], env=env, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL, start_new_session=True)
+    session = None
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and not run_state.live(run_dir):
+            time.sleep(0.1)
+        (record,) = run_state.live(run_dir)
+        session = zenoh.open(zenoh_config.attached_config(record, "test"))   # its own user
+        states: list[pb.UavState] = []
+        decode = codec.Decoder(pb.UavState)
+        session.declare_subscriber(keys.key("uav1", "uav-sim", "state"),
+                                   lambda s: states.append(decode(s.payload)))
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and len(states) < 50:
+            time.sleep(0.1)
+        assert len(states) >= 50, "the stack's own user does not see its bus"
+
+        tcp = _listening_tcp_ports(_tree(launcher.pid))
+        assert tcp == [], f"the stack listens on TCP ports {tcp}"
+        for path in (run_dir, Path(record["bus_dir"])):
+            assert (path.stat().st_mode & 0o777) == 0o700 and path.stat().st_uid == 0
+        endpoints = record["endpoints"] + [f"tcp/127.0.0.1:{p}" for p in tcp]
+        before = len(states)
+        probe = subprocess.run(
+            ["setpriv", f"--reuid={NOBODY}", f"--regid={NOBODY}", "--clear-groups", "--",
+             sys.executable, str(PROBE), "--seconds", "5", *endpoints],
+            capture_output=True, text=True, timeout=60, cwd="/",
+            env={k: v for k, v in env.items() if not k.startswith("ACTIVETELEOP_")})
+        assert probe.returncode == 0, probe.stderr
+        got = json.loads(probe.stdout.strip().splitlines()[-1])
+        assert got["puts"] > 0, got                 # it really tried
+        assert (got["samples"], got["tokens"], got["peers"]) == (0, 0, 0), got
+        during = [m for m in states[before:] if m is not None]
+        assert len(during) > 500, "the vehicle's state stopped during the probe"
+        moving = [m for m in during if abs(m.velocity_mps.x) > 0.01]
+        assert moving == [], "a command of the other user reached the vehicle"
+    finally:
+        if session is not None:
+            session.close()
+        launcher.terminate()
+        try:
+            launcher.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            os.killpg(launcher.pid, 9)
+            launcher.wait()
