@@ -205,14 +205,20 @@ SERVICES = {
 def _run(args: argparse.Namespace) -> int:
     import importlib
 
+    from activeteleop.services.runtime.producers import ProducerConflictError
+
     module = importlib.import_module(SERVICES[args.service])
-    if args.url is not None:
-        if args.service != "mavlink-bridge":
-            print(f"activeteleop run: --url is for mavlink-bridge, not {args.service}",
-                  file=sys.stderr)
-            return 2
-        return module.main(args.config, url=args.url)
-    return module.main(args.config)
+    if args.url is not None and args.service != "mavlink-bridge":
+        print(f"activeteleop run: --url is for mavlink-bridge, not {args.service}",
+              file=sys.stderr)
+        return 2
+    try:
+        if args.url is not None:
+            return module.main(args.config, url=args.url)
+        return module.main(args.config)
+    except ProducerConflictError as exc:     # one source per vehicle (runtime/producers.py)
+        print(f"activeteleop run {args.service}: {exc}", file=sys.stderr)
+        return 2
 
 
 def _vehicle(args: argparse.Namespace) -> int:

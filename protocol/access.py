@@ -78,8 +78,11 @@ def reads(role: str) -> list[str]:
 
 
 def liveliness(role: str) -> list[str]:
-    """The liveliness tokens a role's services declare."""
-    return [_key(service, "alive/**") for service in services_of(role)]
+    """The liveliness tokens a role's services declare: their own, and their claims of the
+    topics they produce (services/runtime/producers.py)."""
+    return ([_key(service, "alive/**") for service in services_of(role)]
+            + [_key(service, f"{topic}/{keys.CLAIM}/**") for service in services_of(role)
+               for topic in keys.TOPICS.get(service, ())])
 
 
 def settings_keys(role: str) -> list[str]:

@@ -51,6 +51,8 @@ UNIT_NORM_TOL = 1e-6
 SYMMETRY_TOL = 1e-9
 #: Longest header.source accepted.
 MAX_SOURCE_LEN = 128
+#: Longest header.instance accepted.
+MAX_INSTANCE_LEN = 64
 #: Largest image side (pixels) accepted.
 MAX_IMAGE_SIDE = 16384
 #: A preview JPEG larger than this (bytes) is refused.
@@ -162,6 +164,8 @@ def _header(msg: Message) -> str | None:
         return "empty header.source"
     if len(h.source) > MAX_SOURCE_LEN:
         return "header.source too long"
+    if len(h.instance) > MAX_INSTANCE_LEN:
+        return "header.instance too long"
     return None
 
 
@@ -567,15 +571,18 @@ def encode(msg: Message, *, check: bool = True) -> bytes:
 # ---- headers -------------------------------------------------------------------------------
 
 class HeaderStamper:
-    """Headers of one publisher (one key): its source name and a sequence number counting up
-    from first_seq, one per header made. Thread-safe."""
+    """Headers of one publisher (one key): its source name, its process's instance and a
+    sequence number counting up from first_seq, one per header made. Thread-safe."""
 
-    def __init__(self, source: str, first_seq: int = 0) -> None:
+    def __init__(self, source: str, first_seq: int = 0, instance: str = "") -> None:
         if not source or len(source) > MAX_SOURCE_LEN:
             raise ValueError(f"a header source must have 1 to {MAX_SOURCE_LEN} characters")
+        if len(instance) > MAX_INSTANCE_LEN:
+            raise ValueError(f"a header instance has at most {MAX_INSTANCE_LEN} characters")
         if first_seq < 0:
             raise ValueError("first_seq must be >= 0")
         self.source = source
+        self.instance = instance
         self._next = first_seq
         self._lock = threading.Lock()
 
@@ -591,7 +598,8 @@ class HeaderStamper:
         with self._lock:
             seq = self._next
             self._next += 1
-        return pb.Header(stamp_ns=stamp_ns, seq=seq, source=self.source)
+        return pb.Header(stamp_ns=stamp_ns, seq=seq, source=self.source,
+                         instance=self.instance)
 
     def stamp(self, msg: M, stamp_ns: int) -> M:
         """Fill msg.header in place (next sequence number) and return msg."""

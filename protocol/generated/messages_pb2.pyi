@@ -56,14 +56,16 @@ VEHICLE_ACTION_HOLD: VehicleAction
 VEHICLE_ACTION_LAND: VehicleAction
 
 class Header(_message.Message):
-    __slots__ = ("stamp_ns", "seq", "source")
+    __slots__ = ("stamp_ns", "seq", "source", "instance")
     STAMP_NS_FIELD_NUMBER: _ClassVar[int]
     SEQ_FIELD_NUMBER: _ClassVar[int]
     SOURCE_FIELD_NUMBER: _ClassVar[int]
+    INSTANCE_FIELD_NUMBER: _ClassVar[int]
     stamp_ns: int
     seq: int
     source: str
-    def __init__(self, stamp_ns: _Optional[int] = ..., seq: _Optional[int] = ..., source: _Optional[str] = ...) -> None: ...
+    instance: str
+    def __init__(self, stamp_ns: _Optional[int] = ..., seq: _Optional[int] = ..., source: _Optional[str] = ..., instance: _Optional[str] = ...) -> None: ...
 
 class Vector2(_message.Message):
     __slots__ = ("x", "y")

@@ -66,6 +66,9 @@ ENV_OUT = "ACTIVETELEOP_OUT"
 #: Set by the launcher for each start of a service: a nonce its liveliness token carries
 #: (keys.liveliness_key), so a late loss of an earlier instance's token is not the new one's.
 ENV_INSTANCE = "ACTIVETELEOP_INSTANCE"
+#: Set by the launcher for a restart: the instance it replaces, whose claims the new one may
+#: find still live for a moment (services/runtime/producers.py).
+ENV_REPLACES = "ACTIVETELEOP_REPLACES"
 
 LOOPBACK = "127.0.0.1"
 LOOPBACK_LISTEN: tuple[str, ...] = (f"tcp/{LOOPBACK}:0",)

@@ -22,6 +22,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import secrets
 import signal
 import sys
 import threading
@@ -34,7 +35,7 @@ from google.protobuf.message import Message
 
 from activeteleop.protocol import access, codec, keys, messages
 from activeteleop.protocol.generated import messages_pb2 as pb
-from activeteleop.services.runtime import clock_sync, live_settings, zenoh_config
+from activeteleop.services.runtime import clock_sync, live_settings, producers, zenoh_config
 
 _log = logging.getLogger(__name__)
 DEFAULT_VEHICLE = "uav1"
@@ -93,13 +94,13 @@ class Publisher:
     clock: monotonic seconds (inject a fake one in tests)."""
 
     def __init__(self, session: zenoh.Session, key: str, source: str, *,
-                 log_interval_s: float = REFUSAL_LOG_INTERVAL_S,
+                 instance: str = "", log_interval_s: float = REFUSAL_LOG_INTERVAL_S,
                  clock: Callable[[], float] = time.monotonic) -> None:
         self.key = key
         self.message_type = codec.message_type_for_key(key)
         self.encoding = codec.encoding(self.message_type)
         self._zenoh_encoding = zenoh.Encoding(self.encoding)
-        self.stamper = codec.HeaderStamper(source)
+        self.stamper = codec.HeaderStamper(source, instance=instance)
         self._pub = session.declare_publisher(key, **qos_options(key))
         self.sent = 0
         self.refusals = codec.DropCounters(interval_s=log_interval_s, clock=clock, logger=_log)
@@ -131,6 +132,14 @@ class Publisher:
 
 #: The vehicle id of a subscription to every vehicle's topics (ZenohNode.subscribe_topics).
 ANY_VEHICLE = "*"
+#: The exit code of a service that refuses to be a second producer (producers.py).
+EXIT_CONFLICT = 2
+
+
+def key_topic(key: str) -> str:
+    """'uav1/uav-sim/state' of a bus key."""
+    vehicle, service, topic = keys.parse(key)
+    return f"{vehicle}/{service}/{topic}"
 
 
 def alone_notice(service: str, where: str) -> str:
@@ -155,6 +164,15 @@ class ZenohNode:
         plan = zenoh_config.session_plan(attach=attach, name=service)
         if plan.alone and not attach:
             print(alone_notice(service, plan.where), file=sys.stderr, flush=True)
+        self.alone = plan.alone
+        self.instance = os.environ.get(zenoh_config.ENV_INSTANCE) or secrets.token_hex(4)
+        self.replaces = tuple(zenoh_config.split_endpoints(
+            os.environ.get(zenoh_config.ENV_REPLACES)))
+        self.started_ns = now_ns()
+        self.stack = os.environ.get(zenoh_config.ENV_STACK) or "-"
+        self.host = producers.host_chunk()
+        self._claims: list[Any] = []
+        self._settled = False
         self.session = zenoh.open(plan.config)
         self.role = os.environ.get(zenoh_config.ENV_ROLE) or None
         self._clock_watch: clock_sync.ClockWatch | None = None
@@ -186,9 +204,47 @@ class ZenohNode:
         """A publisher of this node's (or `vehicle`'s) topic, undeclared by `close` after the
         subscribers, so that no handler puts on it once it is gone."""
         key = keys.key(vehicle or self.vehicle, service or self.service, topic)
-        pub = Publisher(self.session, key, source=self.service)
+        if keys.source_policy(service or self.service, topic) != keys.ANY_SOURCE:
+            self.claim(key)
+        pub = Publisher(self.session, key, source=self.service, instance=self.instance)
         self._publishers.append(pub)
         return pub
+
+    def claim(self, key: str) -> None:
+        """Claim key as its one producer before publishing it (services/runtime/producers.py):
+        ProducerConflictError (this node closed) when another live producer holds it. The claim is
+        watched for the rest of the node's life: a younger producer that tries is logged (it
+        refuses itself), an older one that comes to light late ends this process (exit 2)."""
+        if not self._settled:
+            self._settled = True
+            if not self.alone:
+                producers.settle(lambda: len(list(self.session.info.peers_zid())),
+                                 min_peers=1)
+        mine = producers.Claim(key, self.service, self.instance, self.started_ns, self.stack,
+                               self.host)
+        try:
+            self._claims.append(producers.claim_producer(self.session, mine, self.replaces))
+        except producers.ProducerConflictError:
+            self.close()
+            raise
+        self._subscribers.append(self.session.liveliness().declare_subscriber(
+            keys.claims_of(key), lambda sample: self._on_claim(mine, sample)))
+
+    def _on_claim(self, mine: producers.Claim, sample: zenoh.Sample) -> None:
+        if sample.kind != zenoh.SampleKind.PUT:
+            return
+        try:
+            other = producers.Claim.parse(str(sample.key_expr))
+        except ValueError:
+            return
+        if producers.conflicts(mine, [other], self.replaces):
+            line = str(producers.ProducerConflictError(mine, other))
+            print(f"{self.service}: {line}", file=sys.stderr, flush=True)
+            _log.error("%s", line)
+            os._exit(EXIT_CONFLICT)
+        if other.instance != mine.instance and producers.conflicts(other, [mine]):
+            _log.warning("refused a second producer of %s: %s tried to start beside this "
+                         "one (%s)", key_topic(mine.key), other.describe(), mine.describe())
 
     def subscribe(
         self,
@@ -231,11 +287,13 @@ class ZenohNode:
             if any("/" in t for t in handlers):
                 raise ValueError("subscribe_topics: topics of one key chunk only")
             keyexpr = f"{prefix}/*"
-        routes: dict[str, tuple[Callable[..., None], codec.Decoder, str]] = {}
+        routes: dict[str, tuple[Callable[..., None], codec.Decoder, str,
+                                producers.SourceLock]] = {}
 
-        def route_of(key: str) -> tuple[Callable[..., None], codec.Decoder, str] | None:
-            """(handler, decoder, vehicle) of a key (made at its first sample with every
-            vehicle), None for a key of another topic."""
+        def route_of(key: str) -> tuple[Callable[..., None], codec.Decoder, str,
+                                        producers.SourceLock] | None:
+            """(handler, decoder, vehicle, source lock) of a key (made at its first sample
+            with every vehicle), None for a key of another topic."""
             route = routes.get(key)
             if route is None and every_vehicle:
                 try:
@@ -244,13 +302,15 @@ class ZenohNode:
                     return None
                 if s != service or t not in handlers:
                     return None
-                route = routes[key] = (handlers[t], codec.decoder_for_key(key, self.drops), v)
+                route = routes[key] = (handlers[t], codec.decoder_for_key(key, self.drops), v,
+                                       producers.SourceLock(keys.source_policy(s, t)))
             return route
 
         if not every_vehicle:
             for t, h in handlers.items():
                 key = keys.key(vehicle, service, t)
-                routes[key] = (h, codec.decoder_for_key(key, self.drops), vehicle)
+                routes[key] = (h, codec.decoder_for_key(key, self.drops), vehicle,
+                               producers.SourceLock(keys.source_policy(service, t)))
         remote = self.role is not None and access.SERVICE_ROLE.get(service) not in (
             None, self.role)
 
@@ -266,7 +326,7 @@ class ZenohNode:
                 if now - taken.get(key, float("-inf")) < min_interval_s:
                     return
                 taken[key] = now
-            handler, decoder, source = route
+            handler, decoder, source, lock = route
             msg = decoder(sample.payload, key=key, encoding=str(sample.encoding))
             if msg is None:
                 return
@@ -277,6 +337,10 @@ class ZenohNode:
             verdict = arrival_verdict(msg.header.stamp_ns, arrival, max_age_s)
             if verdict is not None:
                 self.drops.drop(key, *verdict)
+                return
+            foreign = lock.admit(msg.header.source, msg.header.instance, time.monotonic())
+            if foreign is not None:
+                self.drops.drop(key, "foreign-source", foreign)
                 return
             try:
                 if every_vehicle:
@@ -336,7 +400,7 @@ class ZenohNode:
         if self._status_thread is not None:
             self._status_thread.join(timeout=2.0)
         self.unsubscribe()
-        for declared in (self._token, self._settings_queryable):
+        for declared in (self._token, self._settings_queryable, *self._claims):
             if declared is not None:
                 with contextlib.suppress(Exception):
                     declared.undeclare()

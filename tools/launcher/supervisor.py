@@ -57,7 +57,13 @@ from typing import IO, Any
 import zenoh
 
 from activeteleop.protocol import keys
-from activeteleop.services.runtime import clock_sync, host_router, run_state, zenoh_config
+from activeteleop.services.runtime import (
+    clock_sync,
+    host_router,
+    producers,
+    run_state,
+    zenoh_config,
+)
 from activeteleop.tools.launcher.stack import (
     RouterSpec,
     ServiceSpec,
@@ -388,6 +394,10 @@ class Supervisor:
             self._session.liveliness().declare_subscriber(
                 keys.all_liveliness(vehicle), self._on_token, history=True)
             for vehicle in self.stack.vehicles]
+        self._liveliness_subs += [
+            self._session.liveliness().declare_subscriber(keys.all_claims(vehicle),
+                                                          self._on_claim)
+            for vehicle in self.stack.vehicles]
 
     def _token_name(self, vehicle: str, service: str) -> str:
         """Who the events of a token are of (the module's docstring)."""
@@ -413,6 +423,26 @@ class Supervisor:
                 self._tokens.pop((vehicle, service, instance), None)
         self._event(self._token_name(vehicle, service), "token" if alive else "token-lost",
                     key=str(sample.key_expr))
+
+    def _on_claim(self, sample: zenoh.Sample) -> None:
+        """A producer's claim of a key of the stack's vehicles (services/runtime/producers.py)
+        by a process that is none of this stack's services: logged (it refuses itself when one
+        of ours holds the key)."""
+        if sample.kind != zenoh.SampleKind.PUT:
+            return
+        try:
+            claim = producers.Claim.parse(str(sample.key_expr))
+        except ValueError:
+            return
+        ours = {s.instance for s in self._services.values() if s.instance}
+        if claim.instance in ours:
+            return
+        vehicle, service, topic = keys.parse(claim.key)
+        self._event(LAUNCHER, "foreign-producer", key=claim.key, producer=claim.service,
+                    instance=claim.instance, host=claim.host, stack=claim.stack)
+        self._say(f"a producer from outside this stack claimed {vehicle}/{service}/{topic}: "
+                  f"{claim.describe()} (one source per vehicle: it refuses to run beside "
+                  "this stack's)")
 
     def _close_zenoh(self) -> None:
         if self._session is not None:
@@ -503,10 +533,13 @@ class Supervisor:
         log = None
         if self.out_dir is not None:
             log = open(self.out_dir / "logs" / f"{spec.name}.log", "a", encoding="utf-8")  # noqa: SIM115
-        s.instance = secrets.token_hex(4)
+        replaced, s.instance = s.instance, secrets.token_hex(4)
+        env = self._env(spec, s.instance)
+        if replaced:
+            env[zenoh_config.ENV_REPLACES] = replaced
         try:
             proc = subprocess.Popen(
-                argv, env=self._env(spec, s.instance), cwd=self._cwd(spec),
+                argv, env=env, cwd=self._cwd(spec),
                 stdin=subprocess.DEVNULL,
                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True,
             )

@@ -1,0 +1,146 @@
+"""One vehicle, one source (issue 25), with real processes: a second simulator started by hand
+beside a running stack runs alone on a bus of its own; told to join, it refuses with exit 2
+and one line naming the running one, and the launcher logs the attempt; a forged command of
+another instance is dropped by the vehicle, which follows its own master."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from activeteleop.protocol import codec, keys, messages
+from activeteleop.protocol.generated import messages_pb2 as pb
+from activeteleop.services.runtime import run_state, zenoh_config
+
+STACK = """
+name = "one"
+[services.uav-sim]
+command = "{python} -m activeteleop run uav-sim"
+[services.master]
+command = "{python} -m activeteleop run master --config MASTER"
+depends_on = ["uav-sim"]
+"""
+
+
+class States:
+    """Every UavState of the bus, decoded, with its arrival time."""
+
+    def __init__(self) -> None:
+        self.decode = codec.Decoder(pb.UavState)
+        self.lock = threading.Lock()
+        self.got: list[tuple[float, pb.UavState]] = []
+
+    def __call__(self, sample: zenoh.Sample) -> None:
+        msg = self.decode(sample.payload)
+        if msg is not None:
+            with self.lock:
+                self.got.append((time.monotonic(), msg))
+
+    def since(self, t0: float) -> list[pb.UavState]:
+        with self.lock:
+            return [m for t, m in self.got if t >= t0]
+
+
+def _start_stack(tmp: Path, env: dict) -> subprocess.Popen:
+    (tmp / "master.toml").write_text('[master]\noperator = "released"\nrealtime = false\n')
+    stack = tmp / "one.toml"
+    stack.write_text(STACK.replace("MASTER", str(tmp / "master.toml")))
+    return subprocess.Popen([sys.executable, "-m", "activeteleop", "up", str(stack),
+                             "--duration", "90", "--out", str(tmp / "out")], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+
+
+def _second_uav_sim(tmp: Path, env: dict, *args: str) -> subprocess.Popen:
+    (tmp / "far.toml").write_text("[uav-sim]\nstart_x = 100.0\nrealtime = false\n")
+    return subprocess.Popen([sys.executable, "-m", "activeteleop", "run", "uav-sim",
+                             "--config", str(tmp / "far.toml"), *args], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+
+
+def _stop(proc: subprocess.Popen) -> tuple[str, str]:
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGTERM)
+    try:
+        return proc.communicate(timeout=20)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        return proc.communicate()
+
+
+def test_a_second_simulator_never_feeds_the_running_stack(tmp_path):
+    run_dir = tmp_path / "run"
+    env = {k: v for k, v in os.environ.items() if not k.startswith("ACTIVETELEOP_")}
+    env["ACTIVETELEOP_RUN_DIR"] = str(run_dir)
+    launcher = _start_stack(tmp_path, env)
+    session = None
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and not run_state.live(run_dir):
+            time.sleep(0.1)
+        (record,) = run_state.live(run_dir)
+        session = zenoh.open(zenoh_config.attached_config(record, "test"))
+        states = States()
+        session.declare_subscriber(keys.key("uav1", "uav-sim", "state"), states)
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and len(states.since(0)) < 100:
+            time.sleep(0.1)
+        own = states.since(0)[-1].header
+        assert own.source == "uav-sim" and len(own.instance) == 8
+
+        # alone: a bus of its own, said on its first line; not a sample reaches the stack
+        t0 = time.monotonic()
+        alone = _second_uav_sim(tmp_path, env)
+        time.sleep(6.0)
+        out, err = _stop(alone)
+        assert err.splitlines()[0].startswith("uav-sim: alone on a bus of its own (listening "
+                                              "on unixsock-stream/"), err
+        seen = states.since(t0)
+        assert len(seen) > 500
+        assert {(m.header.source, m.header.instance) for m in seen} == {
+            (own.source, own.instance)}
+        assert max(abs(m.position_m.x) for m in seen) < 1.0
+
+        # told to join: exit 2, one line naming the running producer, the launcher says so
+        t0 = time.monotonic()
+        joining = _second_uav_sim(tmp_path, env, "--stack", "one")
+        try:
+            code = joining.wait(timeout=30)
+        finally:
+            out, err = _stop(joining)
+        assert code == 2, err
+        (line,) = [ln for ln in err.splitlines() if ln.startswith("activeteleop run uav-sim:")]
+        assert (f"uav1's uav-sim/state is already produced by uav-sim (host "
+                f"{os.uname().nodename}") in line
+        assert f"stack one, instance {own.instance})" in line
+        assert all(m.header.instance == own.instance for m in states.since(t0))
+        log = (tmp_path / "out" / "launcher.log").read_text()
+        assert "a producer from outside this stack claimed uav1/uav-sim/state: uav-sim" in log
+
+        # a forged command (a valid message of another instance, put without a claim) is
+        # dropped: the vehicle holds still under its own master's zero command
+        key = keys.key("uav1", "master", "command")
+        stamper = codec.HeaderStamper("master", instance="forged01")
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 3.0:
+            msg = messages.velocity_command(stamper.header(time.time_ns()), [5.0, 0.0])
+            session.put(key, codec.encode(msg), encoding=codec.encoding(pb.VelocityCommand))
+            time.sleep(0.02)
+        during = states.since(t0)
+        assert len(during) > 300
+        assert max(float(np.hypot(m.velocity_mps.x, m.velocity_mps.y)) for m in during) < 0.01
+        uav_log = (tmp_path / "out" / "logs" / "uav-sim.log").read_text()
+        assert "foreign-source" in uav_log and "from master/forged01" in uav_log
+    finally:
+        if session is not None:
+            session.close()
+        _stop(launcher)
