@@ -15,9 +15,11 @@ from pathlib import Path
 
 import numpy as np
 import zenoh
+from support import bus_messages
 
 from activeteleop.protocol import codec, keys, messages
 from activeteleop.protocol.generated import messages_pb2 as pb
+from activeteleop.services.recorder.recorder import McapRecorder
 from activeteleop.services.runtime import run_state, zenoh_config
 
 STACK = """
@@ -140,6 +142,22 @@ def test_a_second_simulator_never_feeds_the_running_stack(tmp_path):
         assert max(float(np.hypot(m.velocity_mps.x, m.velocity_mps.y)) for m in during) < 0.01
         uav_log = (tmp_path / "out" / "logs" / "uav-sim.log").read_text()
         assert "foreign-source" in uav_log and "from master/forged01" in uav_log
+
+        # a replay into the running vehicle's id is refused; into an id of its own it plays
+        recording = tmp_path / "old.mcap"
+        rec = McapRecorder(recording, chunk_size=4096)
+        for i, (key, payload) in enumerate(bus_messages(60)):
+            rec.write(key, payload, 1_700_000_000_000_000_000 + i * 10_000_000)
+        rec.close()
+        replay = [sys.executable, "-m", "activeteleop", "replay", str(recording), "--quiet"]
+        refused = subprocess.run(replay, env=env, capture_output=True, text=True, timeout=60)
+        assert refused.returncode == 2, refused.stderr
+        assert "already produced by" in refused.stderr and "--remap" in refused.stderr
+        remapped = subprocess.run(
+            [*replay, "--remap", "activeteleop/v1/uav1=activeteleop/v1/uav9"], env=env,
+            capture_output=True, text=True, timeout=60)
+        assert remapped.returncode == 0, remapped.stderr
+        assert "published 60 messages" in remapped.stdout
     finally:
         if session is not None:
             session.close()

@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import secrets
 import sys
 import threading
 import time
@@ -50,6 +51,7 @@ import numpy as np
 from activeteleop.protocol import codec, keys, messages
 from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.runtime import run_state
+from activeteleop.services.runtime.producers import ProducerConflictError
 from activeteleop.tools import mcap_io
 from activeteleop.tools.playback import PLAYING, PlaybackClock
 from activeteleop.tools.replay_foxglove import ServeError
@@ -177,11 +179,15 @@ def replay_online(
 
         session = zenoh_config.open_session(attach=True)
     publishers: dict[str, object] = {}
+    claims: list[object] = []
     result = ReplayResult()
+    me = secrets.token_hex(4)
+    started_ns = time.time_ns()
 
     def publisher(key: str, schema_name: str):
         pub = publishers.get(key)
         if pub is None:
+            claims.extend(_claim(session, key, me, started_ns))
             kwargs = {"congestion_control": zenoh.CongestionControl.BLOCK}
             if schema_name:
                 kwargs["encoding"] = codec.ENCODING_PREFIX + schema_name
@@ -255,9 +261,9 @@ def replay_online(
     finally:
         if served is not None:
             served.stop()
-        for pub in publishers.values():
+        for declared in (*publishers.values(), *claims):
             with contextlib.suppress(Exception):
-                pub.undeclare()
+                declared.undeclare()
         if own:
             session.close()
     return result
@@ -295,6 +301,22 @@ def _wait_for_seek(clock: PlaybackClock, cond: threading.Condition,
                 return target
             cond.wait(0.1)
     return None
+
+
+def _claim(session, key: str, instance: str, started_ns: int) -> list:
+    """The replay's claim of a key it publishes (services/runtime/producers.py): [] for a key
+    outside the key table or one any number may produce; ProducerConflictError when a live
+    producer holds it (a replay into a running vehicle's id: remap it to a new one)."""
+    from activeteleop.services.runtime import producers
+
+    try:
+        _, service, topic = keys.parse(key)
+    except ValueError:
+        return []
+    if keys.source_policy(service, topic) == keys.ANY_SOURCE:
+        return []
+    mine = producers.Claim(key, "replay", instance, started_ns, "-", producers.host_chunk())
+    return [producers.claim_producer(session, mine)]
 
 
 class NoPeerError(RuntimeError):
@@ -478,6 +500,10 @@ def main(args) -> int:
     except (ServeError, NoPeerError) as exc:
         print(f"activeteleop replay: {exc}", file=sys.stderr)
         return 1
+    except ProducerConflictError as exc:
+        print(f"activeteleop replay: {exc}; --remap it into a vehicle id of its own",
+              file=sys.stderr)
+        return 2
     print(f"read: {report.summary()}")
     if not report.complete:
         print(f"replay: the recording is truncated; replayed what was recovered "
