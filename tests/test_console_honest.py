@@ -15,7 +15,13 @@ import time
 import numpy as np
 
 from activeteleop.protocol.generated import messages_pb2 as pb
-from activeteleop.tools.console_browser import EMULATOR_SERVICES, browser, console_stack, open_page
+from activeteleop.tools.console_browser import (
+    EMULATOR_CAMERA_SERVICES,
+    EMULATOR_SERVICES,
+    browser,
+    console_stack,
+    open_page,
+)
 
 UNKNOWN = re.compile(r"unknown \((\d+) s old\)")
 
@@ -91,11 +97,14 @@ def test_stale_readings_are_greyed_with_their_age_when_the_vehicle_or_the_stack_
         time.sleep(1.2)
         assert _heartbeat_s(page) - before >= 1.0
         page.screenshot(path=str(tmp_path / "console-stopped.png"))
-        assert not errors, errors
+        assert _aged(page, "camera") or _text(page, "no-image") == "waiting for the camera"
+        refused = [e for e in errors if "ERR_CONNECTION_REFUSED" in e]   # its reconnections
+        assert not [e for e in errors if e not in refused], errors
 
 
 def test_a_cpu_throttled_page_flies_arm_takeoff_engage_and_land(tmp_path):
-    with console_stack(tmp_path, EMULATOR_SERVICES) as (url, bus, _, _sup), browser() as b:
+    with console_stack(tmp_path, EMULATOR_CAMERA_SERVICES) as (url, bus, _, _sup), \
+            browser() as b:
         bus.follow("vehicle", "mavlink-bridge", "vehicle", pb.VehicleStatus)
         bus.follow("uav", "uav-sim", "state", pb.UavState)
         errors: list[str] = []
@@ -119,6 +128,7 @@ def test_a_cpu_throttled_page_flies_arm_takeoff_engage_and_land(tmp_path):
         shown.append(_act(page, bus, "land", lambda m: "LAND" in m.mode.upper()))
         assert page.locator("#alert").is_hidden(), _text(page, "alert-text")
         flow = page.evaluate("lastStatus.flow")
+        assert flow["sent"]["image"] > 0                       # the images came too
         print(f"throttled 6x: click to dialog {np.round(shown, 2).tolist()} s; statuses sent "
               f"{flow['sent']['status']}, skipped {flow['skipped']['status']}; images sent "
               f"{flow['sent']['image']}, skipped {flow['skipped']['image']}")

@@ -14,8 +14,10 @@ import shutil
 from collections.abc import Iterator
 from pathlib import Path
 
+from activeteleop import deploy
 from activeteleop.services.runtime import zenoh_config
 from activeteleop.tools.launcher.background import Bus, running_stack
+from activeteleop.tools.launcher.supervisor import Supervisor
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
@@ -44,6 +46,13 @@ depends_on = ["mavlink-bridge"]
 command = "{python} -m activeteleop run operator-console --config CONSOLE"
 """
 
+#: The emulator's stack with the rendered camera of PX4 SITL (deploy/config/camera-sitl.toml):
+#: the page gets the images too.
+EMULATOR_CAMERA_SERVICES = EMULATOR_SERVICES + """
+[services.camera]
+command = "{python} -m activeteleop run camera --config CAMERA"
+depends_on = ["mavlink-bridge"]
+"""
 
 EMULATOR_ARGS = ("--flavour px4 --url udpout:127.0.0.1:UDP --takeoff-speed 6 "
                  "--state-interval 0")
@@ -53,17 +62,26 @@ EMULATOR_ARGS = ("--flavour px4 --url udpout:127.0.0.1:UDP --takeoff-speed 6 "
 def stack(tmp: Path, services: str) -> Iterator[tuple[str, Bus, list[str]]]:
     """The services (SIM_SERVICES or EMULATOR_SERVICES) running in tmp, with the console on
     a free port: yields (its URL, a Bus, the launcher's lines)."""
+    with console_stack(tmp, services) as (url, bus, lines, _):
+        yield url, bus, lines
+
+
+@contextlib.contextmanager
+def console_stack(tmp: Path, services: str, console_extra: str = ""
+                  ) -> Iterator[tuple[str, Bus, list[str], Supervisor]]:
+    """`stack`, and its Supervisor (to stop it, or one service, mid-flight); console_extra:
+    more lines of the console's settings table."""
     port = zenoh_config.free_port()
     udp = zenoh_config.free_port()
-    (tmp / "console.toml").write_text(f'[operator-console]\nport = {port}\n')
+    (tmp / "console.toml").write_text(f'[operator-console]\nport = {port}\n{console_extra}')
     (tmp / "master.toml").write_text('[master]\noperator = "console"\nrealtime = false\n')
     (tmp / "bridge.toml").write_text(f'[mavlink-bridge]\nurl = "udpin:127.0.0.1:{udp}"\n'
                                      "flight_height_m = 32.0\n")
     words = {"EMULATOR_ARGS": EMULATOR_ARGS, "CONSOLE": str(tmp / "console.toml"),
              "MASTER": str(tmp / "master.toml"), "BRIDGE": str(tmp / "bridge.toml"),
-             "UDP": str(udp)}
-    with running_stack(tmp, services, "operator-console", words) as (_, bus, lines):
-        yield f"http://127.0.0.1:{port}/", bus, lines
+             "UDP": str(udp), "CAMERA": str(deploy.DIR / "config" / "camera-sitl.toml")}
+    with running_stack(tmp, services, "operator-console", words) as (sup, bus, lines):
+        yield f"http://127.0.0.1:{port}/", bus, lines, sup
 
 
 @contextlib.contextmanager

@@ -165,9 +165,17 @@ class PilotSeat:
 
     def confirm(self, client: str, token: int, t: float) -> str | None:
         """The action a valid token confirms (once), or None."""
+        return self.confirm_verdict(client, token, t)[0]
+
+    def confirm_verdict(self, client: str, token: int, t: float) -> tuple[str | None, str]:
+        """(the action a valid token confirms, "") once, or (None, why it does not)."""
         pending = self._pending.pop(token, None)
-        if pending is None or pending.client != client or client != self.pilot:
-            return None
+        if pending is None:
+            return None, "that confirmation was already used, cancelled or never asked for"
+        if client != self.pilot or pending.client != client:
+            return None, "only the pilot who asked confirms"
         if t > pending.expires:
-            return None
-        return pending.action
+            late = t - pending.expires
+            return None, (f"the confirmation of {pending.action} came {late:.1f} s after its "
+                          f"{self.confirm_timeout_s:g} s ran out: ask again")
+        return pending.action, ""

@@ -7,11 +7,13 @@ internet) and one WebSocket per page at ``/ws``:
 - to the page: its role (``hello``), the status at ``status_hz`` (ConsoleTelemetry.snapshot,
   the seat and the input being sent), the camera image as JPEG at up to ``image_hz`` (binary
   frames; the raw image encoded here, or the vehicle's preview JPEG as it came when the raw
-  image does not cross the link; a slow page gets the newest, never a queue), confirmation
-  requests;
+  image does not cross the link), confirmation requests with their time to live, refusals
+  with their reason. A slow page gets the newest status and image, never a queue: one of each
+  in flight until the page acknowledges it (Page);
 - from the page, JSON: ``input`` (x east, y north in the unit disc, the dead-man, the device),
   ``hidden``, ``action`` / ``confirm`` (the two steps of a vehicle action), ``request_control``,
-  ``hand_over``, ``give_up``. A malformed message is counted (the status's drops) and dropped.
+  ``hand_over``, ``give_up``, ``ack`` (a status or an image drawn). A malformed message is
+  counted (the status's drops) and dropped.
 
 The pilot's input (seat.py: zero when released, hidden, stale after ``input_timeout_s`` or
 disconnected) is published at ``input_hz`` as OperatorInput on ``operator/input``; confirmed
@@ -61,6 +63,7 @@ class ConsoleSettings:
     image_hz: float = 10.0
     jpeg_quality: int = 80
     input_timeout_s: float = 0.2
+    confirm_timeout_s: float = 10.0
     takeoff_altitude_m: float = 0.0
     allowed_origins: tuple[str, ...] = ()
 
@@ -83,7 +86,7 @@ def check_settings(s: ConsoleSettings) -> ConsoleSettings:
         raise ValueError(f"{SERVICE}.host must be a non-empty string")
     if not 0 <= s.port <= 65535:
         raise ValueError(f"{SERVICE}.port must be in 0..65535 (0: any free port), got {s.port}")
-    for name in ("input_hz", "status_hz", "image_hz", "input_timeout_s"):
+    for name in ("input_hz", "status_hz", "image_hz", "input_timeout_s", "confirm_timeout_s"):
         if not getattr(s, name) > 0:
             raise ValueError(f"{SERVICE}.{name} must be > 0, got {getattr(s, name)!r}")
     if not 1 <= s.jpeg_quality <= 100:
@@ -93,31 +96,71 @@ def check_settings(s: ConsoleSettings) -> ConsoleSettings:
     return s
 
 
-class Page:
-    """One connected page: its socket and the newest status and image still to send."""
+#: A status or image the page has not acknowledged within this long is taken as lost: the next
+#: one goes anyway (a page that never acknowledges still gets one every ACK_TIMEOUT_S).
+ACK_TIMEOUT_S = 2.0
+FLOWS = ("status", "image")
 
-    def __init__(self, client: str, ws: web.WebSocketResponse) -> None:
+
+class Page:
+    """One connected page: its socket, the newest status and image still to send, and their
+    flow control. Of each flow one message is in flight at a time: the next goes once the page
+    has acknowledged the last (it sends ``ack`` when it has drawn it) or after ACK_TIMEOUT_S, so
+    a slow page gets the newest and never a queue, in the kernel's buffers or in its own; what
+    was replaced unsent is counted (`skipped`: the back-pressure). Control messages
+    (confirmation requests, refusals, roles) go at once."""
+
+    def __init__(self, client: str, ws: web.WebSocketResponse,
+                 clock=time.monotonic) -> None:
         self.client = client
         self.ws = ws
+        self.clock = clock
         self.wake = asyncio.Event()
-        self.status: str | None = None
-        self.image: bytes | None = None
+        self.pending: dict[str, str | bytes | None] = dict.fromkeys(FLOWS)
+        self.in_flight: dict[str, float | None] = dict.fromkeys(FLOWS)
+        self.sent = dict.fromkeys(FLOWS, 0)
+        self.skipped = dict.fromkeys(FLOWS, 0)
         self.control: list[str] = []
+
+    def offer(self, flow: str, payload: str | bytes) -> None:
+        """The newest status or image for this page (an unsent older one is skipped)."""
+        if self.pending[flow] is not None:
+            self.skipped[flow] += 1
+        self.pending[flow] = payload
+        self.wake.set()
+
+    def ack(self, flow: str) -> None:
+        if flow not in FLOWS:
+            raise ValueError(f"unknown flow {flow!r}")
+        self.in_flight[flow] = None
+        self.wake.set()
+
+    def due(self, now: float) -> dict[str, str | bytes]:
+        """What may go now (taken off `pending`)."""
+        out = {}
+        for flow in FLOWS:
+            sent_at = self.in_flight[flow]
+            if self.pending[flow] is not None and (sent_at is None
+                                                   or now - sent_at > ACK_TIMEOUT_S):
+                out[flow] = self.pending[flow]
+                self.pending[flow] = None
+                self.in_flight[flow] = now
+                self.sent[flow] += 1
+        return out
 
     async def sender(self) -> None:
         while not self.ws.closed:
             await self.wake.wait()
             self.wake.clear()
             control, self.control = self.control, []
-            status, self.status = self.status, None
-            image, self.image = self.image, None
+            due = self.due(self.clock())
             try:
                 for text in control:
                     await self.ws.send_str(text)
-                if status is not None:
-                    await self.ws.send_str(status)
-                if image:
-                    await self.ws.send_bytes(image)
+                if "status" in due:
+                    await self.ws.send_str(due["status"])
+                if "image" in due:
+                    await self.ws.send_bytes(due["image"])
             except (ConnectionError, RuntimeError):
                 return
 
@@ -134,7 +177,8 @@ class Console:
         self.zn = zn
         self.lock = threading.Lock()
         self.telemetry = ConsoleTelemetry()
-        self.seat = PilotSeat(input_timeout_s=s.input_timeout_s)
+        self.seat = PilotSeat(input_timeout_s=s.input_timeout_s,
+                              confirm_timeout_s=s.confirm_timeout_s)
         self.pages: dict[str, Page] = {}
         self.image: pb.CameraImage | pb.CameraJpeg | None = None
         self.image_seq = -1
@@ -200,6 +244,7 @@ class Console:
         snapshot["drops"]["operator-console (page messages)"] = self.bad_messages
         snapshot.update(
             type="status", role=self.seat.role(page.client), client=page.client,
+            flow={"sent": dict(page.sent), "skipped": dict(page.skipped)},
             seat={"pilot": self.seat.pilot, "requests": list(self.seat.requests),
                   "pages": len(self.pages)},
             input={"deflection": [round(float(v), 3) for v in inp.deflection],
@@ -236,11 +281,13 @@ class Console:
                 page.send({"type": "refused", "text": "only the pilot commands the vehicle"})
             else:
                 page.send({"type": "confirm", "token": token, "action": msg["action"],
-                           "text": CONFIRM_TEXT[msg["action"]]})
+                           "text": CONFIRM_TEXT[msg["action"]],
+                           "expires_in_s": seat.confirm_timeout_s})
         elif kind == "confirm":
-            action = seat.confirm(client, int(msg["token"]), t)
+            action, why = seat.confirm_verdict(client, int(msg["token"]), t)
             if action is None:
-                page.send({"type": "refused", "text": "confirmation expired or not yours"})
+                _log.warning("page %s: confirmation refused: %s", client, why)
+                page.send({"type": "refused", "text": why})
             else:
                 self.send_action(action)
                 page.send({"type": "sent", "action": action})
@@ -255,6 +302,8 @@ class Console:
         elif kind == "give_up":
             seat.give_up(client)
             self.broadcast_roles()
+        elif kind == "ack":
+            page.ack(str(msg["what"]))
         else:
             raise ValueError(f"unknown message type {kind!r}")
 
@@ -290,7 +339,8 @@ class Console:
             sender.cancel()
             self.publish_input()           # a lost pilot is zero now, not at the next tick
             self.broadcast_roles()
-            _log.info("page %s left (%d pages)", client, len(self.pages))
+            _log.info("page %s left (%d pages); sent %s, skipped for a slow page %s", client,
+                      len(self.pages), page.sent, page.skipped)
         return ws
 
     # ---- periodic tasks --------------------------------------------------------------------
@@ -305,8 +355,7 @@ class Console:
         period = 1.0 / self.s.status_hz
         while True:
             for page in list(self.pages.values()):
-                page.status = self.status_text(page)
-                page.wake.set()
+                page.offer("status", self.status_text(page))
             await asyncio.sleep(period)
 
     async def image_loop(self) -> None:
@@ -324,8 +373,7 @@ class Console:
                 data = await asyncio.get_running_loop().run_in_executor(
                     None, jpeg, image, self.s.jpeg_quality)
             for page in list(self.pages.values()):
-                page.image = data
-                page.wake.set()
+                page.offer("image", data)
 
 
 async def _index(_request: web.Request) -> web.FileResponse:

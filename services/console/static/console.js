@@ -7,14 +7,21 @@ const GAMEPAD_DEAD_ZONE = 0.12;
 const MAX_FORCE_N = 3.3;         // the master's peak force (DeviceParams.max_force)
 const ACTION_LABELS = { arm: "Arm", takeoff: "Take off", engage: "Engage", hold: "Hold",
                         land: "Land", disarm: "Disarm" };
+// A reading older than this (s) is shown greyed with its age: the vehicle's status comes at
+// 2 Hz, its state at 200 Hz (uav-sim), the map at 1-2 Hz.
+const FRESH_S = { vehicle: 2.0, state: 1.0, gps: 2.5, command: 1.0, force: 1.0, master: 1.0,
+                  map: 3.0 };
 const $ = (id) => document.getElementById(id);
 
 let ws = null;
 let role = "viewer";
 let client = null;
 let lastStatus = null;
+let statusAt = null;             // performance.now() when lastStatus arrived
 let lastImage = null;
+let imageAt = null;              // performance.now() when lastImage arrived
 let pendingToken = null;
+let confirmDeadline = null;      // performance.now() when the pending confirmation expires
 let handoverFrom = null;
 const pointer = { active: false, x: 0, y: 0, id: null };
 const keys = new Set();
@@ -200,38 +207,103 @@ function ms(seconds) {
   return seconds === null || seconds === undefined ? "-" : fmt(seconds * 1000, 0, " ms");
 }
 
+function socketOpen() { return ws !== null && ws.readyState === WebSocket.OPEN; }
+
+// The age (s) now of a reading that was `ageAtStatus` old when the last status was made: it
+// keeps counting when the status or the socket stops.
+function ageNow(ageAtStatus) {
+  if (ageAtStatus === null || ageAtStatus === undefined) return null;
+  return ageAtStatus + (performance.now() - statusAt) / 1000;
+}
+
+function isFresh(ageAtStatus, kind) {
+  const age = ageNow(ageAtStatus);
+  return socketOpen() && (performance.now() - statusAt) / 1000 < 1.5 && age !== null &&
+    age <= FRESH_S[kind];
+}
+
+function oldText(age) { return age === null ? "never seen" : `${Math.round(age)} s old`; }
+
+// Show a reading: as is while fresh; else greyed, with its age ("unknown" for a state that may
+// have changed since: armed, mode, link).
+function reading(id, text, ageAtStatus, kind, unknownWhenOld = false) {
+  const el = $(id);
+  if (isFresh(ageAtStatus, kind) || text === "-") {
+    el.textContent = text;
+    el.classList.remove("aged");
+    return;
+  }
+  const age = oldText(ageNow(ageAtStatus));
+  el.textContent = unknownWhenOld ? `unknown (${age})` : `${text} (${age})`;
+  el.classList.add("aged");
+}
+
 function showStatus(s) {
   lastStatus = s;
+  statusAt = performance.now();
+  render();
+  send({ type: "ack", what: "status" });
+}
+
+function render() {
+  const s = lastStatus;
+  if (!s) return;
   const veh = s.vehicle;
-  $("autopilot").textContent = veh.autopilot === null ? "simulated (uav-sim)" : veh.autopilot;
-  $("armed").textContent = veh.autopilot === null ? "-" : (veh.armed ? "armed" : "disarmed");
-  $("mode").textContent = veh.autopilot === null ? (veh.flight || "-") : (veh.mode || "-");
-  $("altitude").textContent = fmt(veh.altitude_m, 1, " m");
-  $("gps").textContent = veh.gps ? `${fmt(veh.gps.sigma_m, 1)} m, ${fmt(veh.gps.age_s, 1)} s old` : "-";
-  $("vehicle-link").textContent = veh.autopilot === null ? "bus" :
-    (veh.connected ? "connected" : "LOST");
-  $("heartbeat").textContent = veh.autopilot === null ? "-" : fmt(veh.heartbeat_age_s, 1, " s");
+  const sim = veh.autopilot === null;
+  const vAge = sim ? veh.state_age_s : veh.status_age_s;
+  reading("autopilot", sim ? "simulated (uav-sim)" : veh.autopilot, vAge, sim ? "state" : "vehicle");
+  reading("armed", sim ? "-" : (veh.armed ? "armed" : "disarmed"), vAge, "vehicle", true);
+  reading("mode", sim ? (veh.flight || "-") : (veh.mode || "-"), vAge, sim ? "state" : "vehicle",
+          true);
+  reading("altitude", fmt(veh.altitude_m, 1, " m"), veh.state_age_s, "state");
+  const gps = veh.gps;
+  reading("gps", gps ? `${fmt(gps.sigma_m, 1)} m` : "-", gps ? gps.age_s : null, "gps");
+  reading("vehicle-link", sim ? "bus" : (veh.connected ? "connected" : "LOST"), vAge,
+          sim ? "state" : "vehicle", true);
+  const hb = sim ? null : ageNow(veh.heartbeat_age_s === undefined ? null :
+    veh.heartbeat_age_s + (veh.status_age_s || 0));
+  reading("heartbeat", sim || hb === null ? "-" : fmt(hb, 1, " s"), vAge, "vehicle");
+  const vehicleFresh = isFresh(vAge, sim ? "state" : "vehicle");
+  if (!vehicleFresh && !sim && hb !== null) {
+    $("heartbeat").textContent = `${fmt(hb, 1, " s")} (no status for ${Math.round(ageNow(vAge))} s)`;
+  }
   $("event").textContent = veh.event || "";
+  $("event").classList.toggle("aged", !vehicleFresh);
+  const imageOld = lastImage !== null && (!socketOpen() || performance.now() - imageAt > 2000);
+  camera.classList.toggle("aged", imageOld);
+  if (imageOld) {
+    $("no-image").hidden = false;
+    $("no-image").textContent = `camera image ${Math.round((performance.now() - imageAt) / 1000)} s old`;
+  } else if (lastImage !== null) {
+    $("no-image").hidden = true;
+  }
   const cmd = s.command;
-  $("vs").textContent = cmd.v_s ? `(${fmt(cmd.v_s[0])}, ${fmt(cmd.v_s[1])}) m/s` : "-";
+  reading("vs", cmd.v_s ? `(${fmt(cmd.v_s[0])}, ${fmt(cmd.v_s[1])}) m/s` : "-", cmd.age_s,
+          "command");
   const f = s.force;
-  $("fa").textContent = f.f_a ? `(${fmt(f.f_a[0])}, ${fmt(f.f_a[1])}) N, ${ms(f.age_s)} old` : "-";
+  reading("fa", f.f_a ? `(${fmt(f.f_a[0])}, ${fmt(f.f_a[1])}) N` : "-", f.age_s, "force");
   const cue = $("cue");
   cue.textContent = !f.f_a ? "-" : (f.applied ? "applied" : (f.stale ? "stale (not applied)" :
     (f.feedback_enabled ? "not applied" : "feedback off")));
-  cue.className = f.applied ? "good" : "stale";
-  $("latency").textContent = ms(f.latency_s);
+  cue.className = f.applied && isFresh(f.age_s, "force") ? "good" : "stale";
+  reading("latency", ms(f.latency_s), f.age_s, "force");
   const m = s.master;
-  $("tank").textContent = !m.seen ? "-" : (m.tank ? `${fmt(m.tank_level * 1000, 2)} mJ` : "off");
-  $("input").textContent = `${s.input.device} (${fmt(s.input.deflection[0])}, ${fmt(s.input.deflection[1])})`;
+  reading("tank", !m.seen ? "-" : (m.tank ? `${fmt(m.tank_level * 1000, 2)} mJ` : "off"),
+          m.age_s, "master");
+  reading("input", `${s.input.device} (${fmt(s.input.deflection[0])}, ${fmt(s.input.deflection[1])})`,
+          0, "command");
   const e = s.estimation;
-  $("in-view").textContent = f.features_in_view ?? "-";
-  $("map").textContent = e.map_features === undefined ? "-" :
-    `${e.map_features} (${e.tracked} tracked, ${e.lost} lost)`;
+  reading("in-view", String(f.features_in_view ?? "-"), f.age_s, "force");
+  reading("map", e.map_features === undefined ? "-" :
+    `${e.map_features} (${e.tracked} tracked, ${e.lost} lost)`, e.map_age_s, "map");
   const sig = e.sigma_trend.length ? e.sigma_trend[e.sigma_trend.length - 1][1] : null;
   const chi = e.chi_trend.length ? e.chi_trend[e.chi_trend.length - 1][1] : null;
-  $("sigma").textContent = fmt(sig, 4, " 1/m");
-  $("chi").textContent = fmt(chi, 4, " 1/m");
+  reading("sigma", fmt(sig, 4, " 1/m"), e.map_age_s, "map");
+  reading("chi", fmt(chi, 4, " 1/m"), e.map_age_s, "map");
+  const link = $("link");
+  if (!socketOpen()) {
+    link.textContent = `disconnected (status ${oldText((performance.now() - statusAt) / 1000)})`;
+  }
   drawTrend(e.chi_trend.length ? e.chi_trend : e.sigma_trend);
   const drops = $("drops");
   drops.replaceChildren(...Object.entries(s.drops).map(([k, n]) => {
@@ -239,10 +311,13 @@ function showStatus(s) {
     li.textContent = `${k}: ${n}`;
     return li;
   }));
-  setRole(s.role, s.seat.pilot);
+  if (socketOpen()) setRole(s.role, s.seat.pilot);
   updateButtons();
   drawCamera();
 }
+
+// Ages keep counting between statuses and after the socket is gone.
+setInterval(render, 500);
 
 function drawTrend(points) {
   const cv = $("trend"), c = cv.getContext("2d");
@@ -290,12 +365,36 @@ for (const [action, label] of Object.entries(ACTION_LABELS)) {
   $("actions").appendChild(b);
 }
 
+function showAlert(text) {
+  $("alert-text").textContent = text;
+  $("alert").hidden = false;
+}
+$("alert-dismiss").addEventListener("click", () => { $("alert").hidden = true; });
+
+function closeConfirm(value) {
+  if ($("confirm").open) $("confirm").close(value);
+}
+
 $("confirm").addEventListener("close", () => {
   if ($("confirm").returnValue === "ok" && pendingToken !== null) {
     send({ type: "confirm", token: pendingToken });
   }
   pendingToken = null;
+  confirmDeadline = null;
 });
+
+// The confirmation's remaining time; at its end the dialog closes itself and says so.
+setInterval(() => {
+  if (confirmDeadline === null || !$("confirm").open) return;
+  const left = (confirmDeadline - performance.now()) / 1000;
+  if (left <= 0) {
+    const what = $("confirm-text").textContent;
+    closeConfirm("expired");
+    showAlert(`Not confirmed in time: "${what}" was not sent. Ask again.`);
+    return;
+  }
+  $("confirm-deadline").textContent = `${Math.ceil(left)} s left to confirm`;
+}, 200);
 $("request-control").addEventListener("click", () => send({ type: "request_control" }));
 $("give-up").addEventListener("click", () => send({ type: "give_up" }));
 $("hand-over").addEventListener("click", () => {
@@ -311,15 +410,23 @@ function connect() {
   ws.onopen = () => { $("link").textContent = "connected"; $("link").className = "pill ok"; };
   ws.onclose = () => {
     $("link").textContent = "disconnected"; $("link").className = "pill bad";
+    if ($("confirm").open) {
+      closeConfirm("lost");
+      showAlert("The console's connection was lost: the confirmation was not sent.");
+    }
     releaseAll();
     setRole("viewer", null);
+    render();
     setTimeout(connect, 1000);
   };
   ws.onmessage = async (ev) => {
     if (typeof ev.data !== "string") {
       lastImage = await createImageBitmap(ev.data);
+      imageAt = performance.now();
       $("no-image").hidden = true;
+      camera.classList.remove("aged");
       drawCamera();
+      send({ type: "ack", what: "image" });
       return;
     }
     const msg = JSON.parse(ev.data);
@@ -329,14 +436,16 @@ function connect() {
     else if (msg.type === "confirm") {
       releaseAll();
       pendingToken = msg.token;
+      confirmDeadline = performance.now() + 1000 * (msg.expires_in_s ?? 10);
       $("confirm-text").textContent = msg.text;
-      $("confirm").showModal();
+      $("confirm-deadline").textContent = `${Math.ceil(msg.expires_in_s ?? 10)} s left to confirm`;
+      if (!$("confirm").open) $("confirm").showModal();
     } else if (msg.type === "handover_request") {
       handoverFrom = msg.from;
       $("handover-from").textContent = msg.from;
       $("handover").hidden = false;
     } else if (msg.type === "sent") $("event").textContent = `sent ${msg.action}`;
-    else if (msg.type === "refused") $("event").textContent = msg.text;
+    else if (msg.type === "refused") showAlert(`Refused: ${msg.text}`);
   };
 }
 
