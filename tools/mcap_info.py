@@ -1,7 +1,9 @@
 """`activeteleop info FILE.mcap`: what a recording holds, without opening a viewer.
 
 The channels (topic, schema, encoding), their message counts and rates, the duration, the
-profile and the metadata records (what ran: version, stack, vehicle; the recorder's settings).
+profile and the metadata records (what ran: version, stack, vehicle; the recorder's settings),
+of every part of the recording as one flight (rotated files, and the next parts a restarted
+recorder wrote: tools.mcap_io.recording_files).
 A finished file is read from its summary; a truncated one (a recorder killed, a disk full)
 is read through to its last complete chunk (tools.mcap_io), and says so.
 """
@@ -58,10 +60,38 @@ def _by_reading(path: Path) -> dict[str, Any]:
             "metadata": {}}
 
 
+def _merged(parts: list[dict[str, Any]]) -> dict[str, Any]:
+    """One flight of a recording's parts (rotated files, or a restarted recorder's next
+    parts): counts summed per topic, the span from the first message to the last, complete
+    when every part is, the metadata of the first part."""
+    if len(parts) == 1:
+        return {**parts[0], "files": [parts[0]["file"]]}
+    channels: dict[str, dict[str, Any]] = {}
+    for part in parts:
+        for ch in part["channels"]:
+            merged = channels.setdefault(ch["topic"], {**ch, "messages": 0})
+            merged["messages"] += ch["messages"]
+            for field in ("schema", "schema_encoding", "message_encoding"):
+                merged[field] = merged[field] or ch[field]
+    with_messages = [p for p in parts if p["messages"]] or parts
+    out = {"file": parts[0]["file"], "files": [p["file"] for p in parts],
+           "complete": all(p["complete"] for p in parts), "profile": parts[0]["profile"],
+           "start_ns": min(p["start_ns"] for p in with_messages),
+           "end_ns": max(p["end_ns"] for p in with_messages),
+           "messages": sum(p["messages"] for p in parts),
+           "channels": [channels[t] for t in sorted(channels)],
+           "metadata": parts[0]["metadata"]}
+    unread = [f"{p['file']}: {p['read']}" for p in parts if not p["complete"]]
+    if unread:
+        out["read"] = "; ".join(unread)
+    return out
+
+
 def info(path: str | Path) -> dict[str, Any]:
-    """The contents of a recording (module docstring); mcap_io.NotMcapError for another file."""
-    (file,) = mcap_io.recording_files(path)[:1]
-    out = _from_summary(file) or _by_reading(file)
+    """The contents of a recording, all its parts as one flight (module docstring);
+    mcap_io.NotMcapError for another file."""
+    files = mcap_io.recording_files(path)
+    out = _merged([_from_summary(f) or _by_reading(f) for f in files])
     duration = max(out["end_ns"] - out["start_ns"], 0) * 1e-9
     out["duration_s"] = round(duration, 3)
     for ch in out["channels"]:
@@ -71,10 +101,14 @@ def info(path: str | Path) -> dict[str, Any]:
 
 def text(summary: dict[str, Any]) -> str:
     """The summary as a table for a terminal."""
-    lines = [f"{summary['file']}: {summary['messages']} messages on "
+    files = summary.get("files", [summary["file"]])
+    parts = f" in {len(files)} parts" if len(files) > 1 else ""
+    lines = [f"{summary['file']}{parts}: {summary['messages']} messages on "
              f"{len(summary['channels'])} channels over {summary['duration_s']:g} s"
              + ("" if summary["complete"] else f" (truncated: {summary.get('read', '')})"),
              f"profile: {summary['profile'] or '(none)'}"]
+    if len(files) > 1:
+        lines.append("parts: " + ", ".join(Path(f).name for f in files))
     for name, values in summary["metadata"].items():
         lines.append(f"metadata {name}: " + ", ".join(f"{k}={v}" for k, v in values.items()))
     width = max([len(c["topic"]) for c in summary["channels"]] + [5])

@@ -86,18 +86,25 @@ def require_mcap(path: Path) -> Path:
     return path
 
 
-def recording_files(path: str | Path) -> list[Path]:
-    """The files of a recording: path if it exists, else its rotated parts in order; each
-    checked to be MCAP (NotMcapError)."""
+def numbered_parts(path: str | Path) -> list[tuple[int, Path]]:
+    """(index, file) of the numbered parts ``<stem>-NNNN<suffix>`` beside path, in order."""
     path = Path(path)
-    if path.exists():
-        return [require_mcap(path)]
     pattern = re.compile(re.escape(path.stem) + r"-(\d{4,})" + re.escape(path.suffix) + "$")
-    parts = [(int(m.group(1)), p) for p in path.parent.glob(f"{path.stem}-*{path.suffix}")
-             if (m := pattern.match(p.name))]
+    return sorted((int(m.group(1)), p) for p in path.parent.glob(f"{path.stem}-*{path.suffix}")
+                  if (m := pattern.match(p.name)))
+
+
+def recording_files(path: str | Path) -> list[Path]:
+    """The files of a recording, in order, each checked to be MCAP (NotMcapError): path itself
+    and the next parts a restarted recorder wrote (``<stem>-0001<suffix>``, ...), or, when path
+    does not exist, its numbered parts (a rotated recording's, from ``-0000``)."""
+    path = Path(path)
+    parts = numbered_parts(path)
+    if path.exists():
+        return [require_mcap(path)] + [require_mcap(p) for i, p in parts if i >= 1]
     if not parts:
         raise FileNotFoundError(f"no recording at {path} (nor {path.stem}-0000{path.suffix})")
-    return [require_mcap(p) for _, p in sorted(parts)]
+    return [require_mcap(p) for _, p in parts]
 
 
 def _is_finished(path: Path) -> bool:

@@ -253,6 +253,67 @@ class FeatureMap:
         p, cov = self._world_points(idx)
         return self.ids[idx].copy(), p, cov
 
+    # ---- checkpoints ---------------------------------------------------------------------
+    def state(self) -> dict[str, np.ndarray]:
+        """Everything the map holds, as arrays (copies), for a checkpoint (`restore`)."""
+        n = self._count
+        frames_kept = sorted(self.snapshots)
+        snaps = [self.snapshots[f] for f in frames_kept]
+        return {
+            "ids": self.ids[:n].copy(), "x": self.x[:n].copy(), "P": self.P[:n].copy(),
+            "tracked": self.tracked[:n].copy(), "world_info": self.world_info[:n].copy(),
+            "world_eta": self.world_eta[:n].copy(), "snapshot_of": self.snapshot_of[:n].copy(),
+            "frame": np.array(self._frame),
+            "reinit": np.array([self.reinit_counts["neighbours"], self.reinit_counts["gps"]]),
+            "snap_frames": np.array(frames_kept, dtype=np.int64),
+            "snap_sizes": np.array([s.ids.size for s in snaps], dtype=np.int64),
+            "snap_ids": np.concatenate([s.ids for s in snaps]) if snaps
+            else np.zeros(0, dtype=np.int64),
+            "snap_p": np.concatenate([s.p for s in snaps]) if snaps else np.zeros((0, 3)),
+            "snap_cov": np.concatenate([s.cov for s in snaps]) if snaps
+            else np.zeros((0, 3, 3)),
+        }
+
+    def restore(self, state: dict[str, np.ndarray]) -> None:
+        """The map of a checkpoint (`state`), every feature lost: its camera-frame estimate is
+        of the camera as it was, so the next image that shows it re-acquires it by id through
+        Alg. 2's re-initialisation (from its neighbours, or from its world-frame estimate and
+        the camera position). ValueError for arrays that do not fit together (nothing kept)."""
+        ids = np.asarray(state["ids"], dtype=np.int64)
+        n = ids.size
+        shapes = {"x": (n, 4), "P": (n, 4, 4), "world_info": (n, 3, 3), "world_eta": (n, 3),
+                  "snapshot_of": (n,), "tracked": (n,)}
+        for name, shape in shapes.items():
+            if np.shape(state[name]) != shape:
+                raise ValueError(f"checkpoint {name}: shape {np.shape(state[name])}, not {shape}")
+        sizes = np.asarray(state["snap_sizes"], dtype=np.int64)
+        frames_kept = np.asarray(state["snap_frames"], dtype=np.int64)
+        k = int(sizes.sum())
+        if (sizes.size != frames_kept.size or np.shape(state["snap_ids"]) != (k,)
+                or np.shape(state["snap_p"]) != (k, 3) or np.shape(state["snap_cov"]) != (k, 3, 3)):
+            raise ValueError("checkpoint snapshots do not fit together")
+        if n and (ids.min() < 0 or np.unique(ids).size != n):
+            raise ValueError("checkpoint ids must be distinct integers >= 0")
+        if not set(np.asarray(state["snapshot_of"]).tolist()) <= set(frames_kept.tolist()):
+            raise ValueError("checkpoint: a feature's snapshot is missing")
+        fresh = FeatureMap(self.config, self.noise, capacity=max(n, 1))
+        if n:
+            rows = fresh._add(ids)
+            fresh.x[rows] = state["x"]
+            fresh.P[rows] = state["P"]
+            fresh.world_info[rows] = state["world_info"]
+            fresh.world_eta[rows] = state["world_eta"]
+            fresh.snapshot_of[rows] = state["snapshot_of"]
+        starts = np.concatenate([[0], np.cumsum(sizes)])
+        for f, a, b in zip(frames_kept.tolist(), starts[:-1], starts[1:], strict=True):
+            fresh.snapshots[int(f)] = FrameSnapshot(np.asarray(state["snap_ids"][a:b]),
+                                                    np.asarray(state["snap_p"][a:b]),
+                                                    np.asarray(state["snap_cov"][a:b]))
+        fresh._frame = int(state["frame"])
+        neighbours, gps = (int(v) for v in state["reinit"])
+        fresh.reinit_counts = {"neighbours": neighbours, "gps": gps}
+        self.__dict__.update(fresh.__dict__)
+
     # ---- Alg. 2 --------------------------------------------------------------------------
     def update(
         self,

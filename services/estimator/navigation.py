@@ -42,7 +42,9 @@ class NavigationConfig:
     """velocity_cov, gps_cov: the sensors' N_v and N_GPS per sample ((m/s)^2, m^2).
     tracking_std (m/s), tracking_time_s (s): how far and how long the UAV's velocity departs
     from the command (the stationary standard deviation and correlation time of d).
-    initial_position_cov: m^2 per axis before the first GPS fix."""
+    initial_position_cov: m^2 per axis before the first GPS fix.
+    resume_speed: m/s, the fastest the vehicle may have flown while the filter was down (a
+    restarted estimator resumes from a checkpoint: `resume`)."""
 
     velocity_cov: float = paper.VELOCITY_COV
     gps_cov: float = paper.GPS_COV
@@ -51,6 +53,7 @@ class NavigationConfig:
     altitude: float = paper.FLIGHT_ALTITUDE_M
     command_timeout_s: float = 0.5
     initial_position_cov: float = 1e6
+    resume_speed: float = 3.0
 
     def __post_init__(self) -> None:
         require_positive(self, ("velocity_cov", "gps_cov", "tracking_std", "tracking_time_s"))
@@ -73,6 +76,36 @@ class NavigationFilter:
         self._pd = 0.0
         self._dd = sigma2
         self._dd_z = sigma2
+        self._resumed = False
+
+    # ---- checkpoints ----------------------------------------------------------------------
+    _STATE = ("position", "tracking_error", "_v_cmd")
+    _SCALARS = ("_command_time", "_pp", "_pd", "_dd", "_dd_z")
+
+    def state(self) -> dict[str, np.ndarray]:
+        """The filter's state as arrays, for a checkpoint (`resume`)."""
+        out = {name.strip("_"): np.array(getattr(self, name), dtype=float)
+               for name in self._STATE + self._SCALARS}
+        out["time"] = np.array(np.nan if self._time is None else self._time)
+        return out
+
+    def resume(self, state: dict[str, np.ndarray]) -> None:
+        """The state of a checkpoint. The time since it was taken is unknown until the next
+        input: its prediction then adds (resume_speed * gap)^2 to the position variance, since
+        what the vehicle was commanded meanwhile was not seen."""
+        values = {}
+        for name in self._STATE:
+            value = np.asarray(state[name.strip("_")], dtype=float)
+            if value.shape != (3,) or not np.all(np.isfinite(value)):
+                raise ValueError(f"checkpoint {name.strip('_')}: not a finite 3-vector")
+            values[name] = value.copy()
+        for name in self._SCALARS:
+            values[name] = float(state[name.strip("_")])
+        t = float(state["time"])
+        for name, value in values.items():
+            setattr(self, name, value)
+        self._time = None if np.isnan(t) else t
+        self._resumed = True
 
     # ---- inputs ---------------------------------------------------------------------------
     def command(self, t: float, v_s: np.ndarray) -> None:
@@ -118,6 +151,9 @@ class NavigationFilter:
         if dt <= 0.0:
             return
         self._time = t
+        if self._resumed:
+            self._resumed = False
+            self._pp += (self.config.resume_speed * dt) ** 2
         a = math.exp(-dt / self.config.tracking_time_s)
         q = self.config.tracking_std**2 * (1.0 - a * a)
         v = self._commanded(t) + self.tracking_error

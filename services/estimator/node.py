@@ -100,6 +100,33 @@ class EstimatorNode:
         self._frame_time: float | None = None
         self.v_s = np.zeros(2)
 
+    #: The version of `checkpoint`'s arrays.
+    CHECKPOINT_FORMAT = 1
+
+    def checkpoint(self) -> dict[str, np.ndarray]:
+        """The map and the navigation filter as arrays (copies), for `resume` in a restarted
+        estimator (services/estimator/checkpoint.py writes them)."""
+        out = {f"map.{k}": v for k, v in self.map.state().items()}
+        out.update({f"nav.{k}": v for k, v in self.navigation.state().items()})
+        out["format"] = np.array(self.CHECKPOINT_FORMAT)
+        out["v_s"] = self.v_s.copy()
+        return out
+
+    def resume(self, state: dict[str, np.ndarray]) -> None:
+        """Continue from a checkpoint: its map (every feature lost, re-acquired by id as it
+        comes into view: FeatureMap.restore) and its navigation filter (NavigationFilter.resume).
+        ValueError for a checkpoint of another format or one that does not fit together."""
+        if int(state.get("format", -1)) != self.CHECKPOINT_FORMAT:
+            raise ValueError(f"checkpoint format {state.get('format')}, not "
+                             f"{self.CHECKPOINT_FORMAT}")
+        navigation = NavigationFilter(self.navigation.config)
+        navigation.resume({k[4:]: v for k, v in state.items() if k.startswith("nav.")})
+        self.map.restore({k[4:]: v for k, v in state.items() if k.startswith("map.")})
+        if self._navigating:
+            self.navigation = navigation
+        self.v_s = np.asarray(state["v_s"], dtype=float).copy()
+        self._frame_time = None
+
     def on_velocity(self, t: float, v_world: np.ndarray) -> None:
         """A velocity telemetry sample (world frame); non-finite samples are dropped."""
         v_world = np.asarray(v_world, dtype=float)

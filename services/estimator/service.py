@@ -17,6 +17,7 @@ the system allows; the log says which.
 from __future__ import annotations
 
 import logging
+import os
 import threading
 import time
 from dataclasses import dataclass
@@ -26,10 +27,11 @@ import numpy as np
 
 from activeteleop.protocol import codec, messages
 from activeteleop.protocol.generated import messages_pb2 as pb
+from activeteleop.services.estimator import checkpoint
 from activeteleop.services.estimator.input_buffer import InputBuffer
 from activeteleop.services.estimator.navigation import NavigationConfig
 from activeteleop.services.estimator.node import EstimatorConfig, EstimatorNode
-from activeteleop.services.runtime import zenoh_node
+from activeteleop.services.runtime import zenoh_config, zenoh_node
 from activeteleop.services.runtime.realtime import PERCEPTION, realtime_loop
 from activeteleop.services.runtime.settings import SettingsError, load_settings
 from activeteleop.services.runtime.zenoh_node import ZenohNode
@@ -41,7 +43,9 @@ _log = logging.getLogger(__name__)
 @dataclass(frozen=True)
 class EstimatorSettings:
     """velocity_input, tracking_std, tracking_time_s: EstimatorConfig's and NavigationConfig's
-    (how closely the vehicle flies the commanded velocity; docs/models.md)."""
+    (how closely the vehicle flies the commanded velocity; docs/models.md). checkpoint_s: how
+    often the map and the navigation filter are checkpointed into the run's folder (0: never;
+    checkpoint.py)."""
 
     gain: float = 1.0
     map_hz: float = 2.0
@@ -51,6 +55,7 @@ class EstimatorSettings:
     tracking_time_s: float = NavigationConfig.tracking_time_s
     realtime: bool = True
     realtime_priority: int = PERCEPTION
+    checkpoint_s: float = 1.0
 
 
 def estimator_config(s: EstimatorSettings) -> EstimatorConfig:
@@ -95,6 +100,7 @@ def main(config: str | None = None) -> int:
         _log.info("process: %s", realtime_loop(s.realtime_priority))
     zn = ZenohNode(SERVICE)
     zn.serve_settings(s)
+    checkpointer = resume_from_checkpoint(node, s, zn.vehicle)
     try:
         force_pub = zn.publisher("force")
         map_pub = zn.publisher("map")
@@ -103,7 +109,7 @@ def main(config: str | None = None) -> int:
         zn.subscribe("master", "command", on_command)
         zn.subscribe("vision", "bearings", on_bearings)
         zn.ready()
-        next_map = time.monotonic()
+        next_map = next_checkpoint = time.monotonic()
         while not zn.stop.is_set():
             with cond:
                 releases = inputs.release(zenoh_node.local_time_s())
@@ -126,6 +132,11 @@ def main(config: str | None = None) -> int:
                 next_map = time.monotonic() + 1.0 / s.map_hz
                 with cond:
                     publish_map(node, map_pub, inputs.last_released_ns)
+            if checkpointer is not None and time.monotonic() >= next_checkpoint:
+                next_checkpoint = time.monotonic() + s.checkpoint_s
+                with cond:
+                    state = node.checkpoint()
+                checkpointer.offer(state)
         _log.info("stopping with %d features in the map; %d frames released on time-out "
                   "(their velocity samples or commands incomplete within %.0f ms), %d skipped "
                   "(out of order), %d samples late (after their frame: %s), %d dropped "
@@ -133,8 +144,33 @@ def main(config: str | None = None) -> int:
                   len(node.map), inputs.timed_out, 1e3 * s.max_sample_wait_s, inputs.skipped,
                   inputs.late_samples, inputs.late_by_kind, inputs.dropped_samples)
     finally:
+        if checkpointer is not None:
+            checkpointer.close()
+            _log.info("%d checkpoints written to %s (%.2f ms each)", checkpointer.written,
+                      checkpointer.path, 1e3 * checkpointer.seconds / max(checkpointer.written, 1))
         zn.close()
     return 0
+
+
+def resume_from_checkpoint(node: EstimatorNode, s: EstimatorSettings, vehicle: str
+                           ) -> checkpoint.Checkpointer | None:
+    """The checkpoints of this run's folder (ACTIVETELEOP_STATE_DIR; none without it or with
+    checkpoint_s 0): the node resumed from the last one if there is one (an unreadable one is
+    logged and left), and the Checkpointer that writes the next ones."""
+    folder = os.environ.get(zenoh_config.ENV_STATE_DIR)
+    if not folder or not s.checkpoint_s > 0:
+        return None
+    path = checkpoint.path_for(folder, vehicle)
+    try:
+        saved = checkpoint.read(path)
+        if saved is not None:
+            node.resume(saved)
+            age = time.time() - path.stat().st_mtime
+            _log.warning("resumed from the checkpoint %s of %.1f s ago: %d features (all lost "
+                         "until seen again)", path, age, len(node.map))
+    except (ValueError, KeyError) as exc:
+        _log.error("checkpoint %s not used, starting with an empty map: %s", path, exc)
+    return checkpoint.Checkpointer(path)
 
 
 def feature_map_message(node: EstimatorNode, header: pb.Header) -> pb.FeatureMap | None:

@@ -91,8 +91,10 @@ class McapRecorder:
         max_duration_s: float | None = None,
         compression: CompressionType = CompressionType.ZSTD,
         metadata: dict[str, dict[str, str]] | None = None,
+        first_part: int = 0,
     ) -> None:
-        """metadata: MCAP Metadata records (name -> string map) written into every file."""
+        """metadata: MCAP Metadata records (name -> string map) written into every file.
+        first_part: the index of the first rotated file (a restarted recorder continues)."""
         if chunk_size < 1:
             raise ValueError("chunk_size must be >= 1")
         if max_bytes is not None and max_bytes < 1:
@@ -107,6 +109,7 @@ class McapRecorder:
         self.metadata = {name: {k: str(v) for k, v in values.items()}
                          for name, values in (metadata or {}).items()}
         self.rotating = max_bytes is not None or max_duration_s is not None
+        self.first_part = int(first_part)
         self.files: list[Path] = []     # every file started, in order
         self.messages = 0               # messages written, all files
         self.bytes = 0                  # payload bytes written, all files
@@ -119,7 +122,8 @@ class McapRecorder:
     # ---- files ---------------------------------------------------------------------------
 
     def _open(self) -> _File:
-        path = part_path(self.path, len(self.files)) if self.rotating else self.path
+        path = (part_path(self.path, self.first_part + len(self.files)) if self.rotating
+                else self.path)
         path.parent.mkdir(parents=True, exist_ok=True)
         stream = open(path, "wb")  # noqa: SIM115 - closed in _finish
         writer = Writer(stream, chunk_size=self.chunk_size, compression=self.compression)

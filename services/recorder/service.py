@@ -20,7 +20,10 @@ Settings (TOML table ``[recorder]``, see settings.load_settings): ``out`` (the M
 stopped), ``foxglove`` (record the Foxglove channels too), ``foxglove_image`` (``jpeg``, the
 default, or ``raw``: the Foxglove copy of the camera image, see services.viz.scene). An
 existing recording is never overwritten: the file becomes ``<stem>.1<suffix>`` (then ``.2``,
-...), see `unused_path`.
+...), see `unused_path`. A recorder the launcher restarts (a crash, a kill) leaves the earlier
+file as it is (readable up to its last complete chunk) and writes the next part of the same
+recording, ``<stem>-0001<suffix>``, ... (`recording_plan`): info, plot, report and replay read
+the parts as one flight.
 """
 
 from __future__ import annotations
@@ -82,6 +85,46 @@ def unused_path(path: Path) -> Path:
         n += 1
         candidate = path.with_name(f"{path.stem}.{n}{path.suffix}")
     return candidate
+
+
+@dataclass(frozen=True)
+class RecordingPlan:
+    """Where this run of the recorder writes: the recording's base path, the part it starts
+    (0 for a new recording) and the file to open (the base, or a rotated recording's base)."""
+
+    base: Path
+    part: int
+    path: Path
+
+
+def recording_plan(wanted: Path, rotating: bool, env: dict[str, str] | None = None
+                   ) -> RecordingPlan:
+    """A new recording at unused_path(wanted), or, for a recorder the launcher restarted
+    (ACTIVETELEOP_REPLACES) in a run whose folder remembers the recording (its state file,
+    ACTIVETELEOP_STATE_DIR), the next part of that recording: ``<stem>-NNNN<suffix>`` after
+    the parts already there, which tools.mcap_io.recording_files reads as one flight."""
+    from activeteleop.tools.mcap_io import numbered_parts
+
+    env = dict(os.environ) if env is None else env
+    state_dir = env.get(zenoh_config.ENV_STATE_DIR)
+    state = (Path(state_dir) / f"recorder-{env.get(zenoh_config.ENV_SERVICE) or SERVICE}.json"
+             if state_dir else None)
+    if env.get(zenoh_config.ENV_REPLACES) and state is not None and state.is_file():
+        try:
+            base = Path(json.loads(state.read_text())["base"])
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            _log.error("%s unreadable (%s): a new recording", state, exc)
+        else:
+            parts = [i for i, _ in numbered_parts(base)]
+            part = max(parts, default=0) + 1
+            return RecordingPlan(base, part, base if rotating else part_path(base, part))
+    base = unused_path(wanted)
+    if state is not None:
+        try:
+            state.write_text(json.dumps({"base": str(base.resolve())}))
+        except OSError as exc:
+            _log.warning("cannot remember the recording in %s: %s", state, exc)
+    return RecordingPlan(base, 0, base)
 
 
 class SampleWriter:
@@ -161,12 +204,18 @@ def record(s: RecorderSettings, stop: threading.Event | None = None,
         print(f"activeteleop record: {run_state.NO_STACK}", file=sys.stderr, flush=True)
         zn.close()
         return 1
-    wanted = out_path(s)
-    path = unused_path(wanted)
-    if path != wanted:
-        _log.warning("%s exists: recording into %s", wanted, path)
-    rec = McapRecorder(path, chunk_size=s.chunk_size, max_bytes=s.max_bytes or None,
-                       max_duration_s=s.max_duration_s or None, metadata=run_metadata(s))
+    rotating = bool(s.max_bytes or s.max_duration_s)
+    plan = recording_plan(out_path(s), rotating)
+    if plan.part:
+        _log.warning("restarted: the recording %s goes on in part %d", plan.base, plan.part)
+    elif plan.base != out_path(s):
+        _log.warning("%s exists: recording into %s", out_path(s), plan.base)
+    metadata = run_metadata(s)
+    metadata["recording.part"] = {"base": plan.base.name, "index": str(plan.part)}
+    rec = McapRecorder(plan.path, chunk_size=s.chunk_size, max_bytes=s.max_bytes or None,
+                       max_duration_s=s.max_duration_s or None, metadata=metadata,
+                       first_part=plan.part if rotating else 0)
+    path = plan.path
     writer = SampleWriter(rec, foxglove=s.foxglove, foxglove_image=s.foxglove_image)
     try:
         for pattern in s.keys:

@@ -63,6 +63,10 @@ ENV_VEHICLE = "ACTIVETELEOP_VEHICLE"
 ENV_SERVICE = "ACTIVETELEOP_SERVICE"
 ENV_STACK = "ACTIVETELEOP_STACK"
 ENV_OUT = "ACTIVETELEOP_OUT"
+#: Set by the launcher: the run's private folder (0700, removed at the run's end), where a
+#: service keeps what its restart resumes from (the estimator's checkpoint, the recorder's
+#: parts).
+ENV_STATE_DIR = "ACTIVETELEOP_STATE_DIR"
 #: Set by the launcher for each start of a service: a nonce its liveliness token carries
 #: (keys.liveliness_key), so a late loss of an earlier instance's token is not the new one's.
 ENV_INSTANCE = "ACTIVETELEOP_INSTANCE"

@@ -259,8 +259,8 @@ class Supervisor:
         self._liveliness_subs: list[Any] = []
         self.endpoints: tuple[str, ...] = ()  # where the launcher listens (ports resolved)
         self.router: host_router.HostRouter | None = None
-        #: the folder of the run's Unix-socket bus (runtime/run_state.py), None with endpoints
-        #: of the stack file's or a router
+        #: the run's private folder (runtime/run_state.py): the sockets of its default bus and
+        #: the state its services resume from (ACTIVETELEOP_STATE_DIR)
         self.bus_dir: Path | None = None
         self._run_file: Path | None = None
         self._launcher_log: IO[str] | None = None
@@ -375,6 +375,7 @@ class Supervisor:
     # ---- zenoh ------------------------------------------------------------------------------
     def _open_zenoh(self) -> None:
         z = self.stack.zenoh
+        self.bus_dir = run_state.bus_dir(self.stack.name, os.getpid())
         if z.router is not None:
             self.router = resolved_router(z.router, os.environ)
             self.endpoints = (self.router.local_endpoint,)
@@ -383,7 +384,6 @@ class Supervisor:
             if z.listen:
                 self.endpoints = tuple(zenoh_config.resolve_endpoint(e) for e in z.listen)
             else:
-                self.bus_dir = run_state.bus_dir(self.stack.name, os.getpid())
                 self.endpoints = (zenoh_config.unix_endpoint(self.bus_dir / "launcher.sock"),)
             config = zenoh_config.peer_config(listen=self.endpoints, connect=z.connect,
                                               base_file=z.config)
@@ -491,6 +491,8 @@ class Supervisor:
         env[zenoh_config.ENV_SERVICE] = spec.name
         env[zenoh_config.ENV_INSTANCE] = instance
         env[zenoh_config.ENV_STACK] = self.stack.name
+        if self.bus_dir is not None:
+            env[zenoh_config.ENV_STATE_DIR] = str(self.bus_dir)
         env[zenoh_config.ENV_CONNECT] = ",".join(self.connect_endpoints())
         env[zenoh_config.ENV_LISTEN] = ",".join(self._service_listen(spec, instance))
         if self.router is not None:
