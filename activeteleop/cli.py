@@ -221,6 +221,12 @@ def _run(args: argparse.Namespace) -> int:
         return 2
 
 
+def _chaos(args: argparse.Namespace) -> int:
+    from activeteleop.tools.chaos import campaign
+
+    return campaign.main(args)
+
+
 def _vehicle(args: argparse.Namespace) -> int:
     from activeteleop.tools import vehicle_cli
 
@@ -353,6 +359,18 @@ def build_parser() -> argparse.ArgumentParser:
                      help="mavlink-bridge: the MAVLink link, in pymavlink's form (udpin:HOST:PORT, "
                           "udpout:HOST:PORT, tcp:HOST:PORT, /dev/ttyUSB0)")
     run.set_defaults(func=_run)
+
+    chaos = sub.add_parser("chaos", help="a fault campaign: fly a stack, kill its services, "
+                           "inject garbage, intruders and a second producer (docs/reliability.md)")
+    chaos.add_argument("--stack", default="sim", help="the shipped stack (default sim)")
+    chaos.add_argument("--duration", type=_positive_float, default=120.0,
+                       help="seconds of the campaign (default 120)")
+    chaos.add_argument("--kills", type=_int_in(0, 1000), default=6,
+                       help="SIGKILLs of random services (default 6)")
+    chaos.add_argument("--seed", type=_int_in(0, 2**31), default=0)
+    chaos.add_argument("--out", required=True,
+                       help="folder of summary.json, chaos_timeline.png and the run's logs")
+    chaos.set_defaults(func=_chaos)
 
     veh = sub.add_parser("vehicle", help="an explicit operator command to the MAVLink bridge")
     veh.add_argument("action", choices=("arm", "disarm", "takeoff", "engage", "hold", "land"))

@@ -87,12 +87,10 @@ class Bus:
 def stack(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("stack")
     text = (ROOT / "deploy" / "sim.toml").read_text()
-    master_never = '[services.master]\ncommand = "{python} -m activeteleop run master"\n' \
-                   'depends_on = ["uav-sim", "estimator"]\nrestart = "never"\n'
-    assert master_never in text
-    text = text.replace(master_never, master_never.replace(
-        'restart = "never"\n',
-        'restart = "on-failure"\nbackoff = { initial_s = 600.0, max_s = 600.0 }\n'))
+    master = ('[services.master]\ncommand = "{python} -m activeteleop run master"\n'
+              'depends_on = ["uav-sim", "estimator"]\nrestart = "on-failure"')
+    assert master in text
+    text = text.replace(master, master + "\nbackoff = { initial_s = 600.0, max_s = 600.0 }")
     path = tmp / "sim.toml"
     path.write_text(text)
     with launched_stack(path, tmp / "out", 120.0) as (sup, session, lines, stop):

@@ -45,7 +45,7 @@ from activeteleop.services.recorder.recorder import (
     McapRecorder,
     part_path,
 )
-from activeteleop.services.runtime import run_state, zenoh_config, zenoh_node
+from activeteleop.services.runtime import run_state, state_dir, zenoh_config, zenoh_node
 from activeteleop.services.runtime.settings import load_settings
 from activeteleop.services.runtime.zenoh_node import ZenohNode
 from activeteleop.services.viz.scene import FoxgloveScenes, SceneConfig
@@ -106,22 +106,18 @@ def recording_plan(wanted: Path, rotating: bool, env: dict[str, str] | None = No
     from activeteleop.tools.mcap_io import numbered_parts
 
     env = dict(os.environ) if env is None else env
-    state_dir = env.get(zenoh_config.ENV_STATE_DIR)
-    state = (Path(state_dir) / f"recorder-{env.get(zenoh_config.ENV_SERVICE) or SERVICE}.json"
-             if state_dir else None)
-    if env.get(zenoh_config.ENV_REPLACES) and state is not None and state.is_file():
-        try:
-            base = Path(json.loads(state.read_text())["base"])
-        except (OSError, ValueError, KeyError, TypeError) as exc:
-            _log.error("%s unreadable (%s): a new recording", state, exc)
-        else:
-            parts = [i for i, _ in numbered_parts(base)]
-            part = max(parts, default=0) + 1
-            return RecordingPlan(base, part, base if rotating else part_path(base, part))
+    state = state_dir.path(f"recorder-{env.get(zenoh_config.ENV_SERVICE) or SERVICE}.json",
+                           env)
+    saved = state_dir.read_json(state) if state is not None else None
+    if state_dir.restarted(env) and isinstance(saved, dict) and isinstance(saved.get("base"),
+                                                                           str):
+        base = Path(saved["base"])
+        part = max((i for i, _ in numbered_parts(base)), default=0) + 1
+        return RecordingPlan(base, part, base if rotating else part_path(base, part))
     base = unused_path(wanted)
     if state is not None:
         try:
-            state.write_text(json.dumps({"base": str(base.resolve())}))
+            state_dir.write_json(state, {"base": str(base.resolve())})
         except OSError as exc:
             _log.warning("cannot remember the recording in %s: %s", state, exc)
     return RecordingPlan(base, 0, base)

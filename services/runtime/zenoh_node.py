@@ -142,6 +142,11 @@ def key_topic(key: str) -> str:
     return f"{vehicle}/{service}/{topic}"
 
 
+def vehicle_id() -> str:
+    """The vehicle of a service started without one named: the launcher's, or uav1."""
+    return os.environ.get(zenoh_config.ENV_VEHICLE) or DEFAULT_VEHICLE
+
+
 def alone_notice(service: str, where: str) -> str:
     """The first line of a service that joined no stack (zenoh_config.session_plan)."""
     bus = f"listening on {where}" if where else "with no listener"

@@ -25,13 +25,14 @@ from __future__ import annotations
 import logging
 import math
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from pathlib import Path
 
 import numpy as np
 
 from activeteleop.protocol import messages
 from activeteleop.protocol.generated import messages_pb2 as pb
-from activeteleop.services.runtime import zenoh_node
+from activeteleop.services.runtime import state_dir, zenoh_node
 from activeteleop.services.runtime.realtime import SIM_LOOP, SIM_RENDER, realtime_loop
 from activeteleop.services.runtime.settings import load_checked
 from activeteleop.services.runtime.zenoh_node import Periodic, ZenohNode
@@ -100,9 +101,31 @@ def camera_config(s: UavSimSettings) -> CameraConfig:
     return CameraConfig(width=s.width, height=s.height, hfov_deg=s.hfov_deg)
 
 
+#: How often the vehicle's position is saved for a restart (s).
+SAVE_PERIOD_S = 0.1
+
+
+def resumed_position(s: UavSimSettings, saved: Path | None) -> UavSimSettings:
+    """s, or for a launcher's restart s with the position the killed instance saved: the
+    simulated vehicle is the world, and a crash of its process does not move it."""
+    if saved is None or not state_dir.restarted():
+        return s
+    value = state_dir.read_json(saved)
+    try:
+        x, y = (float(v) for v in value["xy"])
+    except (TypeError, KeyError, ValueError):
+        return s
+    if not (math.isfinite(x) and math.isfinite(y)):
+        return s
+    _log.warning("restarted: the vehicle goes on from (%.2f, %.2f), where it was", x, y)
+    return replace(s, start_x=x, start_y=y)
+
+
 def main(config: str | None = None) -> int:
     zenoh_node.configure_logging(SERVICE)
     s = load_checked(config, SERVICE, UavSimSettings(), check_settings)
+    saved = state_dir.path(f"{SERVICE}-{zenoh_node.vehicle_id()}.json")
+    s = resumed_position(s, saved)
     uav = make_uav(s)
     cam = camera_config(s)
     K, D = cam.intrinsics()
@@ -142,7 +165,7 @@ def main(config: str | None = None) -> int:
         truth_ids = np.arange(len(true_features))
         stamp = zenoh_node.now_ns()
         next_gps = next_cam = next_truth = stamp
-        last = zenoh_node.local_time_s()
+        last = next_save = zenoh_node.local_time_s()
         while not zn.stop.is_set():
             t = zenoh_node.local_time_s()
             uav.step(t, t - last)
@@ -172,6 +195,9 @@ def main(config: str | None = None) -> int:
                 p.put(messages.camera_calibration(p.header(stamp), cam.width, cam.height,
                                                   K[0, 0], K[1, 1], K[0, 2], K[1, 2], D))
                 camera.request(uav.position, stamp)
+            if saved is not None and t >= next_save:
+                next_save = t + SAVE_PERIOD_S
+                state_dir.write_json(saved, {"xy": uav.xy.tolist(), "stamp_ns": stamp})
             stamp = loop.wait()
         _log.info("stopping after %d ticks (%d overruns); %d images rendered, %d poses "
                   "replaced by a newer one before their render", loop.ticks, loop.overruns,

@@ -297,6 +297,10 @@ class Supervisor:
         """Every pid each service has had, in order."""
         return {name: list(s.pids) for name, s in self._services.items()}
 
+    def monotonic_of(self, event: Event) -> float:
+        """The time.monotonic() of an event (its t counts from the run's start)."""
+        return self._t0 + event.t
+
     @property
     def stop_reason(self) -> str | None:
         return self._stop_reason

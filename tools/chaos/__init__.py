@@ -1,0 +1,1 @@
+"""`activeteleop chaos`: a fault campaign against a running stack (docs/reliability.md)."""
