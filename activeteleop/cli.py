@@ -162,7 +162,7 @@ def _bench(args: argparse.Namespace) -> int:
 
         return stack.main(json_path=args.json, duration_s=args.duration, stack=args.stack,
                           viz=not args.no_viz, out=args.out, features=args.features,
-                          image=args.image)
+                          image=args.image, buses=args.bus)
     if args.target == "recorder":
         from activeteleop.tools.bench import recorder
 
@@ -550,6 +550,10 @@ def build_parser() -> argparse.ArgumentParser:
                        help="stack: N markers in the simulated world (225: the explore field)")
     bench.add_argument("--image", default=None, metavar="WxH",
                        help="stack: the simulated camera's image size, e.g. 640x480")
+    bench.add_argument("--bus", default="unix", metavar="BUS,BUS,...",
+                       help="stack: the bus of each run, one after the other: unix (the "
+                            "shipped: Unix sockets in the run's 0700 folder), tcp (plaintext "
+                            "loopback), tls (mutual TLS on loopback, a per-run CA)")
     bench.add_argument("--no-viz", action="store_true",
                        help="stack: without the viz service (it runs by default)")
     bench.add_argument("--out", default=None,

@@ -16,14 +16,14 @@ from how many chunks, and where and why reading stopped; nothing is raised. The 
 messages of such a file are sorted by log time in memory (stable, so equal times keep their
 recorded order).
 
-`recording_files(path)` lists the files of a (possibly rotated) recording: ``path`` itself if it
-exists, else its parts ``<stem>-0000<suffix>``, ``<stem>-0001<suffix>``, ... in order;
+`recording_files(path)` lists the files of a (possibly rotated or restarted) recording: ``path``
+itself and the next parts a restarted recorder wrote if it exists, else its parts
+``<stem>-0000<suffix>``, ``<stem>-0001<suffix>``, ... in order;
 `iter_messages` accepts one path or a sequence of paths (read one after the other).
 """
 
 from __future__ import annotations
 
-import re
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,6 +31,8 @@ from pathlib import Path
 from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, DataEnd, Footer, Message, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
+
+from activeteleop.services.recorder.recorder import numbered_parts
 
 
 @dataclass(frozen=True)
@@ -84,14 +86,6 @@ def require_mcap(path: Path) -> Path:
     if not MCAP_MAGIC.startswith(head):
         raise NotMcapError(f"{path} is not an MCAP file (no MCAP magic at its start)")
     return path
-
-
-def numbered_parts(path: str | Path) -> list[tuple[int, Path]]:
-    """(index, file) of the numbered parts ``<stem>-NNNN<suffix>`` beside path, in order."""
-    path = Path(path)
-    pattern = re.compile(re.escape(path.stem) + r"-(\d{4,})" + re.escape(path.suffix) + "$")
-    return sorted((int(m.group(1)), p) for p in path.parent.glob(f"{path.stem}-*{path.suffix}")
-                  if (m := pattern.match(p.name)))
 
 
 def recording_files(path: str | Path) -> list[Path]:

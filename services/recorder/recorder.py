@@ -25,6 +25,7 @@ file (summary, footer) and closes it. Thread-safe (one lock).
 
 from __future__ import annotations
 
+import re
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -66,6 +67,14 @@ def channel_spec(key: str) -> ChannelSpec:
 def part_path(path: Path, index: int) -> Path:
     """The index-th file of a rotated recording: run.mcap -> run-0003.mcap."""
     return path.with_name(f"{path.stem}-{index:04d}{path.suffix}")
+
+
+def numbered_parts(path: str | Path) -> list[tuple[int, Path]]:
+    """(index, file) of the numbered parts ``<stem>-NNNN<suffix>`` beside path, in order."""
+    path = Path(path)
+    pattern = re.compile(re.escape(path.stem) + r"-(\d{4,})" + re.escape(path.suffix) + "$")
+    return sorted((int(m.group(1)), p) for p in path.parent.glob(f"{path.stem}-*{path.suffix}")
+                  if (m := pattern.match(p.name)))
 
 
 @dataclass

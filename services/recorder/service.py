@@ -43,6 +43,7 @@ from activeteleop.services.recorder.recorder import (
     DEFAULT_CHUNK_SIZE,
     ChannelSpec,
     McapRecorder,
+    numbered_parts,
     part_path,
 )
 from activeteleop.services.runtime import run_state, state_dir, zenoh_config, zenoh_node
@@ -103,8 +104,6 @@ def recording_plan(wanted: Path, rotating: bool, env: dict[str, str] | None = No
     (ACTIVETELEOP_REPLACES) in a run whose folder remembers the recording (its state file,
     ACTIVETELEOP_STATE_DIR), the next part of that recording: ``<stem>-NNNN<suffix>`` after
     the parts already there, which tools.mcap_io.recording_files reads as one flight."""
-    from activeteleop.tools.mcap_io import numbered_parts
-
     env = dict(os.environ) if env is None else env
     state = state_dir.path(f"recorder-{env.get(zenoh_config.ENV_SERVICE) or SERVICE}.json",
                            env)

@@ -132,7 +132,7 @@ def resolve_endpoint(endpoint: str) -> str:
     if is_unix(endpoint):
         return endpoint
     proto, host, port = endpoint_host_port(endpoint)
-    if port != 0 or proto != "tcp":
+    if port != 0 or proto not in ("tcp", "tls"):
         return endpoint
     shown = f"[{host}]" if ":" in host else host
     return f"{proto}/{shown}:{free_port(host)}"

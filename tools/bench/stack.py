@@ -169,11 +169,40 @@ def _loop_row(ticks: int, overruns: int) -> dict[str, Any]:
 UAV_SIM_COMMAND = "{python} -m activeteleop run uav-sim"
 
 
-def _stack_text(stack_path: Path, out: Path, viz: bool, uav_sim: dict[str, Any] | None = None
-                ) -> str:
+#: The buses `--bus` compares (docs/security.md): the shipped one (Unix sockets in the run's
+#: 0700 folder), plaintext loopback TCP (what every stack had before issue 25), and mutual
+#: TLS on loopback with a per-run CA.
+BUSES = ("unix", "tcp", "tls")
+
+
+def bus_section(bus: str, out: Path) -> str:
+    """The [zenoh] table of a stack on `bus` ("" for the shipped default); for tls a per-run
+    CA and certificate (SAN 127.0.0.1) in out/pki and the Zenoh base config naming them."""
+    if bus == "unix":
+        return ""
+    if bus == "tcp":
+        return '\n[zenoh]\nlisten = ["tcp/127.0.0.1:0"]\nservice_listen = ["tcp/127.0.0.1:0"]\n'
+    if bus != "tls":
+        raise ValueError(f"--bus must be among {', '.join(BUSES)}, got {bus!r}")
+    from activeteleop.services.runtime.zenoh_config import mutual_tls
+    from activeteleop.tools import pki
+
+    folder = out / "pki"
+    pki.init(folder)
+    pki.issue(folder, "local", ips=["127.0.0.1"])
+    config = out / "zenoh-tls.json5"
+    config.write_text(json.dumps({"mode": "peer", "scouting": {"multicast": {"enabled": False},
+                                                               "gossip": {"enabled": True}},
+                                  "transport": {"link": {"tls": mutual_tls(folder, "local")}}}))
+    return ('\n[zenoh]\nlisten = ["tls/127.0.0.1:0"]\nservice_listen = ["tls/127.0.0.1:0"]\n'
+            f'config = "{config}"\n')
+
+
+def _stack_text(stack_path: Path, out: Path, viz: bool, uav_sim: dict[str, Any] | None = None,
+                bus: str = "unix") -> str:
     """The stack file's text, with a viz service and the uav-sim settings given (a world of
-    more features, larger images) in a settings file of the run."""
-    text = stack_path.read_text()
+    more features, larger images) in a settings file of the run, on `bus` (bus_section)."""
+    text = stack_path.read_text() + bus_section(bus, out)
     if uav_sim:
         if UAV_SIM_COMMAND + '"' not in text:
             raise ValueError(f"{stack_path.name} runs no plain uav-sim to give settings to")
@@ -196,7 +225,7 @@ def _stack_text(stack_path: Path, out: Path, viz: bool, uav_sim: dict[str, Any] 
 
 def run_stack(stack: str, duration_s: float, out: Path, viz: bool = True,
               uav_sim: dict[str, Any] | None = None, ready_timeout_s: float = 60.0,
-              progress=sys.stderr) -> dict[str, Any]:
+              progress=sys.stderr, bus: str = "unix") -> dict[str, Any]:
     """Run the stack (module doc) and measure it; returns the summary."""
     from activeteleop import deploy
     from activeteleop.tools import plot_mcap
@@ -207,7 +236,7 @@ def run_stack(stack: str, duration_s: float, out: Path, viz: bool = True,
     if (out / "recording.mcap").exists():
         raise ValueError(f"{out} holds an earlier run; give a new folder")
     out.mkdir(parents=True, exist_ok=True)
-    spec = parse_stack(_stack_text(stack_path, out, viz, uav_sim), stack_path)
+    spec = parse_stack(_stack_text(stack_path, out, viz, uav_sim, bus), stack_path)
     sup = Supervisor(spec, out_dir=out, echo=lambda _line: None)
     code: list[int] = []
     runner = threading.Thread(target=lambda: code.append(sup.run(None)), daemon=True)
@@ -252,6 +281,7 @@ def run_stack(stack: str, duration_s: float, out: Path, viz: bool = True,
     s = measured(stack, duration_s, viz, meter, loops, summary, sup.restart_counts,
                  vehicles=max(1, list(services.values()).count("uav-sim")))
     s["uav_sim"] = dict(uav_sim or {})
+    s["bus"] = bus
     if probe is not None:
         times = report.master_force_times(
             report.read_record(out / "report" / report.RECORD_DIR))
@@ -271,7 +301,10 @@ def open_probe(sup: Any, vehicle: str, notes: Path) -> arrivals.ArrivalProbe | N
         print("bench stack: the stack runs behind a host router; no per-stage times",
               file=sys.stderr)
         return None
-    return arrivals.ArrivalProbe({zenoh_config.ENV_CONNECT: ",".join(sup.connect_endpoints())},
+    env = {zenoh_config.ENV_CONNECT: ",".join(sup.connect_endpoints())}
+    if sup.stack.zenoh.config is not None:      # the TLS bus: the probe needs its certificate
+        env[zenoh_config.ENV_CONFIG] = str(sup.stack.zenoh.config)
+    return arrivals.ArrivalProbe(env,
                                  vehicle, notes)
 
 
@@ -371,22 +404,53 @@ def world_settings(features: int | None, image: str | None) -> dict[str, Any]:
     return out
 
 
+def bus_table(runs: list[dict[str, Any]]) -> str:
+    """The buses side by side: the paths, the loops and the CPU of each run."""
+    lines = ["| bus | image -> force p50 / p99 ms | applied p99 ms | uav-sim overruns % | "
+             "master overruns % | CPU % of the machine |", "|---|---:|---:|---:|---:|---:|"]
+    for s in runs:
+        force, applied = s["paths"].get("image_to_force", {}), s["paths"].get(
+            "image_to_applied", {})
+        lines.append(
+            f"| {s['bus']} | {fmt(force.get('p50_ms'), '.1f')} / "
+            f"{fmt(force.get('p99_ms'), '.1f')} | {fmt(applied.get('p99_ms'), '.1f')} | "
+            f"{fmt(s['loops'].get('uav-sim', {}).get('overrun_percent'), '.2f')} | "
+            f"{fmt(s['loops'].get('master', {}).get('overrun_percent'), '.2f')} | "
+            f"{fmt(s['total']['cpu_percent_of_machine'], '.1f')} |")
+    return "\n".join(lines)
+
+
 def main(json_path: str | None, duration_s: float | None, stack: str = "sim",
          viz: bool = True, out: str | None = None, features: int | None = None,
-         image: str | None = None) -> int:
+         image: str | None = None, buses: str = "unix") -> int:
     folder = Path(out) if out else Path(tempfile.mkdtemp(prefix="bench-stack-"))
+    names = [b.strip() for b in buses.split(",") if b.strip()]
+    runs = []
     try:
-        s = run_stack(stack, 60.0 if duration_s is None else duration_s, folder, viz=viz,
-                      uav_sim=world_settings(features, image))
+        for bus in names:
+            if bus not in BUSES:
+                raise ValueError(f"--bus must be among {', '.join(BUSES)}, got {bus!r}")
+        for bus in names:
+            run_folder = folder / bus if len(names) > 1 else folder
+            runs.append(run_stack(stack, 60.0 if duration_s is None else duration_s,
+                                  run_folder, viz=viz, uav_sim=world_settings(features, image),
+                                  bus=bus))
+            print(f"bench stack: bus {bus} done", file=sys.stderr, flush=True)
     except (FileNotFoundError, ValueError) as exc:     # a stack or folder to fix
         print(f"activeteleop bench stack: {exc}", file=sys.stderr)
         return 2
     except RuntimeError as exc:                         # the stack did not run
         print(f"activeteleop bench stack: {exc}", file=sys.stderr)
         return 1
-    print(tables(s))
+    for s in runs:
+        if len(runs) > 1:
+            print(f"\n## bus {s['bus']}\n")
+        print(tables(s))
+    if len(runs) > 1:
+        print("\n" + bus_table(runs))
     print(f"logs, recording and report in {folder}")
     if json_path:
-        Path(json_path).write_text(json.dumps(s, indent=2) + "\n")
+        rows = runs[0] if len(runs) == 1 else {"runs": runs}
+        Path(json_path).write_text(json.dumps(rows, indent=2) + "\n")
         print(f"rows written to {json_path}")
     return 0
