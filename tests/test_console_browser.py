@@ -205,21 +205,37 @@ def test_a_gamepad_a_handover_a_closed_page_and_a_bad_message(tmp_path):
             "document.getElementById('drops').textContent.includes('page messages): 2')")
         assert any("malformed message dropped" in line for line in lines)
 
-        # a page of another site in the pilot's browser may not open the socket
+        # a page of another site in the pilot's browser may not open the socket, nor a
+        # process without the console's token (another user's: the port is any user's)
+        origin = url.split("/?")[0]
         assert websocket_status(url, "http://evil.example") == 403
-        assert websocket_status(url, url.rstrip("/")) == 101
+        assert websocket_status(url, origin) == 101
+        assert websocket_status(url.replace("token=", "token=x"), origin) == 403
+        assert http_status(origin + "/") == http_status(origin + "/static/console.js") == 403
         first.wait_for_function(
             "document.getElementById('drops').textContent.includes('page messages): 3')")
         assert any("'http://evil.example' refused" in line for line in lines)
         assert not errors, errors
 
 
+def http_status(url: str) -> int:
+    """The HTTP status of a GET (no cookie, no token)."""
+    async def get() -> int:
+        async with aiohttp.ClientSession() as session, session.get(url) as response:
+            return response.status
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        return pool.submit(asyncio.run, get()).result(timeout=10)
+
+
 def websocket_status(url: str, origin: str) -> int:
-    """The HTTP status of a WebSocket handshake to the console with this Origin header."""
+    """The HTTP status of a WebSocket handshake to the console (url: its page's, with its
+    token) with this Origin header."""
+    base, _, query = url.partition("/?")
+
     async def handshake() -> int:
         async with aiohttp.ClientSession() as session:
             try:
-                async with session.ws_connect(url.rstrip("/") + "/ws",
+                async with session.ws_connect(f"{base}/ws?{query}",
                                               headers={"Origin": origin}) as ws:
                     await ws.close()
                     return 101

@@ -7,7 +7,14 @@ from __future__ import annotations
 import pytest
 
 from activeteleop.services.console.seat import PilotSeat
-from activeteleop.services.console.service import ACK_TIMEOUT_S, Page
+from activeteleop.services.console.service import (
+    ACK_TIMEOUT_S,
+    ConsoleSettings,
+    Page,
+    console_token,
+    token_verdict,
+)
+from activeteleop.services.runtime import zenoh_config
 
 
 def test_a_slow_page_gets_the_newest_status_and_image_never_a_queue():
@@ -50,3 +57,22 @@ def test_a_refused_confirmation_says_why():
     assert seat.confirm_verdict("pilot", ok, 9.9) == ("land", "")
     assert seat.confirm_verdict("pilot", ok, 9.9)[0] is None          # once only
     assert "already used" in seat.confirm_verdict("pilot", ok, 9.9)[1]
+
+
+def test_the_console_needs_its_token_in_the_query_or_the_cookie():
+    token = "s3cret-token-of-this-run"
+    assert token_verdict(token, token, None) is None
+    assert token_verdict(token, None, token) is None
+    assert token_verdict(token, None, None).startswith("no token")
+    assert token_verdict(token, "guess", None) == "wrong token"
+    assert token_verdict(token, None, "s3cret-token-of-this-ru") == "wrong token"
+
+
+def test_a_restarted_console_keeps_the_token_of_its_run(tmp_path, monkeypatch):
+    monkeypatch.setenv(zenoh_config.ENV_STATE_DIR, str(tmp_path))
+    first = console_token(ConsoleSettings())
+    assert len(first) >= 20 and console_token(ConsoleSettings()) == first
+    assert (tmp_path / "operator-console.token").stat().st_mode & 0o777 == 0o600
+    assert console_token(ConsoleSettings(token="given-by-the-settings")) == "given-by-the-settings"
+    monkeypatch.delenv(zenoh_config.ENV_STATE_DIR)
+    assert console_token(ConsoleSettings()) != first          # no run folder: one per start

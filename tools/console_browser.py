@@ -10,6 +10,7 @@ browser of its own.
 from __future__ import annotations
 
 import contextlib
+import secrets
 import shutil
 from collections.abc import Iterator
 from pathlib import Path
@@ -61,7 +62,7 @@ EMULATOR_ARGS = ("--flavour px4 --url udpout:127.0.0.1:UDP --takeoff-speed 6 "
 @contextlib.contextmanager
 def stack(tmp: Path, services: str) -> Iterator[tuple[str, Bus, list[str]]]:
     """The services (SIM_SERVICES or EMULATOR_SERVICES) running in tmp, with the console on
-    a free port: yields (its URL, a Bus, the launcher's lines)."""
+    a free port: yields (its URL with its token, a Bus, the launcher's lines)."""
     with console_stack(tmp, services) as (url, bus, lines, _):
         yield url, bus, lines
 
@@ -73,7 +74,9 @@ def console_stack(tmp: Path, services: str, console_extra: str = ""
     more lines of the console's settings table."""
     port = zenoh_config.free_port()
     udp = zenoh_config.free_port()
-    (tmp / "console.toml").write_text(f'[operator-console]\nport = {port}\n{console_extra}')
+    token = secrets.token_urlsafe(18)
+    (tmp / "console.toml").write_text(f'[operator-console]\nport = {port}\ntoken = "{token}"\n'
+                                      f'{console_extra}')
     (tmp / "master.toml").write_text('[master]\noperator = "console"\nrealtime = false\n')
     (tmp / "bridge.toml").write_text(f'[mavlink-bridge]\nurl = "udpin:127.0.0.1:{udp}"\n'
                                      "flight_height_m = 32.0\n")
@@ -81,7 +84,7 @@ def console_stack(tmp: Path, services: str, console_extra: str = ""
              "MASTER": str(tmp / "master.toml"), "BRIDGE": str(tmp / "bridge.toml"),
              "UDP": str(udp), "CAMERA": str(deploy.DIR / "config" / "camera-sitl.toml")}
     with running_stack(tmp, services, "operator-console", words) as (sup, bus, lines):
-        yield f"http://127.0.0.1:{port}/", bus, lines, sup
+        yield f"http://127.0.0.1:{port}/?token={token}", bus, lines, sup
 
 
 @contextlib.contextmanager

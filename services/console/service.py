@@ -2,7 +2,8 @@
 
 An aiohttp server on ``host:port`` (127.0.0.1:8080 by default; port 0 takes a free one; the
 log prints the URL) serves the page and its assets from ``static/`` (nothing from the
-internet) and one WebSocket per page at ``/ws``:
+internet) and one WebSocket per page at ``/ws``, to whoever has the console's token (in the
+printed URL, then a cookie: `token_gate`; ``token`` in the settings, or one made per run):
 
 - to the page: its role (``hello``), the status at ``status_hz`` (ConsoleTelemetry.snapshot,
   the seat and the input being sent), the camera image as JPEG at up to ``image_hz`` (binary
@@ -25,8 +26,11 @@ hidden or loses focus.
 from __future__ import annotations
 
 import asyncio
+import hmac
 import json
 import logging
+import os
+import secrets
 import sys
 import threading
 import time
@@ -41,7 +45,7 @@ from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.common.jpeg import jpeg
 from activeteleop.services.console.seat import CONFIRM_TEXT, PilotSeat
 from activeteleop.services.console.telemetry import ConsoleTelemetry
-from activeteleop.services.runtime import zenoh_node
+from activeteleop.services.runtime import state_dir, zenoh_node
 from activeteleop.services.runtime.settings import load_checked
 from activeteleop.services.runtime.zenoh_node import ZenohNode, now_ns
 
@@ -66,6 +70,7 @@ class ConsoleSettings:
     confirm_timeout_s: float = 10.0
     takeoff_altitude_m: float = 0.0
     allowed_origins: tuple[str, ...] = ()
+    token: str = ""
 
 
 def allowed_origin(origin: str | None, host: str, port: int, extra: tuple[str, ...]) -> bool:
@@ -100,6 +105,41 @@ def check_settings(s: ConsoleSettings) -> ConsoleSettings:
 #: one goes anyway (a page that never acknowledges still gets one every ACK_TIMEOUT_S).
 ACK_TIMEOUT_S = 2.0
 FLOWS = ("status", "image")
+
+
+#: The cookie that carries the console's token once the page was opened with it.
+TOKEN_COOKIE = "activeteleop-console"
+TOKEN_FILE = "operator-console.token"
+
+
+def console_token(s: ConsoleSettings) -> str:
+    """The secret of the console's URL: the settings', or one made for this run and kept in
+    the run's folder (0600), so that a restarted console takes the pilot's page back."""
+    if s.token:
+        return s.token
+    saved = state_dir.path(TOKEN_FILE)
+    if saved is not None and saved.is_file():
+        text = saved.read_text(encoding="utf-8").strip()
+        if len(text) >= 16:
+            return text
+    token = secrets.token_urlsafe(18)
+    if saved is not None:
+        fd = os.open(saved, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(token)
+    return token
+
+
+def token_verdict(token: str, query: str | None, cookie: str | None) -> str | None:
+    """None when a request carries the console's token (in its query or its cookie), else why
+    it is refused: the console is the vehicle's controls, and any local user can reach its
+    port (another user's process gets a 403 and nothing else)."""
+    for given in (query, cookie):
+        if given is not None and hmac.compare_digest(given.encode(), token.encode()):
+            return None
+    if query is None and cookie is None:
+        return "no token: open the console with the URL it printed (…/?token=…)"
+    return "wrong token"
 
 
 class Page:
@@ -387,8 +427,27 @@ async def _asset(request: web.Request) -> web.StreamResponse:
     return web.FileResponse(STATIC / name, headers={"Content-Type": ASSETS[name]})
 
 
-def application(console: Console) -> web.Application:
-    app = web.Application()
+def token_gate(token: str):
+    """aiohttp middleware: every request needs the token (token_verdict); a page opened with
+    it gets it as a cookie (HttpOnly, SameSite=Strict) and is sent to the clean URL."""
+    @web.middleware
+    async def gate(request: web.Request, handler):
+        query = request.query.get("token")
+        why = token_verdict(token, query, request.cookies.get(TOKEN_COOKIE))
+        if why is not None:
+            _log.warning("%s %s from %s refused: %s", request.method, request.path,
+                         request.remote, why)
+            raise web.HTTPForbidden(text=f"activeteleop console: {why}\n")
+        if query is not None and request.path == "/":
+            response = web.HTTPFound("/")
+            response.set_cookie(TOKEN_COOKIE, token, httponly=True, samesite="Strict")
+            raise response
+        return await handler(request)
+    return gate
+
+
+def application(console: Console, token: str | None = None) -> web.Application:
+    app = web.Application(middlewares=[token_gate(token)] if token else [])
     app.router.add_get("/", _index)
     app.router.add_get("/static/{name}", _asset)
     app.router.add_get("/ws", console.websocket)
@@ -397,13 +456,15 @@ def application(console: Console) -> web.Application:
 
 async def serve(s: ConsoleSettings, zn: ZenohNode) -> None:
     console = Console(s, zn)
-    runner = web.AppRunner(application(console), handle_signals=False)
+    token = console_token(s)
+    runner = web.AppRunner(application(console, token), handle_signals=False)
     await runner.setup()
     site = web.TCPSite(runner, s.host, s.port)
     await site.start()
     port = runner.addresses[0][1]
-    print(f"operator console: http://{s.host}:{port}/", flush=True)
-    _log.info("serving the console on http://%s:%d/", s.host, port)
+    print(f"operator console: http://{s.host}:{port}/?token={token}", flush=True)
+    _log.info("serving the console on http://%s:%d/ (its URL with the token above)", s.host,
+              port)
     tasks = [asyncio.create_task(c) for c in
              (console.input_loop(), console.status_loop(), console.image_loop())]
     zn.ready()
