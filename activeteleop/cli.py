@@ -550,10 +550,11 @@ def build_parser() -> argparse.ArgumentParser:
                        help="stack: N markers in the simulated world (225: the explore field)")
     bench.add_argument("--image", default=None, metavar="WxH",
                        help="stack: the simulated camera's image size, e.g. 640x480")
-    bench.add_argument("--bus", default="unix", metavar="BUS,BUS,...",
-                       help="stack: the bus of each run, one after the other: unix (the "
-                            "shipped: Unix sockets in the run's 0700 folder), tcp (plaintext "
-                            "loopback), tls (mutual TLS on loopback, a per-run CA)")
+    bench.add_argument("--bus", default="tls", metavar="BUS,BUS,...",
+                       help="stack: the bus of each run, one after the other: tls (the "
+                            "shipped: mutual TLS on loopback, a CA made for the run), unix "
+                            "(Unix sockets in the run's 0700 folder), tcp (plaintext "
+                            "loopback), unix-noshm, tcp-noshm (without shared memory)")
     bench.add_argument("--no-viz", action="store_true",
                        help="stack: without the viz service (it runs by default)")
     bench.add_argument("--out", default=None,

@@ -122,7 +122,8 @@ def test_the_bench_runs_the_stack_and_writes_its_json(tmp_path):
     s = json.loads((tmp_path / "stack.json").read_text())
     assert set(s) == {"stack", "duration_s", "viz", "cores", "services", "total", "loops",
                       "rates", "rates_per_vehicle", "paths", "goals", "uav_sim", "stages",
-                      "probe"}
+                      "probe", "bus"}
+    assert s["bus"] == "tls"
     assert set(s["services"]) == {"uav-sim", "vision", "estimator", "master", "recorder", "viz"}
     for v in s["services"].values():
         assert set(v) == {"cpu_percent_of_core", "rss_mb", "restarts"}
@@ -142,3 +143,19 @@ def test_the_bench_runs_the_stack_and_writes_its_json(tmp_path):
     again = subprocess.run([sys.executable, "-m", "activeteleop", "bench", "stack", "--out",
                             str(out)], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert again.returncode == 2 and "holds an earlier run" in again.stderr
+
+
+def test_the_bench_compares_buses_side_by_side(tmp_path):
+    """--bus: each bus a run of its own, then one table (the probe joins each bus)."""
+    for bus in ("unix", "tcp-noshm"):
+        assert stack.bus_section(bus, tmp_path).startswith("\n[zenoh]\n")
+    assert stack.bus_section("tls", tmp_path) == ""
+    with pytest.raises(ValueError, match="--bus must be among"):
+        stack.bus_section("carrier-pigeon", tmp_path)
+    runs = [{"bus": b, "paths": {"image_to_force": {"p50_ms": 10.0, "p99_ms": 15.0},
+                                 "image_to_applied": {"p99_ms": 16.0}},
+             "loops": {"uav-sim": {"overrun_percent": 0.0}, "master": {"overrun_percent": 0.0}},
+             "total": {"cpu_percent_of_machine": 50.0}} for b in ("tls", "unix")]
+    table = stack.bus_table(runs).splitlines()
+    assert table[2] == "| tls | 10.0 / 15.0 | 16.0 | 0.00 | 0.00 | 50.0 |"
+    assert table[3].startswith("| unix |")

@@ -1,6 +1,7 @@
 """A stack's bus is its user's alone (issue 25, docs/security.md): a process of another user
-of the host, given the launcher's endpoint and every TCP listener of the stack, and scouting
-by multicast, receives nothing and delivers nothing; the stack has no TCP listener at all."""
+of the host, given the launcher's endpoint and every TCP listener of the stack (as TLS and as
+plaintext TCP), and scouting by multicast, receives nothing and delivers nothing; the stack
+listens on loopback only, and its key is its user's alone."""
 
 from __future__ import annotations
 
@@ -19,16 +20,20 @@ from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.runtime import run_state, zenoh_config
 
 NOBODY = 65534
+LOOPBACK_HEX = "0100007F"       # 127.0.0.1 in /proc/net/tcp
 PROBE = Path(__file__).with_name("intruder_probe.py")
 STACK = """
 name = "isolated"
+[zenoh]
+bus = "BUS"
 [services.uav-sim]
 command = "{python} -m activeteleop run uav-sim"
 """
 
 
-def _listening_tcp_ports(pids: set[int]) -> list[int]:
-    """The TCP ports in LISTEN state held by any of these processes (/proc/net/tcp{,6})."""
+def _listening_tcp(pids: set[int]) -> list[tuple[str, int]]:
+    """(address in hex, port) of the TCP sockets in LISTEN state held by any of these
+    processes (/proc/net/tcp{,6})."""
     inodes = set()
     for pid in pids:
         fd_dir = Path(f"/proc/{pid}/fd")
@@ -44,7 +49,8 @@ def _listening_tcp_ports(pids: set[int]) -> list[int]:
         for line in Path(table).read_text().splitlines()[1:]:
             fields = line.split()
             if fields[3] == "0A" and fields[9] in inodes:
-                ports.append(int(fields[1].rsplit(":", 1)[1], 16))
+                address, port = fields[1].rsplit(":", 1)
+                ports.append((address, int(port, 16)))
     return ports
 
 
@@ -67,11 +73,12 @@ def _tree(root: int) -> set[int]:
 
 
 @pytest.mark.skipif(os.geteuid() != 0, reason="another user's process needs root to start")
-def test_another_user_gets_nothing_from_the_bus_and_delivers_nothing(tmp_path):
+@pytest.mark.parametrize("bus", ["tls", "unix"])
+def test_another_user_gets_nothing_from_the_bus_and_delivers_nothing(tmp_path, bus):
     run_dir = tmp_path / "run"
     env = dict(os.environ, ACTIVETELEOP_RUN_DIR=str(run_dir))
     stack = tmp_path / "isolated.toml"
-    stack.write_text(STACK)
+    stack.write_text(STACK.replace("BUS", bus))
     launcher = subprocess.Popen([sys.executable, "-m", "activeteleop", "up", str(stack),
                                  "--duration", "60"], env=env, stdout=subprocess.DEVNULL,
                                 stderr=subprocess.DEVNULL, start_new_session=True)
@@ -91,11 +98,19 @@ def test_another_user_gets_nothing_from_the_bus_and_delivers_nothing(tmp_path):
             time.sleep(0.1)
         assert len(states) >= 50, "the stack's own user does not see its bus"
 
-        tcp = _listening_tcp_ports(_tree(launcher.pid))
-        assert tcp == [], f"the stack listens on TCP ports {tcp}"
+        listening = _listening_tcp(_tree(launcher.pid))
         for path in (run_dir, Path(record["bus_dir"])):
             assert (path.stat().st_mode & 0o777) == 0o700 and path.stat().st_uid == 0
-        endpoints = record["endpoints"] + [f"tcp/127.0.0.1:{p}" for p in tcp]
+        if bus == "tls":
+            assert len(listening) >= 2                # the launcher's and the uav-sim's
+            assert {address for address, _ in listening} == {LOOPBACK_HEX}, listening
+            assert (Path(record["tls"]).stat().st_mode & 0o777) == 0o700
+            assert (Path(record["tls"]) / "local.key").stat().st_mode & 0o777 == 0o600
+            assert not (Path(record["tls"]) / "ca.key").exists()   # nothing more is issued
+        else:
+            assert listening == [], f"the Unix bus listens on TCP: {listening}"
+        endpoints = record["endpoints"] + [f"{proto}/127.0.0.1:{port}"
+                                           for _, port in listening for proto in ("tls", "tcp")]
         before = len(states)
         probe = subprocess.run(
             ["setpriv", f"--reuid={NOBODY}", f"--regid={NOBODY}", "--clear-groups", "--",

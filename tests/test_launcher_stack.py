@@ -376,7 +376,9 @@ def test_zenoh_shutdown_and_backoff_tables_are_read_with_their_limits(tmp_path):
     ('[zenoh]\nservice_listen = ["nowhere"]\n', "bad.toml, line 2: zenoh.service_listen: "),
     ('[zenoh]\nconfig = 3\n', "bad.toml, line 2: zenoh.config: must be a string, got integer 3"),
     ('[zenoh]\nlisen = 1\n', "bad.toml, line 2: zenoh.lisen: unknown field (known fields: "
-                             "listen, connect, service_listen, config, router)"),
+                             "listen, connect, service_listen, config, router, bus)"),
+    ('[zenoh]\nbus = "udp"\n', "bad.toml, line 2: zenoh.bus: must be one of tls, unix, got "
+                               "'udp'"),
     ('[shutdown]\nsigint = 1\n', "bad.toml, line 2: shutdown.sigint: unknown field (known "
                                  "fields: sigint_s, sigterm_s, sigkill_s)"),
     ('[shutdown]\nsigint_s = -1\n', "bad.toml, line 2: shutdown.sigint_s: must be a finite "

@@ -223,3 +223,24 @@ def test_the_fleets_map_is_drawn_coloured_by_its_contributors(stamper):
     one, two = (scene._color(*c) for c in scene.CONTRIBUTOR_COLORS[:2])
     assert [s.color for s in entity.spheres] == [one, two, one]
     assert entity.spheres[1].pose.position.x == pytest.approx(5.05)
+
+
+def test_a_vehicle_whose_state_stopped_is_labelled_with_its_age_until_it_is_back():
+    scene = FoxgloveScene("uav1")
+    assert scene.staleness(10**18) == []                 # nothing seen: nothing to say
+    stamper = codec.HeaderStamper("uav-sim")
+    t = 1_700_000_000_000_000_000
+    scene.on_message(messages.uav_state(stamper.header(t), [3.0, 4.0], [0.0, 0.0], 32.0,
+                                        hovering=True))
+    assert scene.staleness(t + 500_000_000) == []
+    (label,) = scene.staleness(t + 12_000_000_000)
+    update = SceneUpdate.FromString(label.payload)
+    (entity,) = update.entities
+    assert label.topic == "/uav1/scene" and entity.id == "uav1/stale"
+    assert entity.texts[0].text.startswith("uav1: no state for 12 s")
+    assert abs(entity.texts[0].pose.position.x - 3.0) < 1e-9
+    scene.on_message(messages.uav_state(stamper.header(t + 13_000_000_000), [3.0, 4.0],
+                                        [0.0, 0.0], 32.0, hovering=True))
+    (gone,) = scene.staleness(t + 13_100_000_000)
+    assert [d.id for d in SceneUpdate.FromString(gone.payload).deletions] == ["uav1/stale"]
+    assert scene.staleness(t + 13_200_000_000) == []

@@ -1,16 +1,20 @@
 """Zenoh session configuration for the launcher and for the services it starts.
 
-The bus of a stack on one host (no router, no multicast, no TCP listener; docs/security.md):
+The bus of a stack on one host (no router, no multicast; docs/security.md):
 
-- The launcher opens a Zenoh **peer** session listening on a Unix-domain socket in a folder of
-  its own inside the user's run folder (``<run folder>/<stack>-<pid>.bus/launcher.sock``, both
-  0700: run_state.bus_dir), so that the file system keeps every other user out. A stack file
-  may list other endpoints instead (``[zenoh] listen``; a plaintext ``tcp/`` one is reachable by
-  every local user, and the launcher says so).
-- Every service it starts gets ``ACTIVETELEOP_ZENOH_CONNECT`` (the launcher's endpoints) and
-  ``ACTIVETELEOP_ZENOH_LISTEN`` (a socket of its own in the same folder) in its environment. A
-  service builds its session with :func:`config_from_env` (or :func:`open_session`): peer mode,
-  multicast scouting off, gossip scouting on.
+- The launcher makes a CA and a certificate (``local``, for 127.0.0.1) for the run, in a folder
+  of its own inside the user's run folder (``<run folder>/<stack>-<pid>.bus/pki``, 0700: its
+  key 0600), and opens a Zenoh **peer** session listening on ``tls/127.0.0.1:<free port>``
+  with mutual TLS: a process without the run's key cannot open a link, and only the user can
+  read it. ``[zenoh] bus = "unix"`` puts the bus on Unix-domain sockets in that folder instead
+  (the file system keeps the others out); a stack file may list other endpoints instead
+  (``[zenoh] listen``; a plaintext ``tcp/`` one is reachable by every local user, and the
+  launcher says so).
+- Every service it starts gets ``ACTIVETELEOP_ZENOH_CONNECT`` (the launcher's endpoints),
+  ``ACTIVETELEOP_ZENOH_LISTEN`` (an endpoint of its own: ``tls/127.0.0.1:0``, or a socket in
+  the run's folder) and ``ACTIVETELEOP_ZENOH_TLS`` (the run's certificates) in its
+  environment. A service builds its session with :func:`config_from_env` (or
+  :func:`open_session`): peer mode, multicast scouting off, gossip scouting on.
 - Gossip through the launcher tells each peer the others' locators, so the services end up in a
   full mesh and keep talking to each other even if the launcher's session goes away.
 
@@ -24,6 +28,8 @@ Environment variables read by :func:`config_from_env`:
 ``ACTIVETELEOP_ZENOH_LISTEN``
     comma-separated endpoints to listen on (replace the base's); default: beside the first
     endpoint connected to (default_listen).
+``ACTIVETELEOP_ZENOH_TLS``
+    the folder of a run's certificates: every link mutual TLS with them.
 
 ``ACTIVETELEOP_ZENOH_ROUTER``, ``ACTIVETELEOP_ROLE``, ``ACTIVETELEOP_PKI``
     set together by a launcher that is its host's router (runtime/host_router.py): the service
@@ -55,6 +61,10 @@ ENV_CONFIG = "ACTIVETELEOP_ZENOH_CONFIG"
 ENV_CONNECT = "ACTIVETELEOP_ZENOH_CONNECT"
 ENV_LISTEN = "ACTIVETELEOP_ZENOH_LISTEN"
 ENV_ROUTER = "ACTIVETELEOP_ZENOH_ROUTER"
+#: The folder of a run's own CA and certificate (role LOCAL_ROLE): every link mutual TLS.
+ENV_TLS = "ACTIVETELEOP_ZENOH_TLS"
+#: The certificate's name of every process of a one-host stack.
+LOCAL_ROLE = "local"
 ENV_ROLE = "ACTIVETELEOP_ROLE"
 ENV_PKI = "ACTIVETELEOP_PKI"
 #: Set by the launcher for each service: the vehicle id, the service's name, the stack's name and
@@ -76,6 +86,7 @@ ENV_REPLACES = "ACTIVETELEOP_REPLACES"
 
 LOOPBACK = "127.0.0.1"
 LOOPBACK_LISTEN: tuple[str, ...] = (f"tcp/{LOOPBACK}:0",)
+TLS_LISTEN: tuple[str, ...] = (f"tls/{LOOPBACK}:0",)
 UNIX_PROTO = "unixsock-stream"
 
 
@@ -150,6 +161,8 @@ def default_listen(connect: Iterable[str], name: str = "peer") -> tuple[str, ...
         if is_unix(endpoint):
             folder = Path(endpoint[len(UNIX_PROTO) + 1:]).parent
             return (unix_endpoint(folder / f"{name}-{os.getpid()}-{os.urandom(3).hex()}.sock"),)
+        if endpoint.startswith("tls/"):
+            return TLS_LISTEN
     return LOOPBACK_LISTEN
 
 
@@ -158,13 +171,15 @@ def peer_config(
     connect: Iterable[str] = (),
     base_file: str | Path | None = None,
     name: str = "peer",
+    tls: str | Path | None = None,
 ) -> zenoh.Config:
     """A peer configuration: base file (or the defaults of the module docstring) with these
     endpoints.
 
     `listen` replaces the base's listen endpoints (None keeps the base's; by default,
     without a base file, default_listen(connect, name)); `connect` is added to the base's
-    connect endpoints.
+    connect endpoints; `tls`: a run's certificate folder (ca.pem, local.pem, local.key), every
+    link then mutual TLS with it.
     """
     connect = list(connect)
     if base_file is not None:
@@ -187,6 +202,8 @@ def peer_config(
     endpoints = list(dict.fromkeys([*base_connect, *connect]))
     if endpoints:
         config.insert_json5("connect/endpoints", json.dumps(endpoints))
+    if tls is not None:
+        config.insert_json5("transport/link/tls", json.dumps(mutual_tls(tls, LOCAL_ROLE)))
     return config
 
 
@@ -230,7 +247,8 @@ def session_plan(env: Mapping[str, str] | None = None, *, attach: bool = False,
         listen = split_endpoints(env.get(ENV_LISTEN))
         return SessionPlan(peer_config(listen=listen or AUTO_LISTEN,
                                        connect=split_endpoints(env.get(ENV_CONNECT)),
-                                       base_file=env.get(ENV_CONFIG) or None, name=name))
+                                       base_file=env.get(ENV_CONFIG) or None, name=name,
+                                       tls=env.get(ENV_TLS) or None))
     from activeteleop.services.runtime import run_state
 
     named = env.get(run_state.ENV_ATTACH) or None
@@ -262,7 +280,7 @@ def attached_config(record: Mapping, name: str = "tool") -> zenoh.Config:
 
         return host_router.config(host_router.client_settings(
             router["role"], router["pki"], router["endpoint"]))
-    return peer_config(connect=record["endpoints"], name=name)
+    return peer_config(connect=record["endpoints"], name=name, tls=record.get("tls") or None)
 
 
 def open_session(env: Mapping[str, str] | None = None, *, attach: bool = False

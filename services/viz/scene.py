@@ -67,6 +67,7 @@ from foxglove_schemas_protobuf.Pose_pb2 import Pose
 from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
+from foxglove_schemas_protobuf.SceneEntityDeletion_pb2 import SceneEntityDeletion
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from foxglove_schemas_protobuf.SpherePrimitive_pb2 import SpherePrimitive
 from foxglove_schemas_protobuf.TextPrimitive_pb2 import TextPrimitive
@@ -123,6 +124,7 @@ class SceneConfig:
     body_size_m: tuple[float, float, float] = (0.8, 0.8, 0.25)
     truth_size_m: float = 0.6
     uav_history_s: float = 5.0
+    stale_after_s: float = 1.0
     image_format: str = "jpeg"
     jpeg_quality: int = 90
 
@@ -267,6 +269,33 @@ class FoxgloveScene:
         self._truth: np.ndarray | None = None
         self._next_tf_ns = 0
         self._next_scene_ns = 0
+        self._stale_shown = False
+
+    # ---- staleness -------------------------------------------------------------------------
+
+    def staleness(self, now_ns: int) -> list[FoxgloveMessage]:
+        """Once the vehicle's state is older than stale_after_s: a grey label at its last
+        position saying how old everything shown is (again at each call, with the age); when
+        the state is fresh again, the label's deletion. The live viz calls it twice a second,
+        so that Foxglove does not show stale values as live (issue 25)."""
+        if not self._uav:
+            return []
+        last_ns, p = self._uav[-1]
+        age_s = (now_ns - last_ns) / NS
+        if age_s <= self.config.stale_after_s:
+            if not self._stale_shown:
+                return []
+            self._stale_shown = False
+            return [_message(self.topics["scene"], SceneUpdate(deletions=[SceneEntityDeletion(
+                timestamp=messages.timestamp(now_ns), type=SceneEntityDeletion.MATCHING_ID,
+                id=f"{self.vehicle}/stale")]))]
+        self._stale_shown = True
+        text = TextPrimitive(pose=_pose(p + np.array([0.0, 0.0, 2.0])), billboard=True,
+                             font_size=16.0, scale_invariant=True, color=_color(0.6, 0.6, 0.6),
+                             text=f"{self.vehicle}: no state for {age_s:.0f} s (what is shown "
+                                  "is that old)")
+        return [_message(self.topics["scene"], SceneUpdate(entities=[
+            self._entity(now_ns, "stale", texts=[text])]))]
 
     # ---- input -----------------------------------------------------------------------------
 
@@ -494,6 +523,10 @@ class FoxgloveScenes:
             scene = self.scenes[vehicle] = FoxgloveScene(vehicle, self.config, self.counters,
                                                          self.wanted)
         return scene.on_payload(key, payload)
+
+    def staleness(self, now_ns: int) -> list[FoxgloveMessage]:
+        """Every vehicle's FoxgloveScene.staleness."""
+        return [m for scene in self.scenes.values() for m in scene.staleness(now_ns)]
 
     def drops(self) -> int:
         return self.counters.count()

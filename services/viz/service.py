@@ -47,6 +47,7 @@ import ipaddress
 import logging
 import sys
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -68,6 +69,9 @@ from activeteleop.services.viz.parameters import settings_parameters
 from activeteleop.services.viz.scene import IMAGE_FORMATS, FoxgloveScenes, SceneConfig
 
 SERVICE = "viz"
+#: The worker's item that asks for the scenes' staleness labels, and how often it is queued.
+TICK = "\x00staleness"
+STALENESS_PERIOD_S = 0.5
 SERVER_NAME = "activeteleop viz"
 DEFAULT_KEYS = (f"{keys.PREFIX}/{keys.VERSION}/**",)
 #: The drop kind of a sample that found the queue full.
@@ -266,8 +270,20 @@ class VizBridge:
                 continue
             self.handle(*item)
 
+    def tick(self, now_ns: int) -> None:
+        """Ask the worker for the scenes' staleness labels (FoxgloveScene.staleness)."""
+        if self.scenes is not None:
+            self.queue.put((TICK, b"", now_ns), 0)
+
     def handle(self, key: str, payload: bytes, t_ns: int) -> None:
         """Serve one sample: its raw channel and the scene channels it gives."""
+        if key == TICK:
+            for m in self.scenes.staleness(t_ns):
+                channel = self._channel(m.topic, m.schema_name, m.schema_encoding,
+                                        m.schema_data, m.message_encoding)
+                if channel is not None:
+                    channel.log(m.payload, log_time=t_ns)
+            return
         self.handled += 1
         try:
             if self.raw:
@@ -405,9 +421,13 @@ def serve(s: VizSettings, stop: threading.Event | None = None) -> int:
               + (" (vehicle services and the Teleop panel on)" if station else ""), flush=True)
         zn.ready()
         period = 1.0 / s.input_hz if station else 0.2
+        next_tick = time.monotonic()
         while not zn.stop.is_set() and not (stop is not None and stop.is_set()):
             if station is not None:
                 station.publish_input()
+            if time.monotonic() >= next_tick:
+                next_tick += STALENESS_PERIOD_S
+                bridge.tick(zenoh_node.now_ns())
             zn.stop.wait(period)
     finally:
         zn.unsubscribe()

@@ -169,37 +169,31 @@ def _loop_row(ticks: int, overruns: int) -> dict[str, Any]:
 UAV_SIM_COMMAND = "{python} -m activeteleop run uav-sim"
 
 
-#: The buses `--bus` compares (docs/security.md): the shipped one (Unix sockets in the run's
-#: 0700 folder), plaintext loopback TCP (what every stack had before issue 25), and mutual
-#: TLS on loopback with a per-run CA.
-BUSES = ("unix", "tcp", "tls")
+#: The buses `--bus` compares (docs/security.md): the shipped one (mutual TLS on loopback with
+#: a CA made for the run), Unix sockets in the run's 0700 folder, plaintext loopback TCP (what
+#: every stack had before issue 25), and the last two without Zenoh's shared memory.
+BUSES = ("tls", "unix", "tcp", "unix-noshm", "tcp-noshm")
 
 
 def bus_section(bus: str, out: Path) -> str:
-    """The [zenoh] table of a stack on `bus` ("" for the shipped default); for tls a per-run
-    CA and certificate (SAN 127.0.0.1) in out/pki and the Zenoh base config naming them."""
-    if bus == "unix":
-        return ""
-    if bus == "tcp":
-        return '\n[zenoh]\nlisten = ["tcp/127.0.0.1:0"]\nservice_listen = ["tcp/127.0.0.1:0"]\n'
-    if bus != "tls":
+    """The [zenoh] table of a stack on `bus` ("" for the shipped default, tls)."""
+    if bus not in BUSES:
         raise ValueError(f"--bus must be among {', '.join(BUSES)}, got {bus!r}")
-    from activeteleop.services.runtime.zenoh_config import mutual_tls
-    from activeteleop.tools import pki
-
-    folder = out / "pki"
-    pki.init(folder)
-    pki.issue(folder, "local", ips=["127.0.0.1"])
-    config = out / "zenoh-tls.json5"
-    config.write_text(json.dumps({"mode": "peer", "scouting": {"multicast": {"enabled": False},
-                                                               "gossip": {"enabled": True}},
-                                  "transport": {"link": {"tls": mutual_tls(folder, "local")}}}))
-    return ('\n[zenoh]\nlisten = ["tls/127.0.0.1:0"]\nservice_listen = ["tls/127.0.0.1:0"]\n'
-            f'config = "{config}"\n')
+    if bus == "tls":
+        return ""
+    own = 'bus = "unix"\n' if bus.startswith("unix") else (
+        'listen = ["tcp/127.0.0.1:0"]\nservice_listen = ["tcp/127.0.0.1:0"]\n')
+    if not bus.endswith("-noshm"):
+        return f"\n[zenoh]\n{own}"
+    config = out / "zenoh-noshm.json5"
+    config.write_text(json.dumps({"mode": "peer", "scouting": {
+        "multicast": {"enabled": False}, "gossip": {"enabled": True}},
+        "transport": {"shared_memory": {"enabled": False}}}))
+    return f'\n[zenoh]\n{own}config = "{config}"\n'
 
 
 def _stack_text(stack_path: Path, out: Path, viz: bool, uav_sim: dict[str, Any] | None = None,
-                bus: str = "unix") -> str:
+                bus: str = "tls") -> str:
     """The stack file's text, with a viz service and the uav-sim settings given (a world of
     more features, larger images) in a settings file of the run, on `bus` (bus_section)."""
     text = stack_path.read_text() + bus_section(bus, out)
@@ -225,7 +219,7 @@ def _stack_text(stack_path: Path, out: Path, viz: bool, uav_sim: dict[str, Any] 
 
 def run_stack(stack: str, duration_s: float, out: Path, viz: bool = True,
               uav_sim: dict[str, Any] | None = None, ready_timeout_s: float = 60.0,
-              progress=sys.stderr, bus: str = "unix") -> dict[str, Any]:
+              progress=sys.stderr, bus: str = "tls") -> dict[str, Any]:
     """Run the stack (module doc) and measure it; returns the summary."""
     from activeteleop import deploy
     from activeteleop.tools import plot_mcap
@@ -302,7 +296,9 @@ def open_probe(sup: Any, vehicle: str, notes: Path) -> arrivals.ArrivalProbe | N
               file=sys.stderr)
         return None
     env = {zenoh_config.ENV_CONNECT: ",".join(sup.connect_endpoints())}
-    if sup.stack.zenoh.config is not None:      # the TLS bus: the probe needs its certificate
+    if sup.tls is not None:                     # the TLS bus: the probe needs its certificate
+        env[zenoh_config.ENV_TLS] = str(sup.tls)
+    if sup.stack.zenoh.config is not None:
         env[zenoh_config.ENV_CONFIG] = str(sup.stack.zenoh.config)
     return arrivals.ArrivalProbe(env,
                                  vehicle, notes)
@@ -405,7 +401,8 @@ def world_settings(features: int | None, image: str | None) -> dict[str, Any]:
 
 
 def bus_table(runs: list[dict[str, Any]]) -> str:
-    """The buses side by side: the paths, the loops and the CPU of each run."""
+    """The buses side by side: the paths, the loops and the CPU of each run (a bus given
+    several times, as in unix,tls,tcp,tcp,tls,unix against the machine's drift, once a row)."""
     lines = ["| bus | image -> force p50 / p99 ms | applied p99 ms | uav-sim overruns % | "
              "master overruns % | CPU % of the machine |", "|---|---:|---:|---:|---:|---:|"]
     for s in runs:
@@ -422,7 +419,7 @@ def bus_table(runs: list[dict[str, Any]]) -> str:
 
 def main(json_path: str | None, duration_s: float | None, stack: str = "sim",
          viz: bool = True, out: str | None = None, features: int | None = None,
-         image: str | None = None, buses: str = "unix") -> int:
+         image: str | None = None, buses: str = "tls") -> int:
     folder = Path(out) if out else Path(tempfile.mkdtemp(prefix="bench-stack-"))
     names = [b.strip() for b in buses.split(",") if b.strip()]
     runs = []
@@ -430,8 +427,8 @@ def main(json_path: str | None, duration_s: float | None, stack: str = "sim",
         for bus in names:
             if bus not in BUSES:
                 raise ValueError(f"--bus must be among {', '.join(BUSES)}, got {bus!r}")
-        for bus in names:
-            run_folder = folder / bus if len(names) > 1 else folder
+        for i, bus in enumerate(names):
+            run_folder = folder / f"{i + 1}-{bus}" if len(names) > 1 else folder
             runs.append(run_stack(stack, 60.0 if duration_s is None else duration_s,
                                   run_folder, viz=viz, uav_sim=world_settings(features, image),
                                   bus=bus))

@@ -16,8 +16,10 @@ A stack file is TOML (read with :mod:`tomllib`). Every field is optional unless 
     PYTHONUNBUFFERED = "1"
 
     [zenoh]                     # see activeteleop.services.runtime.zenoh_config
-                                # Left out (the default): the run's own bus on Unix sockets
-                                # in a 0700 folder of the user's run folder, no TCP listener.
+                                # Left out (the default): the run's own bus, mutual TLS on
+                                # loopback with a CA made for the run (in a 0700 folder of
+                                # the user's run folder); no process without its key joins.
+    bus = "tls"                            # or "unix": Unix sockets in that folder
     listen = ["tcp/127.0.0.1:0"]           # the launcher's endpoints instead; port 0 = a free
                                            # port; plaintext tcp: any local user can join
     connect = []                           # extra endpoints for the launcher and every service
@@ -176,11 +178,12 @@ class RouterSpec:
 
 @dataclass(frozen=True)
 class ZenohSpec:
-    listen: tuple[str, ...] = ()            # (): the run's own Unix-socket bus
+    listen: tuple[str, ...] = ()            # (): the run's own bus (`bus`)
     connect: tuple[str, ...] = ()
     service_listen: tuple[str, ...] = ()
     config: Path | None = None
     router: RouterSpec | None = None
+    bus: str = "tls"                        # the run's own bus: "tls" or "unix"
 
 
 @dataclass(frozen=True)
@@ -525,7 +528,8 @@ TOP_FIELDS = ("name", "vehicle", "duration_s", "ready_timeout_s", "env", "zenoh"
               "services")
 #: A service's name: its log file's name, a chunk of its Zenoh keys.
 SERVICE_NAME = re.compile(r"[a-z0-9-]+")
-ZENOH_FIELDS = ("listen", "connect", "service_listen", "config", "router")
+ZENOH_FIELDS = ("listen", "connect", "service_listen", "config", "router", "bus")
+BUSES = ("tls", "unix")
 ROUTER_FIELDS = ("role", "pki", "local_port", "link_listen", "link_connect", "acl")
 ROLES = ("ground", "vehicle")
 SHUTDOWN_FIELDS = ("sigint_s", "sigterm_s", "sigkill_s")
@@ -714,9 +718,12 @@ def parse_stack(text: str, path: Path | str = "<stack>") -> Stack:
     connect = c.endpoints(zt, ("zenoh", "connect"), zd.connect)
     service_listen = c.endpoints(zt, ("zenoh", "service_listen"), zd.service_listen)
     zconfig = c.string(zt, ("zenoh", "config"), None)
+    bus = c.string(zt, ("zenoh", "bus"), zd.bus) or zd.bus
+    if bus not in BUSES:
+        c.error(("zenoh", "bus"), f"must be one of {', '.join(BUSES)}, got {bus!r}")
     zenoh_spec = ZenohSpec(listen, connect, service_listen,
                            None if zconfig is None else (path.parent / zconfig).resolve(),
-                           _router(c, path, zt))
+                           _router(c, path, zt), bus)
     if zenoh_spec.config is not None and not zenoh_spec.config.is_file():
         c.error(("zenoh", "config"), f"no such file: {zenoh_spec.config}")
 

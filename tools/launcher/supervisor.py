@@ -182,6 +182,18 @@ def set_aside_previous_run(out_dir: Path) -> Path | None:
     return kept
 
 
+def run_pki(folder: Path) -> Path:
+    """A CA and the certificate of every process of this run (role local, for 127.0.0.1) in
+    folder (0700; the keys 0600): the run's bus is mutual TLS with them (zenoh_config)."""
+    from activeteleop.tools import pki
+
+    folder.mkdir(mode=0o700)
+    pki.init(folder, days=30)
+    pki.issue(folder, zenoh_config.LOCAL_ROLE, ips=[zenoh_config.LOOPBACK], days=30)
+    (folder / "ca.key").unlink()         # nothing more is issued: the CA's key is not kept
+    return folder
+
+
 def resolved_router(spec: RouterSpec, environ: dict[str, str] | os._Environ
                     ) -> host_router.HostRouter:
     """The stack's router with the environment's overrides (ACTIVETELEOP_PKI,
@@ -262,6 +274,8 @@ class Supervisor:
         #: the run's private folder (runtime/run_state.py): the sockets of its default bus and
         #: the state its services resume from (ACTIVETELEOP_STATE_DIR)
         self.bus_dir: Path | None = None
+        #: the run's own certificates of its default (mutual-TLS) bus, None on another bus
+        self.tls: Path | None = None
         self._run_file: Path | None = None
         self._launcher_log: IO[str] | None = None
         self._events_log: IO[str] | None = None
@@ -387,10 +401,14 @@ class Supervisor:
         else:
             if z.listen:
                 self.endpoints = tuple(zenoh_config.resolve_endpoint(e) for e in z.listen)
-            else:
+            elif z.bus == "unix":
                 self.endpoints = (zenoh_config.unix_endpoint(self.bus_dir / "launcher.sock"),)
+            else:
+                self.tls = run_pki(self.bus_dir / "pki")
+                self.endpoints = tuple(zenoh_config.resolve_endpoint(e)
+                                       for e in zenoh_config.TLS_LISTEN)
             config = zenoh_config.peer_config(listen=self.endpoints, connect=z.connect,
-                                              base_file=z.config)
+                                              base_file=z.config, tls=self.tls)
         self._session = zenoh.open(config)
         if self.router is not None:
             self._clock = clock_sync.serve(self._session, self.router.role)
@@ -459,7 +477,8 @@ class Supervisor:
         record = {"stack": self.stack.name, "vehicle": self.stack.vehicle,
                   "vehicles": list(self.stack.vehicles), "pid": os.getpid(),
                   "endpoints": self.connect_endpoints(), "started": time.time(), "router": None,
-                  "bus_dir": None if self.bus_dir is None else str(self.bus_dir)}
+                  "bus_dir": None if self.bus_dir is None else str(self.bus_dir),
+                  "tls": None if self.tls is None else str(self.tls)}
         if self.router is not None:
             record["router"] = {"endpoint": self.router.local_endpoint,
                                 "role": self.router.role, "pki": str(self.router.pki)}
@@ -499,6 +518,10 @@ class Supervisor:
             env[zenoh_config.ENV_STATE_DIR] = str(self.bus_dir)
         env[zenoh_config.ENV_CONNECT] = ",".join(self.connect_endpoints())
         env[zenoh_config.ENV_LISTEN] = ",".join(self._service_listen(spec, instance))
+        if self.tls is not None:
+            env[zenoh_config.ENV_TLS] = str(self.tls)
+        else:
+            env.pop(zenoh_config.ENV_TLS, None)
         if self.router is not None:
             env[zenoh_config.ENV_ROUTER] = self.router.local_endpoint
             env[zenoh_config.ENV_ROLE] = self.router.role
@@ -520,10 +543,13 @@ class Supervisor:
         return env
 
     def _service_listen(self, spec: ServiceSpec, instance: str) -> tuple[str, ...]:
-        """A service's own endpoints: the stack file's, or a socket of its own in the bus's
-        folder (one per start: a killed instance's file is never in the way)."""
+        """A service's own endpoints: the stack file's, a free loopback port of the run's TLS
+        bus, or on the Unix bus a socket of its own in the run's folder (one per start: a
+        killed instance's file is never in the way)."""
         if self.stack.zenoh.service_listen or self.stack.zenoh.listen:
             return self.stack.zenoh.service_listen or zenoh_config.LOOPBACK_LISTEN
+        if self.stack.zenoh.bus != "unix":
+            return zenoh_config.TLS_LISTEN
         folder = self.bus_dir or Path("/nonexistent")   # before the run: for the checks only
         return (zenoh_config.unix_endpoint(folder / f"{spec.name}-{instance or 'x'}.sock"),)
 
