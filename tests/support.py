@@ -14,7 +14,6 @@ import zenoh
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
 from activeteleop.protocol import codec, keys, messages
-from activeteleop.services.runtime import zenoh_config
 from activeteleop.tools.launcher.stack import load_stack
 from activeteleop.tools.launcher.supervisor import Supervisor
 
@@ -106,7 +105,7 @@ def launched_stack(path: Path, out_dir: Path, run_s: float, stop_timeout_s: floa
         while not sup.endpoints and time.monotonic() < deadline:
             time.sleep(0.01)
         assert sup.endpoints, "the launcher did not open its Zenoh session"
-        session = zenoh.open(zenoh_config.peer_config(connect=sup.connect_endpoints()))
+        session = zenoh.open(sup.session_config("test"))
         yield sup, session, lines, stop
     finally:
         if session is not None:

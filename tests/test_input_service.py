@@ -32,7 +32,6 @@ from activeteleop.services.operator.gamepad import (
     MAPPINGS,
     AxisRange,
 )
-from activeteleop.services.runtime import zenoh_config
 from activeteleop.services.runtime.zenoh_node import ZenohNode, now_ns
 from activeteleop.tools.launcher.background import running_stack
 
@@ -95,7 +94,8 @@ def test_a_synthetic_gamepad_flies_the_uav_and_feels_the_cue(tmp_path, monkeypat
                        {"MASTER": str(tmp_path / "master.toml")}) as (sup, bus, _):
         bus.follow("uav", "uav-sim", "state", pb.UavState)
         bus.follow("input", "operator", "input", pb.OperatorInput)
-        monkeypatch.setenv(zenoh_config.ENV_CONNECT, ",".join(sup.connect_endpoints()))
+        for name, value in sup.join_env().items():
+            monkeypatch.setenv(name, value)
         zn = ZenohNode("input", install_signals=False)
         device = SyntheticDevice()
         service = InputService(InputSettings(), device, zn)

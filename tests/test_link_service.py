@@ -106,7 +106,7 @@ def test_the_sim_stack_runs_behind_a_delayed_link_with_the_tank(tmp_path):
     session = None
     try:
         assert _wait(lambda: bool(sup.endpoints), 10.0)
-        session = zenoh.open(zenoh_config.peer_config(connect=sup.connect_endpoints()))
+        session = zenoh.open(sup.session_config("test"))
         subs = []
         for name, key, mtype in (("state", "activeteleop/v1/uav1/master/state", pb.MasterState),
                                  ("command", "activeteleop/v1/uav1/master/command",

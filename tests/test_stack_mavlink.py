@@ -56,7 +56,7 @@ def test_the_stack_flies_the_emulated_px4_and_the_estimates_converge(tmp_path):
         deadline = time.monotonic() + 10
         while not sup.endpoints and time.monotonic() < deadline:
             time.sleep(0.01)
-        session = zenoh.open(zenoh_config.peer_config(connect=sup.connect_endpoints()))
+        session = zenoh.open(sup.session_config("test"))
         subs = []
         for name, (service, topic, mtype) in {
                 "vehicle": ("mavlink-bridge", "vehicle", pb.VehicleStatus),

@@ -61,7 +61,6 @@ def replay_into(
     `stack`: another stack file than deploy/replay-<service>.toml (a benchmark's variant)."""
     import zenoh
 
-    from activeteleop.services.runtime import zenoh_config
     from activeteleop.tools.launcher.stack import load_stack
     from activeteleop.tools.launcher.supervisor import Supervisor
 
@@ -86,7 +85,7 @@ def replay_into(
                                f"{ready_timeout_s:.0f} s")
         if not runner.is_alive():
             raise RuntimeError(f"the stack stopped: {sup.stop_reason}")
-        session = zenoh.open(zenoh_config.peer_config(connect=sup.connect_endpoints()))
+        session = zenoh.open(sup.session_config("test"))
         res = replay.replay_online(path, rate=rate, exclude=excluded_keys(service),
                                    start_offset_s=start_offset_s, progress=progress,
                                    session=session)

@@ -264,10 +264,10 @@ def session_plan(env: Mapping[str, str] | None = None, *, attach: bool = False,
                        where=listen[0] if listen else "")
 
 
-def config_from_env(env: Mapping[str, str] | None = None, *, attach: bool = False
-                    ) -> zenoh.Config:
+def config_from_env(env: Mapping[str, str] | None = None, *, attach: bool = False,
+                    name: str = "process") -> zenoh.Config:
     """The session configuration of a service (attach: of a tool), session_plan's."""
-    return session_plan(env, attach=attach).config
+    return session_plan(env, attach=attach, name=name).config
 
 
 def attached_config(record: Mapping, name: str = "tool") -> zenoh.Config:

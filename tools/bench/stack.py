@@ -289,17 +289,12 @@ def run_stack(stack: str, duration_s: float, out: Path, viz: bool = True,
 def open_probe(sup: Any, vehicle: str, notes: Path) -> arrivals.ArrivalProbe | None:
     """The arrival probe on the stack's bus, or None (said on stderr) where the bench cannot
     join it (a stack behind a host router, whose certificates the bench does not hold)."""
-    from activeteleop.services.runtime import zenoh_config
 
     if sup.router is not None:
         print("bench stack: the stack runs behind a host router; no per-stage times",
               file=sys.stderr)
         return None
-    env = {zenoh_config.ENV_CONNECT: ",".join(sup.connect_endpoints())}
-    if sup.tls is not None:                     # the TLS bus: the probe needs its certificate
-        env[zenoh_config.ENV_TLS] = str(sup.tls)
-    if sup.stack.zenoh.config is not None:
-        env[zenoh_config.ENV_CONFIG] = str(sup.stack.zenoh.config)
+    env = sup.join_env()
     return arrivals.ArrivalProbe(env,
                                  vehicle, notes)
 

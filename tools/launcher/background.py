@@ -13,7 +13,6 @@ from pathlib import Path
 import zenoh
 
 from activeteleop.protocol import codec, keys
-from activeteleop.services.runtime import zenoh_config
 from activeteleop.tools.launcher.stack import load_stack
 from activeteleop.tools.launcher.supervisor import Supervisor
 
@@ -23,8 +22,8 @@ V = "uav1"
 class Bus:
     """A Zenoh session of its own: the messages of a few keys, with their arrival times."""
 
-    def __init__(self, endpoints: list[str]) -> None:
-        self.session = zenoh.open(zenoh_config.peer_config(connect=endpoints))
+    def __init__(self, config: zenoh.Config) -> None:
+        self.session = zenoh.open(config)
         self.lock = threading.Lock()
         self.log: dict[str, list] = {}
         self._subs = []
@@ -85,7 +84,7 @@ def running_stack(tmp: Path, services: str, ready: str,
             if time.monotonic() > deadline or not runner.is_alive():
                 raise RuntimeError(f"{ready} did not get ready:\n" + "\n".join(lines[-30:]))
             time.sleep(0.05)
-        bus = Bus(sup.connect_endpoints())
+        bus = Bus(sup.session_config("bus"))
         yield sup, bus, lines
     finally:
         if bus is not None:

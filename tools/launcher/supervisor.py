@@ -487,6 +487,20 @@ class Supervisor:
         except OSError as exc:  # a read-only run folder: tools then need the environment
             self._say(f"cannot write the run-state file: {exc}")
 
+    def join_env(self) -> dict[str, str]:
+        """The environment of a process started beside the stack that joins its bus (the
+        launcher's endpoints and, on the run's TLS bus, its certificates)."""
+        env = {zenoh_config.ENV_CONNECT: ",".join(self.connect_endpoints())}
+        if self.tls is not None:
+            env[zenoh_config.ENV_TLS] = str(self.tls)
+        if self.stack.zenoh.config is not None:
+            env[zenoh_config.ENV_CONFIG] = str(self.stack.zenoh.config)
+        return env
+
+    def session_config(self, name: str = "peer") -> zenoh.Config:
+        """The Zenoh configuration of a session of this process that joins the stack's bus."""
+        return zenoh_config.config_from_env(self.join_env(), name=name)
+
     def connect_endpoints(self) -> list[str]:
         """What a service connects to: the launcher's endpoints (wildcard hosts made loopback)."""
         shown = []
