@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from activeteleop.services.estimator import checkpoint
+from activeteleop.services.estimator import checkpoint, feature_map
 from activeteleop.services.estimator.node import EstimatorConfig, EstimatorNode
 from activeteleop.services.uav_sim import camera as cam
 from activeteleop.services.uav_sim import world
@@ -58,27 +58,62 @@ def test_a_resumed_estimator_has_every_feature_and_re_acquires_those_in_view(tmp
     for fid in ids[:5]:
         np.testing.assert_array_equal(resumed.map.neighbours(fid), node.map.neighbours(fid))
 
-    # 1.5 s later (the restart), 1.5 m further east: the next image re-acquires by id
+    # 1.5 s later (the restart), 1.5 m further east: the next image re-acquires by id, the
+    # features tracked at the checkpoint giving the camera's displacement from their bearings
     gap = 1.5
     p2 = p + np.array([gap, 0.0, 0.0])
     s = cam.true_bearings(p2, features)
     seen = cam.visible(cam.CameraConfig(), s)
+    in_view = set(np.flatnonzero(seen).tolist())
     resumed.on_velocity(t + gap, np.array([1.0, 0.0, 0.0]))
-    resumed.on_gps(t + gap, p2)
     out = resumed.on_frame(t + gap, np.flatnonzero(seen), s[seen])
-    again = {r.feature_id for r in out.update.reinitialised}
-    assert again == set(np.flatnonzero(seen)) & set(ids.tolist()) and out.update.new == [
-        int(i) for i in np.flatnonzero(seen) if i not in set(ids.tolist())]
-    assert len(resumed.map) == len(set(ids.tolist()) | set(np.flatnonzero(seen).tolist()))
-    # the re-acquired features are where they were, within their covariance
+    T, cov_T, relocated = resumed.relocation
+    tracked_then = set(ids[node.map.tracked[node.map.rows(ids)]].tolist())
+    assert set(relocated.tolist()) == in_view & tracked_then and len(relocated) >= 5
+    np.testing.assert_allclose(T, [-gap, 0.0, 0.0], atol=0.05)      # -R (1.5, 0, 0)
+    assert np.sqrt(np.trace(cov_T)) < 0.1
+    assert {r.feature_id for r in out.update.reinitialised} == (in_view & set(ids.tolist())
+                                                                 - set(relocated.tolist()))
+    assert out.update.new == sorted(in_view - set(ids.tolist()))
+    # the map is as good as before the kill, and honest; the position moved with the camera
     a_ids, a_pos, a_cov = resumed.map.world_estimate()
-    truth = features[a_ids]
-    err = a_pos - truth
+    err = a_pos - features[a_ids]
+    before = np.sqrt(np.mean(np.sum((positions - features[ids]) ** 2, axis=1)))
+    assert np.sqrt(np.mean(np.sum(err**2, axis=1))) < 1.1 * before
     nees = np.einsum("ni,nij,nj->n", err, np.linalg.inv(a_cov), err)
-    assert np.median(nees) < 3 * 3.0, np.median(nees)
+    assert np.median(nees) < 3.0, np.median(nees)
+    position, position_cov = resumed.camera_position()
+    moved = position[:2] - node.camera_position()[0][:2]
+    np.testing.assert_allclose(moved, [gap, 0.0], atol=0.05)
+    assert position_cov[0, 0] < node.camera_position()[1][0, 0] + 0.05
 
 
-def test_the_position_variance_grows_with_the_time_the_filter_was_down():
+def test_too_few_old_features_in_view_fall_back_to_the_re_initialisation():
+    node, features, p, t = _flown()
+    resumed = EstimatorNode(EstimatorConfig())
+    resumed.resume(node.checkpoint())
+    ids = node.map.ids[:len(node.map)][:2]
+    s = cam.true_bearings(p, features[ids])
+    resumed.on_velocity(t + 1.0, np.zeros(3))
+    out = resumed.on_frame(t + 1.0, ids, s)
+    assert resumed.relocation is None
+    assert {r.method for r in out.update.reinitialised} == {"gps"}
+
+
+def test_the_translation_from_bearings_is_exact_without_noise_and_refuses_one_ray():
+    rng = np.random.default_rng(5)
+    p_then = rng.uniform([-10, -10, 20], [10, 10, 35], (12, 3))
+    T_true = np.array([0.7, -1.2, 0.3])
+    b = (p_then + T_true) / np.linalg.norm(p_then + T_true, axis=1, keepdims=True)
+    cov = np.repeat(np.eye(3)[None] * 1e-4, 12, axis=0)
+    T, cov_T = feature_map.bearing_translation(p_then, cov, b, 3e-3)
+    np.testing.assert_allclose(T, T_true, atol=1e-9)
+    assert np.all(np.linalg.eigvalsh(cov_T) > 0)
+    with pytest.raises(ValueError, match="do not fix"):
+        feature_map.bearing_translation(p_then[:1], cov[:1], b[:1], 3e-3)
+
+
+def test_without_an_image_the_position_variance_grows_with_the_time_the_filter_was_down():
     node, _, p, t = _flown(4.0)
     before = node.camera_position()[1][0, 0]
     resumed = EstimatorNode(EstimatorConfig())

@@ -140,6 +140,31 @@ def neighbour_translation(
     return (p_now - p_then).mean(axis=0), (cov_now + cov_then).sum(axis=0) / n**2
 
 
+def bearing_translation(
+    p_then: np.ndarray, cov_then: np.ndarray, bearings_now: np.ndarray, bearing_std: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """The camera's translation between two images from known points and new bearings alone:
+    T with p_now = p_then + T (camera frame, as new_T_old of (16)), where each static point
+    p_then (N, 3) with covariance (N, 3, 3) is now seen along the unit bearing b (N, 3).
+
+    Least squares of the angular residuals b x (p + T) / |p| (each row block weighted by
+    1/|p|^2, the projector I - b b^T = [b]x^T [b]x): H T = -sum w (I - b b^T) p with
+    H = sum w (I - b b^T). Its covariance: the bearings' noise through H, bearing_std^2 H^-1,
+    plus the points' own, each through dT/dp_i = -H^-1 w_i (I - b_i b_i^T). Needs two
+    points not on one ray (H of full rank): ValueError otherwise."""
+    b = bearings_now / np.linalg.norm(bearings_now, axis=1, keepdims=True)
+    proj = np.eye(3) - b[:, :, None] * b[:, None, :]
+    w = 1.0 / np.einsum("ni,ni->n", p_then, p_then)
+    H = np.einsum("n,nij->ij", w, proj)
+    if np.linalg.cond(H) > 1e8:
+        raise ValueError("the points do not fix the translation (too few, or on one ray)")
+    H_inv = np.linalg.inv(H)
+    T = -H_inv @ np.einsum("n,nij,nj->i", w, proj, p_then)
+    J = -w[:, None, None] * np.einsum("ij,njk->nik", H_inv, proj)
+    cov = bearing_std**2 * H_inv + np.einsum("nij,njk,nlk->il", J, cov_then, J)
+    return T, 0.5 * (cov + cov.T)
+
+
 def _common_rows(
     sorted_ids: np.ndarray, order: np.ndarray, snapshot_ids: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -312,7 +337,37 @@ class FeatureMap:
         fresh._frame = int(state["frame"])
         neighbours, gps = (int(v) for v in state["reinit"])
         fresh.reinit_counts = {"neighbours": neighbours, "gps": gps}
+        fresh.resumable = np.asarray(state["tracked"], dtype=bool).copy()
         self.__dict__.update(fresh.__dict__)
+
+    def relocate(self, feature_ids: np.ndarray, bearings: np.ndarray, min_points: int = 3
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """The first image after `restore`: the features that were tracked when the checkpoint
+        was taken and are in view give the camera's translation since then from their bearings
+        alone (bearing_translation); they are moved by it and tracked again, so that `update`
+        continues them (and re-initialises the others from them, (16)). Returns (T, its
+        covariance, the ids relocated), or None (fewer than min_points such features, or
+        a degenerate geometry: `update` then re-initialises them all as usual)."""
+        resumable = getattr(self, "resumable", None)
+        if resumable is None:
+            return None
+        self.resumable = None
+        feature_ids = np.asarray(feature_ids, dtype=np.int64)
+        rows = self.rows(feature_ids)
+        use = rows >= 0
+        use[use] = resumable[rows[use]]
+        if use.sum() < min_points:
+            return None
+        idx = rows[use]
+        p_then, cov_then = cartesian_estimate(self.x[idx], self.P[idx])
+        try:
+            T, cov_T = bearing_translation(p_then, cov_then, bearings[use],
+                                           self.noise.bearing_std)
+        except (ValueError, np.linalg.LinAlgError):
+            return None
+        self.x[idx], self.P[idx] = state_estimate(p_then + T, cov_then + cov_T)
+        self.tracked[idx] = True
+        return T, cov_T, feature_ids[use]
 
     # ---- Alg. 2 --------------------------------------------------------------------------
     def update(

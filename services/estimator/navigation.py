@@ -77,6 +77,7 @@ class NavigationFilter:
         self._dd = sigma2
         self._dd_z = sigma2
         self._resumed = False
+        self._resumed_at: tuple[np.ndarray, float] | None = None
 
     # ---- checkpoints ----------------------------------------------------------------------
     _STATE = ("position", "tracking_error", "_v_cmd")
@@ -106,6 +107,19 @@ class NavigationFilter:
             setattr(self, name, value)
         self._time = None if np.isnan(t) else t
         self._resumed = True
+        self._resumed_at = (self.position.copy(), self._pp)
+
+    def relocate(self, displacement: np.ndarray, displacement_cov: np.ndarray) -> None:
+        """The vehicle moved by `displacement` (world, m) since the checkpoint it resumed from,
+        as measured by the camera (FeatureMap.relocate): its position is the checkpoint's plus
+        that, its variance the checkpoint's plus the measurement's, instead of the blind growth
+        of `resume` (undone here)."""
+        if self._resumed_at is None:
+            return
+        position, pp = self._resumed_at
+        self.position[:2] = position[:2] + np.asarray(displacement, dtype=float)[:2]
+        self._pp = pp + float(np.trace(np.asarray(displacement_cov)[:2, :2]) / 2.0)
+        self._resumed_at = None
 
     # ---- inputs ---------------------------------------------------------------------------
     def command(self, t: float, v_s: np.ndarray) -> None:

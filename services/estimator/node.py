@@ -99,6 +99,9 @@ class EstimatorNode:
         self._v_last = np.zeros(3)
         self._frame_time: float | None = None
         self.v_s = np.zeros(2)
+        self._resuming = False
+        #: (T, its covariance, ids) of the relocation after a resume, None if it was not made
+        self.relocation: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     #: The version of `checkpoint`'s arrays.
     CHECKPOINT_FORMAT = 1
@@ -126,6 +129,19 @@ class EstimatorNode:
             self.navigation = navigation
         self.v_s = np.asarray(state["v_s"], dtype=float).copy()
         self._frame_time = None
+        self._resuming = True
+
+    def _relocate(self, feature_ids: np.ndarray, bearings: np.ndarray) -> None:
+        """The first image after `resume`: the camera's displacement since the checkpoint from
+        the bearings of the features it tracked then (FeatureMap.relocate), and the navigation
+        filter moved by it (NavigationFilter.relocate)."""
+        found = self.map.relocate(feature_ids, bearings)
+        self.relocation = found
+        if found is None or not self._navigating:
+            return
+        T, cov_T, _ = found
+        Rw = frames.R_WORLD_FROM_CAMERA
+        self.navigation.relocate(-(Rw @ T), Rw @ cov_T @ Rw.T)
 
     def on_velocity(self, t: float, v_world: np.ndarray) -> None:
         """A velocity telemetry sample (world frame); non-finite samples are dropped."""
@@ -174,6 +190,10 @@ class EstimatorNode:
         v_cam = frames.world_to_camera(v_world)
         R = frames.R_CAMERA_FROM_WORLD
         v_cov = R @ v_cov @ R.T
+        if self._resuming:
+            self._resuming = False
+            self._relocate(np.asarray(feature_ids), bearings)
+            dt = 0.0                    # the relocated states are of this image already
         position, position_cov = self.camera_position()
         report = self.map.update(
             feature_ids, bearings, v_cam, np.zeros(3), dt, v_cov, position, position_cov

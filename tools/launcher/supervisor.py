@@ -909,7 +909,7 @@ class Supervisor:
             if plain and self.router is None:
                 self._say(f"warning: {', '.join(plain)} is plaintext: any user of this host "
                           "can join this bus (leave [zenoh] listen out for the run's own "
-                          "Unix-socket bus; docs/security.md)")
+                          "mutual-TLS bus; docs/security.md)")
             self._announce()
             if duration_s is not None:
                 self._say(f"running for {duration_s:g} s")
