@@ -125,6 +125,13 @@ def main(config: str | None = None) -> int:
                     ids, bearings = messages.bearings_arrays(r.message)
                     out = node.on_frame(messages.seconds(r.stamp_ns), ids, bearings)
                     outputs.append((r.stamp_ns, out, ids.size))
+                    if node.relocation is not None:
+                        T, cov_T, moved = node.relocation
+                        node.relocation = None
+                        _log.warning("relocated by %d features: the camera moved %.2f m since "
+                                     "the checkpoint (+-%.2f m)", moved.size,
+                                     float(np.linalg.norm(T)),
+                                     float(np.sqrt(np.trace(cov_T))))
             for stamp, out, n_view in outputs:
                 force_pub.put(messages.assistive_force(force_pub.header(stamp), out.f_a,
                                                        out.j_bar, n_view))
@@ -166,8 +173,8 @@ def resume_from_checkpoint(node: EstimatorNode, s: EstimatorSettings, vehicle: s
         if saved is not None:
             node.resume(saved)
             age = time.time() - path.stat().st_mtime
-            _log.warning("resumed from the checkpoint %s of %.1f s ago: %d features (all lost "
-                         "until seen again)", path, age, len(node.map))
+            _log.warning("resumed from the checkpoint %s of %.1f s ago: %d features, relocated "
+                         "at the first image by those in view", path, age, len(node.map))
     except (ValueError, KeyError) as exc:
         _log.error("checkpoint %s not used, starting with an empty map: %s", path, exc)
     return checkpoint.Checkpointer(path)
