@@ -4,6 +4,10 @@ path)."""
 from __future__ import annotations
 
 import contextlib
+import os
+import signal
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -14,6 +18,7 @@ import zenoh
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
 from activeteleop.protocol import codec, keys, messages
+from activeteleop.services.runtime import run_state
 from activeteleop.tools.launcher.stack import load_stack
 from activeteleop.tools.launcher.supervisor import Supervisor
 
@@ -111,3 +116,32 @@ def launched_stack(path: Path, out_dir: Path, run_s: float, stop_timeout_s: floa
         if session is not None:
             session.close()
         stop()
+
+
+@contextlib.contextmanager
+def up_process(stack: Path, run_dir: Path, *args: str, duration_s: float = 90.0
+               ) -> Iterator[tuple[subprocess.Popen, dict, dict[str, str]]]:
+    """`activeteleop up STACK` as a process of its own (its output dropped; `args` such as
+    --out DIR appended), in an environment with no ACTIVETELEOP_ variable but the run folder
+    run_dir: yields (the launcher, its run-state record once it is written, that
+    environment). The launcher's process group is stopped whatever happens."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("ACTIVETELEOP_")}
+    env["ACTIVETELEOP_RUN_DIR"] = str(run_dir)
+    launcher = subprocess.Popen([sys.executable, "-m", "activeteleop", "up", str(stack),
+                                 "--duration", str(duration_s), *args], env=env,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                start_new_session=True)
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and not run_state.live(run_dir):
+            time.sleep(0.1)
+        records = run_state.live(run_dir)
+        assert len(records) == 1, f"no run-state file from the launcher in {run_dir}"
+        yield launcher, records[0], env
+    finally:
+        launcher.terminate()
+        try:
+            launcher.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            os.killpg(launcher.pid, signal.SIGKILL)
+            launcher.wait()

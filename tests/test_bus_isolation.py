@@ -14,10 +14,11 @@ from pathlib import Path
 
 import pytest
 import zenoh
+from support import up_process
 
 from activeteleop.protocol import codec, keys
 from activeteleop.protocol.generated import messages_pb2 as pb
-from activeteleop.services.runtime import run_state, zenoh_config
+from activeteleop.services.runtime import zenoh_config
 
 NOBODY = 65534
 LOOPBACK_HEX = "0100007F"       # 127.0.0.1 in /proc/net/tcp
@@ -76,19 +77,10 @@ def _tree(root: int) -> set[int]:
 @pytest.mark.parametrize("bus", ["tls", "unix"])
 def test_another_user_gets_nothing_from_the_bus_and_delivers_nothing(tmp_path, bus):
     run_dir = tmp_path / "run"
-    env = dict(os.environ, ACTIVETELEOP_RUN_DIR=str(run_dir))
     stack = tmp_path / "isolated.toml"
     stack.write_text(STACK.replace("BUS", bus))
-    launcher = subprocess.Popen([sys.executable, "-m", "activeteleop", "up", str(stack),
-                                 "--duration", "60"], env=env, stdout=subprocess.DEVNULL,
-                                stderr=subprocess.DEVNULL, start_new_session=True)
-    session = None
-    try:
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline and not run_state.live(run_dir):
-            time.sleep(0.1)
-        (record,) = run_state.live(run_dir)
-        session = zenoh.open(zenoh_config.attached_config(record, "test"))   # its own user
+    with up_process(stack, run_dir) as (launcher, record, env), \
+            zenoh.open(zenoh_config.attached_config(record, "test")) as session:   # its user
         states: list[pb.UavState] = []
         decode = codec.Decoder(pb.UavState)
         session.declare_subscriber(keys.key("uav1", "uav-sim", "state"),
@@ -125,12 +117,3 @@ def test_another_user_gets_nothing_from_the_bus_and_delivers_nothing(tmp_path, b
         assert len(during) > 500, "the vehicle's state stopped during the probe"
         moving = [m for m in during if abs(m.velocity_mps.x) > 0.01]
         assert moving == [], "a command of the other user reached the vehicle"
-    finally:
-        if session is not None:
-            session.close()
-        launcher.terminate()
-        try:
-            launcher.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            os.killpg(launcher.pid, 9)
-            launcher.wait()

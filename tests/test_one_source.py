@@ -15,12 +15,12 @@ from pathlib import Path
 
 import numpy as np
 import zenoh
-from support import bus_messages
+from support import bus_messages, up_process
 
 from activeteleop.protocol import codec, keys, messages
 from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.recorder.recorder import McapRecorder
-from activeteleop.services.runtime import run_state, zenoh_config
+from activeteleop.services.runtime import zenoh_config
 
 STACK = """
 name = "one"
@@ -51,14 +51,11 @@ class States:
             return [m for t, m in self.got if t >= t0]
 
 
-def _start_stack(tmp: Path, env: dict) -> subprocess.Popen:
+def _stack_file(tmp: Path) -> Path:
     (tmp / "master.toml").write_text('[master]\noperator = "released"\nrealtime = false\n')
     stack = tmp / "one.toml"
     stack.write_text(STACK.replace("MASTER", str(tmp / "master.toml")))
-    return subprocess.Popen([sys.executable, "-m", "activeteleop", "up", str(stack),
-                             "--duration", "90", "--out", str(tmp / "out")], env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            start_new_session=True)
+    return stack
 
 
 def _second_uav_sim(tmp: Path, env: dict, *args: str) -> subprocess.Popen:
@@ -80,17 +77,9 @@ def _stop(proc: subprocess.Popen) -> tuple[str, str]:
 
 
 def test_a_second_simulator_never_feeds_the_running_stack(tmp_path):
-    run_dir = tmp_path / "run"
-    env = {k: v for k, v in os.environ.items() if not k.startswith("ACTIVETELEOP_")}
-    env["ACTIVETELEOP_RUN_DIR"] = str(run_dir)
-    launcher = _start_stack(tmp_path, env)
-    session = None
-    try:
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline and not run_state.live(run_dir):
-            time.sleep(0.1)
-        (record,) = run_state.live(run_dir)
-        session = zenoh.open(zenoh_config.attached_config(record, "test"))
+    with up_process(_stack_file(tmp_path), tmp_path / "run", "--out", str(tmp_path / "out")
+                    ) as (_, record, env), \
+            zenoh.open(zenoh_config.attached_config(record, "test")) as session:
         states = States()
         session.declare_subscriber(keys.key("uav1", "uav-sim", "state"), states)
         deadline = time.monotonic() + 30
@@ -158,7 +147,3 @@ def test_a_second_simulator_never_feeds_the_running_stack(tmp_path):
             capture_output=True, text=True, timeout=60)
         assert remapped.returncode == 0, remapped.stderr
         assert "published 60 messages" in remapped.stdout
-    finally:
-        if session is not None:
-            session.close()
-        _stop(launcher)
