@@ -56,13 +56,13 @@ test-deep: $(STAMP)
 # not explain. Slow (about 1.5 hours on two cores from scratch); not part of `make test`.
 # Twelve workers on two cores: the launcher's tests spend most of their time waiting on processes.
 # mutmut runs in $(MUTATION_DIR), a copy of the repository in the import layout
-# (activeteleop.tools.mutation_stage), where mutants are named as the tests import them.
+# (activeteleop.tools.dev.mutation_stage), where mutants are named as the tests import them.
 MUTANT_CHILDREN ?= 12
 MUTATION_DIR := build/mutation
 mutants: $(STAMP)
-	$(BIN)/python -m activeteleop.tools.mutation_stage --to $(MUTATION_DIR)
+	$(BIN)/python -m activeteleop.tools.dev.mutation_stage --to $(MUTATION_DIR)
 	cd $(MUTATION_DIR) && $(abspath $(BIN))/mutmut run --max-children $(MUTANT_CHILDREN)
-	$(BIN)/python -m activeteleop.tools.mutation_report --mutants $(MUTATION_DIR)/mutants \
+	$(BIN)/python -m activeteleop.tools.dev.mutation_report --mutants $(MUTATION_DIR)/mutants \
 	  --json $(OUT)/mutants.json
 
 proto: $(STAMP)

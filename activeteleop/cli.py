@@ -228,19 +228,19 @@ def _chaos(args: argparse.Namespace) -> int:
 
 
 def _vehicle(args: argparse.Namespace) -> int:
-    from activeteleop.tools import vehicle_cli
+    from activeteleop.tools.bus import vehicle as vehicle_cli
 
     return vehicle_cli.main(args)
 
 
 def _demo_netns(args: argparse.Namespace) -> int:
-    from activeteleop.tools import demo_netns
+    from activeteleop.tools.hosts import demo as demo_netns
 
     return demo_netns.main(args)
 
 
 def _pki(args: argparse.Namespace) -> int:
-    from activeteleop.tools import pki
+    from activeteleop.tools.hosts import pki
 
     try:
         return pki.main(args)
@@ -259,10 +259,10 @@ def _record(args: argparse.Namespace) -> int:
 
 def _replay(args: argparse.Namespace) -> int:
     if args.into:
-        from activeteleop.tools import replay_into
+        from activeteleop.tools.recording import replay_into
 
         return replay_into.main(args)
-    from activeteleop.tools import replay
+    from activeteleop.tools.recording import replay
 
     return replay.main(args)
 
@@ -273,31 +273,31 @@ def _stack_option(parser: argparse.ArgumentParser) -> None:
 
 
 def _topic(args: argparse.Namespace) -> int:
-    from activeteleop.tools import topic_cli
+    from activeteleop.tools.bus import topic as topic_cli
 
     return topic_cli.main(args)
 
 
 def _info(args: argparse.Namespace) -> int:
-    from activeteleop.tools import mcap_info
+    from activeteleop.tools.recording import info as mcap_info
 
     return mcap_info.main(args)
 
 
 def _export(args: argparse.Namespace) -> int:
-    from activeteleop.tools import export_ros2
+    from activeteleop.tools.recording.ros2 import export as export_ros2
 
     return export_ros2.main(args)
 
 
 def _plot(args: argparse.Namespace) -> int:
-    from activeteleop.tools import plot_mcap
+    from activeteleop.tools.report import plot as plot_mcap
 
     return plot_mcap.main(args)
 
 
 def _report(args: argparse.Namespace) -> int:
-    from activeteleop.tools import main_job
+    from activeteleop.tools.report import main_job
 
     try:
         if args.only:

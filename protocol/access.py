@@ -5,7 +5,7 @@ A role is a host: ``ground`` (the master station, the operator's console and inp
 external haptic master's driver, the fleet's map) or ``vehicle`` (the simulator or the MAVLink
 bridge, the camera, vision and the estimator). A role puts the topics of the services it runs
 (keys.TOPICS) and its services' status, and subscribes to what its services read from the other
-host. Every certificate's common name is a role (tools/pki.py); the routers match it.
+host. Every certificate's common name is a role (tools/hosts/pki.py); the routers match it.
 
 `access_control()` is the Zenoh 1.x ``access_control`` section for a router: default deny, and
 for each role the puts it may send in (ingress) and receive (egress), the subscriptions it may

@@ -1,6 +1,6 @@
 """The role table (protocol/access.py) and the access control it generates, enforced by a real
 Zenoh router (zenoh-python 1.10.2 in router mode) over mutual TLS on loopback: every client
-connects with a certificate of tools/pki.py, and the router lets through only what the
+connects with a certificate of tools/hosts/pki.py, and the router lets through only what the
 client's role may put and read."""
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import zenoh
 
 from activeteleop.protocol import access, keys
 from activeteleop.services.runtime import zenoh_config
-from activeteleop.tools import pki
+from activeteleop.tools.hosts import pki
 
 V = "uav1"
 

@@ -22,7 +22,7 @@ import numpy as np
 
 from activeteleop.protocol import messages
 from activeteleop.protocol.generated import messages_pb2 as pb
-from activeteleop.tools.console_browser import (
+from activeteleop.tools.dev.console_browser import (
     EMULATOR_SERVICES,
     SIM_SERVICES,
     browser,

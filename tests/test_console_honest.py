@@ -15,7 +15,7 @@ import time
 import numpy as np
 
 from activeteleop.protocol.generated import messages_pb2 as pb
-from activeteleop.tools.console_browser import (
+from activeteleop.tools.dev.console_browser import (
     EMULATOR_CAMERA_SERVICES,
     EMULATOR_SERVICES,
     browser,

@@ -1,9 +1,9 @@
-"""The figures `activeteleop demo netns` reads from its probes' logs (tools/demo_netns.py):
+"""The figures `activeteleop demo netns` reads from its probes' logs (tools/hosts/demo.py):
 pure functions on hand-made samples. The real run is in test_netns_deployment.py."""
 
 from __future__ import annotations
 
-from activeteleop.tools import demo_netns as d
+from activeteleop.tools.hosts import demo as d
 
 
 def _s(t: float, **fields) -> dict:

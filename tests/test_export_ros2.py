@@ -1,5 +1,5 @@
-"""`activeteleop export ros2` (tools/export_ros2.py, tools/ros2_messages.py): a recording as a
-ROS 2 MCAP bag, read back by two readers independent of the writer: rosbags (its rosbag2
+"""`activeteleop export ros2` (tools/recording/ros2/export.py, .../ros2/messages.py): a recording
+as a ROS 2 MCAP bag, read back by two readers independent of the writer: rosbags (its rosbag2
 MCAP storage and its deserialiser built from the message definitions in the file) and
 mcap-ros2-support (its own CDR decoder); counts and field values checked against the source."""
 
@@ -22,7 +22,7 @@ from rosbags.rosbag2 import Reader
 from activeteleop.protocol import codec, keys, messages
 from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.recorder.recorder import McapRecorder
-from activeteleop.tools import export_ros2
+from activeteleop.tools.recording.ros2 import export as export_ros2
 
 T0 = 1_700_000_000_000_000_000
 MS = 1_000_000
@@ -329,7 +329,7 @@ def test_a_failed_export_leaves_no_part_file(tmp_path, monkeypatch):
 def test_a_calibration_without_r_and_p_gets_the_identity_and_k_with_a_zero_column():
     from rosbags.typesys import Stores, get_typestore
 
-    from activeteleop.tools.ros2_messages import Ros2Converter, ros_name
+    from activeteleop.tools.recording.ros2.messages import Ros2Converter, ros_name
 
     st = codec.HeaderStamper("test")
     cal = messages.camera_calibration(st.header(T0), 8, 6, 400.0, 401.0, 4.0, 3.0)
@@ -349,7 +349,7 @@ def test_a_calibration_without_r_and_p_gets_the_identity_and_k_with_a_zero_colum
 def test_unknown_bus_types_are_not_converted():
     from rosbags.typesys import Stores, get_typestore
 
-    from activeteleop.tools.ros2_messages import Ros2Converter
+    from activeteleop.tools.recording.ros2.messages import Ros2Converter
 
     converter = Ros2Converter(get_typestore(Stores.ROS2_JAZZY))
     assert not converter.converts(pb.Bearings) and converter.converts(pb.UavState)

@@ -8,13 +8,13 @@ import pytest
 
 from activeteleop.protocol import codec, keys
 from activeteleop.services.viz.scene import FoxgloveScene
-from activeteleop.tools import foxglove_layout as fl_tool
+from activeteleop.tools.dev import foxglove_layout as fl_tool
 
 
 def test_the_committed_layout_is_what_the_generator_writes():
     assert fl_tool.LAYOUT_FILE.read_text() == fl_tool.layout_text(), (
         "deploy/foxglove/activeteleop-layout.json is out of date: "
-        "python -m activeteleop.tools.foxglove_layout")
+        "python -m activeteleop.tools.dev.foxglove_layout")
     assert fl_tool.main(["--check"]) == 0
 
 

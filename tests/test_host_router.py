@@ -15,7 +15,7 @@ import zenoh
 
 from activeteleop.protocol import access
 from activeteleop.services.runtime import host_router, zenoh_config
-from activeteleop.tools import pki
+from activeteleop.tools.hosts import pki
 from activeteleop.tools.launcher.stack import StackError, parse_stack
 from activeteleop.tools.launcher.supervisor import resolved_router
 

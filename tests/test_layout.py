@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from activeteleop import deploy
-from activeteleop.tools import mutation_stage
+from activeteleop.tools.dev import mutation_stage
 
 ROOT = Path(__file__).resolve().parents[1]
 PYPROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))
@@ -31,10 +31,18 @@ def _package_folders() -> dict[str, Path]:
 
 
 def test_the_top_of_the_repository_holds_the_design_cards_folders():
-    for folder in ("protocol", "services", "tools", "deploy", "tests"):
+    for folder in ("protocol", "services", "tools", "deploy", "tests", "examples"):
         assert (ROOT / folder).is_dir(), folder
     assert sorted(p.name for p in (ROOT / "activeteleop").glob("*.py")) == \
         ["__init__.py", "__main__.py", "cli.py"]
+
+
+def test_tools_are_folders_by_job_with_few_loose_modules():
+    loose = sorted(p.name for p in (ROOT / "tools").glob("*.py") if p.name != "__init__.py")
+    assert len(loose) <= 6, loose
+    for folder in ("recording", "report", "hosts", "bus", "dev", "lockstep", "launcher",
+                   "bench", "experiments", "mavlink_emulator"):
+        assert (ROOT / "tools" / folder / "__init__.py").is_file(), folder
 
 
 def test_every_folder_of_code_or_data_is_a_listed_package_and_imports_from_its_home():

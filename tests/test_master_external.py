@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -155,7 +156,7 @@ command = "{python} -m activeteleop run uav-sim"
 command = "{python} -m activeteleop run master --config MASTER"
 depends_on = ["uav-sim"]
 [services.device]
-command = "{python} -m activeteleop.tools.external_master --hand east --duration 6"
+command = "{python} EXAMPLE --hand east --duration 6"
 depends_on = ["master"]
 restart = "never"
 """
@@ -163,11 +164,14 @@ restart = "never"
 
 @pytest.mark.slow
 def test_the_example_driver_flies_the_uav_through_the_device_contract(tmp_path):
-    """The example driver (tools/external_master.py: a simulated device with a steady push
-    east, 1 kHz) against the master with operator = "external" and uav-sim, as processes."""
+    """The example driver (examples/external_master.py, run as it is: a simulated device with a
+    steady push east, 1 kHz) against the master with operator = "external" and uav-sim, as
+    processes."""
     (tmp_path / "master.toml").write_text('[master]\noperator = "external"\nrealtime = false\n')
+    example = Path(__file__).resolve().parents[1] / "examples" / "external_master.py"
     with running_stack(tmp_path, SERVICES, "device",
-                       {"MASTER": str(tmp_path / "master.toml")}) as (sup, bus, lines):
+                       {"MASTER": str(tmp_path / "master.toml"),
+                        "EXAMPLE": str(example)}) as (sup, bus, lines):
         bus.follow("uav", "uav-sim", "state", pb.UavState)
         bus.follow("force", "master", "device-force", pb.DeviceForce)
         bus.follow("state", "device", "state", pb.DeviceState)

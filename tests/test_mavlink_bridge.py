@@ -25,7 +25,7 @@ from support import interrupt
 from activeteleop.protocol import codec, keys, messages
 from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.runtime import zenoh_config
-from activeteleop.tools import vehicle_cli
+from activeteleop.tools.bus import vehicle as vehicle_cli
 from activeteleop.tools.mavlink_emulator.process import EmulatorProcess
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -1,4 +1,4 @@
-"""`activeteleop info FILE.mcap` (tools/mcap_info.py): a recording's channels, counts, rates,
+"""`activeteleop info FILE.mcap` (tools/recording/info.py): a recording's channels, counts, rates,
 duration, profile and metadata; a truncated one read to its last chunk; another file refused."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ import sys
 from support import bus_messages
 
 from activeteleop.services.recorder.recorder import McapRecorder
-from activeteleop.tools import mcap_info
+from activeteleop.tools.recording import info as mcap_info
 
 
 def _record(path, msgs, **kwargs):

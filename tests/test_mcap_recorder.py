@@ -17,7 +17,7 @@ from support import RAW_KEY, bus_messages, embedded_message_class
 from activeteleop.protocol import codec, keys, messages
 from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.recorder.recorder import RAW_ENCODING, McapRecorder, part_path
-from activeteleop.tools import mcap_io
+from activeteleop.tools.recording import mcap_io
 
 ROOT = Path(__file__).resolve().parents[1]
 V = "uav1"

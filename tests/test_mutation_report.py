@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from activeteleop.tools import mutation_report
+from activeteleop.tools.dev import mutation_report
 
 
 def _meta(root, module: str, codes: dict) -> None:

@@ -16,7 +16,7 @@ import time
 
 import pytest
 
-from activeteleop.tools.netns import leftover_namespaces
+from activeteleop.tools.hosts.netns import leftover_namespaces
 
 FLOW_S = 11.0
 CUT_AT_S = 5.0

@@ -18,7 +18,7 @@ from cryptography.hazmat.primitives import serialization
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from activeteleop.services.runtime import zenoh_config
-from activeteleop.tools import pki
+from activeteleop.tools.hosts import pki
 
 
 def _cert(path):

@@ -1,11 +1,11 @@
-"""The replay's clock under control (tools/playback.py): rate, pause, seek and end never jump
-the position; a seek is taken once."""
+"""The replay's clock under control (tools/recording/playback.py): rate, pause, seek and end
+never jump the position; a seek is taken once."""
 
 from __future__ import annotations
 
 import pytest
 
-from activeteleop.tools.playback import ENDED, PAUSED, PLAYING, PlaybackClock
+from activeteleop.tools.recording.playback import ENDED, PAUSED, PLAYING, PlaybackClock
 
 S = 1_000_000_000
 T0 = 5 * S

@@ -14,7 +14,7 @@ import pytest
 from activeteleop.protocol import codec, keys, messages
 from activeteleop.services.recorder.recorder import McapRecorder
 from activeteleop.services.uav_sim.service import UavSimSettings, features
-from activeteleop.tools import plot_mcap
+from activeteleop.tools.report import plot as plot_mcap
 
 ROOT = Path(__file__).resolve().parents[1]
 T0 = 1_700_000_000_000_000_000

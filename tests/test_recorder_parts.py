@@ -15,7 +15,8 @@ from support import launched_stack
 
 from activeteleop.services.recorder.service import recording_plan
 from activeteleop.services.runtime import zenoh_config
-from activeteleop.tools import mcap_info, mcap_io
+from activeteleop.tools.recording import info as mcap_info
+from activeteleop.tools.recording import mcap_io
 
 STACK = """
 name = "parts"

@@ -17,8 +17,8 @@ from support import RAW_KEY, bus_messages
 from activeteleop.protocol import codec, keys, messages
 from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.recorder.recorder import McapRecorder
-from activeteleop.tools import mcap_io, replay
-from activeteleop.tools.lockstep_recording import record_lockstep_run
+from activeteleop.tools.lockstep.recording import record_lockstep_run
+from activeteleop.tools.recording import mcap_io, replay
 
 ROOT = Path(__file__).resolve().parents[1]
 V = "uav1"
@@ -250,7 +250,7 @@ def test_replay_into_a_fresh_estimator_at_2x_reproduces_the_offline_estimates(tm
     (1 kHz velocity and commands, 30 Hz images), replayed at 2x, give the fresh estimator
     exactly the maps of the offline replay at the same image stamps (its InputBuffer puts the
     keys back in stamp order); the old estimator's outputs are not replayed."""
-    from activeteleop.tools import replay_into
+    from activeteleop.tools.recording import replay_into
 
     lockstep = tmp_path / "lockstep.mcap"
     _, record = record_lockstep_run(lockstep)

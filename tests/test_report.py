@@ -17,9 +17,9 @@ from activeteleop.protocol import codec, keys, messages
 from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.recorder.recorder import McapRecorder
 from activeteleop.services.uav_sim.service import UavSimSettings, features
-from activeteleop.tools import main_job
 from activeteleop.tools.launcher.stack import load_stack
 from activeteleop.tools.launcher.supervisor import Supervisor
+from activeteleop.tools.report import main_job
 
 FILES = ("chi_error.png", "chi_tot.png", "force.png", "path.png", "latency.png", "summary.json",
          "report.md")

@@ -19,7 +19,7 @@ from activeteleop.protocol import codec, keys, messages
 from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.runtime import zenoh_config
 from activeteleop.services.uav_sim.service import UavSimSettings, features
-from activeteleop.tools import vehicle_cli
+from activeteleop.tools.bus import vehicle as vehicle_cli
 from activeteleop.tools.launcher.stack import load_stack
 from activeteleop.tools.launcher.supervisor import Supervisor
 

@@ -1,7 +1,7 @@
 """foxglove-sdk features driven by a client speaking the Foxglove WebSocket protocol
 (foxglove_ws_client.py) against real processes on loopback Zenoh: the viz service's vehicle
 services and Teleop input through the pilot's seat (services/viz/operator_station.py), and the
-playback bar of `activeteleop replay --foxglove` (tools/replay_foxglove.py)."""
+playback bar of `activeteleop replay --foxglove` (tools/recording/replay_foxglove.py)."""
 
 from __future__ import annotations
 

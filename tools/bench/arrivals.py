@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from activeteleop.tools.report import percentiles
+from activeteleop.tools.report.figures import percentiles
 
 #: (name, publishing service, topic) of the messages whose arrival is noted.
 TOPICS = (("image", "uav-sim", "camera/image"), ("bearings", "vision", "bearings"),

@@ -25,7 +25,13 @@ import numpy as np
 
 from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.tools.bench.rows import write_rows
-from activeteleop.tools.console_browser import SIM_SERVICES, browser, open_page, stack, stick_centre
+from activeteleop.tools.dev.console_browser import (
+    SIM_SERVICES,
+    browser,
+    open_page,
+    stack,
+    stick_centre,
+)
 
 ROUNDS = 8
 DEFLECTION = 0.6

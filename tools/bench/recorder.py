@@ -536,7 +536,7 @@ def recorded_seqs(path: Path) -> tuple[dict[str, list[int]], dict[str, int], dic
     """key -> header.seq of every recorded message (file order); key -> undecodable count;
     key -> messages of keys without a bus type (none expected)."""
     from activeteleop.protocol import codec
-    from activeteleop.tools import mcap_io
+    from activeteleop.tools.recording import mcap_io
 
     seqs: dict[str, list[int]] = {}
     corrupt: dict[str, int] = {}
@@ -564,7 +564,7 @@ def recorded_seqs(path: Path) -> tuple[dict[str, list[int]], dict[str, int], dic
 
 def read_speed(path: Path) -> dict[str, float]:
     """mcap_io.iter_messages over the whole recording: messages, payload bytes, seconds."""
-    from activeteleop.tools import mcap_io
+    from activeteleop.tools.recording import mcap_io
 
     report = mcap_io.ReadReport()
     t0 = time.perf_counter()
@@ -578,8 +578,8 @@ def read_speed(path: Path) -> dict[str, float]:
 
 def replay_speed(path: Path, workdir: Path) -> dict[str, float]:
     """replay_offline of the recording (estimates into workdir/estimates.mcap): inputs/s."""
-    from activeteleop.tools import mcap_io
-    from activeteleop.tools.replay import estimator_inputs, replay_offline
+    from activeteleop.tools.recording import mcap_io
+    from activeteleop.tools.recording.replay import estimator_inputs, replay_offline
 
     t0 = time.perf_counter()
     res = replay_offline(path, workdir / "estimates.mcap")
@@ -650,7 +650,7 @@ def analyse(run: dict, workdir: Path) -> list[dict]:
 
 
 def _files(path: Path) -> list[Path]:
-    from activeteleop.tools import mcap_io
+    from activeteleop.tools.recording import mcap_io
 
     return mcap_io.recording_files(path)
 

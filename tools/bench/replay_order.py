@@ -1,15 +1,14 @@
 """`activeteleop bench replay-order`: does a live estimator keep stamp order on a fast replay?
 
-A recorded lockstep run (tools/lockstep_recording.py: 5 s, 1 kHz velocity and commands, 30 Hz
-images, 8 features) is replayed `--into estimator` (tools/replay_into.py, real processes over
-Zenoh on 127.0.0.1) at each rate, with the estimator's InputBuffer waiting at most each of the
-`waits` for a frame's telemetry (deploy/replay-estimator.toml with that `max_sample_wait_s`).
-Every map the fresh estimator published is compared with the offline replay's map at the same
-image stamp (the lockstep order, bit for bit the session's estimates). Per (wait, rate): the
-maps compared, how many were bit-equal, the largest relative inverse-depth difference, and the
-estimator's own counts of frames released on the time-out and samples that came after their
-frame (from its last log line). docs/recording.md has the table.
-"""
+A recorded lockstep run (tools/lockstep/recording.py: 5 s, 1 kHz velocity and commands, 30 Hz
+images, 8 features) is replayed `--into estimator` (tools/recording/replay_into.py, real
+processes over Zenoh on 127.0.0.1) at each rate, with the estimator's InputBuffer waiting at
+most each of the `waits` for a frame's telemetry (deploy/replay-estimator.toml with that
+`max_sample_wait_s`). Every map the fresh estimator published is compared with the offline
+replay's map at the same image stamp (the lockstep order, bit for bit the session's estimates).
+Per (wait, rate): the maps compared, how many were bit-equal, the largest relative inverse-depth
+difference, and the estimator's own counts of frames released on the time-out and samples that
+came after their frame (from its last log line). docs/recording.md has the table."""
 
 from __future__ import annotations
 
@@ -21,9 +20,9 @@ import numpy as np
 
 from activeteleop.protocol import codec, messages
 from activeteleop.protocol.generated import messages_pb2 as pb
-from activeteleop.tools import mcap_io, replay, replay_into
 from activeteleop.tools.bench.rows import write_rows
-from activeteleop.tools.lockstep_recording import record_lockstep_run
+from activeteleop.tools.lockstep.recording import record_lockstep_run
+from activeteleop.tools.recording import mcap_io, replay, replay_into
 
 RATES = (1.0, 2.0, 4.0, 8.0)
 WAITS_S = (0.05, 1.0)

@@ -12,7 +12,7 @@ service (any free port) for ``--duration`` seconds after every service is ready,
   force at the recorder (arrival minus the image stamp; the recorder runs at nice 10, so its
   own wake-ups are in these), image -> force at the master (its arrival there) and image ->
   applied (the master tick that first applied it), from the master's own stamps in
-  MasterState (tools/report.py);
+  MasterState (tools/report/figures.py);
 - per stage, by an arrival probe, a process of its own in SCHED_FIFO 41
   (tools/bench/arrivals.py; a fleet's on its first vehicle): render and send, vision,
   estimator and send, to the hand;
@@ -38,9 +38,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from activeteleop.tools import report
 from activeteleop.tools.bench import arrivals
-from activeteleop.tools.report import fmt, latency_table, percentiles
+from activeteleop.tools.report import figures as report
+from activeteleop.tools.report.figures import fmt, latency_table, percentiles
 
 #: The budget's goals: (name, summary key path, comparison, limit).
 GOALS = (
@@ -51,7 +51,7 @@ GOALS = (
     ("master overruns < 0.1 %", ("loops", "master", "overrun_percent"), "<", 0.1),
     ("total CPU < 70 % of the cores", ("total", "cpu_percent_of_machine"), "<", 70.0),
 )
-#: The bench's paths and the report's latencies they are (tools/plot_mcap.py).
+#: The bench's paths and the report's latencies they are (tools/report/plot.py).
 PATHS = {"image_to_bearings": "image_to_bearings_at_recorder",
          "image_to_force_at_recorder": "image_to_force_at_recorder",
          "image_to_force": "image_to_force_at_master",
@@ -222,9 +222,9 @@ def run_stack(stack: str, duration_s: float, out: Path, viz: bool = True,
               progress=sys.stderr, bus: str = "tls") -> dict[str, Any]:
     """Run the stack (module doc) and measure it; returns the summary."""
     from activeteleop import deploy
-    from activeteleop.tools import plot_mcap
     from activeteleop.tools.launcher.stack import parse_stack
     from activeteleop.tools.launcher.supervisor import Supervisor
+    from activeteleop.tools.report import plot as plot_mcap
 
     stack_path = deploy.stack_path(stack)
     if (out / "recording.mcap").exists():
@@ -299,7 +299,7 @@ def open_probe(sup: Any, vehicle: str, notes: Path) -> arrivals.ArrivalProbe | N
                                  vehicle, notes)
 
 
-#: The recording's tables that every vehicle publishes (tools/recording_tables.py): their rates
+#: The recording's tables that every vehicle publishes (tools/report/tables.py): their rates
 #: on the bus are the vehicles' sum.
 PER_VEHICLE_TABLES = ("uav_state", "velocity", "gps", "bearings", "force", "map")
 

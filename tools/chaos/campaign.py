@@ -180,9 +180,10 @@ def run_campaign(stack: str, duration_s: float, kills: int, seed: int, out: Path
 
     from activeteleop import deploy
     from activeteleop.services.runtime import run_state, zenoh_config
-    from activeteleop.tools import mcap_info, mcap_io
     from activeteleop.tools.launcher.stack import load_stack
     from activeteleop.tools.launcher.supervisor import Supervisor
+    from activeteleop.tools.recording import info as mcap_info
+    from activeteleop.tools.recording import mcap_io
 
     spec = load_stack(deploy.stack_path(stack))
     faults = schedule(seed, duration_s, kills, list(spec.order))

@@ -185,7 +185,7 @@ def set_aside_previous_run(out_dir: Path) -> Path | None:
 def run_pki(folder: Path) -> Path:
     """A CA and the certificate of every process of this run (role local, for 127.0.0.1) in
     folder (0700; the keys 0600): the run's bus is mutual TLS with them (zenoh_config)."""
-    from activeteleop.tools import pki
+    from activeteleop.tools.hosts import pki
 
     folder.mkdir(mode=0o700)
     pki.init(folder, days=30)

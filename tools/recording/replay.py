@@ -52,9 +52,9 @@ from activeteleop.protocol import codec, keys, messages
 from activeteleop.protocol.generated import messages_pb2 as pb
 from activeteleop.services.runtime import run_state
 from activeteleop.services.runtime.producers import ProducerConflictError
-from activeteleop.tools import mcap_io
-from activeteleop.tools.playback import PLAYING, PlaybackClock
-from activeteleop.tools.replay_foxglove import ServeError
+from activeteleop.tools.recording import mcap_io
+from activeteleop.tools.recording.playback import PLAYING, PlaybackClock
+from activeteleop.tools.recording.replay_foxglove import ServeError
 
 _log = logging.getLogger(__name__)
 NS = 1_000_000_000
@@ -202,7 +202,7 @@ def replay_online(
         total = mcap_io.expected_count(files)
         clock = PlaybackClock(*(mcap_io.time_range(files) or (0, 0)), rate=rate)
         if foxglove_port is not None:
-            from activeteleop.tools.replay_foxglove import FoxglovePlayback
+            from activeteleop.tools.recording.replay_foxglove import FoxglovePlayback
 
             served = FoxglovePlayback(clock, cond, files, port=foxglove_port)
             print(f"replay: Foxglove WebSocket server on ws://127.0.0.1:{served.port} "

@@ -1,6 +1,6 @@
 """The Foxglove layout of the repo, ``deploy/foxglove/activeteleop-layout.json``, generated.
 
-``python -m activeteleop.tools.foxglove_layout`` writes it; ``--check`` only compares the
+``python -m activeteleop.tools.dev.foxglove_layout`` writes it; ``--check`` only compares the
 committed file with what would be written (exit 1 if it differs or if the layout references
 a topic or field that nothing produces). In Foxglove: "Layouts" -> "Import from file", then
 open the live `viz` service (``ws://127.0.0.1:8765``) or a recording made by the recorder;
@@ -372,7 +372,7 @@ def problems(data: dict[str, Any], vehicle: str = VEHICLE) -> list[str]:
 # ---- command line --------------------------------------------------------------------------
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m activeteleop.tools.foxglove_layout",
+    parser = argparse.ArgumentParser(prog="python -m activeteleop.tools.dev.foxglove_layout",
                                      description="write (or --check) the Foxglove layout")
     parser.add_argument("--check", action="store_true",
                         help="do not write; exit 1 if the file is not what would be written")
@@ -387,7 +387,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         current = out.read_text() if out.exists() else None
         if current != text:
             print(f"foxglove_layout: {out} is out of date; run python -m "
-                  "activeteleop.tools.foxglove_layout", file=sys.stderr)
+                  "activeteleop.tools.dev.foxglove_layout", file=sys.stderr)
             return 1
         return 1 if bad else 0
     if bad:

@@ -1,5 +1,6 @@
 """An example driver of an external haptic master, in Python: the device contract of
-docs/operator.md from the device's side (`python -m activeteleop.tools.external_master`).
+docs/operator.md from the device's side (`python examples/external_master.py`, from a checkout
+with activeteleop installed: it imports only the installed package).
 
 A real driver (Force Dimension's SDK, OpenHaptics, CHAI3D) keeps the shape and replaces
 `SimulatedHardware` with the device: the servo callback reads the stylus, applies the
@@ -135,7 +136,7 @@ def run(rate_hz: float, duration_s: float, hand: str, seed: int, publish_every: 
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m activeteleop.tools.external_master",
+    p = argparse.ArgumentParser(prog="python examples/external_master.py",
                                 description=__doc__.split("\n\n")[0])
     p.add_argument("--rate", type=float, default=1000.0, help="servo rate, Hz")
     p.add_argument("--duration", type=float, default=30.0, help="seconds")

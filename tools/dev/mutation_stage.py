@@ -14,7 +14,7 @@ change does not make mutmut try every mutant again. A file is copied only when i
 changed (with its modification time), and a file gone from the repository goes from the copy,
 so mutmut's incremental runs keep working. Its own folder (``mutants/``) is left alone.
 
-    python -m activeteleop.tools.mutation_stage [--repo .] [--to build/mutation]
+    python -m activeteleop.tools.dev.mutation_stage [--repo .] [--to build/mutation]
 """
 
 from __future__ import annotations
@@ -110,7 +110,7 @@ def stage(repo: Path, dest: Path) -> tuple[int, int]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m activeteleop.tools.mutation_stage",
+    parser = argparse.ArgumentParser(prog="python -m activeteleop.tools.dev.mutation_stage",
                                      description=__doc__.splitlines()[0])
     parser.add_argument("--repo", type=Path, default=Path("."), help="the repository (default .)")
     parser.add_argument("--to", type=Path, default=Path("build/mutation"),

@@ -1,5 +1,5 @@
 """`activeteleop demo netns`: the ground station and the vehicle on two hosts, network
-namespaces joined by a veth pair (tools/netns.py), each host with its router and stack
+namespaces joined by a veth pair (tools/hosts/netns.py), each host with its router and stack
 (deploy/ground.toml, deploy/vehicle.toml) over mutual TLS with the access control of
 protocol/access.py. Rogues try to fly, arm and read the vehicle from both hosts; probes log
 what each host receives; optionally the link is shaped (tbf) and cut. Everything it creates is
@@ -34,8 +34,8 @@ from pathlib import Path
 import numpy as np
 
 from activeteleop.deploy import stack_path
-from activeteleop.tools import pki
-from activeteleop.tools.netns import ADDRESSES, NetnsError, TwoHosts
+from activeteleop.tools.hosts import pki
+from activeteleop.tools.hosts.netns import ADDRESSES, NetnsError, TwoHosts
 
 VEHICLE = "uav1"
 GROUND_ID = "uav1-ground"            # the ground's vehicle id behind the link relay
@@ -235,7 +235,7 @@ def rogue_table(rogues: list[dict], at_vehicle: list[dict]) -> dict:
 
 def start_probe(hosts: TwoHosts, role: str, pki_dir: Path, keys: tuple[str, ...],
                 seconds: float, out: Path, vehicle: str = VEHICLE):
-    argv = [sys.executable, "-m", "activeteleop.tools.netns_probe", "listen", "--role", role,
+    argv = [sys.executable, "-m", "activeteleop.tools.hosts.probe", "listen", "--role", role,
             "--pki", str(pki_dir), "--router", f"tls/127.0.0.1:{LOCAL_PORT}",
             "--seconds", f"{seconds:g}", "--out", str(out), "--vehicle", vehicle]
     for key in keys:
@@ -268,7 +268,7 @@ def _rogue_batch(hosts: TwoHosts, pki_dir: Path, seconds: float, plan, say) -> l
     t_start = time.time()
     for where, kind, endpoint in plan:
         host = "ground" if where == "ground-router" else where
-        argv = [sys.executable, "-m", "activeteleop.tools.netns_probe", "rogue", "--kind", kind,
+        argv = [sys.executable, "-m", "activeteleop.tools.hosts.probe", "rogue", "--kind", kind,
                 "--pki", str(pki_dir), "--connect", endpoint, "--seconds", f"{seconds:g}",
                 "--name", f"{kind}@{where}"]
         procs.append((where, kind, endpoint, hosts.popen(host, argv, stdout=-1, stderr=-1)))
@@ -293,7 +293,7 @@ def link_latency(hosts: TwoHosts, pki_dir: Path, rounds: int, say) -> dict:
     (interleaved blocks), for a command-sized and an image-sized payload."""
     vehicle = ADDRESSES["vehicle"]
     endpoints = {"tcp": f"tcp/{vehicle}:7450", "tls": f"tls/{vehicle}:7451"}
-    probe = [sys.executable, "-m", "activeteleop.tools.netns_probe"]
+    probe = [sys.executable, "-m", "activeteleop.tools.hosts.probe"]
     echo = hosts.popen("vehicle", [*probe, "echo", "--pki", str(pki_dir), "--seconds", "120",
                                    *[a for e in endpoints.values() for a in ("--listen", e)]],
                        stdout=open(os.devnull, "w"))  # noqa: SIM115

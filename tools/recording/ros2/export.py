@@ -28,8 +28,8 @@ from mcap.writer import CompressionType, Writer
 
 from activeteleop.protocol import codec, keys
 from activeteleop.services.runtime.package import installed_version
-from activeteleop.tools import mcap_io
-from activeteleop.tools.ros2_messages import Ros2Converter, frames_for
+from activeteleop.tools.recording import mcap_io
+from activeteleop.tools.recording.ros2.messages import Ros2Converter, frames_for
 
 DISTROS = ("humble", "jazzy", "kilted")
 DEFAULT_DISTRO = "jazzy"

@@ -64,7 +64,7 @@ def send(session, vehicle: str, action: str, altitude_m: float = 0.0, wait_s: fl
 
 
 def main(args) -> int:
-    from activeteleop.tools.topic_cli import joined_session, vehicle_id
+    from activeteleop.tools.bus.topic import joined_session, vehicle_id
 
     try:
         vehicle = vehicle_id()

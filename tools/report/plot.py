@@ -31,9 +31,10 @@ import numpy as np
 
 from activeteleop.protocol import codec, keys, messages
 from activeteleop.protocol.generated import messages_pb2 as pb
-from activeteleop.tools import mcap_io, report
 from activeteleop.tools.experiments.output import write_json
-from activeteleop.tools.recording_tables import BY_TOPIC, Tables
+from activeteleop.tools.recording import mcap_io
+from activeteleop.tools.report import figures as report
+from activeteleop.tools.report.tables import BY_TOPIC, Tables
 
 TRUTH_CHOICES = ("recorded", "sim-default", "none")
 RECORD_DIR = report.RECORD_DIR

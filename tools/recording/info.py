@@ -17,7 +17,7 @@ from typing import Any
 
 from mcap.reader import make_reader
 
-from activeteleop.tools import mcap_io
+from activeteleop.tools.recording import mcap_io
 
 
 def _from_summary(path: Path) -> dict[str, Any] | None:

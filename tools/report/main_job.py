@@ -10,8 +10,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from activeteleop.tools import plot_mcap
-from activeteleop.tools.report import fmt
+from activeteleop.tools.report import plot as plot_mcap
+from activeteleop.tools.report.figures import fmt
 
 REPORT_DIR = "report"
 RECORDING = "recording.mcap"

@@ -25,7 +25,7 @@ from pathlib import Path
 
 from activeteleop import deploy
 from activeteleop.protocol import keys
-from activeteleop.tools import replay
+from activeteleop.tools.recording import replay
 
 #: The services a recording can be replayed into, and the shipped stack (in deploy/) of each.
 STACKS = {"estimator": "replay-estimator"}

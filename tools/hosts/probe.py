@@ -2,9 +2,9 @@
 its tests: a listener that logs what a host receives, and a rogue that tries to fly, arm and
 read the vehicle.
 
-    python -m activeteleop.tools.netns_probe listen --role vehicle --pki DIR --router EP \
+    python -m activeteleop.tools.hosts.probe listen --role vehicle --pki DIR --router EP \
         --key master/command --key uav-sim/state --seconds 30 --out vehicle.jsonl
-    python -m activeteleop.tools.netns_probe rogue --kind vision --pki DIR --connect EP \
+    python -m activeteleop.tools.hosts.probe rogue --kind vision --pki DIR --connect EP \
         --seconds 10
 
 `listen` writes one JSON line per sample: receive time (ns, CLOCK_REALTIME, the same on both

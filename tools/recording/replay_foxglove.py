@@ -32,8 +32,8 @@ from foxglove.websocket import (
 from activeteleop.services.recorder.recorder import channel_spec
 from activeteleop.services.viz import origin_gate
 from activeteleop.services.viz.internal_tls import make_internal_tls
-from activeteleop.tools import mcap_io
-from activeteleop.tools.playback import ENDED, PAUSED, PLAYING, PlaybackClock
+from activeteleop.tools.recording import mcap_io
+from activeteleop.tools.recording.playback import ENDED, PAUSED, PLAYING, PlaybackClock
 
 DEFAULT_PORT = 8766
 TIME_EVERY_NS = 50_000_000          # broadcast the position at most every 50 ms of wall time

@@ -1,14 +1,14 @@
 """The table of `make mutants`: mutmut's results per module, with the survivors we explain.
 
 mutmut keeps one ``<module>.py.meta`` JSON file per mutated module under ``mutants/`` (of the
-staged copy, activeteleop.tools.mutation_stage; the table names the repository's files), with an
+staged copy, activeteleop.tools.dev.mutation_stage; the table names the repository's files), with an
 exit code per mutant (0: survived, 1: killed, ...; mutmut.stats maps them). This reads them and
 prints, per module, the mutants tried, killed (a test failed, or it timed out), survived, and
 those no test reaches; then the survivors that ``tests/mutation_survivors.toml`` does not
 explain. Each entry there names a mutant and says why it may live: ``equivalent: ...`` (no
 input can tell it from the original) or ``kept: ...`` (left on purpose, with the reason).
 
-    python -m activeteleop.tools.mutation_report [--mutants DIR] [--json F] [--markdown]
+    python -m activeteleop.tools.dev.mutation_report [--mutants DIR] [--json F] [--markdown]
 
 Exits 1 when a survivor is unexplained. An explanation whose mutant no longer survives (stale)
 is listed but does not fail: a test that fails by chance under the load of many workers (the
@@ -25,7 +25,7 @@ from collections import Counter
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from activeteleop.tools.mutation_stage import repo_path
+from activeteleop.tools.dev.mutation_stage import repo_path
 
 SURVIVORS_FILE = Path("tests/mutation_survivors.toml")
 REASON_KINDS = ("equivalent:", "kept:")
@@ -114,7 +114,7 @@ def table(results: list[ModuleResult], markdown: bool) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m activeteleop.tools.mutation_report",
+    parser = argparse.ArgumentParser(prog="python -m activeteleop.tools.dev.mutation_report",
                                      description=__doc__.splitlines()[0])
     parser.add_argument("--mutants", type=Path, default=Path("build/mutation/mutants"),
                         help="mutmut's folder (default: build/mutation/mutants)")

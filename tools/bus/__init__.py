@@ -1,0 +1,1 @@
+"""The running stack's bus from a terminal: `activeteleop topic` and `activeteleop vehicle`."""

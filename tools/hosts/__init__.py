@@ -1,0 +1,2 @@
+"""Hosts: network namespaces, the two-host demo and its probe, the certificates (`activeteleop
+pki`)."""

@@ -1,0 +1,1 @@
+"""The lockstep runtime's tools: a recorded lockstep run."""
